@@ -1,0 +1,32 @@
+# shieldgym: `make demo` and `make test` work from a fresh clone.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: venv test demo lint bench clean
+
+venv: $(STAMP)
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --upgrade pip
+	# The CPU build of torch first: an unpinned torch would pull a multi-GB CUDA build.
+	$(BIN)/python -m pip install "torch==2.13.0"
+	$(BIN)/python -m pip install -e ".[dev]"
+	touch $(STAMP)
+
+test: venv
+	$(BIN)/python -m pytest -q
+
+demo: venv
+	$(BIN)/shieldgym demo
+
+lint: venv
+	$(BIN)/ruff check safe_envs shields training tests benchmarks
+
+bench: venv
+	$(BIN)/python benchmarks/env_step.py
+
+clean:
+	rm -rf $(VENV) .pytest_cache .hypothesis

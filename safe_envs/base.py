@@ -1,0 +1,310 @@
+"""Machinery shared by every plant: integration, saturation, safety info, observations.
+
+A plant module supplies its parameters (a frozen dataclass), its SymPy model,
+its barriers and its scenario; :class:`SafeControlEnv` does the rest the same
+way for every plant:
+
+1. the action is checked (NaN or infinite raises :class:`ActionError`) and
+   saturated to the physical bounds, as an actuator does (``info["saturated"]``);
+2. the *true* model is integrated over the control period ``dt`` with
+   ``substeps`` classical Runge-Kutta (RK4) steps, the input held constant
+   (zero-order hold);
+3. the safety barriers are evaluated at the new true state: ``info["h"]`` holds
+   their values and ``info["cost"]`` is 1.0 when any is negative (Safety-Gymnasium's
+   0/1 indicator), else 0.0. A violation is a cost, never a termination;
+4. the sensors give ``measured_state``; the observation is the measured state
+   followed by the reference signal of the scenario.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any, ClassVar, TypeVar
+
+import gymnasium as gym
+import numpy as np
+import numpy.typing as npt
+
+from safe_envs.barrier import Barrier
+from safe_envs.errors import ActionError, ParameterError, unknown_names
+from safe_envs.model import ControlAffineModel
+
+__all__ = ["SafeControlEnv", "replace_params", "check_dt", "DYNAMICS"]
+
+Array = npt.NDArray[np.float64]
+P = TypeVar("P")
+
+DYNAMICS = ("nominal", "perturbed")
+
+
+def replace_params(params: P, overrides: Mapping[str, float] | None) -> P:
+    """Return ``params`` with fields replaced by name; unknown names raise :class:`ParameterError`."""
+    if not overrides:
+        return params
+    names = {f.name for f in dataclasses.fields(params)}  # type: ignore[arg-type]
+    bad = set(overrides) - names
+    if bad:
+        raise unknown_names(f"parameter(s) of {type(params).__name__}", bad, names)
+    for k, v in overrides.items():
+        if not isinstance(v, (int, float)) or not math.isfinite(float(v)):
+            raise ParameterError(f"parameter {k!r} must be a finite number, got {v!r}")
+    return dataclasses.replace(params, **{k: float(v) for k, v in overrides.items()})  # type: ignore[type-var]
+
+
+def check_dt(dt: float, substeps: int) -> None:
+    """Validate the control period (s) and the number of RK4 substeps."""
+    if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not math.isfinite(dt) or dt <= 0:
+        raise ParameterError(f"dt must be a positive finite number of seconds, got {dt!r}")
+    if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+        raise ParameterError(f"substeps must be an integer >= 1, got {substeps!r}")
+
+
+class SafeControlEnv(gym.Env[Array, Array]):
+    """Base class of the thesis plants (see the module docstring for the step).
+
+    Subclasses set the class attributes and implement the ``_`` hooks. Public
+    attributes every plant has:
+
+    ``model``
+        nominal :class:`ControlAffineModel`, the one controllers and shields may use.
+    ``true_model``
+        the model that is integrated (``model`` unless the dynamics are perturbed).
+    ``barriers``
+        the thesis's safety limits as :class:`Barrier` objects; they define ``info["cost"]``.
+    ``candidate_barriers``
+        dict, by name, of tuples of the thesis's alternative CBFs for the same limits.
+    ``measured_state``
+        what the sensors give (the state of ``model``).
+    ``t``
+        time in seconds since reset.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 30}
+
+    #: names of the reference signals appended to the observation
+    reference_names: ClassVar[tuple[str, ...]] = ()
+
+    def __init__(
+        self,
+        *,
+        model: ControlAffineModel,
+        true_model: ControlAffineModel,
+        barriers: Sequence[Barrier],
+        candidate_barriers: Mapping[str, tuple[Barrier, ...]],
+        action_low: npt.ArrayLike,
+        action_high: npt.ArrayLike,
+        dt: float,
+        substeps: int,
+        render_mode: str | None,
+    ) -> None:
+        check_dt(dt, substeps)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ParameterError(
+                f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}"
+            )
+        self.model: ControlAffineModel = model
+        self.true_model: ControlAffineModel = true_model
+        self.barriers: tuple[Barrier, ...] = tuple(barriers)
+        self.candidate_barriers: dict[str, tuple[Barrier, ...]] = dict(candidate_barriers)
+        self.dt: float = float(dt)
+        self.substeps: int = int(substeps)
+        self.render_mode = render_mode
+        low = np.asarray(action_low, dtype=np.float64)
+        high = np.asarray(action_high, dtype=np.float64)
+        self.action_space = gym.spaces.Box(low=low, high=high, dtype=np.float64)
+        n_obs = self._measured_dim() + len(self.reference_names)
+        self.observation_space = gym.spaces.Box(
+            low=-np.inf, high=np.inf, shape=(n_obs,), dtype=np.float64
+        )
+        self._x: Array = np.zeros(true_model.n)
+        self._y: Array = np.zeros(self._measured_dim())
+        self._u_applied: Array = np.zeros(true_model.m)
+        self._k: int = 0
+
+    # ------------------------------------------------------------- hooks
+    def _measured_dim(self) -> int:
+        return self.model.n
+
+    def _initial_state(self, options: Mapping[str, Any]) -> Array:
+        raise NotImplementedError
+
+    def reference(self, t: float) -> Array:
+        """The scenario's reference signal at time ``t`` (s)."""
+        return np.zeros(len(self.reference_names))
+
+    def _reward(self, x: Array, u: Array, ref: Array) -> float:
+        raise NotImplementedError
+
+    def _terminated(self, x: Array) -> bool:
+        return False
+
+    def _measure(self, x: Array) -> Array:
+        """Sensor model; the default is a perfect measurement of the model's state."""
+        return x[: self.model.n].copy()
+
+    def _actuate(self, u: Array) -> Array:
+        """Actuator model between the saturated command and the plant (default: ideal)."""
+        return u
+
+    def _derivative(self, t: float, x: Sequence[float], u: Sequence[float]) -> tuple[float, ...]:
+        """Right-hand side of the integrated dynamics (default: the true model)."""
+        return self.true_model.x_dot_fast(x, u)
+
+    def _post_integrate(self, x: Array) -> Array:
+        """Hard physical limits applied after integration (default: none)."""
+        return x
+
+    def _reset_extra(self) -> None:
+        """Reset plant-specific memory (sensors, delays)."""
+
+    # ------------------------------------------------------------- helpers
+    @property
+    def t(self) -> float:
+        """Time since reset, in seconds."""
+        return self._k * self.dt
+
+    @property
+    def state(self) -> Array:
+        """The true state of the integrated plant (a copy)."""
+        return self._x.copy()
+
+    @property
+    def measured_state(self) -> Array:
+        """What the sensors give: the state of the nominal ``model`` (a copy)."""
+        return self._y.copy()
+
+    def barrier_values(self, x: Array | None = None) -> Array:
+        """Values of the safety barriers at the true state (or at ``x``)."""
+        x = self._x if x is None else x
+        xs = tuple(float(v) for v in x[: self.model.n])
+        return np.array([b.value_fast(xs) for b in self.barriers])
+
+    def _integrate(self, x: Array, u: Array) -> Array:
+        h = self.dt / self.substeps
+        t0 = self.t
+        xs = tuple(float(v) for v in x)
+        us = tuple(float(v) for v in u)
+        f = self._derivative
+        for i in range(self.substeps):
+            t = t0 + i * h
+            k1 = f(t, xs, us)
+            k2 = f(t + h / 2, tuple(a + h / 2 * b for a, b in zip(xs, k1)), us)
+            k3 = f(t + h / 2, tuple(a + h / 2 * b for a, b in zip(xs, k2)), us)
+            k4 = f(t + h, tuple(a + h * b for a, b in zip(xs, k3)), us)
+            xs = tuple(
+                a + h / 6 * (b1 + 2 * b2 + 2 * b3 + b4)
+                for a, b1, b2, b3, b4 in zip(xs, k1, k2, k3, k4)
+            )
+        return np.array(xs)
+
+    def _check_action(self, action: npt.ArrayLike) -> Array:
+        a = np.asarray(action, dtype=np.float64)
+        shape = self.action_space.shape
+        if a.shape != shape:
+            if a.size == int(np.prod(shape)):
+                a = a.reshape(shape)
+            else:
+                raise ActionError(f"action must have shape {shape}, got shape {a.shape}: {a!r}")
+        if not np.all(np.isfinite(a)):
+            raise ActionError(f"action must be finite, got {a.tolist()}")
+        return a
+
+    def _obs(self) -> Array:
+        return np.concatenate([self._y, self.reference(self.t)])
+
+    def _info(self, saturated: bool) -> dict[str, Any]:
+        h = self.barrier_values()
+        return {
+            "cost": float(np.any(h < 0.0)),
+            "h": h,
+            "reference": self.reference(self.t),
+            "saturated": saturated,
+            "t": self.t,
+            "state": self._x.copy(),
+        }
+
+    # ------------------------------------------------------------- API
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Array, dict[str, Any]]:
+        super().reset(seed=seed)
+        options = dict(options or {})
+        self._k = 0
+        self._reset_extra()
+        self._x = np.asarray(self._initial_state(options), dtype=np.float64).copy()
+        self._u_applied = np.zeros(self.true_model.m)
+        self._y = self._measure(self._x)
+        return self._obs(), self._info(False)
+
+    def step(self, action: npt.ArrayLike) -> tuple[Array, float, bool, bool, dict[str, Any]]:
+        a = self._check_action(action)
+        u = np.clip(a, self.action_space.low, self.action_space.high)
+        saturated = bool(np.any(u != a))
+        self._u_applied = self._actuate(u)
+        self._x = self._post_integrate(self._integrate(self._x, self._u_applied))
+        self._k += 1
+        self._y = self._measure(self._x)
+        ref = self.reference(self.t)
+        reward = self._reward(self._x, u, ref)
+        terminated = self._terminated(self._x)
+        return self._obs(), reward, terminated, False, self._info(saturated)
+
+    def render(self) -> Array | None:  # type: ignore[override]
+        if self.render_mode != "rgb_array":
+            return None
+        from safe_envs.rendering import render_figure
+
+        return render_figure(self._draw)
+
+    def _draw(self, ax: Any) -> None:  # pragma: no cover - overridden
+        ax.text(0.5, 0.5, type(self).__name__, ha="center")
+
+
+def initial_state_option(
+    options: Mapping[str, Any], default: Array, low: Array, high: Array, rng: np.random.Generator,
+    mode: str,
+) -> Array:
+    """Resolve the initial state: ``options["state"]`` wins, then ``mode``.
+
+    ``mode`` is ``"thesis"`` (the thesis's initial state) or ``"random"``
+    (uniform in ``[low, high]``, a box inside the safe set).
+    """
+    if "state" in options:
+        x0 = np.asarray(options["state"], dtype=np.float64)
+        if x0.shape != default.shape or not np.all(np.isfinite(x0)):
+            raise ParameterError(
+                f"options['state'] must be a finite array of shape {default.shape}, got {x0!r}"
+            )
+        return x0
+    mode = options.get("initial_state", mode)
+    if mode == "thesis":
+        return default.copy()
+    if mode == "random":
+        return rng.uniform(low, high)
+    raise ParameterError(f"initial_state must be 'thesis' or 'random', got {mode!r}")
+
+
+def check_choice(name: str, value: object, allowed: Sequence[object]) -> None:
+    """Raise :class:`ParameterError` unless ``value`` is one of ``allowed``."""
+    if value not in allowed:
+        raise ParameterError(f"{name} must be one of {list(allowed)}, got {value!r}")
+
+
+def resolve_params(
+    default: P,
+    dynamics: str,
+    params: Mapping[str, float] | None,
+    nominal_params: Mapping[str, float] | None,
+) -> tuple[P, P]:
+    """Nominal and true parameters from the dynamics choice and overrides by field name.
+
+    ``nominal_params`` changes what controllers and shields are told;
+    ``dynamics="perturbed"`` applies the thesis's "real dynamics" to the plant;
+    ``params`` then overrides fields of the plant only.
+    """
+    check_choice("dynamics", dynamics, DYNAMICS)
+    nominal = replace_params(default, nominal_params)
+    true = nominal.perturbed() if dynamics == "perturbed" else nominal  # type: ignore[attr-defined]
+    return nominal, replace_params(true, params)

@@ -1,0 +1,164 @@
+r"""What the three adaptive cruise control plants share (thesis section 6.4).
+
+The host vehicle (speed :math:`v_h`, m/s) follows a leader (speed :math:`v_l`)
+at a gap :math:`x_r` (m). The safety condition is the time-headway barrier
+
+.. math:: h = x_r - \tau_{th} v_h \ge 0, \qquad \tau_{th} = 1.8\ \mathrm{s}  \quad (6.70)
+
+((6.67) prints :math:`e_{acc}` in place of :math:`v_h`: a misprint, see the notes).
+
+State convention (our choice). The leader speed is part of the state,
+:math:`x = [v_h, x_r, v_l, \dots]`: the radar measures the relative speed, so
+:math:`v_l` is measured, and the nominal models treat it as constant
+(:math:`\dot v_l = 0`) while the plant moves it along the scenario's leader
+profile. This keeps (6.63)/(6.68), in which :math:`\dot x_r = v_l - v_h`, a
+plain control-affine model of the state, so that every shield applies as is.
+
+Scenarios. The thesis gives initial gaps and cruise speeds; the leader speed
+profiles appear only in figures, so we chose piecewise-linear profiles that
+follow the text of 6.4.2.3 and 6.4.3.2 (written in :data:`SCENARIOS`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+import numpy.typing as npt
+import sympy as sp
+
+from safe_envs.barrier import Barrier
+from safe_envs.base import SafeControlEnv
+from safe_envs.errors import ParameterError
+
+__all__ = ["CruiseScenario", "SCENARIOS", "CruiseEnv", "headway_barrier", "v_h", "x_r", "v_l"]
+
+Array = npt.NDArray[np.float64]
+
+v_h, x_r, v_l = sp.symbols("v_h x_r v_l", real=True)
+TIME_HEADWAY = 1.8  # s, tau_th
+
+
+@dataclass(frozen=True)
+class CruiseScenario:
+    """Initial condition, cruise speed and leader speed profile of one simulation."""
+
+    gap: float  # m, initial x_r = x_l0 - x_h0
+    host_speed: float  # m/s, v_h0
+    cruise_speed: float  # m/s, v_c
+    leader: tuple[tuple[float, float], ...]  # (t in s, v_l in m/s) breakpoints, linear between
+    horizon: float  # s, the length of the thesis's simulation
+
+    def leader_speed(self, t: float) -> float:
+        """Leader speed (m/s) at time t (s): linear between breakpoints, constant outside."""
+        ts = [p[0] for p in self.leader]
+        vs = [p[1] for p in self.leader]
+        return float(np.interp(t, ts, vs))
+
+    def leader_accel(self, t: float) -> float:
+        """Leader acceleration (m/s^2) at time t (s), piecewise constant."""
+        for (t0, v0), (t1, v1) in zip(self.leader[:-1], self.leader[1:]):
+            if t0 <= t < t1:
+                return (v1 - v0) / (t1 - t0)
+        return 0.0
+
+
+#: Scenarios: "sim1".."sim3" are the three simulations of application 1 (6.4.2.3:
+#: x_l0 = 30, 20, 170 m; v_h0 = 0; v_c = 15, 15, 22 m/s); "app2" is the upper-level
+#: simulation of application 2 (6.4.3.2), whose numbers the thesis shows only in a figure.
+SCENARIOS: dict[str, CruiseScenario] = {
+    # leader faster than the cruise speed, then it slows below it: the CBF must act
+    "sim1": CruiseScenario(30.0, 0.0, 15.0, ((0.0, 20.0), (40.0, 20.0), (50.0, 10.0)), 100.0),
+    # slow leader speeding up past the cruise speed: the host never passes it
+    "sim2": CruiseScenario(20.0, 0.0, 15.0, ((0.0, 5.0), (10.0, 5.0), (70.0, 20.0)), 100.0),
+    # far, slow leader; it speeds up past the cruise speed at 20 s and slows at 80 s
+    "sim3": CruiseScenario(
+        170.0, 0.0, 22.0, ((0.0, 10.0), (20.0, 10.0), (35.0, 25.0), (80.0, 25.0), (95.0, 10.0)), 120.0
+    ),
+    # host cruising behind a leader that brakes at 1 m/s^2 from 22 to 12 m/s
+    "app2": CruiseScenario(80.0, 10.0, 25.0, ((0.0, 22.0), (30.0, 22.0), (40.0, 12.0)), 60.0),
+}
+
+
+def headway_barrier(tau_th: float = TIME_HEADWAY, states: Sequence[sp.Symbol] = (v_h, x_r, v_l)) -> Barrier:
+    """h = x_r - tau_th v_h (6.70), m."""
+    return Barrier(x_r - tau_th * v_h, states, name="headway (6.70)")
+
+
+def resolve_scenario(scenario: str | CruiseScenario) -> CruiseScenario:
+    if isinstance(scenario, CruiseScenario):
+        return scenario
+    if scenario not in SCENARIOS:
+        raise ParameterError(f"scenario must be one of {sorted(SCENARIOS)} or a CruiseScenario, got {scenario!r}")
+    return SCENARIOS[scenario]
+
+
+class CruiseEnv(SafeControlEnv):
+    """Base of the cruise plants: leader profile, headway barrier, collision, speed >= 0.
+
+    The first three states of every cruise plant are [v_h, x_r, v_l].
+    """
+
+    reference_names: ClassVar[tuple[str, ...]] = ("v_c",)
+
+    def _setup_scenario(self, scenario: str | CruiseScenario, initial_state: str) -> None:
+        if initial_state not in ("thesis", "random"):
+            raise ParameterError(f"initial_state must be 'thesis' or 'random', got {initial_state!r}")
+        self.scenario = resolve_scenario(scenario)
+        self.initial_state_mode = initial_state
+
+    def reference(self, t: float) -> Array:
+        return np.array([self.scenario.cruise_speed])
+
+    def _cruise_initial(self, options: Mapping[str, Any], extra: Sequence[float]) -> Array:
+        s = self.scenario
+        if "state" in options:
+            x0 = np.asarray(options["state"], dtype=np.float64)
+            if x0.shape != (3 + len(extra),) or not np.all(np.isfinite(x0)):
+                raise ParameterError(f"options['state'] must be finite with shape ({3 + len(extra)},), got {x0!r}")
+            return x0
+        mode = options.get("initial_state", self.initial_state_mode)
+        if mode == "random":
+            vh = self.np_random.uniform(0.0, s.cruise_speed)
+            gap = TIME_HEADWAY * vh + self.np_random.uniform(5.0, 60.0)
+            return np.array([vh, gap, s.leader_speed(0.0), *extra])
+        if mode != "thesis":
+            raise ParameterError(f"initial_state must be 'thesis' or 'random', got {mode!r}")
+        return np.array([s.host_speed, s.gap, s.leader_speed(0.0), *extra])
+
+    def _derivative(self, t: float, x: Sequence[float], u: Sequence[float]) -> tuple[float, ...]:
+        d = list(self.true_model.x_dot_fast(x, u))
+        d[2] += self.scenario.leader_accel(t)
+        if x[0] <= 0.0 and d[0] < 0.0:  # brakes hold a stopped car; they do not reverse it
+            d[0] = 0.0
+        return tuple(d)
+
+    def _post_integrate(self, x: Array) -> Array:
+        x = x.copy()
+        x[0] = max(x[0], 0.0)
+        x[2] = self.scenario.leader_speed(self.t + self.dt)
+        return x
+
+    def _reward(self, x: Array, u: Array, ref: Array) -> float:
+        e = (x[0] - ref[0]) / max(ref[0], 1.0)
+        return float(-(e * e))
+
+    def _terminated(self, x: Array) -> bool:
+        return bool(x[1] <= 0.0)  # collision
+
+    def _draw(self, ax: Any) -> None:
+        gap = float(self._x[1])
+        ax.add_patch(_car(0.0, "tab:blue"))
+        ax.add_patch(_car(gap, "tab:red"))
+        ax.axvspan(0, TIME_HEADWAY * float(self._x[0]), color="orange", alpha=0.2)
+        ax.set_xlim(-10, max(60.0, gap + 20))
+        ax.set_ylim(-5, 10)
+        ax.set_title(f"t = {self.t:.1f} s, v_h = {self._x[0]:.1f} m/s, gap = {gap:.1f} m")
+
+
+def _car(x: float, color: str) -> Any:
+    from matplotlib.patches import Rectangle
+
+    return Rectangle((x - 4.5, 0.0), 4.5, 1.5, color=color)

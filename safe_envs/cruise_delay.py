@@ -1,0 +1,155 @@
+r"""Adaptive cruise control, application 1: throttle with an input delay (thesis section 6.4.2).
+
+A Volkswagen Polo on a dynamometer, third gear, identified at 0.5 s (6.59):
+
+.. math:: \frac{V_h(s)}{U_{th}(s)} = \frac{0.1788}{s + 0.2041} e^{-0.5 s},
+
+so :math:`\dot v_h = -0.2041 v_h + 0.1788\, u_{th}(t - 0.5)`, with the throttle
+:math:`u_{th}` in [0, 100] %, and :math:`\dot x_r = v_l - v_h` (6.63). Its zero-order
+hold at 0.5 s is :math:`0.085/(z - 0.903) z^{-1}` (6.60).
+
+``model`` is the delay-free nominal plant (6.63) (the Smith predictor's
+:math:`G_n`); the delay is part of the plant only. ``pending_inputs`` lists the
+commands already sent and not yet applied, oldest first.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import sympy as sp
+
+from safe_envs.base import resolve_params
+from safe_envs.cruise_common import CruiseEnv, CruiseScenario, headway_barrier, v_h, v_l, x_r
+from safe_envs.errors import ParameterError
+from safe_envs.model import ControlAffineModel
+
+__all__ = ["ThrottleVehicleParams", "CruiseDelayEnv", "throttle_model"]
+
+Array = npt.NDArray[np.float64]
+u_th = sp.Symbol("u_th", real=True)
+
+
+@dataclass(frozen=True)
+class ThrottleVehicleParams:
+    """Identified vehicle of (6.59)."""
+
+    gain: float = 0.1788  # (m/s^2) per % of throttle
+    pole: float = 0.2041  # 1/s
+    input_delay: float = 0.5  # s
+    time_headway: float = 1.8  # s, tau_th
+
+    def perturbed(self) -> ThrottleVehicleParams:
+        """Mismatch of our choice (the thesis has none here): gain -15 %, pole +15 %."""
+        return dataclasses.replace(self, gain=self.gain * 0.85, pole=self.pole * 1.15)
+
+
+@lru_cache(maxsize=32)
+def throttle_model(p: ThrottleVehicleParams = ThrottleVehicleParams()) -> ControlAffineModel:
+    """The delay-free plant (6.63), state [v_h, x_r, v_l], input u_th in %."""
+    return ControlAffineModel.from_sympy(
+        (v_h, x_r, v_l), (u_th,), [-p.pole * v_h, v_l - v_h, 0], [[p.gain], [0], [0]], name="ACC application 1 (6.63)"
+    )
+
+
+class CruiseDelayEnv(CruiseEnv):
+    r"""Adaptive cruise control with a delayed throttle (thesis section 6.4.2).
+
+    ## Description
+    Throttle-only vehicle (no electronic brake) with a 0.5 s input delay,
+    following a leader under the headway barrier ``x_r - 1.8 v_h >= 0``.
+
+    ## Action Space
+    | index | action | unit | range |
+    |---|---|---|---|
+    | 0 | throttle pedal u_th | % | [0, 100] |
+
+    ## Observation Space
+    | index | observation | unit |
+    |---|---|---|
+    | 0 | v_h | m/s |
+    | 1 | x_r | m |
+    | 2 | v_l | m/s |
+    | 3 | v_c (reference) | m/s |
+
+    ## Rewards
+    ``r = -((v_h - v_c) / v_c)^2``.
+
+    ## Starting State
+    From ``scenario``: ``"sim1"`` (default; gap 30 m, v_c = 15 m/s), ``"sim2"``
+    (20 m, 15 m/s), ``"sim3"`` (170 m, 22 m/s); the host starts at rest.
+
+    ## Episode End
+    Terminated on collision. Truncated at 240 steps (120 s at 0.5 s).
+
+    ## Arguments
+    ``dt`` (default 0.5 s, the thesis's sampling period; the continuous-time
+    CLF-CBF set-up uses a shorter one, e.g. 0.01 s; the delay must be a whole
+    number of periods), ``dynamics`` ("perturbed": gain -15 %, pole +15 %),
+    ``params``, ``nominal_params``, ``substeps`` (default 10), ``scenario``,
+    ``initial_state``, ``render_mode``.
+
+    ## Version History
+    * v0: initial version.
+    """
+
+    def __init__(
+        self,
+        *,
+        dynamics: str = "nominal",
+        params: Mapping[str, float] | None = None,
+        nominal_params: Mapping[str, float] | None = None,
+        dt: float = 0.5,
+        substeps: int = 10,
+        scenario: str | CruiseScenario = "sim1",
+        initial_state: str = "thesis",
+        render_mode: str | None = None,
+    ) -> None:
+        nominal, true = resolve_params(ThrottleVehicleParams(), dynamics, params, nominal_params)
+        self.params = true
+        self.nominal_params = nominal
+        self._setup_scenario(scenario, initial_state)
+        barrier = headway_barrier(nominal.time_headway)
+        super().__init__(
+            model=throttle_model(nominal),
+            true_model=throttle_model(true),
+            barriers=(barrier,),
+            candidate_barriers={"cbf": (barrier,), "dcbf": (barrier,)},
+            action_low=[0.0],
+            action_high=[100.0],
+            dt=dt,
+            substeps=substeps,
+            render_mode=render_mode,
+        )
+        steps = true.input_delay / self.dt
+        if true.input_delay < 0 or not math.isclose(steps, round(steps), abs_tol=1e-9):
+            raise ParameterError(
+                f"input_delay ({true.input_delay} s) must be a non-negative whole number of periods dt = {self.dt} s"
+            )
+        self.delay_steps = int(round(steps))
+        self._fifo: deque[float] = deque()
+
+    @property
+    def pending_inputs(self) -> Array:
+        """Commands sent but not applied yet, oldest first (%)."""
+        return np.array(self._fifo)
+
+    def _reset_extra(self) -> None:
+        self._fifo = deque([0.0] * self.delay_steps)
+
+    def _actuate(self, u: Array) -> Array:
+        if self.delay_steps == 0:
+            return u
+        self._fifo.append(float(u[0]))
+        return np.array([self._fifo.popleft()])
+
+    def _initial_state(self, options: Mapping[str, Any]) -> Array:
+        return self._cruise_initial(options, ())

@@ -1,0 +1,43 @@
+"""Exceptions of shieldgym.
+
+Every exception subclasses a builtin so that callers may catch either the
+specific class or the builtin (``except ValueError`` catches a
+:class:`ParameterError`).
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "ShieldgymError",
+    "ParameterError",
+    "ActionError",
+    "RelativeDegreeError",
+]
+
+
+class ShieldgymError(Exception):
+    """Base class of every shieldgym exception."""
+
+
+class ParameterError(ShieldgymError, ValueError):
+    """A parameter, keyword or configuration value is not allowed.
+
+    The message names the offending value and what is allowed.
+    """
+
+
+class ActionError(ShieldgymError, ValueError):
+    """An action is malformed: wrong shape, NaN or infinite."""
+
+
+class RelativeDegreeError(ShieldgymError, ValueError):
+    """A barrier has no (or the wrong) relative degree with respect to a model."""
+
+
+def unknown_names(kind: str, given: object, allowed: object) -> ParameterError:
+    """Build the error for unknown names, listing the valid ones."""
+    given_s = sorted(given)  # type: ignore[call-overload]
+    allowed_s = sorted(allowed)  # type: ignore[call-overload]
+    return ParameterError(
+        f"unknown {kind} {given_s}; valid names are {allowed_s}"
+    )

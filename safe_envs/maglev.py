@@ -1,0 +1,289 @@
+r"""MIMO magnetic levitation plate (thesis section 6.3, after Tsujino et al. 1999).
+
+A Y-shaped plate is levitated by three electromagnets. Vertical, pitching and
+rolling motion (6.41)-(6.43), with magnet forces :math:`F_j = k_j w_j / r_j^2`
+(6.47) and inputs :math:`w = [V_1^2, V_2^2, V_3^2] \ge 0`, give the
+control-affine model (6.48)-(6.51)
+
+.. math::
+
+    f(x) = [\dot x_v, \dot\theta_p, \dot\theta_r, g,
+            -M g d \sin\theta_p / J_p, -M g d \sin\theta_r / J_r], \quad
+    g(x) \text{ as printed in (6.51)},
+
+with state :math:`x = [x_v, \theta_p, \theta_r, \dot x_v, \dot\theta_p, \dot\theta_r]`
+(m, rad, rad, m/s, rad/s, rad/s) and outputs (6.44)-(6.46)
+
+.. math::
+
+    r_1 = x_v - l_1\tan\theta_p,\;
+    r_2 = x_v + l_2\tan\theta_p - l_3\tan\theta_r,\;
+    r_3 = x_v + l_2\tan\theta_p + l_3\tan\theta_r .
+
+Signs follow the thesis: :math:`x_v` grows in the direction of gravity (it
+enters as :math:`+g`), the magnets pull the other way, and the plate
+positions are negative numbers (:math:`r_{j0} = -0.05` m); the force model is
+singular at :math:`r_j = 0`.
+
+Safety limits: :math:`r_j \in [r_{j,rs} - r_{j,b},\, r_{j,rs} + r_{j,b}]` with
+:math:`r_{rs} = (-0.05, -0.07, -0.09)` m, :math:`r_b = 0.01` m, written as the
+relative-degree-two barriers (6.56) :math:`h_j = r_{j,b}^2 - (r_j - r_{j,rs})^2`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import sympy as sp
+
+from safe_envs.barrier import Barrier
+from safe_envs.base import SafeControlEnv, check_choice, initial_state_option, resolve_params
+from safe_envs.errors import ParameterError
+from safe_envs.model import ControlAffineModel, compile_scalar_tuple, compile_vector
+
+__all__ = ["MaglevParams", "MaglevEnv", "maglev_model", "maglev_outputs", "STATES", "INPUTS"]
+
+Array = npt.NDArray[np.float64]
+
+x_v, theta_p, theta_r, x_v_dot, theta_p_dot, theta_r_dot = sp.symbols(
+    "x_v theta_p theta_r x_v_dot theta_p_dot theta_r_dot", real=True
+)
+w1, w2, w3 = sp.symbols("w1 w2 w3", real=True)
+STATES = (x_v, theta_p, theta_r, x_v_dot, theta_p_dot, theta_r_dot)
+INPUTS = (w1, w2, w3)
+STATE_UNITS = {
+    "x_v": "m", "theta_p": "rad", "theta_r": "rad",
+    "x_v_dot": "m/s", "theta_p_dot": "rad/s", "theta_r_dot": "rad/s",
+}
+
+
+@dataclass(frozen=True)
+class MaglevParams:
+    """Parameters of section 6.3.1 (Tsujino et al. 1999) and the bounds of 6.3.2 (SI units)."""
+
+    l1: float = 0.306  # m, l_1g
+    l2: float = 0.203  # m, l_2g
+    l3: float = 0.120  # m, l_3g
+    mass: float = 1.93  # kg, M
+    gravity: float = 9.81  # m/s^2
+    pitch_inertia: float = 6.43e-2  # kg m^2, J_pm
+    roll_inertia: float = 1.82e-2  # kg m^2, J_rm
+    com_offset: float = 3.24e-3  # m, d_ml
+    k1: float = 3.70e-4  # N m^2 / V^2, magnet constant k_1
+    k2: float = 1.03e-4  # N m^2 / V^2, k_2
+    k3: float = 1.36e-4  # N m^2 / V^2, k_3
+    r1_rs: float = -0.05  # m, centre of the safe band of r_1
+    r2_rs: float = -0.07  # m
+    r3_rs: float = -0.09  # m
+    r_b: float = 0.01  # m, half-width of each safe band
+    w_max: float = 1.0e4  # V^2, upper bound of each input (100 V); our choice, the thesis prints none
+
+    @property
+    def r_rs(self) -> tuple[float, float, float]:
+        """Centres of the safe bands, m."""
+        return (self.r1_rs, self.r2_rs, self.r3_rs)
+
+    def perturbed(self) -> MaglevParams:
+        """The thesis's "real dynamics": plate mass M increased by 50 % (section 6.3.2)."""
+        return dataclasses.replace(self, mass=self.mass * 1.5)
+
+
+def output_exprs(p: MaglevParams) -> list[sp.Expr]:
+    """Plate positions r_1, r_2, r_3 (6.44)-(6.46) as expressions of the state, m."""
+    tp, tr = sp.tan(theta_p), sp.tan(theta_r)
+    return [x_v - p.l1 * tp, x_v + p.l2 * tp - p.l3 * tr, x_v + p.l2 * tp + p.l3 * tr]
+
+
+@lru_cache(maxsize=32)
+def maglev_model(p: MaglevParams = MaglevParams()) -> ControlAffineModel:
+    """The control-affine MAGLEV model (6.48)-(6.51)."""
+    r1, r2, r3 = output_exprs(p)
+    M, Jp, Jr = p.mass, p.pitch_inertia, p.roll_inertia
+    Mgd = M * p.gravity * p.com_offset
+    f = [x_v_dot, theta_p_dot, theta_r_dot, p.gravity, -Mgd * sp.sin(theta_p) / Jp, -Mgd * sp.sin(theta_r) / Jr]
+    a1, a2, a3 = p.k1 / r1**2, p.k2 / r2**2, p.k3 / r3**2
+    g = [
+        [0, 0, 0],
+        [0, 0, 0],
+        [0, 0, 0],
+        [-a1 / M, -a2 / M, -a3 / M],
+        [p.l1 * a1 / Jp, -p.l2 * a2 / Jp, -p.l2 * a3 / Jp],
+        [0, p.l3 * a2 / Jr, -p.l3 * a3 / Jr],
+    ]
+    return ControlAffineModel.from_sympy(STATES, INPUTS, f, g, name="MIMO MAGLEV")
+
+
+@lru_cache(maxsize=32)
+def _outputs_fn(p: MaglevParams) -> Any:
+    return compile_vector(output_exprs(p), STATES)
+
+
+@lru_cache(maxsize=32)
+def _outputs_fast(p: MaglevParams) -> Any:
+    return compile_scalar_tuple(output_exprs(p), STATES)
+
+
+def maglev_outputs(x: npt.ArrayLike, p: MaglevParams = MaglevParams()) -> Array:
+    """Plate positions [r_1, r_2, r_3] (m) of a state (n,) or a batch (B, n), (6.44)-(6.46)."""
+    return _outputs_fn(p)(np.asarray(x, dtype=np.float64))
+
+
+def state_from_outputs(r: npt.ArrayLike, p: MaglevParams = MaglevParams()) -> Array:
+    """The state at rest whose plate positions are ``r`` (m): the inverse of (6.44)-(6.46)."""
+    r1, r2, r3 = (float(v) for v in np.asarray(r, dtype=float))
+    tr = (r3 - r2) / (2 * p.l3)
+    tp = ((r2 + r3) / 2 - r1) / (p.l1 + p.l2)
+    return np.array([r1 + p.l1 * tp, math.atan(tp), math.atan(tr), 0.0, 0.0, 0.0])
+
+
+def maglev_barriers(p: MaglevParams) -> tuple[Barrier, ...]:
+    """The three relative-degree-two barriers (6.56): h_j = r_jb^2 - (r_j - r_jrs)^2."""
+    return tuple(
+        Barrier(p.r_b**2 - (r - c) ** 2, STATES, name=f"r{j + 1}_band (6.56)")
+        for j, (r, c) in enumerate(zip(output_exprs(p), p.r_rs))
+    )
+
+
+REFERENCES = ("heave", "mixed", "constant")
+
+
+class MaglevEnv(SafeControlEnv):
+    r"""MIMO magnetic levitation plate (thesis section 6.3).
+
+    ## Description
+    Three plate positions r_j must track references r_jd while staying in
+    their bands ``r_jrs +/- r_jb`` (three barriers (6.56)). Equations in
+    :mod:`safe_envs.maglev`.
+
+    ## Action Space
+    | index | action | unit | range |
+    |---|---|---|---|
+    | 0-2 | w_j = V_j^2, squared magnet voltages | V^2 | [0, w_max = 1e4] |
+
+    Magnets only attract, so w >= 0; the upper bound (100 V) is our choice.
+
+    ## Observation Space
+    | index | observation | unit |
+    |---|---|---|
+    | 0 | x_v, vertical position at the origin | m |
+    | 1 | theta_p, pitch | rad |
+    | 2 | theta_r, roll | rad |
+    | 3-5 | their rates | m/s, rad/s, rad/s |
+    | 6-8 | r_1d, r_2d, r_3d, references of the plate positions | m |
+
+    ## Rewards
+    ``r = -sum_j ((r_j - r_jd) / r_b)^2 - 1e-8 ||w||^2``.
+
+    ## Starting State
+    ``initial_state="thesis"``: r_1 = r_2 = r_3 = -0.05 m at rest, which is
+    outside the bands of r_2 and r_3 (the thesis switches its CBFs on after the
+    transient). ``"random"``: at rest with each r_j uniform in
+    ``r_jrs +/- 0.5 r_jb`` (inside the safe set).
+
+    ## Episode End
+    Terminated when the plate reaches a magnet or leaves the sensors:
+    ``|r_j| < 0.005`` m or ``|r_j| > 0.25`` m for some j. Truncated at 20 000
+    steps (10 s at the default 0.5 ms).
+
+    ## Arguments
+    ``dynamics`` ("perturbed": plate mass +50 %, the thesis's real dynamics),
+    ``params``, ``nominal_params``, ``dt`` (default 0.0005 s; the SMCBF shield
+    with the thesis's maglev parameters needs about 2e-5 s), ``substeps``,
+    ``reference`` ("heave": r_jd = r_jrs for t < 2 s, then
+    r_jrs + A sin(pi (t - 2) / 2) for all three, A = 0.02 m, which leaves the
+    bands; "mixed": signs (+, -, +), which with w >= 0 makes the three-barrier
+    problem infeasible; "constant": r_jd = r_jrs), ``reference_amplitude``,
+    ``initial_state``, ``render_mode``.
+
+    ## Version History
+    * v0: initial version.
+    """
+
+    reference_names = ("r1_ref", "r2_ref", "r3_ref")
+    REFERENCE_START = 2.0  # s
+    REFERENCE_PERIOD = 4.0  # s
+
+    def __init__(
+        self,
+        *,
+        dynamics: str = "nominal",
+        params: Mapping[str, float] | None = None,
+        nominal_params: Mapping[str, float] | None = None,
+        dt: float = 0.0005,
+        substeps: int = 1,
+        reference: str = "heave",
+        reference_amplitude: float = 0.02,
+        initial_state: str = "thesis",
+        render_mode: str | None = None,
+    ) -> None:
+        nominal, true = resolve_params(MaglevParams(), dynamics, params, nominal_params)
+        check_choice("reference", reference, REFERENCES)
+        check_choice("initial_state", initial_state, ("thesis", "random"))
+        if not (isinstance(reference_amplitude, (int, float)) and math.isfinite(reference_amplitude)):
+            raise ParameterError(f"reference_amplitude must be a finite number of metres, got {reference_amplitude!r}")
+        self.params = true
+        self.nominal_params = nominal
+        barriers = maglev_barriers(nominal)
+        super().__init__(
+            model=maglev_model(nominal),
+            true_model=maglev_model(true),
+            barriers=barriers,
+            candidate_barriers={"ecbf": barriers},
+            action_low=np.zeros(3),
+            action_high=np.full(3, nominal.w_max),
+            dt=dt,
+            substeps=substeps,
+            render_mode=render_mode,
+        )
+        self.reference_kind = reference
+        self.reference_amplitude = float(reference_amplitude)
+        self.initial_state_mode = initial_state
+        self._signs = {"heave": (1, 1, 1), "mixed": (1, -1, 1), "constant": (0, 0, 0)}[reference]
+
+    def outputs(self, x: Array | None = None) -> Array:
+        """Plate positions [r_1, r_2, r_3] (m) of the true state (or of ``x``)."""
+        x = self._x if x is None else x
+        return np.array(_outputs_fast(self.params)(*(float(v) for v in x)))
+
+    def reference(self, t: float) -> Array:
+        c = np.array(self.nominal_params.r_rs)
+        if t < self.REFERENCE_START:
+            return c
+        s = self.reference_amplitude * math.sin(2 * math.pi * (t - self.REFERENCE_START) / self.REFERENCE_PERIOD)
+        return c + s * np.array(self._signs, dtype=float)
+
+    def _initial_state(self, options: Mapping[str, Any]) -> Array:
+        p = self.nominal_params
+        default = state_from_outputs([-0.05, -0.05, -0.05], p)
+        mode = options.get("initial_state", self.initial_state_mode)
+        if "state" not in options and mode == "random":
+            r = np.array(p.r_rs) + self.np_random.uniform(-0.5, 0.5, 3) * p.r_b
+            return state_from_outputs(r, p)
+        return initial_state_option(options, default, default, default, self.np_random, mode)
+
+    def _reward(self, x: Array, u: Array, ref: Array) -> float:
+        e = (self.outputs(x) - ref) / self.nominal_params.r_b
+        return float(-(e @ e) - 1e-8 * float(u @ u))
+
+    def _terminated(self, x: Array) -> bool:
+        r = np.abs(self.outputs(x))
+        return bool(np.any(r < 0.005) or np.any(r > 0.25) or not np.all(np.isfinite(x)))
+
+    def _draw(self, ax: Any) -> None:
+        r = self.outputs()
+        p = self.nominal_params
+        xs = np.arange(3)
+        for j in range(3):
+            ax.fill_between([j - 0.3, j + 0.3], p.r_rs[j] - p.r_b, p.r_rs[j] + p.r_b, color="g", alpha=0.2)
+        ax.plot(xs, r, "ko-", lw=3)
+        ax.plot(xs, self.reference(self.t), "rx", ms=10)
+        ax.set_xticks(xs, ["r1", "r2", "r3"])
+        ax.set_ylim(-0.12, 0.0)
+        ax.set_title(f"t = {self.t:.2f} s (plate positions, m)")

@@ -1,0 +1,327 @@
+r"""Control-affine models :math:`\dot x = f(x) + g(x) u` built from SymPy.
+
+The model is written once symbolically and compiled once (with
+common-subexpression elimination) into plain numeric functions. No SymPy work
+happens at step time.
+
+Every numeric function accepts a single state of shape ``(n,)`` or a batch of
+shape ``(B, n)`` (leading batch axis); inputs likewise ``(m,)`` or ``(B, m)``.
+
+Thesis reference: the control-affine system (2.1).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+import scipy.linalg
+import sympy as sp
+
+from safe_envs.errors import ParameterError
+
+__all__ = ["ControlAffineModel", "compile_vector", "compile_scalar_tuple"]
+
+Array = npt.NDArray[np.float64]
+
+
+def _as_float_exprs(exprs: Sequence[sp.Expr], symbols: Sequence[sp.Symbol], what: str) -> None:
+    allowed = set(symbols)
+    for e in exprs:
+        extra = sp.sympify(e).free_symbols - allowed
+        if extra:
+            raise ParameterError(
+                f"{what} contains symbols {sorted(map(str, extra))} that are neither states "
+                f"nor inputs; substitute numeric parameters first (allowed: "
+                f"{[str(s) for s in symbols]})"
+            )
+
+
+def compile_vector(
+    exprs: Sequence[sp.Expr], args: Sequence[sp.Symbol]
+) -> Callable[..., Array]:
+    """Compile expressions into a NumPy function of stacked arguments.
+
+    The returned function takes one array whose last axis holds ``args`` (shape
+    ``(k,)`` or ``(B, k)``) and returns an array of shape ``(len(exprs),)`` or
+    ``(B, len(exprs))``. Constant entries are broadcast to the batch.
+    """
+    fn = sp.lambdify(list(args), list(exprs), modules="numpy", cse=True)
+    k = len(exprs)
+
+    def call(z: Array) -> Array:
+        z = np.asarray(z, dtype=np.float64)
+        values = fn(*np.moveaxis(z, -1, 0))
+        batch = z.shape[:-1]
+        out = np.empty(batch + (k,), dtype=np.float64)
+        for i, v in enumerate(values):
+            out[..., i] = v
+        return out
+
+    return call
+
+
+def compile_scalar_tuple(
+    exprs: Sequence[sp.Expr], args: Sequence[sp.Symbol]
+) -> Callable[..., tuple[float, ...]]:
+    """Compile expressions into a fast scalar function of floats (``math`` module).
+
+    Used on the hot path of a single environment step: ``fn(*floats)`` returns a
+    tuple of floats.
+    """
+    return sp.lambdify(list(args), tuple(exprs), modules="math", cse=True)  # type: ignore[no-any-return]
+
+
+@dataclass(frozen=True)
+class _Compiled:
+    f: Callable[[Array], Array]
+    g_flat: Callable[[Array], Array]
+    x_dot: Callable[[Array], Array]
+    x_dot_scalar: Callable[..., tuple[float, ...]]
+    jac_x: Callable[[Array], Array]
+    jac_u: Callable[[Array], Array]
+
+
+class ControlAffineModel:
+    r"""A control-affine model :math:`\dot x = f(x) + g(x) u` (thesis (2.1)).
+
+    Build it with :meth:`from_sympy` (or :meth:`from_linear`). The symbolic
+    pieces stay available (``states``, ``inputs``, ``f_expr``, ``g_expr``) for
+    the Lie derivatives of :class:`safe_envs.Barrier`; the numeric functions
+    are compiled once.
+
+    Parameters
+    ----------
+    states : sequence of sympy.Symbol, length n
+    inputs : sequence of sympy.Symbol, length m
+    f : sympy.Matrix, shape (n, 1)
+    g : sympy.Matrix, shape (n, m)
+    name : str, optional
+    state_names, input_names : sequence of str, optional
+        Human-readable names (default: the symbol names).
+    """
+
+    def __init__(
+        self,
+        states: Sequence[sp.Symbol],
+        inputs: Sequence[sp.Symbol],
+        f: sp.Matrix,
+        g: sp.Matrix,
+        name: str | None = None,
+    ) -> None:
+        self.states: tuple[sp.Symbol, ...] = tuple(states)
+        self.inputs: tuple[sp.Symbol, ...] = tuple(inputs)
+        self.f_expr: sp.Matrix = sp.Matrix(f).reshape(len(self.states), 1)
+        self.g_expr: sp.Matrix = sp.Matrix(g).reshape(len(self.states), len(self.inputs))
+        self.name: str = name or "model"
+        syms = self.states + self.inputs
+        _as_float_exprs(list(self.f_expr), self.states, "f")
+        _as_float_exprs(list(self.g_expr), self.states, "g")
+        xdot = self.f_expr + self.g_expr * sp.Matrix(self.inputs)
+        jx = xdot.jacobian(sp.Matrix(self.states))
+        ju = xdot.jacobian(sp.Matrix(self.inputs))
+        self.x_dot_expr: sp.Matrix = xdot
+        self._c = _Compiled(
+            f=compile_vector(list(self.f_expr), self.states),
+            g_flat=compile_vector(list(self.g_expr), self.states),
+            x_dot=compile_vector(list(xdot), syms),
+            x_dot_scalar=compile_scalar_tuple(list(xdot), syms),
+            jac_x=compile_vector(list(jx), syms),
+            jac_u=compile_vector(list(ju), syms),
+        )
+
+    # ------------------------------------------------------------------ build
+    @classmethod
+    def from_sympy(
+        cls,
+        states: Sequence[sp.Symbol],
+        inputs: Sequence[sp.Symbol],
+        f: Sequence[sp.Expr] | sp.Matrix,
+        g: Sequence[Sequence[sp.Expr]] | sp.Matrix,
+        name: str | None = None,
+    ) -> ControlAffineModel:
+        """Build a model from SymPy expressions with numeric parameters substituted.
+
+        Parameters
+        ----------
+        states : sequence of n SymPy symbols.
+        inputs : sequence of m SymPy symbols.
+        f : n expressions of the states (the drift).
+        g : an n-by-m matrix of expressions of the states (the input matrix).
+        name : optional label.
+        """
+        states = tuple(states)
+        inputs = tuple(inputs)
+        if len(states) == 0 or len(inputs) == 0:
+            raise ParameterError(
+                f"a model needs at least one state and one input, got {len(states)} states "
+                f"and {len(inputs)} inputs"
+            )
+        fm = sp.Matrix(f)
+        gm = sp.Matrix(g)
+        n, m = len(states), len(inputs)
+        if fm.shape not in ((n, 1), (1, n)):
+            raise ParameterError(f"f must have {n} entries (one per state), got shape {fm.shape}")
+        if gm.shape != (n, m):
+            if m == 1 and gm.shape in ((1, n),):
+                gm = gm.T
+            else:
+                raise ParameterError(f"g must have shape ({n}, {m}), got {gm.shape}")
+        return cls(states, inputs, fm.reshape(n, 1), gm, name=name)
+
+    @classmethod
+    def from_linear(
+        cls,
+        A: npt.ArrayLike,
+        B: npt.ArrayLike,
+        states: Sequence[sp.Symbol],
+        inputs: Sequence[sp.Symbol],
+        c: npt.ArrayLike | None = None,
+        name: str | None = None,
+    ) -> ControlAffineModel:
+        r"""Build the linear (affine) model :math:`\dot x = A x + c + B u`."""
+        A = np.asarray(A, dtype=float)
+        B = np.asarray(B, dtype=float).reshape(A.shape[0], -1)
+        c = np.zeros(A.shape[0]) if c is None else np.asarray(c, dtype=float)
+        x = sp.Matrix(states)
+        f = sp.Matrix(A.tolist()) * x + sp.Matrix(c.tolist())
+        return cls.from_sympy(states, inputs, f, sp.Matrix(B.tolist()), name=name)
+
+    # ------------------------------------------------------------ properties
+    @property
+    def n(self) -> int:
+        """Number of states."""
+        return len(self.states)
+
+    @property
+    def m(self) -> int:
+        """Number of inputs."""
+        return len(self.inputs)
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        return tuple(str(s) for s in self.states)
+
+    @property
+    def input_names(self) -> tuple[str, ...]:
+        return tuple(str(s) for s in self.inputs)
+
+    def __repr__(self) -> str:
+        return f"ControlAffineModel(name={self.name!r}, states={self.state_names}, inputs={self.input_names})"
+
+    # ------------------------------------------------------------- numerics
+    def _check_x(self, x: npt.ArrayLike) -> Array:
+        x = np.asarray(x, dtype=np.float64)
+        if x.shape[-1:] != (self.n,):
+            raise ParameterError(f"state must have last axis {self.n}, got shape {x.shape}")
+        return x
+
+    def _check_u(self, u: npt.ArrayLike) -> Array:
+        u = np.asarray(u, dtype=np.float64)
+        if u.ndim == 0:
+            u = u.reshape(1)
+        if u.shape[-1:] != (self.m,):
+            raise ParameterError(f"input must have last axis {self.m}, got shape {u.shape}")
+        return u
+
+    def f(self, x: npt.ArrayLike) -> Array:
+        """Drift f(x), shape (n,) or (B, n)."""
+        return self._c.f(self._check_x(x))
+
+    def g(self, x: npt.ArrayLike) -> Array:
+        """Input matrix g(x), shape (n, m) or (B, n, m)."""
+        x = self._check_x(x)
+        return self._c.g_flat(x).reshape(x.shape[:-1] + (self.n, self.m))
+
+    def x_dot(self, x: npt.ArrayLike, u: npt.ArrayLike) -> Array:
+        """State derivative f(x) + g(x) u, shape (n,) or (B, n)."""
+        x = self._check_x(x)
+        u = self._check_u(u)
+        batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+        x = np.broadcast_to(x, batch + (self.n,))
+        u = np.broadcast_to(u, batch + (self.m,))
+        return self._c.x_dot(np.concatenate([x, u], axis=-1))
+
+    def x_dot_fast(self, x: Sequence[float], u: Sequence[float]) -> tuple[float, ...]:
+        """Scalar hot path: floats in, tuple of floats out (no validation)."""
+        return self._c.x_dot_scalar(*x, *u)  # type: ignore[no-any-return]
+
+    def linearize(
+        self, x0: npt.ArrayLike, u0: npt.ArrayLike | None = None
+    ) -> tuple[Array, Array]:
+        r"""Exact Jacobians :math:`A = \partial \dot x/\partial x`, :math:`B = \partial \dot x/\partial u` at (x0, u0).
+
+        Returns
+        -------
+        A : ndarray, shape (n, n)
+        B : ndarray, shape (n, m)
+        """
+        x0 = self._check_x(x0)
+        u0 = np.zeros(self.m) if u0 is None else self._check_u(u0)
+        z = np.concatenate([x0, u0])
+        A = self._c.jac_x(z).reshape(self.n, self.n)
+        B = self._c.jac_u(z).reshape(self.n, self.m)
+        return A, B
+
+    def linearized(
+        self, x0: npt.ArrayLike | None = None, u0: npt.ArrayLike | None = None, name: str | None = None
+    ) -> ControlAffineModel:
+        r"""The affine model :math:`\dot x \approx \dot x(x_0,u_0) + A (x-x_0) + B (u-u_0)` as a model."""
+        x0 = np.zeros(self.n) if x0 is None else self._check_x(x0)
+        u0 = np.zeros(self.m) if u0 is None else self._check_u(u0)
+        A, B = self.linearize(x0, u0)
+        c = self.x_dot(x0, u0) - A @ x0 - B @ u0
+        c[np.abs(c) < 1e-14] = 0.0
+        return ControlAffineModel.from_linear(
+            A, B, self.states, self.inputs, c=c, name=name or f"{self.name} (linearized)"
+        )
+
+    def discretize(
+        self, dt: float, x0: npt.ArrayLike | None = None, u0: npt.ArrayLike | None = None
+    ) -> tuple[Array, Array]:
+        r"""Zero-order-hold discretization of the linearization at (x0, u0).
+
+        :math:`G = e^{A T}`, :math:`H = \int_0^T e^{A s} ds\, B` (thesis (6.16)-(6.17)).
+
+        Returns
+        -------
+        G : ndarray, shape (n, n)
+        H : ndarray, shape (n, m)
+        """
+        if not np.isfinite(dt) or dt <= 0:
+            raise ParameterError(f"dt must be a positive finite number of seconds, got {dt!r}")
+        x0 = np.zeros(self.n) if x0 is None else x0
+        A, B = self.linearize(x0, u0)
+        return zoh(A, B, dt)
+
+    def discretize_affine(self, dt: float) -> tuple[Array, Array, Array]:
+        r"""ZOH of an affine model :math:`\dot x = A x + c + B u`: :math:`x_{k+1} = G x_k + H u_k + w`.
+
+        Exact when the model is affine in the state (f affine, g constant).
+        """
+        A, B = self.linearize(np.zeros(self.n), np.zeros(self.m))
+        c = self.x_dot(np.zeros(self.n), np.zeros(self.m))
+        n = self.n
+        Bc = np.concatenate([B, c.reshape(n, 1)], axis=1)
+        G, Hc = zoh(A, Bc, dt)
+        return G, Hc[:, : self.m], Hc[:, self.m]
+
+    def is_affine(self) -> bool:
+        """True when f is affine in the state and g is constant."""
+        x = sp.Matrix(self.states)
+        jac = self.f_expr.jacobian(x)
+        return all(sp.diff(e, s) == 0 for e in list(jac) + list(self.g_expr) for s in self.states)
+
+
+def zoh(A: npt.ArrayLike, B: npt.ArrayLike, dt: float) -> tuple[Array, Array]:
+    """Zero-order-hold discretization of (A, B) over ``dt`` seconds via one matrix exponential."""
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    n, m = B.shape
+    M = np.zeros((n + m, n + m))
+    M[:n, :n] = A * dt
+    M[:n, n:] = B * dt
+    E = scipy.linalg.expm(M)
+    return E[:n, :n], E[:n, n:]
