@@ -108,9 +108,7 @@ class Barrier:
         self.name: str = name or str(self.h_expr)
         self._value = compile_vector([self.h_expr], self.states)
         self._value_fast = compile_scalar_tuple([self.h_expr], self.states)
-        self._cache: weakref.WeakKeyDictionary[ControlAffineModel, BarrierDerivatives] = (
-            weakref.WeakKeyDictionary()
-        )
+        self._cache: weakref.WeakKeyDictionary[ControlAffineModel, BarrierDerivatives] = weakref.WeakKeyDictionary()
 
     def __repr__(self) -> str:
         return f"Barrier({self.name!r}: {self.h_expr} >= 0)"

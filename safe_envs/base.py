@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Mapping, Sequence
+from functools import lru_cache
 from typing import Any, ClassVar, TypeVar
 
 import gymnasium as gym
@@ -29,7 +30,7 @@ import numpy.typing as npt
 
 from safe_envs.barrier import Barrier
 from safe_envs.errors import ActionError, ParameterError, unknown_names
-from safe_envs.model import ControlAffineModel
+from safe_envs.model import ControlAffineModel, compile_scalar_tuple
 
 __all__ = ["SafeControlEnv", "replace_params", "check_dt", "DYNAMICS"]
 
@@ -85,6 +86,8 @@ class SafeControlEnv(gym.Env[Array, Array]):
 
     #: names of the reference signals appended to the observation
     reference_names: ClassVar[tuple[str, ...]] = ()
+    #: names of observations between the measured state and the reference
+    extra_observation_names: ClassVar[tuple[str, ...]] = ()
 
     def __init__(
         self,
@@ -114,37 +117,41 @@ class SafeControlEnv(gym.Env[Array, Array]):
         low = np.asarray(action_low, dtype=np.float64)
         high = np.asarray(action_high, dtype=np.float64)
         self.action_space = gym.spaces.Box(low=low, high=high, dtype=np.float64)
-        n_obs = self._measured_dim() + len(self.reference_names)
-        self.observation_space = gym.spaces.Box(
-            low=-np.inf, high=np.inf, shape=(n_obs,), dtype=np.float64
-        )
+        n_obs = self._measured_dim() + len(self.extra_observation_names) + len(self.reference_names)
+        self.observation_space = gym.spaces.Box(low=-np.inf, high=np.inf, shape=(n_obs,), dtype=np.float64)
+        self._barrier_fn = _fused_values(self.barriers)
+        self._low = tuple(float(v) for v in low)
+        self._high = tuple(float(v) for v in high)
+        self._xs: tuple[float, ...] = (0.0,) * true_model.n
         self._x: Array = np.zeros(true_model.n)
         self._y: Array = np.zeros(self._measured_dim())
-        self._u_applied: Array = np.zeros(true_model.m)
+        self._u_applied: tuple[float, ...] = (0.0,) * true_model.m
+        self._ref_now: tuple[float, ...] = (0.0,) * len(self.reference_names)
         self._k: int = 0
 
     # ------------------------------------------------------------- hooks
+    # States and inputs reach the hooks as tuples of floats (the hot path).
     def _measured_dim(self) -> int:
         return self.model.n
 
     def _initial_state(self, options: Mapping[str, Any]) -> Array:
         raise NotImplementedError
 
-    def reference(self, t: float) -> Array:
-        """The scenario's reference signal at time ``t`` (s)."""
-        return np.zeros(len(self.reference_names))
+    def _reference(self, t: float) -> tuple[float, ...]:
+        """The scenario's reference signal at time ``t`` (s), as floats."""
+        return ()
 
-    def _reward(self, x: Array, u: Array, ref: Array) -> float:
+    def _reward(self, x: tuple[float, ...], u: tuple[float, ...], ref: tuple[float, ...]) -> float:
         raise NotImplementedError
 
-    def _terminated(self, x: Array) -> bool:
+    def _terminated(self, x: tuple[float, ...]) -> bool:
         return False
 
-    def _measure(self, x: Array) -> Array:
+    def _measure(self, x: tuple[float, ...]) -> tuple[float, ...]:
         """Sensor model; the default is a perfect measurement of the model's state."""
-        return x[: self.model.n].copy()
+        return x[: self.model.n]
 
-    def _actuate(self, u: Array) -> Array:
+    def _actuate(self, u: tuple[float, ...]) -> tuple[float, ...]:
         """Actuator model between the saturated command and the plant (default: ideal)."""
         return u
 
@@ -152,14 +159,22 @@ class SafeControlEnv(gym.Env[Array, Array]):
         """Right-hand side of the integrated dynamics (default: the true model)."""
         return self.true_model.x_dot_fast(x, u)
 
-    def _post_integrate(self, x: Array) -> Array:
+    def _post_integrate(self, x: tuple[float, ...]) -> tuple[float, ...]:
         """Hard physical limits applied after integration (default: none)."""
         return x
+
+    def _extra_obs(self) -> tuple[float, ...]:
+        """Observations between the measured state and the reference (default: none)."""
+        return ()
 
     def _reset_extra(self) -> None:
         """Reset plant-specific memory (sensors, delays)."""
 
     # ------------------------------------------------------------- helpers
+    def reference(self, t: float) -> Array:
+        """The scenario's reference signal at time ``t`` (s)."""
+        return np.array(self._reference(t), dtype=np.float64)
+
     @property
     def t(self) -> float:
         """Time since reset, in seconds."""
@@ -175,80 +190,80 @@ class SafeControlEnv(gym.Env[Array, Array]):
         """What the sensors give: the state of the nominal ``model`` (a copy)."""
         return self._y.copy()
 
-    def barrier_values(self, x: Array | None = None) -> Array:
+    def barrier_values(self, x: npt.ArrayLike | None = None) -> Array:
         """Values of the safety barriers at the true state (or at ``x``)."""
-        x = self._x if x is None else x
-        xs = tuple(float(v) for v in x[: self.model.n])
-        return np.array([b.value_fast(xs) for b in self.barriers])
+        xs = self._xs if x is None else tuple(float(v) for v in np.asarray(x))
+        return np.array(self._barrier_tuple(xs))
 
-    def _integrate(self, x: Array, u: Array) -> Array:
+    def _barrier_tuple(self, xs: tuple[float, ...]) -> tuple[float, ...]:
+        return self._barrier_fn(*xs[: self.model.n])  # type: ignore[no-any-return]
+
+    def _integrate(self, xs: tuple[float, ...], us: tuple[float, ...]) -> tuple[float, ...]:
+        """RK4 over one control period, input held (zero-order hold)."""
         h = self.dt / self.substeps
         t0 = self.t
-        xs = tuple(float(v) for v in x)
-        us = tuple(float(v) for v in u)
         f = self._derivative
         for i in range(self.substeps):
             t = t0 + i * h
             k1 = f(t, xs, us)
-            k2 = f(t + h / 2, tuple(a + h / 2 * b for a, b in zip(xs, k1)), us)
-            k3 = f(t + h / 2, tuple(a + h / 2 * b for a, b in zip(xs, k2)), us)
-            k4 = f(t + h, tuple(a + h * b for a, b in zip(xs, k3)), us)
-            xs = tuple(
-                a + h / 6 * (b1 + 2 * b2 + 2 * b3 + b4)
-                for a, b1, b2, b3, b4 in zip(xs, k1, k2, k3, k4)
-            )
-        return np.array(xs)
+            k2 = f(t + h / 2, tuple([a + h / 2 * b for a, b in zip(xs, k1)]), us)
+            k3 = f(t + h / 2, tuple([a + h / 2 * b for a, b in zip(xs, k2)]), us)
+            k4 = f(t + h, tuple([a + h * b for a, b in zip(xs, k3)]), us)
+            xs = tuple([a + h / 6 * (b1 + 2 * b2 + 2 * b3 + b4) for a, b1, b2, b3, b4 in zip(xs, k1, k2, k3, k4)])
+        return xs
 
-    def _check_action(self, action: npt.ArrayLike) -> Array:
+    def _check_action(self, action: npt.ArrayLike) -> list[float]:
+        """The action as floats; NaN, infinite or wrongly shaped actions raise :class:`ActionError`."""
         a = np.asarray(action, dtype=np.float64)
-        shape = self.action_space.shape
-        if a.shape != shape:
-            if a.size == int(np.prod(shape)):
-                a = a.reshape(shape)
-            else:
-                raise ActionError(f"action must have shape {shape}, got shape {a.shape}: {a!r}")
-        if not np.all(np.isfinite(a)):
-            raise ActionError(f"action must be finite, got {a.tolist()}")
-        return a
+        if a.size != len(self._low) or (a.ndim > 1 and a.shape != self.action_space.shape):
+            raise ActionError(f"action must have shape {self.action_space.shape}, got shape {a.shape}: {a!r}")
+        vals = a.reshape(-1).tolist()
+        for v in vals:
+            if not math.isfinite(v):
+                raise ActionError(f"action must be finite, got {vals}")
+        return vals
 
     def _obs(self) -> Array:
-        return np.concatenate([self._y, self.reference(self.t)])
+        return np.array(tuple(self._y.tolist()) + self._extra_obs() + self._ref_now, dtype=np.float64)
 
     def _info(self, saturated: bool) -> dict[str, Any]:
-        h = self.barrier_values()
+        h = self._barrier_tuple(self._xs)
         return {
-            "cost": float(np.any(h < 0.0)),
-            "h": h,
-            "reference": self.reference(self.t),
+            "cost": 1.0 if min(h) < 0.0 else 0.0,
+            "h": np.array(h),
+            "reference": np.array(self._ref_now),
             "saturated": saturated,
             "t": self.t,
-            "state": self._x.copy(),
+            "state": self._x,
         }
 
+    def _set_state(self, xs: tuple[float, ...]) -> None:
+        self._xs = xs
+        self._x = np.array(xs, dtype=np.float64)
+        self._y = np.array(self._measure(xs), dtype=np.float64)
+        self._ref_now = self._reference(self.t)
+
     # ------------------------------------------------------------- API
-    def reset(
-        self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[Array, dict[str, Any]]:
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Array, dict[str, Any]]:
         super().reset(seed=seed)
         options = dict(options or {})
         self._k = 0
         self._reset_extra()
-        self._x = np.asarray(self._initial_state(options), dtype=np.float64).copy()
-        self._u_applied = np.zeros(self.true_model.m)
-        self._y = self._measure(self._x)
+        x0 = np.asarray(self._initial_state(options), dtype=np.float64)
+        self._u_applied = (0.0,) * self.true_model.m
+        self._set_state(tuple(x0.tolist()))
         return self._obs(), self._info(False)
 
     def step(self, action: npt.ArrayLike) -> tuple[Array, float, bool, bool, dict[str, Any]]:
         a = self._check_action(action)
-        u = np.clip(a, self.action_space.low, self.action_space.high)
-        saturated = bool(np.any(u != a))
+        u = tuple([min(max(v, lo), hi) for v, lo, hi in zip(a, self._low, self._high)])
+        saturated = any(v != w for v, w in zip(u, a))
         self._u_applied = self._actuate(u)
-        self._x = self._post_integrate(self._integrate(self._x, self._u_applied))
+        xs = self._post_integrate(self._integrate(self._xs, self._u_applied))
         self._k += 1
-        self._y = self._measure(self._x)
-        ref = self.reference(self.t)
-        reward = self._reward(self._x, u, ref)
-        terminated = self._terminated(self._x)
+        self._set_state(xs)
+        reward = self._reward(xs, u, self._ref_now)
+        terminated = self._terminated(xs)
         return self._obs(), reward, terminated, False, self._info(saturated)
 
     def render(self) -> Array | None:  # type: ignore[override]
@@ -262,8 +277,18 @@ class SafeControlEnv(gym.Env[Array, Array]):
         ax.text(0.5, 0.5, type(self).__name__, ha="center")
 
 
+@lru_cache(maxsize=64)
+def _fused_values(barriers: tuple[Barrier, ...]) -> Any:
+    """One compiled scalar function for the values of several barriers (shared subexpressions once)."""
+    return compile_scalar_tuple([b.h_expr for b in barriers], barriers[0].states)
+
+
 def initial_state_option(
-    options: Mapping[str, Any], default: Array, low: Array, high: Array, rng: np.random.Generator,
+    options: Mapping[str, Any],
+    default: Array,
+    low: Array,
+    high: Array,
+    rng: np.random.Generator,
     mode: str,
 ) -> Array:
     """Resolve the initial state: ``options["state"]`` wins, then ``mode``.
@@ -274,9 +299,7 @@ def initial_state_option(
     if "state" in options:
         x0 = np.asarray(options["state"], dtype=np.float64)
         if x0.shape != default.shape or not np.all(np.isfinite(x0)):
-            raise ParameterError(
-                f"options['state'] must be a finite array of shape {default.shape}, got {x0!r}"
-            )
+            raise ParameterError(f"options['state'] must be a finite array of shape {default.shape}, got {x0!r}")
         return x0
     mode = options.get("initial_state", mode)
     if mode == "thesis":

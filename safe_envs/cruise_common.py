@@ -53,9 +53,12 @@ class CruiseScenario:
 
     def leader_speed(self, t: float) -> float:
         """Leader speed (m/s) at time t (s): linear between breakpoints, constant outside."""
-        ts = [p[0] for p in self.leader]
-        vs = [p[1] for p in self.leader]
-        return float(np.interp(t, ts, vs))
+        if t <= self.leader[0][0]:
+            return self.leader[0][1]
+        for (t0, v0), (t1, v1) in zip(self.leader[:-1], self.leader[1:]):
+            if t0 <= t < t1:
+                return v0 + (v1 - v0) * (t - t0) / (t1 - t0)
+        return self.leader[-1][1]
 
     def leader_accel(self, t: float) -> float:
         """Leader acceleration (m/s^2) at time t (s), piecewise constant."""
@@ -109,8 +112,8 @@ class CruiseEnv(SafeControlEnv):
         self.scenario = resolve_scenario(scenario)
         self.initial_state_mode = initial_state
 
-    def reference(self, t: float) -> Array:
-        return np.array([self.scenario.cruise_speed])
+    def _reference(self, t: float) -> tuple[float, ...]:
+        return (self.scenario.cruise_speed,)
 
     def _cruise_initial(self, options: Mapping[str, Any], extra: Sequence[float]) -> Array:
         s = self.scenario
@@ -135,18 +138,15 @@ class CruiseEnv(SafeControlEnv):
             d[0] = 0.0
         return tuple(d)
 
-    def _post_integrate(self, x: Array) -> Array:
-        x = x.copy()
-        x[0] = max(x[0], 0.0)
-        x[2] = self.scenario.leader_speed(self.t + self.dt)
-        return x
+    def _post_integrate(self, x: tuple[float, ...]) -> tuple[float, ...]:
+        return (max(x[0], 0.0), x[1], self.scenario.leader_speed(self.t + self.dt), *x[3:])
 
-    def _reward(self, x: Array, u: Array, ref: Array) -> float:
+    def _reward(self, x: tuple[float, ...], u: tuple[float, ...], ref: tuple[float, ...]) -> float:
         e = (x[0] - ref[0]) / max(ref[0], 1.0)
-        return float(-(e * e))
+        return -(e * e)
 
-    def _terminated(self, x: Array) -> bool:
-        return bool(x[1] <= 0.0)  # collision
+    def _terminated(self, x: tuple[float, ...]) -> bool:
+        return x[1] <= 0.0  # collision
 
     def _draw(self, ax: Any) -> None:
         gap = float(self._x[1])

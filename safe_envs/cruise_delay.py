@@ -94,7 +94,7 @@ class CruiseDelayEnv(CruiseEnv):
     ``dt`` (default 0.5 s, the thesis's sampling period; the continuous-time
     CLF-CBF set-up uses a shorter one, e.g. 0.01 s; the delay must be a whole
     number of periods), ``dynamics`` ("perturbed": gain -15 %, pole +15 %),
-    ``params``, ``nominal_params``, ``substeps`` (default 10), ``scenario``,
+    ``params``, ``nominal_params``, ``substeps`` (default 1), ``scenario``,
     ``initial_state``, ``render_mode``.
 
     ## Version History
@@ -108,7 +108,7 @@ class CruiseDelayEnv(CruiseEnv):
         params: Mapping[str, float] | None = None,
         nominal_params: Mapping[str, float] | None = None,
         dt: float = 0.5,
-        substeps: int = 10,
+        substeps: int = 1,
         scenario: str | CruiseScenario = "sim1",
         initial_state: str = "thesis",
         render_mode: str | None = None,
@@ -145,11 +145,11 @@ class CruiseDelayEnv(CruiseEnv):
     def _reset_extra(self) -> None:
         self._fifo = deque([0.0] * self.delay_steps)
 
-    def _actuate(self, u: Array) -> Array:
+    def _actuate(self, u: tuple[float, ...]) -> tuple[float, ...]:
         if self.delay_steps == 0:
             return u
-        self._fifo.append(float(u[0]))
-        return np.array([self._fifo.popleft()])
+        self._fifo.append(u[0])
+        return (self._fifo.popleft(),)
 
     def _initial_state(self, options: Mapping[str, Any]) -> Array:
         return self._cruise_initial(options, ())

@@ -77,7 +77,13 @@ def pedal_model(p: PedalVehicleParams = PedalVehicleParams()) -> ControlAffineMo
         -a_br / p.brake_lag,
     ]
     P = 1 / (1 + v_h / p.knee_speed)
-    g = [[0, 0], [0, 0], [0, 0], [p.max_traction * P / (100 * p.throttle_lag), 0], [0, p.max_braking / (100 * p.brake_lag)]]
+    g = [
+        [0, 0],
+        [0, 0],
+        [0, 0],
+        [p.max_traction * P / (100 * p.throttle_lag), 0],
+        [0, p.max_braking / (100 * p.brake_lag)],
+    ]
     return ControlAffineModel.from_sympy((v_h, x_r, v_l, a_th, a_br), (u_th, u_br), f, g, name="pedal vehicle")
 
 
@@ -122,6 +128,8 @@ class AdaptiveCruisePedalsEnv(CruiseEnv):
     * v0: initial version.
     """
 
+    extra_observation_names = ("a_h",)
+
     def __init__(
         self,
         *,
@@ -150,18 +158,14 @@ class AdaptiveCruisePedalsEnv(CruiseEnv):
             substeps=substeps,
             render_mode=render_mode,
         )
-        self.observation_space = type(self.observation_space)(
-            low=-np.inf, high=np.inf, shape=(5,), dtype=np.float64
-        )
 
     @property
     def acceleration(self) -> float:
         """Host acceleration a_h (m/s^2) at the current state and applied pedals."""
-        d = self._derivative(self.t, tuple(self._x), tuple(self._u_applied))
-        return float(d[0])
+        return float(self._derivative(self.t, self._xs, self._u_applied)[0])
 
-    def _obs(self) -> Array:
-        return np.concatenate([self._y, [self.acceleration], self.reference(self.t)])
+    def _extra_obs(self) -> tuple[float, ...]:
+        return (self.acceleration,)
 
     def _initial_state(self, options: Mapping[str, Any]) -> Array:
         return self._cruise_initial(options, (0.0, 0.0))

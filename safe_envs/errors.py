@@ -38,6 +38,4 @@ def unknown_names(kind: str, given: object, allowed: object) -> ParameterError:
     """Build the error for unknown names, listing the valid ones."""
     given_s = sorted(given)  # type: ignore[call-overload]
     allowed_s = sorted(allowed)  # type: ignore[call-overload]
-    return ParameterError(
-        f"unknown {kind} {given_s}; valid names are {allowed_s}"
-    )
+    return ParameterError(f"unknown {kind} {given_s}; valid names are {allowed_s}")

@@ -198,11 +198,11 @@ class FurutaPendulumEnv(SafeControlEnv):
             substeps=substeps,
             render_mode=render_mode,
         )
-        self._ref = make_pulse_reference(reference, 0.052)
+        self.pulses = make_pulse_reference(reference, 0.052)
         self.initial_state_mode = initial_state
 
-    def reference(self, t: float) -> Array:
-        return np.array([0.0, 0.0 if self._ref is None else self._ref(t)])
+    def _reference(self, t: float) -> tuple[float, ...]:
+        return (0.0, 0.0 if self.pulses is None else self.pulses(t))
 
     def _initial_state(self, options: Mapping[str, Any]) -> Array:
         return initial_state_option(
@@ -214,13 +214,13 @@ class FurutaPendulumEnv(SafeControlEnv):
             mode=self.initial_state_mode,
         )
 
-    def _reward(self, x: Array, u: Array, ref: Array) -> float:
+    def _reward(self, x: tuple[float, ...], u: tuple[float, ...], ref: tuple[float, ...]) -> float:
         e1 = (x[1] - ref[1]) / self.nominal_params.theta1_max
         e0 = x[0] - ref[0]
-        return float(-(e1 * e1) - 0.1 * e0 * e0 - 0.01 * float(u[0]) ** 2)
+        return -(e1 * e1) - 0.1 * e0 * e0 - 0.01 * u[0] * u[0]
 
-    def _terminated(self, x: Array) -> bool:
-        return bool(abs(x[1]) > self.FALLEN_ANGLE)
+    def _terminated(self, x: tuple[float, ...]) -> bool:
+        return abs(x[1]) > self.FALLEN_ANGLE
 
     def _draw(self, ax: Any) -> None:
         th0, th1 = float(self._x[0]), float(self._x[1])

@@ -59,8 +59,12 @@ w1, w2, w3 = sp.symbols("w1 w2 w3", real=True)
 STATES = (x_v, theta_p, theta_r, x_v_dot, theta_p_dot, theta_r_dot)
 INPUTS = (w1, w2, w3)
 STATE_UNITS = {
-    "x_v": "m", "theta_p": "rad", "theta_r": "rad",
-    "x_v_dot": "m/s", "theta_p_dot": "rad/s", "theta_r_dot": "rad/s",
+    "x_v": "m",
+    "theta_p": "rad",
+    "theta_r": "rad",
+    "x_v_dot": "m/s",
+    "theta_p_dot": "rad/s",
+    "theta_r_dot": "rad/s",
 }
 
 
@@ -245,19 +249,25 @@ class MaglevEnv(SafeControlEnv):
         self.reference_kind = reference
         self.reference_amplitude = float(reference_amplitude)
         self.initial_state_mode = initial_state
+        self._last_outputs: tuple[Any, tuple[float, float, float]] = (None, (0.0, 0.0, 0.0))
         self._signs = {"heave": (1, 1, 1), "mixed": (1, -1, 1), "constant": (0, 0, 0)}[reference]
 
-    def outputs(self, x: Array | None = None) -> Array:
+    def outputs(self, x: npt.ArrayLike | None = None) -> Array:
         """Plate positions [r_1, r_2, r_3] (m) of the true state (or of ``x``)."""
-        x = self._x if x is None else x
-        return np.array(_outputs_fast(self.params)(*(float(v) for v in x)))
+        xs = self._xs if x is None else tuple(float(v) for v in np.asarray(x))
+        return np.array(self._outputs(xs))
 
-    def reference(self, t: float) -> Array:
-        c = np.array(self.nominal_params.r_rs)
+    def _outputs(self, x: tuple[float, ...]) -> tuple[float, float, float]:
+        if x is not self._last_outputs[0]:  # reward and termination ask for the same state
+            self._last_outputs = (x, _outputs_fast(self.params)(*x))
+        return self._last_outputs[1]
+
+    def _reference(self, t: float) -> tuple[float, ...]:
+        c = self.nominal_params.r_rs
         if t < self.REFERENCE_START:
             return c
         s = self.reference_amplitude * math.sin(2 * math.pi * (t - self.REFERENCE_START) / self.REFERENCE_PERIOD)
-        return c + s * np.array(self._signs, dtype=float)
+        return tuple(cj + s * sj for cj, sj in zip(c, self._signs))
 
     def _initial_state(self, options: Mapping[str, Any]) -> Array:
         p = self.nominal_params
@@ -268,13 +278,15 @@ class MaglevEnv(SafeControlEnv):
             return state_from_outputs(r, p)
         return initial_state_option(options, default, default, default, self.np_random, mode)
 
-    def _reward(self, x: Array, u: Array, ref: Array) -> float:
-        e = (self.outputs(x) - ref) / self.nominal_params.r_b
-        return float(-(e @ e) - 1e-8 * float(u @ u))
+    def _reward(self, x: tuple[float, ...], u: tuple[float, ...], ref: tuple[float, ...]) -> float:
+        rb = self.nominal_params.r_b
+        e = sum(((r - d) / rb) ** 2 for r, d in zip(self._outputs(x), ref))
+        return -e - 1e-8 * (u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
 
-    def _terminated(self, x: Array) -> bool:
-        r = np.abs(self.outputs(x))
-        return bool(np.any(r < 0.005) or np.any(r > 0.25) or not np.all(np.isfinite(x)))
+    def _terminated(self, x: tuple[float, ...]) -> bool:
+        if not all(math.isfinite(v) for v in x):
+            return True
+        return any(abs(r) < 0.005 or abs(r) > 0.25 for r in self._outputs(x))
 
     def _draw(self, ax: Any) -> None:
         r = self.outputs()

@@ -39,9 +39,7 @@ def _as_float_exprs(exprs: Sequence[sp.Expr], symbols: Sequence[sp.Symbol], what
             )
 
 
-def compile_vector(
-    exprs: Sequence[sp.Expr], args: Sequence[sp.Symbol]
-) -> Callable[..., Array]:
+def compile_vector(exprs: Sequence[sp.Expr], args: Sequence[sp.Symbol]) -> Callable[..., Array]:
     """Compile expressions into a NumPy function of stacked arguments.
 
     The returned function takes one array whose last axis holds ``args`` (shape
@@ -63,9 +61,7 @@ def compile_vector(
     return call
 
 
-def compile_scalar_tuple(
-    exprs: Sequence[sp.Expr], args: Sequence[sp.Symbol]
-) -> Callable[..., tuple[float, ...]]:
+def compile_scalar_tuple(exprs: Sequence[sp.Expr], args: Sequence[sp.Symbol]) -> Callable[..., tuple[float, ...]]:
     """Compile expressions into a fast scalar function of floats (``math`` module).
 
     Used on the hot path of a single environment step: ``fn(*floats)`` returns a
@@ -156,8 +152,7 @@ class ControlAffineModel:
         inputs = tuple(inputs)
         if len(states) == 0 or len(inputs) == 0:
             raise ParameterError(
-                f"a model needs at least one state and one input, got {len(states)} states "
-                f"and {len(inputs)} inputs"
+                f"a model needs at least one state and one input, got {len(states)} states and {len(inputs)} inputs"
             )
         fm = sp.Matrix(f)
         gm = sp.Matrix(g)
@@ -248,9 +243,7 @@ class ControlAffineModel:
         """Scalar hot path: floats in, tuple of floats out (no validation)."""
         return self._c.x_dot_scalar(*x, *u)  # type: ignore[no-any-return]
 
-    def linearize(
-        self, x0: npt.ArrayLike, u0: npt.ArrayLike | None = None
-    ) -> tuple[Array, Array]:
+    def linearize(self, x0: npt.ArrayLike, u0: npt.ArrayLike | None = None) -> tuple[Array, Array]:
         r"""Exact Jacobians :math:`A = \partial \dot x/\partial x`, :math:`B = \partial \dot x/\partial u` at (x0, u0).
 
         Returns

@@ -80,7 +80,7 @@ class ReactionWheelParams:
         )
 
     def perturbed(self) -> ReactionWheelParams:
-        """"Real dynamics" option: the thesis has none; we take the pendulum mass +30 %."""
+        """ "Real dynamics" option: the thesis has none; we take the pendulum mass +30 %."""
         return dataclasses.replace(self, pendulum_mass=self.pendulum_mass * 1.3)
 
 
@@ -99,7 +99,9 @@ def reaction_wheel_model(p: ReactionWheelParams = ReactionWheelParams()) -> Cont
     return ControlAffineModel.from_sympy(STATES, INPUTS, f, g, name="reaction wheel pendulum")
 
 
-def reaction_wheel_barriers(p: ReactionWheelParams, c1: float = 0.5, c2: float = 0.001) -> dict[str, tuple[Barrier, ...]]:
+def reaction_wheel_barriers(
+    p: ReactionWheelParams, c1: float = 0.5, c2: float = 0.001
+) -> dict[str, tuple[Barrier, ...]]:
     """The thesis's CBFs for |alpha| <= alpha_max, by name.
 
     * ``"ecbf"``: (6.15) alpha_max^2 - alpha^2 (relative degree 2),
@@ -213,7 +215,7 @@ class ReactionWheelPendulumEnv(SafeControlEnv):
             substeps=substeps,
             render_mode=render_mode,
         )
-        self._ref = make_pulse_reference(reference, 0.140)
+        self.pulses = make_pulse_reference(reference, 0.140)
         self.deadzone = float(deadzone)
         self.encoder_noise = bool(encoder_noise)
         self.velocity_estimate = velocity_estimate
@@ -221,8 +223,8 @@ class ReactionWheelPendulumEnv(SafeControlEnv):
         self._wheel_angle = 0.0
         self._prev_angles = np.zeros(2)
 
-    def reference(self, t: float) -> Array:
-        return np.array([0.0 if self._ref is None else self._ref(t)])
+    def _reference(self, t: float) -> tuple[float, ...]:
+        return (0.0 if self.pulses is None else self.pulses(t),)
 
     def _initial_state(self, options: Mapping[str, Any]) -> Array:
         return initial_state_option(
@@ -239,14 +241,14 @@ class ReactionWheelPendulumEnv(SafeControlEnv):
         self._prev_angles = np.zeros(2)
         self._fresh = True
 
-    def _actuate(self, u: Array) -> Array:
+    def _actuate(self, u: tuple[float, ...]) -> tuple[float, ...]:
         if self.deadzone > 0.0 and abs(u[0]) < self.deadzone:
-            return np.zeros(1)
+            return (0.0,)
         return u
 
-    def _measure(self, x: Array) -> Array:
+    def _measure(self, x: tuple[float, ...]) -> tuple[float, ...]:
         if not self.encoder_noise and self.velocity_estimate == "exact":
-            return x.copy()
+            return x
         if not getattr(self, "_fresh", True):
             # wheel angle by the trapezoidal rule over the period (the state holds its speed)
             self._wheel_angle += 0.5 * self.dt * (self._last_theta_dot + x[2])
@@ -256,23 +258,21 @@ class ReactionWheelPendulumEnv(SafeControlEnv):
             res = np.array(self.ENCODER_RESOLUTION)
             angles = angles + self.np_random.uniform(-res / 2, res / 2)
         if self.velocity_estimate == "exact":
-            y = x.copy()
-            y[0] = angles[0]
-            return y
+            return (float(angles[0]), x[1], x[2])
         if getattr(self, "_fresh", True):
             rates = np.array([x[1], x[2]])
         else:
             rates = (angles - self._prev_angles) / self.dt
         self._fresh = False
         self._prev_angles = angles
-        return np.array([angles[0], rates[0], rates[1]])
+        return (float(angles[0]), float(rates[0]), float(rates[1]))
 
-    def _reward(self, x: Array, u: Array, ref: Array) -> float:
+    def _reward(self, x: tuple[float, ...], u: tuple[float, ...], ref: tuple[float, ...]) -> float:
         e = (x[0] - ref[0]) / self.nominal_params.alpha_max
-        return float(-(e * e) - 0.01 * float(u[0]) ** 2)
+        return -(e * e) - 0.01 * u[0] * u[0]
 
-    def _terminated(self, x: Array) -> bool:
-        return bool(abs(x[0]) > self.FALLEN_ANGLE)
+    def _terminated(self, x: tuple[float, ...]) -> bool:
+        return abs(x[0]) > self.FALLEN_ANGLE
 
     def _draw(self, ax: Any) -> None:
         a = float(self._x[0])

@@ -26,18 +26,14 @@ ENVS: dict[str, EnvEntry] = {
     "safe_envs/FurutaPendulum-v0": EnvEntry(
         "safe_envs.furuta:FurutaPendulumEnv", 10_000, "6.2", "|theta1| <= 0.061 rad"
     ),
-    "safe_envs/Maglev-v0": EnvEntry(
-        "safe_envs.maglev:MaglevEnv", 20_000, "6.3", "r_j in r_jrs +/- 0.01 m, j = 1..3"
-    ),
+    "safe_envs/Maglev-v0": EnvEntry("safe_envs.maglev:MaglevEnv", 20_000, "6.3", "r_j in r_jrs +/- 0.01 m, j = 1..3"),
     "safe_envs/AdaptiveCruise-v0": EnvEntry(
         "safe_envs.adaptive_cruise:AdaptiveCruiseEnv", 6_000, "6.4.3", "x_r - 1.8 v_h >= 0"
     ),
     "safe_envs/AdaptiveCruisePedals-v0": EnvEntry(
         "safe_envs.cruise_pedals:AdaptiveCruisePedalsEnv", 6_000, "6.4.3", "x_r - 1.8 v_h >= 0"
     ),
-    "safe_envs/CruiseDelay-v0": EnvEntry(
-        "safe_envs.cruise_delay:CruiseDelayEnv", 240, "6.4.2", "x_r - 1.8 v_h >= 0"
-    ),
+    "safe_envs/CruiseDelay-v0": EnvEntry("safe_envs.cruise_delay:CruiseDelayEnv", 240, "6.4.2", "x_r - 1.8 v_h >= 0"),
 }
 
 

@@ -30,9 +30,7 @@ class PulseReference:
             if not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ParameterError(f"pulse {name} must be a finite number, got {v!r}")
         if self.width <= 0 or self.period <= self.width:
-            raise ParameterError(
-                f"pulses need 0 < width < period, got width={self.width}, period={self.period}"
-            )
+            raise ParameterError(f"pulses need 0 < width < period, got width={self.width}, period={self.period}")
 
     def __call__(self, t: float) -> float:
         if t < self.start:

@@ -1,0 +1,100 @@
+"""The ``shieldgym`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+import numpy as np
+
+__all__ = ["main", "build_parser"]
+
+
+def _env_rows() -> list[list[str]]:
+    import gymnasium as gym
+
+    import safe_envs
+
+    rows = []
+    for env_id, entry in safe_envs.ENVS.items():
+        env = gym.make(env_id).unwrapped
+        rows.append(
+            [
+                env_id,
+                str(env.model.n),
+                str(env.action_space.shape[0]),
+                entry.limit,
+                f"{env.dt:g}",
+                entry.section,
+            ]
+        )
+        env.close()
+    return rows
+
+
+def format_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    """A Markdown table with aligned columns."""
+    widths = [max(len(str(c)) for c in col) for col in zip(header, *rows)]
+    line = lambda cells: "| " + " | ".join(str(c).ljust(w) for c, w in zip(cells, widths)) + " |"  # noqa: E731
+    sep = "|" + "|".join("-" * (w + 2) for w in widths) + "|"
+    return "\n".join([line(header), sep, *(line(r) for r in rows)])
+
+
+ENV_HEADER = ("id", "state dim", "action dim", "safety limit", "dt (s)", "thesis section")
+
+
+def cmd_envs(_: argparse.Namespace) -> int:
+    print(format_table(ENV_HEADER, _env_rows()))
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    """Print the environments, then run one short random-agent episode per env with its safety figures."""
+    import gymnasium as gym
+    from tqdm import tqdm
+
+    import safe_envs
+
+    print(format_table(ENV_HEADER, _env_rows()))
+    print()
+    rows = []
+    for env_id in tqdm(list(safe_envs.ENVS), desc="episodes", unit="env"):
+        env = gym.make(env_id, initial_state="random")
+        env.reset(seed=args.seed)
+        env.action_space.seed(args.seed)
+        steps = int(round(args.seconds / env.unwrapped.dt))
+        min_h, violations, n, terminated, truncated = np.inf, 0, 0, False, False
+        while n < steps and not (terminated or truncated):
+            _, _, terminated, truncated, info = env.step(env.action_space.sample())
+            min_h = min(min_h, float(np.min(info["h"])))
+            violations += int(info["cost"] > 0)
+            n += 1
+        rows.append([env_id, str(n), f"{n * env.unwrapped.dt:.2f}", str(violations), f"{min_h:.4g}", str(terminated)])
+    print(format_table(("id", "steps", "time (s)", "steps with cost > 0", "min h", "terminated"), rows))
+    print("\nA uniform random agent without a shield: violations are expected.")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="shieldgym",
+        description="Safe control and safe RL with control barrier function shields (Chinelato, 2022).",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    p = sub.add_parser("envs", help="list the registered environments and their safety limits")
+    p.set_defaults(func=cmd_envs)
+    p = sub.add_parser("demo", help="the main job on its defaults (what `make demo` runs)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--seconds", type=float, default=2.0, help="simulated seconds per episode (default 2)")
+    p.set_defaults(func=cmd_demo)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args.func(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
