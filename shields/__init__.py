@@ -1,0 +1,31 @@
+"""shields: the thesis's safety filters as Gymnasium wrappers that certify any agent's action."""
+
+from shields.conditions import (
+    CBFCondition,
+    Condition,
+    DCBFCondition,
+    ECBFCondition,
+    RECBFCondition,
+    SMCBFCondition,
+    hocbf_gains,
+)
+from shields.errors import ShieldInfeasibleError, ShieldInfeasibleWarning
+from shields.solvers import ExplicitSolver, HildrethSolver, OSQPSolver, Solution, Solver, make_solver
+
+__all__ = [
+    "CBFCondition",
+    "Condition",
+    "DCBFCondition",
+    "ECBFCondition",
+    "ExplicitSolver",
+    "HildrethSolver",
+    "OSQPSolver",
+    "RECBFCondition",
+    "SMCBFCondition",
+    "ShieldInfeasibleError",
+    "ShieldInfeasibleWarning",
+    "Solution",
+    "Solver",
+    "hocbf_gains",
+    "make_solver",
+]

@@ -1,0 +1,366 @@
+r"""Shield conditions: each turns a state into linear rows :math:`A(x)\,u \ge b(x)` in the input.
+
+One sign convention (the thesis's): the safe set is :math:`\{h(x) \ge 0\}`
+and every condition is written as rows ``A u >= b``. Rows of several barriers
+are stacked. Every ``rows`` method accepts one state ``(n,)`` or a batch
+``(B, n)`` and returns ``A`` of shape ``(..., k, m)`` and ``b`` of shape ``(..., k)``.
+
+With :math:`\mu_b = L_f^r h + L_g L_f^{r-1} h\,u` (3.2) and
+:math:`\eta_b = [h, \dots, L_f^{r-1}h]` (3.4):
+
+========== ================================================================ ==========
+condition  rows                                                             thesis
+========== ================================================================ ==========
+CBF        :math:`L_g h\,u \ge -L_f h - \gamma h`                            (2.13), (2.18)
+ECBF       :math:`L_gL_f^{r-1}h\,u \ge -L_f^r h - K_b\eta_b`                 (3.7), (3.9)
+RECBF      :math:`(1\pm\Delta_2)L_gL_f^{r-1}h\,u \ge -(1\pm\Delta_2)L_f^rh - K_b\eta_b + \Delta_1` (4.1)-(4.6)
+SMCBF      :math:`L_gL_f^{r-1}h\,u \ge \mu_{eq} - K_{smc}\,\mathrm{sat}(s/\Phi) - L_f^rh` (4.10)-(4.20)
+DCBF       :math:`\nabla h\,H\,u \ge (1-\gamma_d)h(x_k) - h(\bar x_{k+1})`      (5.7), (6.21)-(6.24)
+========== ================================================================ ==========
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+import sympy as sp
+
+from safe_envs.barrier import Barrier
+from safe_envs.errors import ParameterError, RelativeDegreeError
+from safe_envs.model import ControlAffineModel, compile_vector, zoh
+
+__all__ = [
+    "Condition",
+    "CBFCondition",
+    "ECBFCondition",
+    "RECBFCondition",
+    "SMCBFCondition",
+    "DCBFCondition",
+    "hocbf_gains",
+    "check_hurwitz_gains",
+]
+
+Array = npt.NDArray[np.float64]
+
+
+def _positive(name: str, value: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+        raise ParameterError(f"{name} must be a positive finite number, got {value!r}")
+    return float(value)
+
+
+def _non_negative(name: str, value: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+        raise ParameterError(f"{name} must be a non-negative finite number, got {value!r}")
+    return float(value)
+
+
+class Condition:
+    """Base: one barrier, one model; ``rows(x, t)`` gives ``(A, b)`` with ``A u >= b``."""
+
+    #: the name the thesis uses, for messages
+    kind: str = "condition"
+
+    def __init__(self, barrier: Barrier, model: ControlAffineModel) -> None:
+        self.barrier = barrier
+        self.model = model
+        self.r = barrier.relative_degree(model)
+
+    @property
+    def n_rows(self) -> int:
+        return 1
+
+    def rows(self, x: npt.ArrayLike, t: float | Array = 0.0) -> tuple[Array, Array]:
+        raise NotImplementedError
+
+    def reset(self) -> None:
+        """Forget any memory between episodes (none by default)."""
+
+    def _viol(self, x: Array) -> tuple[Array, Array, Array]:
+        """eta (…, r), L_f^r h (…,), L_g L_f^{r-1} h (…, m)."""
+        d = self.barrier.derivatives(self.model)
+        return d.eta(x), d.lf_r(x)[..., 0], d.lg_lf_r1(x)
+
+
+class CBFCondition(Condition):
+    r"""Zeroing CBF of relative degree one, :math:`\alpha(h) = \gamma h` (2.13), (2.18).
+
+    Row: :math:`L_g h(x)\,u \ge -L_f h(x) - \gamma\,h(x)`. ``gamma`` in 1/s.
+    """
+
+    kind = "CBF"
+
+    def __init__(self, barrier: Barrier, model: ControlAffineModel, gamma: float) -> None:
+        super().__init__(barrier, model)
+        if self.r != 1:
+            raise RelativeDegreeError(
+                f"CBFShield needs a barrier of relative degree 1, but {barrier.name!r} has relative degree "
+                f"{self.r}: use ECBFShield with {self.r} gains"
+            )
+        self.gamma = _positive("gamma", gamma)
+
+    def rows(self, x: npt.ArrayLike, t: float | Array = 0.0) -> tuple[Array, Array]:
+        x = np.asarray(x, dtype=np.float64)
+        eta, lf, lg = self._viol(x)
+        return lg[..., None, :], (-lf - self.gamma * eta[..., 0])[..., None]
+
+
+def check_hurwitz_gains(gains: Sequence[float], r: int, name: str) -> Array:
+    r"""Validate ECBF gains :math:`K_b` (length r) so that :math:`F_b - G_b K_b` (3.5) is Hurwitz.
+
+    Raises :class:`ParameterError` naming the gains and, when they are not
+    Hurwitz, the closed-loop poles.
+    """
+    k = np.asarray(gains, dtype=np.float64).reshape(-1)
+    if k.size != r:
+        raise ParameterError(
+            f"gains {list(np.asarray(gains).reshape(-1))} have length {k.size}, but barrier {name!r} has "
+            f"relative degree {r}: give {r} gains K_b = [k_0, ..., k_{r - 1}]"
+        )
+    if not np.all(np.isfinite(k)):
+        raise ParameterError(f"gains must be finite, got {k.tolist()}")
+    poles = closed_loop_poles(k)
+    if not np.all(poles.real < 0):
+        raise ParameterError(
+            f"gains {k.tolist()} do not make F_b - G_b K_b Hurwitz (3.5): its poles are "
+            f"{np.round(poles, 6).tolist()}; every pole needs a negative real part"
+        )
+    return k
+
+
+def closed_loop_poles(k: Array) -> Array:
+    """Eigenvalues of F_b - G_b K_b (3.5): roots of s^r + k_{r-1} s^{r-1} + ... + k_0."""
+    return np.roots(np.concatenate([[1.0], k[::-1]]))
+
+
+def hocbf_gains(class_k: Sequence[float]) -> Array:
+    r"""ECBF gains equivalent to a HOCBF with linear class-K functions :math:`\alpha_i(\psi) = k_i \psi` (D.5).
+
+    :math:`\psi_r = \prod_i (d/dt + k_i)\, h`, so the ECBF gains are the
+    coefficients of :math:`\prod_i (s + k_i)` (remark D.1): :math:`K_b = [c_0, \dots, c_{r-1}]`.
+    """
+    k = np.asarray(class_k, dtype=np.float64)
+    if np.any(k <= 0) or not np.all(np.isfinite(k)):
+        raise ParameterError(f"HOCBF class-K gains must be positive and finite, got {k.tolist()}")
+    poly = np.poly(-k)  # highest power first, leading 1
+    return poly[1:][::-1].copy()
+
+
+class ECBFCondition(Condition):
+    r"""Exponential CBF of relative degree r with gains :math:`K_b` (3.7), (3.9).
+
+    Row: :math:`L_gL_f^{r-1}h\,u \ge -L_f^r h - K_b\,\eta_b(x)`.
+    """
+
+    kind = "ECBF"
+
+    def __init__(self, barrier: Barrier, model: ControlAffineModel, gains: Sequence[float]) -> None:
+        super().__init__(barrier, model)
+        self.gains = check_hurwitz_gains(gains, self.r, barrier.name)
+
+    def psi0(self, eta: Array) -> Array:
+        r""":math:`\psi_0 = K_b \eta_b` of (4.2)."""
+        return eta @ self.gains
+
+    def rows(self, x: npt.ArrayLike, t: float | Array = 0.0) -> tuple[Array, Array]:
+        x = np.asarray(x, dtype=np.float64)
+        eta, lf, lg = self._viol(x)
+        return lg[..., None, :], (-lf - self.psi0(eta))[..., None]
+
+
+class RECBFCondition(ECBFCondition):
+    r"""Robust ECBF in its worst-case form (4.1)-(4.6), two rows per barrier.
+
+    With :math:`h^{(r)} = \mu_b + \Delta_1 + \Delta_2\mu_b`, :math:`|\Delta_1| \le \Delta_{1,max}`,
+    :math:`|\Delta_2| \le \Delta_{2,max}`, the ECBF condition
+    :math:`\psi_0 + h^{(r)} \ge 0` holds for every admissible uncertainty iff
+    :math:`\psi_0 - \Delta_{1,max} + (1 \pm \Delta_{2,max})\mu_b \ge 0` (both signs).
+    (4.4)-(4.5) print :math:`\max(\psi_0^p, \psi_0^n)`, the CLF form; for a
+    ">= 0" condition the worst case is :math:`\psi_0 - \Delta_{1,max}`.
+    ``delta1_max`` is in the units of :math:`h^{(r)}`; ``delta2_max`` in [0, 1).
+    """
+
+    kind = "RECBF"
+
+    def __init__(
+        self,
+        barrier: Barrier,
+        model: ControlAffineModel,
+        gains: Sequence[float],
+        delta1_max: float,
+        delta2_max: float,
+    ) -> None:
+        super().__init__(barrier, model, gains)
+        self.delta1_max = _non_negative("delta1_max", delta1_max)
+        self.delta2_max = _non_negative("delta2_max", delta2_max)
+        if self.delta2_max >= 1.0:
+            raise ParameterError(
+                f"delta2_max must be in [0, 1) (the input gain may not change sign), got {delta2_max!r}"
+            )
+
+    @property
+    def n_rows(self) -> int:
+        return 2
+
+    def rows(self, x: npt.ArrayLike, t: float | Array = 0.0) -> tuple[Array, Array]:
+        x = np.asarray(x, dtype=np.float64)
+        eta, lf, lg = self._viol(x)
+        base = -self.psi0(eta) + self.delta1_max
+        scales = (1.0 + self.delta2_max, 1.0 - self.delta2_max)
+        A = np.stack([s * lg for s in scales], axis=-2)
+        b = np.stack([-s * lf + base for s in scales], axis=-1)
+        return A, b
+
+
+HdSpec = float | Callable[[float], Sequence[float]]
+
+
+class SMCBFCondition(Condition):
+    r"""Sliding-mode CBF (4.7)-(4.20).
+
+    Sliding variable :math:`s = (d/dt + \lambda)^{r-1}\tilde h`, :math:`\tilde h = h - h_d` (4.10);
+    :math:`\dot s = h^{(r)} - h_d^{(r)} + O(\lambda, \tilde h)` (4.12);
+    :math:`\mu_{eq} = h_d^{(r)} - O` (4.13); row (4.19)-(4.20):
+    :math:`L_gL_f^{r-1}h\,u \ge \mu_{eq} - K_{smc}\,\mathrm{sat}(s/\Phi) - L_f^r h`.
+
+    Parameters
+    ----------
+    lam : float
+        :math:`\lambda_{cbf} > 0`, 1/s.
+    eta : float
+        :math:`\eta_{cbf} > 0` of the sliding condition (4.11).
+    phi : float
+        boundary-layer thickness :math:`\Phi > 0` (4.17), in the units of s.
+    delta_max : float
+        uncertainty bound :math:`\Delta_{max} \ge 0` (4.9), units of :math:`h^{(r)}`.
+    h_d : float or callable
+        desired value :math:`h_d \ge 0` (constant), or a function of time
+        returning :math:`(h_d, \dot h_d, \dots, h_d^{(r)})`.
+    k_smc : float, optional
+        :math:`K_{smc} \ge \Delta_{max} + \eta` (4.16); default the bound itself.
+    """
+
+    kind = "SMCBF"
+
+    def __init__(
+        self,
+        barrier: Barrier,
+        model: ControlAffineModel,
+        lam: float,
+        eta: float,
+        phi: float,
+        delta_max: float,
+        h_d: HdSpec = 0.0,
+        k_smc: float | None = None,
+    ) -> None:
+        super().__init__(barrier, model)
+        self.lam = _positive("lam", lam)
+        self.eta = _positive("eta", eta)
+        self.phi = _positive("phi", phi)
+        self.delta_max = _non_negative("delta_max", delta_max)
+        bound = self.delta_max + self.eta
+        self.k_smc = bound if k_smc is None else _positive("k_smc", k_smc)
+        if self.k_smc < bound:
+            raise ParameterError(
+                f"k_smc = {k_smc!r} violates the sliding condition (4.16): it must be >= delta_max + eta = {bound}"
+            )
+        if callable(h_d):
+            self._h_d: Callable[[float], Sequence[float]] = h_d
+        else:
+            hd = _non_negative("h_d", h_d)
+            zeros = [0.0] * self.r
+            self._h_d = lambda t: [hd, *zeros]
+        # binomial weights of (d/dt + lam)^(r-1): s = sum_k c_k htilde^(k)
+        r = self.r
+        self._c = np.array([math.comb(r - 1, k) * self.lam ** (r - 1 - k) for k in range(r)])
+
+    def h_d(self, t: float) -> Array:
+        v = np.asarray(self._h_d(float(t)), dtype=np.float64)
+        if v.shape != (self.r + 1,):
+            raise ParameterError(f"h_d(t) must return {self.r + 1} values (h_d and {self.r} derivatives), got {v!r}")
+        return v
+
+    def sliding(self, eta: Array, hd: Array) -> Array:
+        """s (4.10) from eta and the desired-value derivatives."""
+        return (eta - hd[..., : self.r]) @ self._c
+
+    def rows(self, x: npt.ArrayLike, t: float | Array = 0.0) -> tuple[Array, Array]:
+        x = np.asarray(x, dtype=np.float64)
+        eta, lf, lg = self._viol(x)
+        tt = np.asarray(t, dtype=np.float64)
+        hd = self.h_d(float(tt)) if tt.ndim == 0 else np.stack([self.h_d(float(v)) for v in tt])
+        ht = eta - hd[..., : self.r]  # htilde and its derivatives up to r-1
+        # O = sum_{k=0}^{r-2} c_k htilde^(k+1): the rest of s-dot besides htilde^(r)
+        O = ht[..., 1:] @ self._c[:-1] if self.r > 1 else np.zeros(ht.shape[:-1])
+        s = ht @ self._c
+        mu_eq = hd[..., self.r] - O
+        sat = np.clip(s / self.phi, -1.0, 1.0)
+        return lg[..., None, :], (mu_eq - self.k_smc * sat - lf)[..., None]
+
+
+class DCBFCondition(Condition):
+    r"""Discrete-time CBF (5.7): :math:`h(x_{k+1}) - h(x_k) + \gamma_d h(x_k) \ge 0`.
+
+    The next state is predicted with the zero-order hold of the model over the
+    control period ``dt``: :math:`x_{k+1} = G x_k + H u_k + w`, exact when the
+    model is affine (as the thesis's (6.16)); a non-affine model is linearized
+    about the current state (the prediction is then first-order in dt). The
+    barrier is linearized about the prediction with zero input,
+    :math:`\bar x = G x_k + w`: exact for barriers affine in the state, as
+    (6.21); for other barriers the row is the first-order expansion of (5.7).
+
+    Row: :math:`\nabla h(\bar x) H u \ge (1 - \gamma_d) h(x_k) - h(\bar x)`,
+    which for (6.21)-(6.22) is (6.23)-(6.24). ``gamma_d`` in (0, 1].
+    """
+
+    kind = "DCBF"
+
+    def __init__(self, barrier: Barrier, model: ControlAffineModel, gamma_d: float, dt: float) -> None:
+        self.barrier = barrier
+        self.model = model
+        self.r = 1
+        if tuple(model.states) != barrier.states:
+            raise ParameterError(
+                f"barrier {barrier.name!r} is written in states {[str(s) for s in barrier.states]} "
+                f"but the model has {list(model.state_names)}"
+            )
+        g = float(gamma_d) if isinstance(gamma_d, (int, float)) and not isinstance(gamma_d, bool) else math.nan
+        if not (0.0 < g <= 1.0):
+            raise ParameterError(f"gamma_d must be in (0, 1], got {gamma_d!r}")
+        self.gamma_d = g
+        self.dt = _positive("dt", dt)
+        self.affine = model.is_affine()
+        if self.affine:
+            self._G, self._H, self._w = model.discretize_affine(self.dt)
+        grad = sp.Matrix([barrier.h_expr]).jacobian(sp.Matrix(barrier.states))
+        self._grad = compile_vector(list(grad), barrier.states)
+
+    def predict(self, x: Array) -> tuple[Array, Array]:
+        """Prediction with zero input, ``x_bar`` (…, n), and the input matrix ``H`` (…, n, m)."""
+        if self.affine:
+            return x @ self._G.T + self._w, np.broadcast_to(self._H, x.shape[:-1] + self._H.shape)
+        xs = x.reshape(-1, self.model.n)
+        xbar, Hs = [], []
+        m = self.model.m
+        for xi in xs:
+            # about x_k: e' = A e + f(x_k) + B u, e(0) = 0, so e(dt) = Gamma (f(x_k) + B u), Gamma = int_0^dt e^{As} ds
+            A, B = self.model.linearize(xi, np.zeros(m))
+            f0 = self.model.x_dot(xi, np.zeros(m))
+            _, GB = zoh(A, np.concatenate([B, f0.reshape(-1, 1)], axis=1), self.dt)
+            xbar.append(xi + GB[:, m])
+            Hs.append(GB[:, :m])
+        return np.array(xbar).reshape(x.shape), np.array(Hs).reshape(x.shape[:-1] + (self.model.n, self.model.m))
+
+    def rows(self, x: npt.ArrayLike, t: float | Array = 0.0) -> tuple[Array, Array]:
+        x = np.asarray(x, dtype=np.float64)
+        xbar, H = self.predict(x)
+        h_now = self.barrier.value(x)
+        h_bar = self.barrier.value(xbar)
+        grad = self._grad(xbar)  # (…, n)
+        A = np.einsum("...n,...nm->...m", grad, H)
+        b = (1.0 - self.gamma_d) * h_now - h_bar
+        return A[..., None, :], b[..., None]

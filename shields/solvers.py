@@ -1,0 +1,425 @@
+r"""Solvers of the shield problem: project the agent's action onto the certified set.
+
+.. math::
+
+    u^* = \arg\min_u \|u - u_{agent}\|^2 \quad \text{s.t.} \quad A u \ge b,\; u_{lo} \le u \le u_{hi}
+
+(the objective :math:`u^Tu - 2u_{no}^Tu` of (2.18), (3.9), (4.6), (4.20), (5.7)).
+Three solvers give the same answer and are chosen by name:
+
+``"osqp"``
+    OSQP, one workspace per problem shape set up once and updated
+    (``update``) every step, warm-started, polished.
+``"hildreth"``
+    Hildreth's dual coordinate procedure (Hildreth 1957, the thesis's embedded
+    solver), NumPy, vectorized over a leading batch axis.
+``"explicit"``
+    the closed-form projection (2.19), (3.10), (4.21) for one row; exact with
+    bounds for a scalar input.
+
+Infeasibility. When the rows and the bounds cannot all hold, the solvers solve
+the restoration problem
+
+.. math::
+
+    \min_{u,\sigma} \|u - u_{agent}\|^2_{s} + \rho\,\|\sigma\|^2 \quad \text{s.t.}\quad
+    \hat A u + \sigma \ge \hat b,\; \sigma \ge 0,\; u_{lo} \le u \le u_{hi},
+
+whose solution is the bounded action that (nearly) minimizes the violation of
+the rows, with :data:`SLACK_WEIGHT` :math:`\rho = 10^6` on rows normalized to unit
+norm and actions scaled to [-1, 1] by their bounds (the correction then costs
+at most 4 per unit of scaled action). The result says ``feasible=False``.
+
+Numerics. Actions are scaled by their bounds and every row is divided by its
+norm before solving: the maglev rows have coefficients of 1e-5 per unit of
+input, for which OSQP reports false infeasibility unscaled.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+import scipy.sparse as sps
+
+from safe_envs.errors import ParameterError
+
+__all__ = [
+    "Solution",
+    "Solver",
+    "OSQPSolver",
+    "HildrethSolver",
+    "ExplicitSolver",
+    "make_solver",
+    "hildreth",
+    "SOLVERS",
+    "SLACK_WEIGHT",
+]
+
+Array = npt.NDArray[np.float64]
+
+SLACK_WEIGHT = 1.0e6
+#: a row whose (scaled) norm is below this is "input-free": 0 >= b
+ROW_NORM_EPS = 1e-12
+#: tolerance (scaled action units along the row normal) to call a solution feasible
+FEASIBILITY_TOL = 1e-7
+
+
+@dataclass
+class Solution:
+    """What a solver returns for one problem.
+
+    Attributes
+    ----------
+    u : (m,) certified action (physical units), within the bounds.
+    feasible : whether every row holds (within :data:`FEASIBILITY_TOL`, scaled units).
+    status : solver status text.
+    slack : (k,) violation of each row, ``max(0, b_i - A_i u) / ||A_i||`` (units of u).
+    iterations : solver iterations (0 for the closed form).
+    """
+
+    u: Array
+    feasible: bool
+    status: str
+    slack: Array
+    iterations: int = 0
+
+
+@dataclass
+class _Scaled:
+    """The problem in scaled variables z = (u - c) / s with unit-norm rows."""
+
+    c: Array
+    s: Array
+    z_ref: Array
+    A: Array
+    b: Array
+    lo: Array
+    hi: Array
+    P: Array
+    q: Array
+    impossible: bool = False
+    kept: Array = field(default_factory=lambda: np.zeros(0, dtype=bool))
+
+
+def _scale(u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> _Scaled:
+    finite = np.isfinite(lo) & np.isfinite(hi)
+    c = np.where(finite, 0.5 * (lo + hi), 0.0)
+    s = np.where(finite & (hi > lo), 0.5 * (hi - lo), 1.0)
+    z_ref = (u_ref - c) / s
+    As = A * s
+    bs = b - A @ c
+    nrm = np.linalg.norm(As, axis=1)
+    degenerate = nrm < ROW_NORM_EPS
+    impossible = bool(np.any(degenerate & (bs > 0.0)))
+    kept = ~degenerate
+    As = As[kept] / nrm[kept, None]
+    bs = bs[kept] / nrm[kept]
+    w = s**2 / np.max(s**2)
+    P = np.diag(2.0 * w)
+    q = -2.0 * w * z_ref
+    zlo = np.where(np.isfinite(lo), (lo - c) / s, -np.inf)
+    zhi = np.where(np.isfinite(hi), (hi - c) / s, np.inf)
+    return _Scaled(c, s, z_ref, As, bs, zlo, zhi, P, q, impossible, kept)
+
+
+def row_violation(u: Array, A: Array, b: Array) -> Array:
+    """max(0, b_i - A_i u) / ||A_i|| per row (units of u); input-free rows give max(0, b_i)."""
+    nrm = np.linalg.norm(A, axis=-1)
+    v = np.maximum(b - np.einsum("...km,...m->...k", A, u), 0.0)
+    return np.where(nrm > ROW_NORM_EPS, v / np.where(nrm > ROW_NORM_EPS, nrm, 1.0), v)
+
+
+class Solver:
+    """Base of the QP solvers: scaling, feasibility check and restoration are shared."""
+
+    name = "solver"
+
+    def project(self, u_ref: npt.ArrayLike, A: npt.ArrayLike, b: npt.ArrayLike, lo: npt.ArrayLike,
+                hi: npt.ArrayLike) -> Solution:
+        """Certified action closest to ``u_ref`` with ``A u >= b`` and ``lo <= u <= hi``."""
+        u_ref = np.asarray(u_ref, dtype=np.float64)
+        A = np.asarray(A, dtype=np.float64).reshape(-1, u_ref.size)
+        b = np.asarray(b, dtype=np.float64).reshape(-1)
+        lo = np.asarray(lo, dtype=np.float64)
+        hi = np.asarray(hi, dtype=np.float64)
+        sc = _scale(u_ref, A, b, lo, hi)
+        z, status, ok, it = self.solve_qp(sc.P, sc.q, sc.A, sc.b, sc.lo, sc.hi)
+        feasible = ok and not sc.impossible
+        if not feasible:
+            z, status2, _, it2 = self._restore(sc)
+            status = f"{status}; restored ({status2})"
+            it += it2
+        u = np.clip(sc.c + sc.s * z, lo, hi)
+        return Solution(u=u, feasible=feasible, status=status, slack=row_violation(u, A, b), iterations=it)
+
+    def _restore(self, sc: _Scaled) -> tuple[Array, str, bool, int]:
+        return restore(sc.P, sc.q, sc.A, sc.b, sc.lo, sc.hi)
+
+    def solve_qp(self, P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, str, bool, int]:
+        r"""Solve :math:`\min \tfrac12 z^TPz + q^Tz` s.t. :math:`Az \ge b`, :math:`lo \le z \le hi`.
+
+        The unconstrained optimum is returned at once when it is feasible (no
+        row is active: the agent's action is already certified). Returns
+        ``(z, status, solved, iterations)``; ``solved`` is False when the
+        problem is infeasible (or the solver failed).
+        """
+        z0 = -np.linalg.solve(P, q)
+        if _feasible(z0, A, b, lo, hi):
+            return z0, "solved (no active row)", True, 0
+        return self._solve_qp(P, q, A, b, lo, hi)
+
+    def _solve_qp(self, P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, str, bool, int]:
+        r"""Solve :math:`\min \tfrac12 z^TPz + q^Tz` s.t. :math:`Az \ge b`, :math:`lo \le z \le hi`.
+
+        """
+        raise NotImplementedError
+
+
+_INF = 1e30  # what DAQP reads as an infinite bound
+
+
+def restore(P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, str, bool, int]:
+    r"""The restoration QP, solved exactly by a dual active-set method (DAQP).
+
+    :math:`\min_{z,\sigma} \tfrac12 z^TPz + q^Tz + \rho\|\sigma\|^2` s.t.
+    :math:`Az + \sigma \ge b`, :math:`\sigma \ge 0`, :math:`lo \le z \le hi`, with
+    :math:`\rho` = :data:`SLACK_WEIGHT`. Its condition number is about
+    :math:`\rho`, where ADMM (OSQP) and coordinate ascent (Hildreth) stall; an
+    active-set method is exact. Returns ``(z, status, solved, iterations)``.
+    """
+    import daqp
+
+    k, m = A.shape
+    H = np.zeros((m + k, m + k))
+    H[:m, :m] = P
+    H[m:, m:] = 2.0 * SLACK_WEIGHT * np.eye(k)
+    f = np.concatenate([q, np.zeros(k)])
+    # simple bounds first (z, sigma), then the rows A z + sigma >= b
+    C = np.concatenate([A, np.eye(k)], axis=1)
+    upper = np.concatenate([np.minimum(hi, _INF), np.full(k, _INF), np.full(k, _INF)])
+    lower = np.concatenate([np.maximum(lo, -_INF), np.zeros(k), b])
+    x, _, flag, info = daqp.solve(H, f, C, upper, lower, np.zeros(m + 2 * k, dtype=np.int32))
+    z = np.clip(np.asarray(x[:m], dtype=np.float64), lo, hi)
+    ok = int(flag) > 0 and bool(np.all(np.isfinite(z)))
+    return z, f"restoration (daqp exit {int(flag)})", ok, int(info.get("iterations", 0))
+
+
+def _feasible(z: Array, A: Array, b: Array, lo: Array, hi: Array) -> bool:
+    if A.shape[0] and np.max(b - A @ z) > FEASIBILITY_TOL:
+        return False
+    return bool(np.all(z >= lo - FEASIBILITY_TOL) and np.all(z <= hi + FEASIBILITY_TOL))
+
+
+class OSQPSolver(Solver):
+    """OSQP with one workspace per problem shape, set up once and updated every step.
+
+    Parameters
+    ----------
+    eps_abs, eps_rel : float
+        OSQP tolerances (default 1e-9, tight enough for rows to hold to 1e-6).
+    max_iter : int
+    polishing : bool
+        Polish the solution (default on).
+    setup_every_step : bool
+        Build a fresh workspace for every problem (for the benchmark only).
+    """
+
+    name = "osqp"
+
+    def __init__(self, eps_abs: float = 1e-9, eps_rel: float = 1e-9, max_iter: int = 20000,
+                 polishing: bool = True, setup_every_step: bool = False) -> None:
+        import osqp
+
+        self._osqp = osqp
+        self.settings = dict(eps_abs=eps_abs, eps_rel=eps_rel, max_iter=max_iter, polishing=polishing,
+                             verbose=False, warm_starting=True)
+        self.setup_every_step = setup_every_step
+        self._work: dict[tuple[int, int], object] = {}
+        self.setups = 0
+
+    @staticmethod
+    def _dense_csc(M: Array) -> sps.csc_matrix:
+        """CSC with every entry stored (zeros included), so the pattern never changes."""
+        r, c = M.shape
+        indptr = np.arange(0, r * c + 1, r)
+        indices = np.tile(np.arange(r), c)
+        return sps.csc_matrix((M.T.reshape(-1).copy(), indices, indptr), shape=(r, c))
+
+    @staticmethod
+    def _upper_csc(P: Array) -> sps.csc_matrix:
+        """Upper triangle of P in CSC with every entry of the triangle stored."""
+        n = P.shape[0]
+        indptr = np.concatenate([[0], np.cumsum(np.arange(1, n + 1))])
+        indices = np.concatenate([np.arange(j + 1) for j in range(n)])
+        data = np.concatenate([P[: j + 1, j] for j in range(n)])
+        return sps.csc_matrix((data, indices, indptr), shape=(n, n))
+
+    def _solve_qp(self, P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, str, bool, int]:
+        n = q.size
+        k = A.shape[0]
+        C = np.concatenate([A, np.eye(n)], axis=0)
+        lower = np.concatenate([b, lo])
+        upper = np.concatenate([np.full(k, np.inf), hi])
+        P_up = self._upper_csc(P)
+        key = (n, k)
+        work = None if self.setup_every_step else self._work.get(key)
+        if work is None:
+            work = self._osqp.OSQP()
+            work.setup(P_up, q, self._dense_csc(C), lower, upper, **self.settings)
+            self._work[key] = work
+            self.setups += 1
+        else:
+            work.update(q=q, l=lower, u=upper, Ax=C.T.reshape(-1), Px=P_up.data)
+        res = work.solve()
+        status = str(res.info.status)
+        z = np.asarray(res.x, dtype=np.float64)
+        S = self._osqp.SolverStatus
+        if res.info.status_val in (int(S.OSQP_PRIMAL_INFEASIBLE), int(S.OSQP_PRIMAL_INFEASIBLE_INACCURATE)):
+            return np.clip(np.nan_to_num(z), lo, hi), status, False, int(res.info.iter)
+        if not np.all(np.isfinite(z)):
+            return np.clip(np.zeros(n), lo, hi), status, False, int(res.info.iter)
+        return z, status, _feasible(z, A, b, lo, hi), int(res.info.iter)
+
+
+def hildreth(P: Array, q: Array, M: Array, gamma: Array, max_iter: int = 2000, tol: float = 1e-12
+             ) -> tuple[Array, Array, int]:
+    r"""Hildreth's procedure for :math:`\min \tfrac12 z^TPz + q^Tz` s.t. :math:`Mz \le \gamma`, batched.
+
+    Dual coordinate ascent on :math:`\lambda \ge 0`: with :math:`H = MP^{-1}M^T`,
+    :math:`d = \gamma + MP^{-1}q`, each sweep sets
+    :math:`\lambda_i = \max(0, -(d_i + \sum_{j\ne i} H_{ij}\lambda_j)/H_{ii})`;
+    then :math:`z = -P^{-1}(q + M^T\lambda)`.
+
+    Shapes: ``P`` (…, n, n), ``q`` (…, n), ``M`` (…, k, n), ``gamma`` (…, k), any
+    leading batch axes. Returns ``(z, converged, sweeps)``.
+    """
+    Pinv = np.linalg.inv(P)
+    MPi = M @ Pinv
+    H = MPi @ np.swapaxes(M, -1, -2)
+    d = gamma + np.einsum("...kn,...n->...k", MPi, q)
+    k = M.shape[-2]
+    lam = np.zeros(d.shape)
+    diag = np.diagonal(H, axis1=-2, axis2=-1)
+    safe_diag = np.where(diag > 0, diag, 1.0)
+    converged = np.zeros(d.shape[:-1], dtype=bool)
+    sweeps = 0
+    for sweeps in range(1, max_iter + 1):
+        old = lam.copy()
+        for i in range(k):
+            w = -(d[..., i] + np.einsum("...j,...j->...", H[..., i, :], lam) - diag[..., i] * lam[..., i])
+            lam[..., i] = np.where(diag[..., i] > 0, np.maximum(0.0, w / safe_diag[..., i]), 0.0)
+        change = np.max(np.abs(lam - old), axis=-1) if k else np.zeros(d.shape[:-1])
+        converged = change <= tol * (1.0 + np.max(np.abs(lam), axis=-1, initial=0.0))
+        if np.all(converged):
+            break
+    z = -np.einsum("...nm,...m->...n", Pinv, q + np.einsum("...kn,...k->...n", M, lam))
+    return z, converged, sweeps
+
+
+class HildrethSolver(Solver):
+    """Hildreth's QP procedure (the thesis's embedded solver).
+
+    Parameters
+    ----------
+    max_iter : int
+        Maximum number of sweeps (default 2000).
+    tol : float
+        Relative change of the multipliers that ends the sweeps (default 1e-12).
+    """
+
+    name = "hildreth"
+
+    def __init__(self, max_iter: int = 2000, tol: float = 1e-12) -> None:
+        if not isinstance(max_iter, int) or max_iter < 1:
+            raise ParameterError(f"max_iter must be a positive integer, got {max_iter!r}")
+        if not (isinstance(tol, (int, float)) and tol > 0):
+            raise ParameterError(f"tol must be positive, got {tol!r}")
+        self.max_iter = max_iter
+        self.tol = float(tol)
+
+    def _solve_qp(self, P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, str, bool, int]:
+        n = q.size
+        fl, fh = np.isfinite(lo), np.isfinite(hi)
+        eye = np.eye(n)
+        M = np.concatenate([-A, eye[fh], -eye[fl]], axis=0)
+        g = np.concatenate([-b, hi[fh], -lo[fl]])
+        z, conv, sweeps = hildreth(P, q, M, g, self.max_iter, self.tol)
+        ok = _feasible(z, A, b, lo, hi)
+        status = "solved" if (ok and bool(conv)) else ("solved (max sweeps)" if ok else "infeasible")
+        return np.clip(z, lo, hi), status, ok, sweeps
+
+
+class ExplicitSolver(Solver):
+    r"""The explicit solution (2.19), (3.10), (4.21): closed-form projection onto one row.
+
+    :math:`u = u_{ref} + \max(0, b - a u_{ref}) / \|a\|^2\, a^T`. With a scalar input
+    the action bounds are handled exactly (the row is an interval); with
+    several inputs the bounds must be infinite. Valid for one row only.
+    """
+
+    name = "explicit"
+
+    def project(self, u_ref: npt.ArrayLike, A: npt.ArrayLike, b: npt.ArrayLike, lo: npt.ArrayLike,
+                hi: npt.ArrayLike) -> Solution:
+        u_ref = np.asarray(u_ref, dtype=np.float64)
+        A = np.asarray(A, dtype=np.float64).reshape(-1, u_ref.size)
+        b = np.asarray(b, dtype=np.float64).reshape(-1)
+        lo = np.asarray(lo, dtype=np.float64)
+        hi = np.asarray(hi, dtype=np.float64)
+        u, feasible = explicit_projection(u_ref, A, b, lo, hi)
+        status = "solved" if feasible else "infeasible; bounded best effort"
+        return Solution(u=u, feasible=bool(feasible), status=status, slack=row_violation(u, A, b))
+
+
+def explicit_projection(u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, Array]:
+    """Closed form, batched over leading axes: ``u_ref`` (…, m), ``A`` (…, 1, m), ``b`` (…, 1).
+
+    Returns ``(u, feasible)``. For m = 1 the row ``a u >= b`` is the interval
+    ``u >= b/a`` (a > 0) or ``u <= b/a`` (a < 0); intersected with the bounds
+    it gives the exact QP solution, and when empty the bound that violates the
+    row least. For m > 1 the bounds must be infinite.
+    """
+    if A.shape[-2] != 1:
+        raise ParameterError(f"the explicit solution handles exactly one row, got {A.shape[-2]} rows")
+    a = A[..., 0, :]
+    bb = b[..., 0]
+    nrm2 = np.einsum("...m,...m->...", a, a)
+    viol = bb - np.einsum("...m,...m->...", a, u_ref)
+    if u_ref.shape[-1] == 1:
+        aa = a[..., 0]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            edge = np.where(aa != 0, bb / np.where(aa != 0, aa, 1.0), 0.0)
+        low = np.where(aa > 0, np.maximum(lo[..., 0], edge), lo[..., 0])
+        high = np.where(aa < 0, np.minimum(hi[..., 0], edge), hi[..., 0])
+        no_input = nrm2 <= ROW_NORM_EPS**2
+        feasible = np.where(no_input, bb <= 0, low <= high + 1e-15 * np.maximum(1.0, np.abs(high)))
+        inside = np.clip(u_ref[..., 0], low, np.maximum(high, low))
+        best = np.where(aa > 0, hi[..., 0], np.where(aa < 0, lo[..., 0], np.clip(u_ref[..., 0], lo[..., 0], hi[..., 0])))
+        u = np.where(feasible, np.where(no_input, np.clip(u_ref[..., 0], lo[..., 0], hi[..., 0]), inside), best)
+        return u[..., None], feasible
+    if np.any(np.isfinite(lo)) or np.any(np.isfinite(hi)):
+        raise ParameterError(
+            "the explicit solution handles action bounds only for a scalar input; use solver='osqp' or 'hildreth'"
+        )
+    step = np.where(nrm2 > ROW_NORM_EPS**2, np.maximum(viol, 0.0) / np.where(nrm2 > 0, nrm2, 1.0), 0.0)
+    u = u_ref + step[..., None] * a
+    return u, (nrm2 > ROW_NORM_EPS**2) | (bb <= 0)
+
+
+SOLVERS = {"osqp": OSQPSolver, "hildreth": HildrethSolver, "explicit": ExplicitSolver}
+
+
+def make_solver(solver: str | Solver, options: dict[str, object] | None = None) -> Solver:
+    """A solver by name (``"osqp"``, ``"hildreth"``, ``"explicit"``) with options, or an instance."""
+    if isinstance(solver, Solver):
+        if options:
+            raise ParameterError("solver_options apply to a solver given by name, not to an instance")
+        return solver
+    if solver not in SOLVERS:
+        raise ParameterError(f"solver must be one of {sorted(SOLVERS)} or a Solver instance, got {solver!r}")
+    try:
+        return SOLVERS[solver](**(options or {}))  # type: ignore[arg-type]
+    except TypeError as e:
+        raise ParameterError(f"bad solver_options for {solver!r}: {e}") from e
