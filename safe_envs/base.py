@@ -30,6 +30,7 @@ import numpy.typing as npt
 
 from safe_envs.barrier import Barrier
 from safe_envs.errors import ActionError, ParameterError, unknown_names
+from safe_envs.integrators import rk4
 from safe_envs.model import ControlAffineModel, compile_scalar_tuple
 
 __all__ = ["SafeControlEnv", "replace_params", "check_dt", "DYNAMICS"]
@@ -200,17 +201,7 @@ class SafeControlEnv(gym.Env[Array, Array]):
 
     def _integrate(self, xs: tuple[float, ...], us: tuple[float, ...]) -> tuple[float, ...]:
         """RK4 over one control period, input held (zero-order hold)."""
-        h = self.dt / self.substeps
-        t0 = self.t
-        f = self._derivative
-        for i in range(self.substeps):
-            t = t0 + i * h
-            k1 = f(t, xs, us)
-            k2 = f(t + h / 2, tuple([a + h / 2 * b for a, b in zip(xs, k1)]), us)
-            k3 = f(t + h / 2, tuple([a + h / 2 * b for a, b in zip(xs, k2)]), us)
-            k4 = f(t + h, tuple([a + h * b for a, b in zip(xs, k3)]), us)
-            xs = tuple([a + h / 6 * (b1 + 2 * b2 + 2 * b3 + b4) for a, b1, b2, b3, b4 in zip(xs, k1, k2, k3, k4)])
-        return xs
+        return rk4(self._derivative, self.t, xs, us, self.dt / self.substeps, self.substeps)
 
     def _check_action(self, action: npt.ArrayLike) -> list[float]:
         """The action as floats; NaN, infinite or wrongly shaped actions raise :class:`ActionError`."""

@@ -29,3 +29,7 @@ __all__ = [
     "hocbf_gains",
     "make_solver",
 ]
+
+from shields.wrapper import CBFShield, DCBFShield, ECBFShield, RECBFShield, Shield, SMCBFShield  # noqa: E402
+
+__all__ += ["CBFShield", "DCBFShield", "ECBFShield", "RECBFShield", "SMCBFShield", "Shield"]

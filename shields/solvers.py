@@ -305,7 +305,8 @@ def hildreth(P: Array, q: Array, M: Array, gamma: Array, max_iter: int = 2000, t
     safe_diag = np.where(diag > 0, diag, 1.0)
     converged = np.zeros(d.shape[:-1], dtype=bool)
     sweeps = 0
-    for sweeps in range(1, max_iter + 1):
+    while sweeps < max_iter:
+        sweeps += 1
         old = lam.copy()
         for i in range(k):
             w = -(d[..., i] + np.einsum("...j,...j->...", H[..., i, :], lam) - diag[..., i] * lam[..., i])
@@ -396,8 +397,9 @@ def explicit_projection(u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) 
         no_input = nrm2 <= ROW_NORM_EPS**2
         feasible = np.where(no_input, bb <= 0, low <= high + 1e-15 * np.maximum(1.0, np.abs(high)))
         inside = np.clip(u_ref[..., 0], low, np.maximum(high, low))
-        best = np.where(aa > 0, hi[..., 0], np.where(aa < 0, lo[..., 0], np.clip(u_ref[..., 0], lo[..., 0], hi[..., 0])))
-        u = np.where(feasible, np.where(no_input, np.clip(u_ref[..., 0], lo[..., 0], hi[..., 0]), inside), best)
+        clipped = np.clip(u_ref[..., 0], lo[..., 0], hi[..., 0])
+        best = np.where(aa > 0, hi[..., 0], np.where(aa < 0, lo[..., 0], clipped))
+        u = np.where(feasible, np.where(no_input, clipped, inside), best)
         return u[..., None], feasible
     if np.any(np.isfinite(lo)) or np.any(np.isfinite(hi)):
         raise ParameterError(

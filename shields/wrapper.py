@@ -1,0 +1,454 @@
+"""Shields: Gymnasium wrappers that certify any agent's action with the nominal model.
+
+Vocabulary: the agent's (uncertified) action comes in, the certified action
+goes out to the plant. At each step the shield reads the measured state,
+turns its condition into rows ``A u >= b`` (:mod:`shields.conditions`) and
+solves
+
+    min ||u - u_agent||^2  s.t.  A u >= b,  low <= u <= high
+
+(:mod:`shields.solvers`). The action bounds are part of the problem, not a
+clip afterwards.
+
+A continuous-time condition applied once per control period (sample and hold)
+guarantees ``h >= 0`` only up to the sampling error, and an ECBF only from
+states inside the intersection of its sets (appendix D). So the shield also
+predicts the next sample with the nominal model (RK4 over ``dt``) and reports
+``feasible=False`` when the prediction leaves the safe set: under nominal
+dynamics no violation then comes without a preceding ``feasible=False``.
+
+When rows and bounds cannot all hold, the shield returns the bounded action that minimizes the rows' violation, reports
+``feasible=False``, counts it and warns once per episode
+(:class:`ShieldInfeasibleWarning`); with ``on_infeasible="raise"`` it raises
+:class:`ShieldInfeasibleError` instead. It never returns NaN.
+
+Each step adds ``info["shield"]``:
+
+=================  ==========================================================
+``action_in``      the action received (agent's units)
+``action_out``     the certified action sent to the plant
+``correction``     ``action_out - action_in``
+``correction_norm`` its Euclidean norm
+``intervened``     whether the action was changed
+``active``         whether the shield was on (``t >= active_after``)
+``h``              the shield's barrier values at the measured state
+``feasible``       whether the shield could certify the action: every row and bound
+                   holds, and the nominal model's next sample stays in the safe set
+``predicted_h``    the barrier values at that predicted next sample
+``slack``          the largest row violation of the certified action (units of u)
+``solver_status``  the solver's status text
+``condition``      "CBF", "ECBF", "RECBF", "SMCBF" or "DCBF"
+=================  ==========================================================
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import warnings
+from collections.abc import Callable, Sequence
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+import numpy.typing as npt
+
+from safe_envs.barrier import Barrier
+from safe_envs.errors import ActionError, ParameterError
+from safe_envs.integrators import rk4
+from safe_envs.model import ControlAffineModel
+from shields.conditions import (
+    CBFCondition,
+    Condition,
+    DCBFCondition,
+    ECBFCondition,
+    HdSpec,
+    RECBFCondition,
+    SMCBFCondition,
+)
+from shields.errors import ShieldInfeasibleError, ShieldInfeasibleWarning
+from shields.solvers import ExplicitSolver, Solver, make_solver
+
+__all__ = ["Shield", "CBFShield", "ECBFShield", "RECBFShield", "SMCBFShield", "DCBFShield", "SHIELD_INFO_KEYS"]
+
+logger = logging.getLogger("shields")
+Array = npt.NDArray[np.float64]
+BarrierSpec = None | str | Barrier | Sequence[str | Barrier]
+StateFn = Callable[[gym.Env], npt.ArrayLike]
+
+SHIELD_INFO_KEYS = (
+    "action_in",
+    "action_out",
+    "correction",
+    "correction_norm",
+    "intervened",
+    "active",
+    "h",
+    "feasible",
+    "predicted_h",
+    "slack",
+    "solver_status",
+    "condition",
+)
+ON_INFEASIBLE = ("warn", "raise", "ignore")
+
+
+def resolve_barriers(spec: BarrierSpec, env: gym.Env) -> tuple[Barrier, ...]:
+    """Barriers from ``None`` (the env's safety barriers), a name of ``candidate_barriers``, a Barrier, or a list."""
+    if spec is None:
+        bs = getattr(env, "barriers", None)
+        if not bs:
+            raise ParameterError(
+                f"{type(env).__name__} has no `barriers`: pass barriers= (safe_envs.Barrier objects)"
+            )
+        return tuple(bs)
+    if isinstance(spec, (str, Barrier)):
+        spec = [spec]
+    out: list[Barrier] = []
+    cands = getattr(env, "candidate_barriers", {}) or {}
+    for item in spec:
+        if isinstance(item, Barrier):
+            out.append(item)
+        elif isinstance(item, str):
+            if item not in cands:
+                raise ParameterError(f"unknown barrier name {item!r}; the env's candidate_barriers are {sorted(cands)}")
+            out.extend(cands[item])
+        else:
+            raise ParameterError(f"barriers must be names or safe_envs.Barrier objects, got {item!r}")
+    if not out:
+        raise ParameterError("barriers is empty: give at least one barrier")
+    return tuple(out)
+
+
+class Shield(gym.Wrapper[Any, Array, Any, Array]):
+    """Base of the shields; subclasses build one :class:`Condition` per barrier.
+
+    Parameters
+    ----------
+    env : gymnasium.Env with a Box action space
+    barriers : None, str, Barrier or list
+        ``None``: the env's safety barriers; a name of ``env.unwrapped.candidate_barriers``;
+        any :class:`safe_envs.Barrier` (several give several rows).
+    solver : ``"osqp"`` (default), ``"hildreth"``, ``"explicit"`` or a :class:`Solver`.
+    solver_options : dict, optional
+        Keyword arguments of the solver class.
+    active_after : float
+        Seconds after reset before the shield acts (the thesis switches its CBFs
+        on after the initial transient). Before, the agent's action passes.
+    model : ControlAffineModel, optional
+        The nominal model; default ``env.unwrapped.model``.
+    state_fn : callable, optional
+        ``state_fn(env) -> state`` of the model; default ``env.unwrapped.measured_state``.
+    dt : float, optional
+        Control period (s) when the env has no ``dt``; used for time when it has no ``t``.
+    c_e : float
+        Design offset C_e of the explicit solution (2.20), (3.11), (4.22), added to
+        the right-hand side of every row (all solvers, so that they agree).
+    on_infeasible : ``"warn"`` (default), ``"raise"`` or ``"ignore"``.
+    """
+
+    condition_name: ClassVar[str] = "condition"
+
+    def __init__(
+        self,
+        env: gym.Env,
+        *,
+        barriers: BarrierSpec = None,
+        solver: str | Solver = "osqp",
+        solver_options: dict[str, Any] | None = None,
+        active_after: float = 0.0,
+        model: ControlAffineModel | None = None,
+        state_fn: StateFn | None = None,
+        dt: float | None = None,
+        c_e: float = 0.0,
+        on_infeasible: str = "warn",
+    ) -> None:
+        super().__init__(env)
+        base = env.unwrapped
+        if not isinstance(env.action_space, gym.spaces.Box):
+            raise ParameterError(f"a shield needs a Box action space, got {env.action_space!r}")
+        self.model: ControlAffineModel = self._resolve_model(model, base)
+        if state_fn is None:
+            if not hasattr(base, "measured_state"):
+                raise ParameterError(
+                    f"{type(base).__name__} has no `measured_state`: pass state_fn=lambda env: <state of the model>"
+                )
+            state_fn = _measured_state
+        self.state_fn: StateFn = state_fn
+        period = dt if dt is not None else getattr(base, "dt", None)
+        if period is not None and (not isinstance(period, (int, float)) or not math.isfinite(period) or period <= 0):
+            raise ParameterError(f"dt must be a positive number of seconds, got {period!r}")
+        self.dt: float | None = None if period is None else float(period)
+        if not isinstance(active_after, (int, float)) or not math.isfinite(active_after) or active_after < 0:
+            raise ParameterError(f"active_after must be a non-negative number of seconds, got {active_after!r}")
+        self.active_after = float(active_after)
+        if self.active_after > 0 and not hasattr(base, "t") and self.dt is None:
+            raise ParameterError("active_after needs the time: the env has neither `t` nor `dt`; pass dt=")
+        if on_infeasible not in ON_INFEASIBLE:
+            raise ParameterError(f"on_infeasible must be one of {list(ON_INFEASIBLE)}, got {on_infeasible!r}")
+        self.on_infeasible = on_infeasible
+        if not isinstance(c_e, (int, float)) or not math.isfinite(c_e):
+            raise ParameterError(f"c_e must be a finite number, got {c_e!r}")
+        self.c_e = float(c_e)
+        self.barriers: tuple[Barrier, ...] = resolve_barriers(barriers, base)
+        self.conditions: tuple[Condition, ...] = tuple(self._make_condition(k, b) for k, b in enumerate(self.barriers))
+        self.low = np.asarray(env.action_space.low, dtype=np.float64).reshape(-1)
+        self.high = np.asarray(env.action_space.high, dtype=np.float64).reshape(-1)
+        if self.low.size != self.model.m:
+            raise ParameterError(
+                f"the env's action has {self.low.size} entries but the model {self.model.name!r} has "
+                f"{self.model.m} inputs {list(self.model.input_names)}"
+            )
+        self.solver: Solver = make_solver(solver, solver_options)
+        n_rows = sum(c.n_rows for c in self.conditions)
+        if isinstance(self.solver, ExplicitSolver):
+            if n_rows != 1:
+                raise ParameterError(
+                    f"the explicit solution handles one row, but {len(self.barriers)} barrier(s) give {n_rows} "
+                    f"rows: use solver='osqp' or 'hildreth'"
+                )
+            if self.model.m > 1 and (np.any(np.isfinite(self.low)) or np.any(np.isfinite(self.high))):
+                raise ParameterError(
+                    "the explicit solution handles action bounds only for a scalar input; "
+                    "use solver='osqp' or 'hildreth'"
+                )
+        self.substeps = int(getattr(base, "substeps", 1) or 1)
+        self._steps = 0
+        self.episode_interventions = 0
+        self.episode_infeasible = 0
+        self.total_interventions = 0
+        self.total_infeasible = 0
+        self._warned = False
+
+    # --------------------------------------------------------------- hooks
+    def _make_condition(self, k: int, barrier: Barrier) -> Condition:
+        """The condition of barrier number ``k``."""
+        raise NotImplementedError
+
+    @staticmethod
+    def _resolve_model(model: ControlAffineModel | None, base: gym.Env) -> ControlAffineModel:
+        if model is not None:
+            if not isinstance(model, ControlAffineModel):
+                raise ParameterError(f"model must be a safe_envs.ControlAffineModel, got {type(model).__name__}")
+            return model
+        m = getattr(base, "model", None)
+        if not isinstance(m, ControlAffineModel):
+            raise ParameterError(
+                f"{type(base).__name__} exposes no `model`: pass model= (a safe_envs.ControlAffineModel) "
+                f"and state_fn="
+            )
+        return m
+
+    # ----------------------------------------------------------- numerics
+    @property
+    def time(self) -> float:
+        """Seconds since reset: the env's ``t`` when it has one, else steps times ``dt``."""
+        t = getattr(self.env.unwrapped, "t", None)
+        if isinstance(t, (int, float)):
+            return float(t)
+        return self._steps * (self.dt or 0.0)
+
+    def rows(self, x: npt.ArrayLike, t: float) -> tuple[Array, Array]:
+        """Stacked rows ``A u >= b`` of every condition at state ``x`` and time ``t`` (with C_e)."""
+        parts = [c.rows(x, t) for c in self.conditions]
+        A = np.concatenate([p[0] for p in parts], axis=-2)
+        b = np.concatenate([p[1] for p in parts], axis=-1) + self.c_e
+        return A, b
+
+    def certify(self, action: npt.ArrayLike, x: npt.ArrayLike, t: float) -> tuple[Array, dict[str, Any]]:
+        """The certified action for ``action`` at state ``x`` and time ``t``, and its report."""
+        a = _check_action(action, self.low.size)
+        x = np.asarray(x, dtype=np.float64)
+        h = np.array([float(b.value(x)) for b in self.barriers])
+        active = t >= self.active_after - 1e-12
+        if active:
+            A, b = self.rows(x, t)
+            sol = self.solver.project(a, A, b, self.low, self.high)
+            u, feasible, status = sol.u, sol.feasible, sol.status
+            slack = float(np.max(sol.slack, initial=0.0))
+        else:
+            u, feasible, status, slack = a.copy(), True, "inactive", 0.0
+        if not np.all(np.isfinite(u)):  # never NaN: fall back to the bounded agent action
+            u, feasible, status = np.clip(np.nan_to_num(a), self.low, self.high), False, f"{status}; non-finite"
+        h_next = self.predict_barriers(x, u)
+        if active and feasible and np.any(h_next < 0.0):
+            feasible, status = False, f"{status}; next sample predicted unsafe"
+        corr = u - a
+        report = {
+            "action_in": a,
+            "action_out": u,
+            "correction": corr,
+            "correction_norm": float(np.linalg.norm(corr)),
+            "intervened": bool(np.any(corr != 0.0)),
+            "active": bool(active),
+            "h": h,
+            "feasible": bool(feasible),
+            "predicted_h": h_next,
+            "slack": slack,
+            "solver_status": status,
+            "condition": self.condition_name,
+        }
+        return u, report
+
+    def predict_barriers(self, x: Array, u: Array) -> Array:
+        """Barrier values at the next sample predicted with the nominal model (RK4, ``substeps`` over ``dt``)."""
+        if self.dt is None:
+            return np.array([float(b.value(x)) for b in self.barriers])
+        model = self.model
+        xs = rk4(lambda _t, xx, uu: model.x_dot_fast(xx, uu), 0.0, tuple(x.tolist()), tuple(u.tolist()),
+                 self.dt / self.substeps, self.substeps)
+        return np.array([b.value_fast(xs) for b in self.barriers])
+
+    # ---------------------------------------------------------------- API
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        self._steps = 0
+        self.episode_interventions = 0
+        self.episode_infeasible = 0
+        self._warned = False
+        for c in self.conditions:
+            c.reset()
+        return self.env.reset(seed=seed, options=options)
+
+    def step(self, action: npt.ArrayLike) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        x = self.state_fn(self.env)
+        u, report = self.certify(action, x, self.time)
+        if not report["feasible"]:
+            self._infeasible(report)
+        self.episode_interventions += int(report["intervened"])
+        self.total_interventions += int(report["intervened"])
+        obs, reward, terminated, truncated, info = self.env.step(u.reshape(self.env.action_space.shape))
+        self._steps += 1
+        info = dict(info)
+        info["shield"] = report
+        return obs, reward, terminated, truncated, info
+
+    def _infeasible(self, report: dict[str, Any]) -> None:
+        self.episode_infeasible += 1
+        self.total_infeasible += 1
+        msg = (
+            f"{type(self).__name__} could not certify the action at t = {self.time:.6g} s "
+            f"({report['solver_status']}; largest row violation {report['slack']:.3g}, predicted next h "
+            f"{np.round(report['predicted_h'], 9).tolist()}); sending the bounded action that violates the rows least"
+        )
+        if self.on_infeasible == "raise":
+            raise ShieldInfeasibleError(msg)
+        if self.on_infeasible == "warn" and not self._warned:
+            self._warned = True
+            warnings.warn(msg, ShieldInfeasibleWarning, stacklevel=3)
+            logger.warning(msg)
+
+
+def _measured_state(env: gym.Env) -> Array:
+    return env.unwrapped.measured_state  # type: ignore[no-any-return, attr-defined]
+
+
+def _check_action(action: npt.ArrayLike, m: int) -> Array:
+    a = np.asarray(action, dtype=np.float64).reshape(-1)
+    if a.size != m:
+        raise ActionError(f"action must have {m} entries, got {a.size}: {a.tolist()}")
+    if not np.all(np.isfinite(a)):
+        raise ActionError(f"the agent's action must be finite, got {a.tolist()}")
+    return a
+
+
+class CBFShield(Shield):
+    """Zeroing CBF of relative degree one with alpha(h) = gamma h (2.13), (2.18).
+
+    ``gamma`` (1/s, > 0). A barrier of higher relative degree raises
+    :class:`RelativeDegreeError` suggesting :class:`ECBFShield`.
+    """
+
+    condition_name = "CBF"
+
+    def __init__(self, env: gym.Env, *, gamma: float = 1.0, **kwargs: Any) -> None:
+        self.gamma = gamma
+        super().__init__(env, **kwargs)
+
+    def _make_condition(self, k: int, barrier: Barrier) -> Condition:
+        return CBFCondition(barrier, self.model, self.gamma)
+
+
+class ECBFShield(Shield):
+    """Exponential CBF of any relative degree r with gains K_b of length r (3.7), (3.9).
+
+    ``gains``: one sequence for every barrier, or a list of sequences (one per barrier).
+    HOCBF with linear class-K functions: ``gains=shields.hocbf_gains([k1, ..., kr])`` (remark D.1).
+    """
+
+    condition_name = "ECBF"
+
+    def __init__(self, env: gym.Env, *, gains: Sequence[float] | Sequence[Sequence[float]], **kwargs: Any) -> None:
+        self.gains = gains
+        super().__init__(env, **kwargs)
+
+    def _gains_for(self, k: int) -> Sequence[float]:
+        g = self.gains
+        if len(g) and isinstance(g[0], (list, tuple, np.ndarray)):
+            if len(g) != len(self.barriers):
+                raise ParameterError(f"gains gives {len(g)} gain vectors for {len(self.barriers)} barriers")
+            return g[k]  # type: ignore[return-value]
+        return g  # type: ignore[return-value]
+
+    def _make_condition(self, k: int, barrier: Barrier) -> Condition:
+        return ECBFCondition(barrier, self.model, self._gains_for(k))
+
+
+class RECBFShield(ECBFShield):
+    """Robust ECBF (4.1)-(4.6) in its worst-case two-row form; ``delta1_max`` >= 0, ``delta2_max`` in [0, 1)."""
+
+    condition_name = "RECBF"
+
+    def __init__(
+        self,
+        env: gym.Env,
+        *,
+        gains: Sequence[float] | Sequence[Sequence[float]],
+        delta1_max: float,
+        delta2_max: float,
+        **kwargs: Any,
+    ) -> None:
+        self.delta1_max = delta1_max
+        self.delta2_max = delta2_max
+        super().__init__(env, gains=gains, **kwargs)
+
+    def _make_condition(self, k: int, barrier: Barrier) -> Condition:
+        return RECBFCondition(barrier, self.model, self._gains_for(k), self.delta1_max, self.delta2_max)
+
+
+class SMCBFShield(Shield):
+    """Sliding-mode CBF (4.7)-(4.20): ``lam``, ``eta``, ``phi``, ``delta_max``, ``h_d``, ``k_smc``."""
+
+    condition_name = "SMCBF"
+
+    def __init__(
+        self,
+        env: gym.Env,
+        *,
+        lam: float,
+        eta: float,
+        phi: float,
+        delta_max: float,
+        h_d: HdSpec = 0.0,
+        k_smc: float | None = None,
+        **kwargs: Any,
+    ) -> None:
+        self.lam, self.eta, self.phi, self.delta_max, self.h_d, self.k_smc = lam, eta, phi, delta_max, h_d, k_smc
+        super().__init__(env, **kwargs)
+
+    def _make_condition(self, k: int, barrier: Barrier) -> Condition:
+        return SMCBFCondition(barrier, self.model, self.lam, self.eta, self.phi, self.delta_max, self.h_d, self.k_smc)
+
+
+class DCBFShield(Shield):
+    """Discrete-time CBF (5.7) with ``gamma_d`` in (0, 1], at the control period ``dt`` (default the env's)."""
+
+    condition_name = "DCBF"
+
+    def __init__(self, env: gym.Env, *, gamma_d: float, **kwargs: Any) -> None:
+        self.gamma_d = gamma_d
+        super().__init__(env, **kwargs)
+
+    def _make_condition(self, k: int, barrier: Barrier) -> Condition:
+        if self.dt is None:
+            raise ParameterError("DCBFShield needs the control period: the env has no `dt`; pass dt=")
+        return DCBFCondition(barrier, self.model, self.gamma_d, self.dt)
