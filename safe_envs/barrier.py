@@ -72,6 +72,8 @@ class BarrierDerivatives:
     eta: Callable[[Array], Array]
     lf_r: Callable[[Array], Array]
     lg_lf_r1: Callable[[Array], Array]
+    #: one state as floats -> (eta_0, ..., eta_{r-1}, L_f^r h, L_g L_f^{r-1} h ...) as floats
+    viol_fast: Callable[..., tuple[float, ...]]
 
 
 class Barrier:
@@ -168,6 +170,7 @@ class Barrier:
             eta=compile_vector(lie[:r], self.states),
             lf_r=compile_vector([lie[r]], self.states),
             lg_lf_r1=compile_vector(list(lg), self.states),
+            viol_fast=compile_scalar_tuple([*lie[: r + 1], *list(lg)], self.states),
         )
         self._cache[model] = d
         return d

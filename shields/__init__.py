@@ -33,3 +33,11 @@ __all__ = [
 from shields.wrapper import CBFShield, DCBFShield, ECBFShield, RECBFShield, Shield, SMCBFShield  # noqa: E402
 
 __all__ += ["CBFShield", "DCBFShield", "ECBFShield", "RECBFShield", "SMCBFShield", "Shield"]
+
+from shields.action_repeat import ActionRepeat  # noqa: E402
+
+__all__ += ["ActionRepeat"]
+
+from shields.clf_cbf import ClfCbfQP, ClfCbfResult  # noqa: E402
+
+__all__ += ["ClfCbfQP", "ClfCbfResult"]

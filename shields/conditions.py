@@ -80,8 +80,11 @@ class Condition:
         """Forget any memory between episodes (none by default)."""
 
     def _viol(self, x: Array) -> tuple[Array, Array, Array]:
-        """eta (…, r), L_f^r h (…,), L_g L_f^{r-1} h (…, m)."""
+        """eta (…, r), L_f^r h (…,), L_g L_f^{r-1} h (…, m) of the virtual input-output linearization (3.2)-(3.4)."""
         d = self.barrier.derivatives(self.model)
+        if x.ndim == 1:
+            v = np.array(d.viol_fast(*x.tolist()))
+            return v[: self.r], v[self.r], v[self.r + 1 :]
         return d.eta(x), d.lf_r(x)[..., 0], d.lg_lf_r1(x)
 
 

@@ -103,25 +103,38 @@ class _Scaled:
     kept: Array = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
 
-def _scale(u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> _Scaled:
+@dataclass(frozen=True)
+class _BoundScaling:
+    """z = (u - c) / s maps finite bounds to [-1, 1]; the objective weight is w = s^2 / max s^2."""
+
+    c: Array
+    s: Array
+    w: Array
+    P: Array
+    zlo: Array
+    zhi: Array
+
+
+def _bound_scaling(lo: Array, hi: Array) -> _BoundScaling:
     finite = np.isfinite(lo) & np.isfinite(hi)
     c = np.where(finite, 0.5 * (lo + hi), 0.0)
     s = np.where(finite & (hi > lo), 0.5 * (hi - lo), 1.0)
-    z_ref = (u_ref - c) / s
-    As = A * s
-    bs = b - A @ c
-    nrm = np.linalg.norm(As, axis=1)
-    degenerate = nrm < ROW_NORM_EPS
-    impossible = bool(np.any(degenerate & (bs > 0.0)))
-    kept = ~degenerate
-    As = As[kept] / nrm[kept, None]
-    bs = bs[kept] / nrm[kept]
     w = s**2 / np.max(s**2)
-    P = np.diag(2.0 * w)
-    q = -2.0 * w * z_ref
     zlo = np.where(np.isfinite(lo), (lo - c) / s, -np.inf)
     zhi = np.where(np.isfinite(hi), (hi - c) / s, np.inf)
-    return _Scaled(c, s, z_ref, As, bs, zlo, zhi, P, q, impossible, kept)
+    return _BoundScaling(c, s, w, np.diag(2.0 * w), zlo, zhi)
+
+
+def _scale(u_ref: Array, A: Array, b: Array, bs: _BoundScaling) -> _Scaled:
+    z_ref = (u_ref - bs.c) / bs.s
+    As = A * bs.s
+    bb = b - A @ bs.c
+    nrm = np.sqrt(np.einsum("km,km->k", As, As))
+    kept = nrm >= ROW_NORM_EPS
+    impossible = bool(np.any(~kept & (bb > 0.0)))
+    As = As[kept] / nrm[kept, None]
+    bb = bb[kept] / nrm[kept]
+    return _Scaled(bs.c, bs.s, z_ref, As, bb, bs.zlo, bs.zhi, bs.P, -2.0 * bs.w * z_ref, impossible, kept)
 
 
 def row_violation(u: Array, A: Array, b: Array) -> Array:
@@ -135,6 +148,8 @@ class Solver:
     """Base of the QP solvers: scaling, feasibility check and restoration are shared."""
 
     name = "solver"
+    _bounds_key: tuple[bytes, bytes] | None = None
+    _bounds: _BoundScaling | None = None
 
     def project(self, u_ref: npt.ArrayLike, A: npt.ArrayLike, b: npt.ArrayLike, lo: npt.ArrayLike,
                 hi: npt.ArrayLike) -> Solution:
@@ -144,7 +159,12 @@ class Solver:
         b = np.asarray(b, dtype=np.float64).reshape(-1)
         lo = np.asarray(lo, dtype=np.float64)
         hi = np.asarray(hi, dtype=np.float64)
-        sc = _scale(u_ref, A, b, lo, hi)
+        if np.all(u_ref >= lo) and np.all(u_ref <= hi) and np.all(A @ u_ref >= b):
+            return Solution(u=u_ref.copy(), feasible=True, status="solved (no active row)", slack=np.zeros(b.size))
+        key = (lo.tobytes(), hi.tobytes())
+        if self._bounds_key != key:
+            self._bounds_key, self._bounds = key, _bound_scaling(lo, hi)
+        sc = _scale(u_ref, A, b, self._bounds)
         z, status, ok, it = self.solve_qp(sc.P, sc.q, sc.A, sc.b, sc.lo, sc.hi)
         feasible = ok and not sc.impossible
         if not feasible:
@@ -153,6 +173,30 @@ class Solver:
             it += it2
         u = np.clip(sc.c + sc.s * z, lo, hi)
         return Solution(u=u, feasible=feasible, status=status, slack=row_violation(u, A, b), iterations=it)
+
+    def minimize(self, P: npt.ArrayLike, q: npt.ArrayLike, A: npt.ArrayLike, b: npt.ArrayLike,
+                 lo: npt.ArrayLike, hi: npt.ArrayLike) -> Solution:
+        r"""General QP :math:`\min \tfrac12 z^TPz + q^Tz` s.t. :math:`Az \ge b`, :math:`lo \le z \le hi`.
+
+        Rows are normalized; infeasible problems are restored as in :meth:`project`.
+        """
+        P = np.asarray(P, dtype=np.float64)
+        q = np.asarray(q, dtype=np.float64).reshape(-1)
+        A = np.asarray(A, dtype=np.float64).reshape(-1, q.size)
+        b = np.asarray(b, dtype=np.float64).reshape(-1)
+        lo = np.asarray(lo, dtype=np.float64).reshape(-1)
+        hi = np.asarray(hi, dtype=np.float64).reshape(-1)
+        nrm = np.linalg.norm(A, axis=1)
+        kept = nrm >= ROW_NORM_EPS
+        impossible = bool(np.any(~kept & (b > 0.0)))
+        An, bn = A[kept] / nrm[kept, None], b[kept] / nrm[kept]
+        z, status, ok, it = self.solve_qp(P, q, An, bn, lo, hi)
+        feasible = ok and not impossible
+        if not feasible:
+            z, status2, _, it2 = restore(P, q, An, bn, lo, hi)
+            status, it = f"{status}; restored ({status2})", it + it2
+        z = np.clip(z, lo, hi)
+        return Solution(u=z, feasible=feasible, status=status, slack=row_violation(z, A, b), iterations=it)
 
     def _restore(self, sc: _Scaled) -> tuple[Array, str, bool, int]:
         return restore(sc.P, sc.q, sc.A, sc.b, sc.lo, sc.hi)
@@ -237,6 +281,7 @@ class OSQPSolver(Solver):
                              verbose=False, warm_starting=True)
         self.setup_every_step = setup_every_step
         self._work: dict[tuple[int, int], object] = {}
+        self._P: dict[tuple[int, int], Array] = {}
         self.setups = 0
 
     @staticmethod
@@ -262,16 +307,19 @@ class OSQPSolver(Solver):
         C = np.concatenate([A, np.eye(n)], axis=0)
         lower = np.concatenate([b, lo])
         upper = np.concatenate([np.full(k, np.inf), hi])
-        P_up = self._upper_csc(P)
         key = (n, k)
         work = None if self.setup_every_step else self._work.get(key)
         if work is None:
             work = self._osqp.OSQP()
-            work.setup(P_up, q, self._dense_csc(C), lower, upper, **self.settings)
+            work.setup(self._upper_csc(P), q, self._dense_csc(C), lower, upper, **self.settings)
             self._work[key] = work
+            self._P[key] = P.copy()
             self.setups += 1
+        elif np.array_equal(P, self._P[key]):
+            work.update(q=q, l=lower, u=upper, Ax=C.T.reshape(-1))
         else:
-            work.update(q=q, l=lower, u=upper, Ax=C.T.reshape(-1), Px=P_up.data)
+            self._P[key] = P.copy()
+            work.update(q=q, l=lower, u=upper, Ax=C.T.reshape(-1), Px=self._upper_csc(P).data)
         res = work.solve()
         status = str(res.info.status)
         z = np.asarray(res.x, dtype=np.float64)
@@ -284,7 +332,7 @@ class OSQPSolver(Solver):
 
 
 def hildreth(P: Array, q: Array, M: Array, gamma: Array, max_iter: int = 2000, tol: float = 1e-12
-             ) -> tuple[Array, Array, int]:
+             ) -> tuple[Array, Array, Array, int]:
     r"""Hildreth's procedure for :math:`\min \tfrac12 z^TPz + q^Tz` s.t. :math:`Mz \le \gamma`, batched.
 
     Dual coordinate ascent on :math:`\lambda \ge 0`: with :math:`H = MP^{-1}M^T`,
@@ -293,7 +341,7 @@ def hildreth(P: Array, q: Array, M: Array, gamma: Array, max_iter: int = 2000, t
     then :math:`z = -P^{-1}(q + M^T\lambda)`.
 
     Shapes: ``P`` (…, n, n), ``q`` (…, n), ``M`` (…, k, n), ``gamma`` (…, k), any
-    leading batch axes. Returns ``(z, converged, sweeps)``.
+    leading batch axes. Returns ``(z, lam, converged, sweeps)``.
     """
     Pinv = np.linalg.inv(P)
     MPi = M @ Pinv
@@ -304,19 +352,50 @@ def hildreth(P: Array, q: Array, M: Array, gamma: Array, max_iter: int = 2000, t
     diag = np.diagonal(H, axis1=-2, axis2=-1)
     safe_diag = np.where(diag > 0, diag, 1.0)
     converged = np.zeros(d.shape[:-1], dtype=bool)
+
+    def primal(lam: Array) -> Array:
+        return -np.einsum("...nm,...m->...n", Pinv, q + np.einsum("...kn,...k->...n", M, lam))
+
+    z = primal(lam)
     sweeps = 0
-    while sweeps < max_iter:
+    while sweeps < max_iter and not np.all(converged):
         sweeps += 1
-        old = lam.copy()
         for i in range(k):
             w = -(d[..., i] + np.einsum("...j,...j->...", H[..., i, :], lam) - diag[..., i] * lam[..., i])
             lam[..., i] = np.where(diag[..., i] > 0, np.maximum(0.0, w / safe_diag[..., i]), 0.0)
-        change = np.max(np.abs(lam - old), axis=-1) if k else np.zeros(d.shape[:-1])
-        converged = change <= tol * (1.0 + np.max(np.abs(lam), axis=-1, initial=0.0))
-        if np.all(converged):
-            break
-    z = -np.einsum("...nm,...m->...n", Pinv, q + np.einsum("...kn,...k->...n", M, lam))
-    return z, converged, sweeps
+        # stop when the primal iterate is feasible and has settled: with parallel rows (a scalar input
+        # and its bounds) the dual is singular and its multipliers may keep trading weight forever
+        z_new = primal(lam)
+        settled = np.max(np.abs(z_new - z), axis=-1, initial=0.0) <= tol * (1.0 + np.max(np.abs(z_new), axis=-1))
+        gap = np.einsum("...kn,...n->...k", M, z_new) - gamma
+        slack_ok = np.max(np.abs(lam * gap), axis=-1, initial=0.0) <= 1e-12  # complementary slackness
+        converged = settled & slack_ok & (np.max(gap, axis=-1, initial=-np.inf) <= 1e-10)
+        z = z_new
+    return z, lam, converged, sweeps
+
+
+def polish(P: Array, q: Array, M: Array, gamma: Array, z: Array, lam: Array, tol: float = 1e-6) -> Array:
+    r"""Refine an approximate solution of :math:`\min \tfrac12 z^TPz + q^Tz`, :math:`Mz \le \gamma` on its active set.
+
+    The rows with a positive multiplier or within ``tol`` of equality are taken as active and the KKT system
+    :math:`[P\; M_a^T; M_a\; 0][z; \lambda] = [-q; \gamma_a]` is solved (least
+    squares, for parallel rows). The refined point is kept only if it is
+    feasible and its multipliers are non-negative; otherwise ``z`` is returned.
+    """
+    active = (lam > 0) | (M @ z - gamma > -tol)
+    if not np.any(active):
+        return z
+    Ma, ga = M[active], gamma[active]
+    n, k = z.size, int(active.sum())
+    K = np.zeros((n + k, n + k))
+    K[:n, :n] = P
+    K[:n, n:] = Ma.T
+    K[n:, :n] = Ma
+    sol = np.linalg.lstsq(K, np.concatenate([-q, ga]), rcond=None)[0]
+    z2, lam = sol[:n], sol[n:]
+    if np.all(lam >= -1e-10) and np.all(M @ z2 - gamma <= 1e-12 * (1 + np.abs(gamma))):
+        return z2
+    return z
 
 
 class HildrethSolver(Solver):
@@ -325,14 +404,14 @@ class HildrethSolver(Solver):
     Parameters
     ----------
     max_iter : int
-        Maximum number of sweeps (default 2000).
+        Maximum number of sweeps (default 200); the result is then refined on its active set (:func:`polish`).
     tol : float
         Relative change of the multipliers that ends the sweeps (default 1e-12).
     """
 
     name = "hildreth"
 
-    def __init__(self, max_iter: int = 2000, tol: float = 1e-12) -> None:
+    def __init__(self, max_iter: int = 200, tol: float = 1e-12) -> None:
         if not isinstance(max_iter, int) or max_iter < 1:
             raise ParameterError(f"max_iter must be a positive integer, got {max_iter!r}")
         if not (isinstance(tol, (int, float)) and tol > 0):
@@ -346,7 +425,8 @@ class HildrethSolver(Solver):
         eye = np.eye(n)
         M = np.concatenate([-A, eye[fh], -eye[fl]], axis=0)
         g = np.concatenate([-b, hi[fh], -lo[fl]])
-        z, conv, sweeps = hildreth(P, q, M, g, self.max_iter, self.tol)
+        z, lam, conv, sweeps = hildreth(P, q, M, g, self.max_iter, self.tol)
+        z = polish(P, q, M, g, z, lam)
         ok = _feasible(z, A, b, lo, hi)
         status = "solved" if (ok and bool(conv)) else ("solved (max sweeps)" if ok else "infeasible")
         return np.clip(z, lo, hi), status, ok, sweeps

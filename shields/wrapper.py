@@ -259,7 +259,7 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
         """The certified action for ``action`` at state ``x`` and time ``t``, and its report."""
         a = _check_action(action, self.low.size)
         x = np.asarray(x, dtype=np.float64)
-        h = np.array([float(b.value(x)) for b in self.barriers])
+        h = np.array([b.value_fast(x.tolist()) for b in self.barriers])
         active = t >= self.active_after - 1e-12
         if active:
             A, b = self.rows(x, t)
