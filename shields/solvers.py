@@ -41,6 +41,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
+import scipy.optimize
 import scipy.sparse as sps
 
 from safe_envs.errors import ParameterError
@@ -62,6 +63,8 @@ Array = npt.NDArray[np.float64]
 SLACK_WEIGHT = 1.0e6
 #: a row whose (scaled) norm is below this is "input-free": 0 >= b
 ROW_NORM_EPS = 1e-12
+#: an input-free row 0 >= b holds when b is below this
+INPUT_FREE_TOL = 1e-12
 #: tolerance (scaled action units along the row normal) to call a solution feasible
 FEASIBILITY_TOL = 1e-7
 
@@ -117,8 +120,9 @@ class _BoundScaling:
 
 def _bound_scaling(lo: Array, hi: Array) -> _BoundScaling:
     finite = np.isfinite(lo) & np.isfinite(hi)
-    c = np.where(finite, 0.5 * (lo + hi), 0.0)
-    s = np.where(finite & (hi > lo), 0.5 * (hi - lo), 1.0)
+    lo_f, hi_f = np.where(finite, lo, 0.0), np.where(finite, hi, 0.0)
+    c = 0.5 * (lo_f + hi_f)
+    s = np.where(finite & (hi > lo), 0.5 * (hi_f - lo_f), 1.0)
     w = s**2 / np.max(s**2)
     zlo = np.where(np.isfinite(lo), (lo - c) / s, -np.inf)
     zhi = np.where(np.isfinite(hi), (hi - c) / s, np.inf)
@@ -131,7 +135,7 @@ def _scale(u_ref: Array, A: Array, b: Array, bs: _BoundScaling) -> _Scaled:
     bb = b - A @ bs.c
     nrm = np.sqrt(np.einsum("km,km->k", As, As))
     kept = nrm >= ROW_NORM_EPS
-    impossible = bool(np.any(~kept & (bb > 0.0)))
+    impossible = bool(np.any(~kept & (bb > INPUT_FREE_TOL)))
     As = As[kept] / nrm[kept, None]
     bb = bb[kept] / nrm[kept]
     return _Scaled(bs.c, bs.s, z_ref, As, bb, bs.zlo, bs.zhi, bs.P, -2.0 * bs.w * z_ref, impossible, kept)
@@ -188,7 +192,7 @@ class Solver:
         hi = np.asarray(hi, dtype=np.float64).reshape(-1)
         nrm = np.linalg.norm(A, axis=1)
         kept = nrm >= ROW_NORM_EPS
-        impossible = bool(np.any(~kept & (b > 0.0)))
+        impossible = bool(np.any(~kept & (b > INPUT_FREE_TOL)))
         An, bn = A[kept] / nrm[kept, None], b[kept] / nrm[kept]
         z, status, ok, it = self.solve_qp(P, q, An, bn, lo, hi)
         feasible = ok and not impossible
@@ -222,6 +226,14 @@ class Solver:
 
 
 _INF = 1e30  # what DAQP reads as an infinite bound
+
+
+def _as_upper_rows(A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, Array]:
+    """Rows ``A z >= b`` and finite bounds as ``M z <= g`` (Hildreth's form)."""
+    n = A.shape[1]
+    fl, fh = np.isfinite(lo), np.isfinite(hi)
+    eye = np.eye(n)
+    return np.concatenate([-A, eye[fh], -eye[fl]], axis=0), np.concatenate([-b, hi[fh], -lo[fl]])
 
 
 def restore(P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, str, bool, int]:
@@ -320,7 +332,7 @@ class OSQPSolver(Solver):
         else:
             self._P[key] = P.copy()
             work.update(q=q, l=lower, u=upper, Ax=C.T.reshape(-1), Px=self._upper_csc(P).data)
-        res = work.solve()
+        res = work.solve(raise_error=False)
         status = str(res.info.status)
         z = np.asarray(res.x, dtype=np.float64)
         S = self._osqp.SolverStatus
@@ -328,11 +340,15 @@ class OSQPSolver(Solver):
             return np.clip(np.nan_to_num(z), lo, hi), status, False, int(res.info.iter)
         if not np.all(np.isfinite(z)):
             return np.clip(np.zeros(n), lo, hi), status, False, int(res.info.iter)
+        if res.info.status_val != int(S.OSQP_SOLVED) or not _feasible(z, A, b, lo, hi):
+            # inaccurate or out of iterations (degenerate rows): refine on the active set
+            M, g = _as_upper_rows(A, b, lo, hi)
+            z = polish(P, q, M, g, z, np.zeros(g.size))
         return z, status, _feasible(z, A, b, lo, hi), int(res.info.iter)
 
 
-def hildreth(P: Array, q: Array, M: Array, gamma: Array, max_iter: int = 2000, tol: float = 1e-12
-             ) -> tuple[Array, Array, Array, int]:
+def hildreth(P: Array, q: Array, M: Array, gamma: Array, max_iter: int = 2000, tol: float = 1e-12,
+             lam0: Array | None = None) -> tuple[Array, Array, Array, int]:
     r"""Hildreth's procedure for :math:`\min \tfrac12 z^TPz + q^Tz` s.t. :math:`Mz \le \gamma`, batched.
 
     Dual coordinate ascent on :math:`\lambda \ge 0`: with :math:`H = MP^{-1}M^T`,
@@ -341,14 +357,14 @@ def hildreth(P: Array, q: Array, M: Array, gamma: Array, max_iter: int = 2000, t
     then :math:`z = -P^{-1}(q + M^T\lambda)`.
 
     Shapes: ``P`` (…, n, n), ``q`` (…, n), ``M`` (…, k, n), ``gamma`` (…, k), any
-    leading batch axes. Returns ``(z, lam, converged, sweeps)``.
+    leading batch axes; ``lam0`` warm-starts the multipliers. Returns ``(z, lam, converged, sweeps)``.
     """
     Pinv = np.linalg.inv(P)
     MPi = M @ Pinv
     H = MPi @ np.swapaxes(M, -1, -2)
     d = gamma + np.einsum("...kn,...n->...k", MPi, q)
     k = M.shape[-2]
-    lam = np.zeros(d.shape)
+    lam = np.zeros(d.shape) if lam0 is None else np.array(lam0, dtype=np.float64)
     diag = np.diagonal(H, axis1=-2, axis2=-1)
     safe_diag = np.where(diag > 0, diag, 1.0)
     converged = np.zeros(d.shape[:-1], dtype=bool)
@@ -377,24 +393,34 @@ def hildreth(P: Array, q: Array, M: Array, gamma: Array, max_iter: int = 2000, t
 def polish(P: Array, q: Array, M: Array, gamma: Array, z: Array, lam: Array, tol: float = 1e-6) -> Array:
     r"""Refine an approximate solution of :math:`\min \tfrac12 z^TPz + q^Tz`, :math:`Mz \le \gamma` on its active set.
 
-    The rows with a positive multiplier or within ``tol`` of equality are taken as active and the KKT system
-    :math:`[P\; M_a^T; M_a\; 0][z; \lambda] = [-q; \gamma_a]` is solved (least
-    squares, for parallel rows). The refined point is kept only if it is
-    feasible and its multipliers are non-negative; otherwise ``z`` is returned.
+    Candidate active sets, in turn: the rows within ``tol`` (times 1e-3 to 1e4)
+    of equality or violated, those with a positive multiplier, and their unions. For each,
+    the KKT system :math:`[P\; M_a^T; M_a\; 0][z; \lambda] = [-q; \gamma_a]` is
+    solved (least squares, for parallel rows) and the point is kept if it is
+    feasible and non-negative multipliers (non-negative least squares, robust
+    to degenerate rows) satisfy stationarity. Otherwise ``z`` is returned.
     """
-    active = (lam > 0) | (M @ z - gamma > -tol)
-    if not np.any(active):
-        return z
-    Ma, ga = M[active], gamma[active]
-    n, k = z.size, int(active.sum())
-    K = np.zeros((n + k, n + k))
-    K[:n, :n] = P
-    K[:n, n:] = Ma.T
-    K[n:, :n] = Ma
-    sol = np.linalg.lstsq(K, np.concatenate([-q, ga]), rcond=None)[0]
-    z2, lam = sol[:n], sol[n:]
-    if np.all(lam >= -1e-10) and np.all(M @ z2 - gamma <= 1e-12 * (1 + np.abs(gamma))):
-        return z2
+    gap = M @ z - gamma
+    positive = lam > 0
+    n = z.size
+    candidates = [gap > -t for t in (tol * 1e-3, tol, tol * 1e2, tol * 1e4)]
+    candidates += [positive] + [c | positive for c in candidates]
+    for active in candidates:
+        if not np.any(active):
+            continue
+        Ma, ga = M[active], gamma[active]
+        k = int(active.sum())
+        K = np.zeros((n + k, n + k))
+        K[:n, :n] = P
+        K[:n, n:] = Ma.T
+        K[n:, :n] = Ma
+        z2 = np.linalg.lstsq(K, np.concatenate([-q, ga]), rcond=None)[0][:n]
+        if not np.all(M @ z2 - gamma <= 1e-12 * (1 + np.abs(gamma))):
+            continue
+        grad = P @ z2 + q
+        _, residual = scipy.optimize.nnls(Ma.T, -grad)
+        if residual <= 1e-9 * (1.0 + np.linalg.norm(grad)):
+            return z2
     return z
 
 
@@ -404,14 +430,16 @@ class HildrethSolver(Solver):
     Parameters
     ----------
     max_iter : int
-        Maximum number of sweeps (default 200); the result is then refined on its active set (:func:`polish`).
+        Maximum number of sweeps (default 1000); every 20 sweeps the iterate is refined on its active
+        set (:func:`polish`), which ends the sweeps once it passes the KKT check.
     tol : float
         Relative change of the multipliers that ends the sweeps (default 1e-12).
     """
 
     name = "hildreth"
+    POLISH_EVERY = 20
 
-    def __init__(self, max_iter: int = 200, tol: float = 1e-12) -> None:
+    def __init__(self, max_iter: int = 1000, tol: float = 1e-12) -> None:
         if not isinstance(max_iter, int) or max_iter < 1:
             raise ParameterError(f"max_iter must be a positive integer, got {max_iter!r}")
         if not (isinstance(tol, (int, float)) and tol > 0):
@@ -421,14 +449,20 @@ class HildrethSolver(Solver):
 
     def _solve_qp(self, P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, str, bool, int]:
         n = q.size
-        fl, fh = np.isfinite(lo), np.isfinite(hi)
-        eye = np.eye(n)
-        M = np.concatenate([-A, eye[fh], -eye[fl]], axis=0)
-        g = np.concatenate([-b, hi[fh], -lo[fl]])
-        z, lam, conv, sweeps = hildreth(P, q, M, g, self.max_iter, self.tol)
-        z = polish(P, q, M, g, z, lam)
+        M, g = _as_upper_rows(A, b, lo, hi)
+        # sweeps in chunks, each followed by an exact refinement on the active set; a refinement
+        # that passes the KKT check is the optimum, so the sweeps stop there
+        lam, sweeps, conv, polished = None, 0, False, False
+        while sweeps < self.max_iter and not (conv or polished):
+            chunk = min(self.POLISH_EVERY, self.max_iter - sweeps)
+            z, lam, conv_arr, done = hildreth(P, q, M, g, chunk, self.tol, lam0=lam)
+            sweeps += done
+            conv = bool(conv_arr)
+            z_pol = polish(P, q, M, g, z, lam)
+            polished = z_pol is not z
+            z = z_pol
         ok = _feasible(z, A, b, lo, hi)
-        status = "solved" if (ok and bool(conv)) else ("solved (max sweeps)" if ok else "infeasible")
+        status = "solved" if (ok and (conv or polished)) else ("solved (max sweeps)" if ok else "infeasible")
         return np.clip(z, lo, hi), status, ok, sweeps
 
 
@@ -470,12 +504,13 @@ def explicit_projection(u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) 
     viol = bb - np.einsum("...m,...m->...", a, u_ref)
     if u_ref.shape[-1] == 1:
         aa = a[..., 0]
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             edge = np.where(aa != 0, bb / np.where(aa != 0, aa, 1.0), 0.0)
+        edge = np.nan_to_num(edge, posinf=np.inf, neginf=-np.inf)
         low = np.where(aa > 0, np.maximum(lo[..., 0], edge), lo[..., 0])
         high = np.where(aa < 0, np.minimum(hi[..., 0], edge), hi[..., 0])
         no_input = nrm2 <= ROW_NORM_EPS**2
-        feasible = np.where(no_input, bb <= 0, low <= high + 1e-15 * np.maximum(1.0, np.abs(high)))
+        feasible = np.where(no_input, bb <= INPUT_FREE_TOL, low <= high + 1e-15 * np.maximum(1.0, np.abs(high)))
         inside = np.clip(u_ref[..., 0], low, np.maximum(high, low))
         clipped = np.clip(u_ref[..., 0], lo[..., 0], hi[..., 0])
         best = np.where(aa > 0, hi[..., 0], np.where(aa < 0, lo[..., 0], clipped))
@@ -487,7 +522,7 @@ def explicit_projection(u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) 
         )
     step = np.where(nrm2 > ROW_NORM_EPS**2, np.maximum(viol, 0.0) / np.where(nrm2 > 0, nrm2, 1.0), 0.0)
     u = u_ref + step[..., None] * a
-    return u, (nrm2 > ROW_NORM_EPS**2) | (bb <= 0)
+    return u, (nrm2 > ROW_NORM_EPS**2) | (bb <= INPUT_FREE_TOL)
 
 
 SOLVERS = {"osqp": OSQPSolver, "hildreth": HildrethSolver, "explicit": ExplicitSolver}

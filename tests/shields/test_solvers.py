@@ -1,0 +1,156 @@
+"""The three solvers: rows hold, they agree, closed forms, infeasibility."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from safe_envs import ParameterError
+from shields.solvers import (
+    ExplicitSolver,
+    HildrethSolver,
+    OSQPSolver,
+    explicit_projection,
+    hildreth,
+    make_solver,
+    row_violation,
+)
+
+SOLVERS = {"osqp": OSQPSolver(), "hildreth": HildrethSolver()}
+
+
+@st.composite
+def problems(draw: st.DrawFn, max_m: int = 3, max_k: int = 4):
+    m = draw(st.integers(1, max_m))
+    k = draw(st.integers(1, max_k))
+    fl = st.floats(-3, 3, allow_nan=False, allow_infinity=False)
+    A = np.array(draw(st.lists(fl, min_size=k * m, max_size=k * m))).reshape(k, m)
+    b = np.array(draw(st.lists(fl, min_size=k, max_size=k)))
+    u = np.array(draw(st.lists(st.floats(-5, 5, allow_nan=False), min_size=m, max_size=m)))
+    half = np.array(draw(st.lists(st.floats(0.5, 3), min_size=m, max_size=m)))
+    centre = np.array(draw(st.lists(st.floats(-1, 1), min_size=m, max_size=m)))
+    return u, A, b, centre - half, centre + half
+
+
+def _rows_hold(u: np.ndarray, A: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
+    assert np.all(u >= lo) and np.all(u <= hi)
+    assert np.max(row_violation(u, A, b), initial=0.0) <= 1e-6
+
+
+@settings(max_examples=300, deadline=None)
+@given(problems())
+def test_certified_action_satisfies_rows_and_solvers_agree(p) -> None:
+    u_ref, A, b, lo, hi = p
+    sols = {name: s.project(u_ref, A, b, lo, hi) for name, s in SOLVERS.items()}
+    o, h = sols["osqp"], sols["hildreth"]
+    if o.feasible != h.feasible:
+        # allowed only on the tolerance boundary, or when Hildreth's (linearly converging) sweeps ran out
+        on_boundary = max(float(np.max(s.slack)) for s in sols.values()) <= 1e-6
+        assert on_boundary or (not h.feasible and h.iterations >= SOLVERS["hildreth"].max_iter), (o, h)
+    for s in sols.values():
+        assert np.all(np.isfinite(s.u)) and np.all(s.u >= lo) and np.all(s.u <= hi)
+        if s.feasible:
+            _rows_hold(s.u, A, b, lo, hi)
+    if sols["osqp"].feasible and sols["hildreth"].feasible:
+        np.testing.assert_allclose(sols["osqp"].u, sols["hildreth"].u, atol=1e-6)
+
+
+@settings(max_examples=200, deadline=None)
+@given(problems())
+def test_agent_action_passes_unchanged_when_already_certified(p) -> None:
+    u_ref, A, b, lo, hi = p
+    u_ok = np.clip(u_ref, lo, hi)
+    b = np.minimum(b, A @ u_ok)  # make the agent's (bounded) action satisfy every row
+    for s in SOLVERS.values():
+        sol = s.project(u_ok, A, b, lo, hi)
+        assert sol.feasible
+        np.testing.assert_array_equal(sol.u, u_ok)
+
+
+@settings(max_examples=200, deadline=None)
+@given(problems(max_k=1))
+def test_explicit_agrees_with_qps_for_one_row(p) -> None:
+    u_ref, A, b, lo, hi = p
+    if u_ref.size > 1:  # explicit needs unbounded actions for several inputs: bounds inactive
+        lo, hi = np.full(u_ref.size, -np.inf), np.full(u_ref.size, np.inf)
+    e = ExplicitSolver().project(u_ref, A, b, lo, hi)
+    for s in SOLVERS.values():
+        q = s.project(u_ref, A, b, lo, hi)
+        assert q.feasible == e.feasible
+        if q.feasible:
+            np.testing.assert_allclose(e.u, q.u, atol=1e-6)
+
+
+@pytest.mark.parametrize("name", ["osqp", "hildreth", "explicit"])
+def test_one_dimensional_integrator_closed_form(name: str) -> None:
+    # x' = u, h = x_max - x, CBF row -u >= -gamma h: u* = clip(min(u_agent, gamma h), -1, 1)
+    solver = make_solver(name)
+    gamma, x_max = 2.0, 1.0
+    for x in np.linspace(-1.0, 0.99, 23):
+        for u_agent in np.linspace(-1.5, 1.5, 13):
+            h = x_max - x
+            sol = solver.project(np.array([u_agent]), np.array([[-1.0]]), np.array([-gamma * h]), [-1.0], [1.0])
+            expected = np.clip(min(u_agent, gamma * h), -1.0, 1.0)
+            assert sol.feasible
+            assert sol.u[0] == pytest.approx(expected, abs=1e-9)
+
+
+@pytest.mark.parametrize("name", ["osqp", "hildreth", "explicit"])
+def test_infeasible_returns_bounded_least_violating_action(name: str) -> None:
+    solver = make_solver(name)
+    # u >= 2 cannot hold within [-1, 1]: the least violating bounded action is u = 1
+    sol = solver.project(np.array([-0.5]), np.array([[1.0]]), np.array([2.0]), [-1.0], [1.0])
+    assert not sol.feasible
+    assert sol.u[0] == pytest.approx(1.0, abs=1e-6)
+    assert sol.slack[0] == pytest.approx(1.0, abs=1e-6)
+    # an input-free row 0 u >= 1 can never hold: the agent's action is kept (bounded)
+    sol = solver.project(np.array([3.0]), np.array([[0.0]]), np.array([1.0]), [-1.0], [1.0])
+    assert not sol.feasible and sol.u[0] == pytest.approx(1.0, abs=1e-12)
+
+
+@pytest.mark.parametrize("name", ["osqp", "hildreth"])
+def test_conflicting_rows_are_balanced_by_the_restoration(name: str) -> None:
+    # u >= 1 and u <= -1 conflict: the least-squares violation is at u = 0 (each violated by 1)
+    sol = make_solver(name).project(np.array([0.7]), np.array([[1.0], [-1.0]]), np.array([1.0, 1.0]), [-2.0], [2.0])
+    assert not sol.feasible
+    assert sol.u[0] == pytest.approx(0.0, abs=1e-5)
+    assert np.all(np.isfinite(sol.u))
+
+
+def test_osqp_workspace_is_set_up_once() -> None:
+    s = OSQPSolver()
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        s.project(rng.normal(size=2) * 3, rng.normal(size=(2, 2)), rng.normal(size=2), [-1, -1], [1, 1])
+    assert s.setups == 1
+
+
+def test_hildreth_batches_equal_single_problems() -> None:
+    rng = np.random.default_rng(1)
+    B, n, k = 16, 3, 5
+    L = rng.normal(size=(B, n, n))
+    P = L @ np.swapaxes(L, 1, 2) + np.eye(n)
+    q, M, g = rng.normal(size=(B, n)), rng.normal(size=(B, k, n)), rng.uniform(0.5, 2, size=(B, k))
+    z, lam, conv, _ = hildreth(P, q, M, g, max_iter=5000)
+    for i in range(B):
+        zi, _, ci, _ = hildreth(P[i], q[i], M[i], g[i], max_iter=5000)
+        np.testing.assert_allclose(z[i], zi, atol=1e-9)
+
+
+def test_explicit_batches_and_errors() -> None:
+    u = np.array([[0.5], [-0.2]])
+    A = np.array([[[-1.0]], [[1.0]]])
+    b = np.array([[-0.1], [0.3]])
+    out, feas = explicit_projection(u, A, b, np.array([-1.0]), np.array([1.0]))
+    np.testing.assert_allclose(out[:, 0], [0.1, 0.3])
+    assert feas.all()
+    with pytest.raises(ParameterError, match="one row"):
+        explicit_projection(np.zeros(1), np.zeros((2, 1)), np.zeros(2), np.array([-1.0]), np.array([1.0]))
+    with pytest.raises(ParameterError, match="scalar input"):
+        explicit_projection(np.zeros(2), np.ones((1, 2)), np.zeros(1), np.array([-1.0, -1]), np.array([1.0, 1]))
+    with pytest.raises(ParameterError, match="solver must be one of"):
+        make_solver("cvxpy")
+    with pytest.raises(ParameterError, match="bad solver_options"):
+        make_solver("osqp", {"no_such_option": 1})
