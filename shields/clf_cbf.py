@@ -137,8 +137,9 @@ class ClfCbfQP:
             rows_b.extend(b)
         F = np.zeros(m + 1) if self.F is None else np.asarray(self.F(x) if callable(self.F) else self.F, float)
         lo, hi = self._bounds(x)
-        sol = self.solver.minimize(self.H, F, np.array(rows_A), np.array(rows_b),
-                                   np.append(lo, -np.inf), np.append(hi, np.inf))
+        sol = self.solver.minimize(
+            self.H, F, np.array(rows_A), np.array(rows_b), np.append(lo, -np.inf), np.append(hi, np.inf)
+        )
         h = np.array([float(c.barrier.value(x)) for c in self.conditions])
         return ClfCbfResult(u=sol.u[:m], delta=float(sol.u[m]), feasible=sol.feasible, status=sol.status, V=V, h=h)
 

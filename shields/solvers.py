@@ -155,8 +155,9 @@ class Solver:
     _bounds_key: tuple[bytes, bytes] | None = None
     _bounds: _BoundScaling | None = None
 
-    def project(self, u_ref: npt.ArrayLike, A: npt.ArrayLike, b: npt.ArrayLike, lo: npt.ArrayLike,
-                hi: npt.ArrayLike) -> Solution:
+    def project(
+        self, u_ref: npt.ArrayLike, A: npt.ArrayLike, b: npt.ArrayLike, lo: npt.ArrayLike, hi: npt.ArrayLike
+    ) -> Solution:
         """Certified action closest to ``u_ref`` with ``A u >= b`` and ``lo <= u <= hi``."""
         u_ref = np.asarray(u_ref, dtype=np.float64)
         A = np.asarray(A, dtype=np.float64).reshape(-1, u_ref.size)
@@ -178,8 +179,15 @@ class Solver:
         u = np.clip(sc.c + sc.s * z, lo, hi)
         return Solution(u=u, feasible=feasible, status=status, slack=row_violation(u, A, b), iterations=it)
 
-    def minimize(self, P: npt.ArrayLike, q: npt.ArrayLike, A: npt.ArrayLike, b: npt.ArrayLike,
-                 lo: npt.ArrayLike, hi: npt.ArrayLike) -> Solution:
+    def minimize(
+        self,
+        P: npt.ArrayLike,
+        q: npt.ArrayLike,
+        A: npt.ArrayLike,
+        b: npt.ArrayLike,
+        lo: npt.ArrayLike,
+        hi: npt.ArrayLike,
+    ) -> Solution:
         r"""General QP :math:`\min \tfrac12 z^TPz + q^Tz` s.t. :math:`Az \ge b`, :math:`lo \le z \le hi`.
 
         Rows are normalized; infeasible problems are restored as in :meth:`project`.
@@ -219,9 +227,7 @@ class Solver:
         return self._solve_qp(P, q, A, b, lo, hi)
 
     def _solve_qp(self, P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, str, bool, int]:
-        r"""Solve :math:`\min \tfrac12 z^TPz + q^Tz` s.t. :math:`Az \ge b`, :math:`lo \le z \le hi`.
-
-        """
+        r"""Solve :math:`\min \tfrac12 z^TPz + q^Tz` s.t. :math:`Az \ge b`, :math:`lo \le z \le hi`."""
         raise NotImplementedError
 
 
@@ -284,13 +290,20 @@ class OSQPSolver(Solver):
 
     name = "osqp"
 
-    def __init__(self, eps_abs: float = 1e-9, eps_rel: float = 1e-9, max_iter: int = 20000,
-                 polishing: bool = True, setup_every_step: bool = False) -> None:
+    def __init__(
+        self,
+        eps_abs: float = 1e-9,
+        eps_rel: float = 1e-9,
+        max_iter: int = 20000,
+        polishing: bool = True,
+        setup_every_step: bool = False,
+    ) -> None:
         import osqp
 
         self._osqp = osqp
-        self.settings = dict(eps_abs=eps_abs, eps_rel=eps_rel, max_iter=max_iter, polishing=polishing,
-                             verbose=False, warm_starting=True)
+        self.settings = dict(
+            eps_abs=eps_abs, eps_rel=eps_rel, max_iter=max_iter, polishing=polishing, verbose=False, warm_starting=True
+        )
         self.setup_every_step = setup_every_step
         self._work: dict[tuple[int, int], object] = {}
         self._P: dict[tuple[int, int], Array] = {}
@@ -347,8 +360,9 @@ class OSQPSolver(Solver):
         return z, status, _feasible(z, A, b, lo, hi), int(res.info.iter)
 
 
-def hildreth(P: Array, q: Array, M: Array, gamma: Array, max_iter: int = 2000, tol: float = 1e-12,
-             lam0: Array | None = None) -> tuple[Array, Array, Array, int]:
+def hildreth(
+    P: Array, q: Array, M: Array, gamma: Array, max_iter: int = 2000, tol: float = 1e-12, lam0: Array | None = None
+) -> tuple[Array, Array, Array, int]:
     r"""Hildreth's procedure for :math:`\min \tfrac12 z^TPz + q^Tz` s.t. :math:`Mz \le \gamma`, batched.
 
     Dual coordinate ascent on :math:`\lambda \ge 0`: with :math:`H = MP^{-1}M^T`,
@@ -448,7 +462,6 @@ class HildrethSolver(Solver):
         self.tol = float(tol)
 
     def _solve_qp(self, P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, str, bool, int]:
-        n = q.size
         M, g = _as_upper_rows(A, b, lo, hi)
         # sweeps in chunks, each followed by an exact refinement on the active set; a refinement
         # that passes the KKT check is the optimum, so the sweeps stop there
@@ -476,8 +489,9 @@ class ExplicitSolver(Solver):
 
     name = "explicit"
 
-    def project(self, u_ref: npt.ArrayLike, A: npt.ArrayLike, b: npt.ArrayLike, lo: npt.ArrayLike,
-                hi: npt.ArrayLike) -> Solution:
+    def project(
+        self, u_ref: npt.ArrayLike, A: npt.ArrayLike, b: npt.ArrayLike, lo: npt.ArrayLike, hi: npt.ArrayLike
+    ) -> Solution:
         u_ref = np.asarray(u_ref, dtype=np.float64)
         A = np.asarray(A, dtype=np.float64).reshape(-1, u_ref.size)
         b = np.asarray(b, dtype=np.float64).reshape(-1)

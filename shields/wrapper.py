@@ -98,9 +98,7 @@ def resolve_barriers(spec: BarrierSpec, env: gym.Env) -> tuple[Barrier, ...]:
     if spec is None:
         bs = getattr(env, "barriers", None)
         if not bs:
-            raise ParameterError(
-                f"{type(env).__name__} has no `barriers`: pass barriers= (safe_envs.Barrier objects)"
-            )
+            raise ParameterError(f"{type(env).__name__} has no `barriers`: pass barriers= (safe_envs.Barrier objects)")
         return tuple(bs)
     if isinstance(spec, (str, Barrier)):
         spec = [spec]
@@ -234,8 +232,7 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
         m = getattr(base, "model", None)
         if not isinstance(m, ControlAffineModel):
             raise ParameterError(
-                f"{type(base).__name__} exposes no `model`: pass model= (a safe_envs.ControlAffineModel) "
-                f"and state_fn="
+                f"{type(base).__name__} exposes no `model`: pass model= (a safe_envs.ControlAffineModel) and state_fn="
             )
         return m
 
@@ -295,8 +292,14 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
         if self.dt is None:
             return np.array([float(b.value(x)) for b in self.barriers])
         model = self.model
-        xs = rk4(lambda _t, xx, uu: model.x_dot_fast(xx, uu), 0.0, tuple(x.tolist()), tuple(u.tolist()),
-                 self.dt / self.substeps, self.substeps)
+        xs = rk4(
+            lambda _t, xx, uu: model.x_dot_fast(xx, uu),
+            0.0,
+            tuple(x.tolist()),
+            tuple(u.tolist()),
+            self.dt / self.substeps,
+            self.substeps,
+        )
         return np.array([b.value_fast(xs) for b in self.barriers])
 
     # ---------------------------------------------------------------- API
