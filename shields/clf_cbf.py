@@ -113,7 +113,9 @@ class ClfCbfQP:
         self.input_bounds = input_bounds
         self.solver: Solver = make_solver(solver)
         if self.solver.name == "explicit":
-            raise ParameterError("the explicit solution handles one row, but the CLF-CBF QP has a CLF row and CBF rows: use solver='osqp' or 'hildreth'")
+            raise ParameterError(
+                "the explicit solution handles one row, but the CLF-CBF QP has a CLF row and CBF rows: use solver='osqp' or 'hildreth'"
+            )
 
     def _bounds(self, x: Array) -> tuple[Array, Array]:
         m = self.model.m

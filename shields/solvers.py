@@ -268,6 +268,13 @@ def restore(P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tup
     return z, f"restoration (daqp exit {int(flag)})", ok, int(info.get("iterations", 0))
 
 
+def _has_feasible_point(A: Array, b: Array, lo: Array, hi: Array) -> bool:
+    """Whether ``A z >= b`` and the bounds can all hold: the least-violation problem has zero violation."""
+    n = A.shape[1]
+    z, _, ok, _ = restore(1e-9 * np.eye(n), np.zeros(n), A, b, lo, hi)
+    return ok and _feasible(z, A, b, lo, hi)
+
+
 def _feasible(z: Array, A: Array, b: Array, lo: Array, hi: Array) -> bool:
     if A.shape[0] and np.max(b - A @ z) > FEASIBILITY_TOL:
         return False
@@ -474,6 +481,9 @@ class HildrethSolver(Solver):
             z_pol = polish(P, q, M, g, z, lam)
             polished = z_pol is not z
             z = z_pol
+            if sweeps == done and not (conv or polished) and not _has_feasible_point(A, b, lo, hi):
+                # an infeasible problem makes the multipliers diverge: stop after the first chunk
+                return np.clip(z, lo, hi), "infeasible (certified after the first sweeps)", False, sweeps
         ok = _feasible(z, A, b, lo, hi)
         status = "solved" if (ok and (conv or polished)) else ("solved (max sweeps)" if ok else "infeasible")
         return np.clip(z, lo, hi), status, ok, sweeps
@@ -497,6 +507,8 @@ class ExplicitSolver(Solver):
         b = np.asarray(b, dtype=np.float64).reshape(-1)
         lo = np.asarray(lo, dtype=np.float64)
         hi = np.asarray(hi, dtype=np.float64)
+        if np.all(u_ref >= lo) and np.all(u_ref <= hi) and np.all(A @ u_ref >= b):
+            return Solution(u=u_ref.copy(), feasible=True, status="solved (no active row)", slack=np.zeros(b.size))
         u, feasible = explicit_projection(u_ref, A, b, lo, hi)
         status = "solved" if feasible else "infeasible; bounded best effort"
         return Solution(u=u, feasible=bool(feasible), status=status, slack=row_violation(u, A, b))

@@ -338,7 +338,7 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
         if self.on_infeasible == "warn" and not self._warned:
             self._warned = True
             warnings.warn(msg, ShieldInfeasibleWarning, stacklevel=3)
-            logger.warning(msg)
+        logger.debug(msg)
 
 
 def _measured_state(env: gym.Env) -> Array:

@@ -70,8 +70,13 @@ def test_acc_upper_level_holds_safety_and_comfort() -> None:
 
     # (6.72): H = 2 diag(1, p_delta), F = -2 [F_r / M, 0]; comfort -2 <= a_h* = u - F_r / M <= 2
     ctrl = ClfCbfQP(
-        MODEL, (v_h - VC) ** 2, [headway_barrier()], c_v=5.0, gamma=1.0,
-        H=2 * np.diag([1.0, 100.0]), F=lambda x: -2 * np.array([fr(x), 0.0]),
+        MODEL,
+        (v_h - VC) ** 2,
+        [headway_barrier()],
+        c_v=5.0,
+        gamma=1.0,
+        H=2 * np.diag([1.0, 100.0]),
+        F=lambda x: -2 * np.array([fr(x), 0.0]),
         input_bounds=lambda x: (-2 + fr(x), 2 + fr(x)),
     )
     env.reset(seed=0)

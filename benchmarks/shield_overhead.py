@@ -1,0 +1,109 @@
+"""Per-step time of every shield and solver on the thesis plants, beside the unshielded env and Pendulum-v1.
+
+All measured in the same run, interleaved, medians over repeats; printed as
+microseconds per step and as ratios to the unshielded env and to Pendulum-v1.
+The ``osqp-setup-every-step`` row builds a fresh OSQP workspace at every step,
+to show what the warm workspace saves.
+
+    python benchmarks/shield_overhead.py [--steps 400] [--repeats 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+import warnings
+from collections.abc import Callable
+
+import gymnasium as gym
+import numpy as np
+
+import safe_envs  # noqa: F401
+from shields import CBFShield, DCBFShield, ECBFShield, OSQPSolver, RECBFShield, SMCBFShield
+
+RWP, FUR, MAG, ACC = (
+    "safe_envs/ReactionWheelPendulum-v0",
+    "safe_envs/FurutaPendulum-v0",
+    "safe_envs/Maglev-v0",
+    "safe_envs/AdaptiveCruise-v0",
+)
+MAG_GAINS = [[2000, 200], [2000, 200], [2000, 500]]
+BASE = {
+    "RWP": "ReactionWheelPendulum-v0 (no shield)",
+    "Furuta": "FurutaPendulum-v0 (no shield)",
+    "Maglev": "Maglev-v0 (no shield)",
+    "ACC": "AdaptiveCruise-v0 (no shield)",
+}
+
+
+def configs() -> dict[str, Callable[[], gym.Env]]:
+    c: dict[str, Callable[[], gym.Env]] = {"Pendulum-v1": lambda: gym.make("Pendulum-v1")}
+    for env_id in (RWP, FUR, MAG, ACC):
+        c[f"{env_id.split('/')[1]} (no shield)"] = lambda e=env_id: gym.make(e, initial_state="random")
+    for solver in ("osqp", "hildreth", "explicit"):
+        c[f"RWP CBF (6.14) {solver}"] = lambda s=solver: CBFShield(
+            gym.make(RWP, initial_state="random"), barriers="cbf", gamma=55.0, solver=s
+        )
+        c[f"RWP ECBF (6.15) {solver}"] = lambda s=solver: ECBFShield(
+            gym.make(RWP, initial_state="random"), gains=[2000, 100], solver=s
+        )
+        c[f"Furuta ECBF {solver}"] = lambda s=solver: ECBFShield(
+            gym.make(FUR, initial_state="random"), gains=[1100, 50], solver=s
+        )
+        c[f"Furuta SMCBF {solver}"] = lambda s=solver: SMCBFShield(
+            gym.make(FUR, initial_state="random"), lam=10, eta=5, phi=0.1, delta_max=1, solver=s
+        )
+        c[f"ACC CBF {solver}"] = lambda s=solver: CBFShield(gym.make(ACC, initial_state="random"), gamma=1.0, solver=s)
+    c["RWP ECBF (6.15) osqp-setup-every-step"] = lambda: ECBFShield(
+        gym.make(RWP, initial_state="random"), gains=[2000, 100], solver=OSQPSolver(setup_every_step=True)
+    )
+    for solver in ("osqp", "hildreth"):
+        c[f"RWP DCBF (6.21) dt=0.02 {solver}"] = lambda s=solver: DCBFShield(
+            gym.make(RWP, dt=0.02, substeps=20, initial_state="random"), barriers="dcbf", gamma_d=0.25, solver=s
+        )
+        c[f"Maglev ECBF x3 {solver}"] = lambda s=solver: ECBFShield(
+            gym.make(MAG, initial_state="random"), gains=MAG_GAINS, solver=s
+        )
+        c[f"Maglev RECBF x3 {solver}"] = lambda s=solver: RECBFShield(
+            gym.make(MAG, initial_state="random"), gains=MAG_GAINS, delta1_max=0.05, delta2_max=0.9, solver=s
+        )
+    return c
+
+
+def time_steps(make: Callable[[], gym.Env], steps: int) -> float:
+    env = make()
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    actions = [env.action_space.sample() for _ in range(steps)]
+    t0 = time.perf_counter()
+    for a in actions:
+        _, _, terminated, truncated, _ = env.step(a)
+        if terminated or truncated:
+            env.reset(seed=0)
+    return (time.perf_counter() - t0) / steps
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=400)
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    warnings.simplefilter("ignore")
+    cs = configs()
+    samples: dict[str, list[float]] = {k: [] for k in cs}
+    for _ in range(args.repeats):  # interleaved so that machine noise hits every row alike
+        for name, make in cs.items():
+            samples[name].append(time_steps(make, args.steps))
+    med = {k: statistics.median(v) for k, v in samples.items()}
+    pend = med["Pendulum-v1"]
+    print(f"{'configuration':42s} {'us/step':>9s} {'x env':>7s} {'x Pendulum-v1':>14s}")
+    for name, t in med.items():
+        env_key = BASE.get(name.split()[0])
+        ratio_env = t / med[env_key] if env_key and env_key != name else float("nan")
+        print(f"{name:42s} {t * 1e6:9.1f} {ratio_env:7.1f} {t / pend:14.1f}")
+
+
+if __name__ == "__main__":
+    np.set_printoptions(precision=3)
+    main()
