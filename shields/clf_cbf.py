@@ -114,7 +114,8 @@ class ClfCbfQP:
         self.solver: Solver = make_solver(solver)
         if self.solver.name == "explicit":
             raise ParameterError(
-                "the explicit solution handles one row, but the CLF-CBF QP has a CLF row and CBF rows: use solver='osqp' or 'hildreth'"
+                "the explicit solution handles one row, but the CLF-CBF QP has a CLF row and CBF rows: "
+                "use solver='osqp' or 'hildreth'"
             )
 
     def _bounds(self, x: Array) -> tuple[Array, Array]:

@@ -20,7 +20,7 @@ VC = 25.0
 
 
 def closed_form(H: np.ndarray, F: np.ndarray, G: np.ndarray, g: np.ndarray) -> np.ndarray:
-    """min 1/2 z'Hz + F'z s.t. G z >= g, two rows: the KKT point of the active set that holds (piecewise closed form)."""
+    """min 1/2 z'Hz + F'z s.t. G z >= g (two rows): the KKT point of the active set that holds (piecewise form)."""
     Hi = np.linalg.inv(H)
     z0 = -Hi @ F
     for k in (0, 1, 2):
