@@ -166,6 +166,10 @@ class Solver:
         hi = np.asarray(hi, dtype=np.float64)
         if np.all(u_ref >= lo) and np.all(u_ref <= hi) and np.all(A @ u_ref >= b):
             return Solution(u=u_ref.copy(), feasible=True, status="solved (no active row)", slack=np.zeros(b.size))
+        return self._project(u_ref, A, b, lo, hi)
+
+    def _project(self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> Solution:
+        """The projection when the agent's action violates a row or a bound (arrays already checked)."""
         key = (lo.tobytes(), hi.tobytes())
         if self._bounds_key != key:
             self._bounds_key, self._bounds = key, _bound_scaling(lo, hi)
@@ -499,16 +503,7 @@ class ExplicitSolver(Solver):
 
     name = "explicit"
 
-    def project(
-        self, u_ref: npt.ArrayLike, A: npt.ArrayLike, b: npt.ArrayLike, lo: npt.ArrayLike, hi: npt.ArrayLike
-    ) -> Solution:
-        u_ref = np.asarray(u_ref, dtype=np.float64)
-        A = np.asarray(A, dtype=np.float64).reshape(-1, u_ref.size)
-        b = np.asarray(b, dtype=np.float64).reshape(-1)
-        lo = np.asarray(lo, dtype=np.float64)
-        hi = np.asarray(hi, dtype=np.float64)
-        if np.all(u_ref >= lo) and np.all(u_ref <= hi) and np.all(A @ u_ref >= b):
-            return Solution(u=u_ref.copy(), feasible=True, status="solved (no active row)", slack=np.zeros(b.size))
+    def _project(self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> Solution:
         u, feasible = explicit_projection(u_ref, A, b, lo, hi)
         status = "solved" if feasible else "infeasible; bounded best effort"
         return Solution(u=u, feasible=bool(feasible), status=status, slack=row_violation(u, A, b))
