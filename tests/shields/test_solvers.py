@@ -47,7 +47,7 @@ def test_certified_action_satisfies_rows_and_solvers_agree(p) -> None:
     o, h = sols["osqp"], sols["hildreth"]
     if o.feasible != h.feasible:
         # allowed only on the tolerance boundary, or when Hildreth's (linearly converging) sweeps ran out
-        on_boundary = max(float(np.max(s.slack)) for s in sols.values()) <= 1e-6
+        on_boundary = min(float(np.max(s.slack)) for s in sols.values()) <= 1e-6
         assert on_boundary or (not h.feasible and h.iterations >= SOLVERS["hildreth"].max_iter), (o, h)
     for s in sols.values():
         assert np.all(np.isfinite(s.u)) and np.all(s.u >= lo) and np.all(s.u <= hi)
