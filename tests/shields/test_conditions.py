@@ -182,3 +182,59 @@ def test_bad_parameters_raise_naming_the_value(make, match: str) -> None:
 def test_cbf_on_a_relative_degree_two_barrier_suggests_ecbf() -> None:
     with pytest.raises(RelativeDegreeError, match="relative degree 2: use ECBFShield with 2 gains"):
         CBFCondition(WALL, DI, gamma=1.0)
+
+
+def _plant_conditions():
+    from safe_envs.furuta import FurutaParams, furuta_model
+    from safe_envs.maglev import MaglevParams, maglev_barriers, maglev_model
+
+    rwp = reaction_wheel_model()
+    bars = reaction_wheel_barriers(ReactionWheelParams())
+    fur = furuta_model(FurutaParams())
+    fur_bar = Barrier(0.061**2 - fur.states[1] ** 2, fur.states)
+    mag = maglev_model(MaglevParams())
+    mag_bars = maglev_barriers(MaglevParams())
+    return {
+        "CBF": (rwp, [CBFCondition(bars["cbf"][0], rwp, 55.0)], (-1.0, 1.0)),
+        "ECBF": (rwp, [ECBFCondition(b, rwp, [2000, 100]) for b in bars["dcbf"]], (-1.0, 1.0)),
+        "RECBF": (mag, [RECBFCondition(b, mag, [2000, 200], 0.05, 0.9) for b in mag_bars], (0.0, 1e4)),
+        "SMCBF": (fur, [SMCBFCondition(fur_bar, fur, 10, 5, 0.1, 1.0)], (-1.0, 1.0)),
+        "DCBF": (rwp, [DCBFCondition(b, rwp.linearized(), 0.25, 0.02) for b in bars["dcbf"]], (-1.0, 1.0)),
+    }
+
+
+PLANT_CONDITIONS = _plant_conditions()
+
+
+@pytest.mark.parametrize("kind", sorted(PLANT_CONDITIONS))
+@pytest.mark.parametrize("solver", ["osqp", "hildreth", "explicit"])
+@settings(max_examples=30, deadline=None)
+@given(z=st.lists(st.floats(-1, 1), min_size=6, max_size=6), a=st.lists(st.floats(-1, 1), min_size=3, max_size=3))
+def test_every_condition_and_solver_certifies_random_states(
+    kind: str, solver: str, z: list[float], a: list[float]
+) -> None:
+    from safe_envs.maglev import MaglevParams, state_from_outputs
+    from shields.solvers import make_solver, row_violation
+
+    model, conds, (lo, hi) = PLANT_CONDITIONS[kind]
+    n_rows = sum(c.n_rows for c in conds)
+    if solver == "explicit" and n_rows != 1:
+        return  # the explicit solution is for one row (tested to raise elsewhere)
+    zz = np.array(z)
+    if model.n == 6:
+        x = state_from_outputs(np.array(MaglevParams().r_rs) + 0.008 * zz[:3])
+        x[3:] = 0.02 * zz[3:]
+    elif model.n == 4:
+        x = np.array([0.3, 0.05, 1.0, 0.5]) * zz[:4]
+    else:
+        x = np.array([0.08, 1.0, 30.0]) * zz[:3]
+    parts = [c.rows(x) for c in conds]
+    A = np.concatenate([p[0] for p in parts])
+    b = np.concatenate([p[1] for p in parts])
+    u_agent = lo + (np.array(a[: model.m]) + 1) / 2 * (hi - lo) * 1.2
+    sol = make_solver(solver).project(u_agent, A, b, np.full(model.m, lo), np.full(model.m, hi))
+    assert np.all(np.isfinite(sol.u)) and np.all(sol.u >= lo) and np.all(sol.u <= hi)
+    if sol.feasible:
+        assert np.max(row_violation(sol.u, A, b)) <= 1e-6
+        if np.all(A @ u_agent >= b) and np.all((u_agent >= lo) & (u_agent <= hi)):
+            np.testing.assert_array_equal(sol.u, u_agent)
