@@ -27,7 +27,7 @@ import numpy as np
 import numpy.typing as npt
 import sympy as sp
 
-from safe_envs.base import resolve_params
+from safe_envs.base import check_dt, resolve_params
 from safe_envs.cruise_common import CruiseEnv, CruiseScenario, headway_barrier, v_h, v_l, x_r
 from safe_envs.errors import ParameterError
 from safe_envs.model import ControlAffineModel
@@ -60,6 +60,13 @@ def throttle_model(p: ThrottleVehicleParams = ThrottleVehicleParams()) -> Contro
     )
 
 
+def _delay_steps(delay: float, dt: float) -> int:
+    steps = delay / dt
+    if delay < 0 or not math.isclose(steps, round(steps), abs_tol=1e-9):
+        raise ParameterError(f"input_delay ({delay} s) must be a non-negative whole number of periods dt = {dt} s")
+    return int(round(steps))
+
+
 class CruiseDelayEnv(CruiseEnv):
     r"""Adaptive cruise control with a delayed throttle (thesis section 6.4.2).
 
@@ -78,7 +85,8 @@ class CruiseDelayEnv(CruiseEnv):
     | 0 | v_h | m/s |
     | 1 | x_r | m |
     | 2 | v_l | m/s |
-    | 3 | v_c (reference) | m/s |
+    | 3 .. 2 + d | the last d throttle commands sent, oldest first (d = delay / dt) | % |
+    | 3 + d | v_c (reference) | m/s |
 
     ## Rewards
     ``r = -((v_h - v_c) / v_c)^2``.
@@ -118,6 +126,12 @@ class CruiseDelayEnv(CruiseEnv):
         self.nominal_params = nominal
         self._setup_scenario(scenario, initial_state)
         barrier = headway_barrier(nominal.time_headway)
+        check_dt(dt, substeps)
+        self.delay_steps = _delay_steps(true.input_delay, dt)
+        self.nominal_delay_steps = _delay_steps(nominal.input_delay, dt)
+        # the commands already sent and not yet applied are part of the observation: with them the
+        # delayed plant is Markov, and a Smith predictor is a function of the observation
+        self.extra_observation_names = tuple(f"u_th[k-{i}]" for i in range(self.nominal_delay_steps, 0, -1))
         super().__init__(
             model=throttle_model(nominal),
             true_model=throttle_model(true),
@@ -129,23 +143,25 @@ class CruiseDelayEnv(CruiseEnv):
             substeps=substeps,
             render_mode=render_mode,
         )
-        steps = true.input_delay / self.dt
-        if true.input_delay < 0 or not math.isclose(steps, round(steps), abs_tol=1e-9):
-            raise ParameterError(
-                f"input_delay ({true.input_delay} s) must be a non-negative whole number of periods dt = {self.dt} s"
-            )
-        self.delay_steps = int(round(steps))
         self._fifo: deque[float] = deque()
+        self._sent: deque[float] = deque()
 
     @property
     def pending_inputs(self) -> Array:
-        """Commands sent but not applied yet, oldest first (%)."""
-        return np.array(self._fifo)
+        """The last commands sent, oldest first (%): with the nominal delay, those not applied yet."""
+        return np.array(self._sent)
 
     def _reset_extra(self) -> None:
         self._fifo = deque([0.0] * self.delay_steps)
+        self._sent = deque([0.0] * self.nominal_delay_steps)
+
+    def _extra_obs(self) -> tuple[float, ...]:
+        return tuple(self._sent)
 
     def _actuate(self, u: tuple[float, ...]) -> tuple[float, ...]:
+        if self.nominal_delay_steps:
+            self._sent.append(u[0])
+            self._sent.popleft()
         if self.delay_steps == 0:
             return u
         self._fifo.append(u[0])

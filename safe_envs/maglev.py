@@ -269,6 +269,16 @@ class MaglevEnv(SafeControlEnv):
         s = self.reference_amplitude * math.sin(2 * math.pi * (t - self.REFERENCE_START) / self.REFERENCE_PERIOD)
         return tuple(cj + s * sj for cj, sj in zip(c, self._signs))
 
+    def reference_derivatives(self, t: float) -> tuple[Array, Array, Array]:
+        """The reference and its first two time derivatives at ``t`` (m, m/s, m/s^2)."""
+        r = self.reference(t)
+        if t < self.REFERENCE_START:
+            return r, np.zeros(3), np.zeros(3)
+        w = 2 * math.pi / self.REFERENCE_PERIOD
+        ph = w * (t - self.REFERENCE_START)
+        signs = np.array(self._signs, dtype=float) * self.reference_amplitude
+        return r, signs * w * math.cos(ph), -signs * w * w * math.sin(ph)
+
     def _initial_state(self, options: Mapping[str, Any]) -> Array:
         p = self.nominal_params
         default = state_from_outputs([-0.05, -0.05, -0.05], p)

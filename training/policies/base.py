@@ -1,0 +1,43 @@
+"""The interface every nominal law shares with Stable-Baselines3 models."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+__all__ = ["NominalPolicy"]
+
+Array = npt.NDArray[np.float64]
+
+
+class NominalPolicy:
+    """Base of the thesis's nominal laws.
+
+    ``predict`` has Stable-Baselines3's signature, so evaluation code treats an
+    SB3 model and a nominal law alike; a batch of observations (leading axis)
+    gives a batch of actions. Laws with memory reset it in :meth:`reset` (and
+    when ``episode_start`` is true).
+    """
+
+    def predict(
+        self,
+        observation: npt.ArrayLike,
+        state: Any = None,
+        episode_start: npt.ArrayLike | None = None,
+        deterministic: bool = True,
+    ) -> tuple[Array, Any]:
+        obs = np.asarray(observation, dtype=np.float64)
+        if episode_start is not None and np.any(episode_start):
+            self.reset()
+        if obs.ndim == 2:
+            return np.stack([self.act(o) for o in obs]), state
+        return self.act(obs), state
+
+    def act(self, obs: Array) -> Array:
+        """The action for one observation."""
+        raise NotImplementedError
+
+    def reset(self) -> None:
+        """Forget the memory of the previous episode (none by default)."""
