@@ -77,7 +77,12 @@ class CruiseDelayEnv(CruiseEnv):
     ## Action Space
     | index | action | unit | range |
     |---|---|---|---|
-    | 0 | throttle pedal u_th | % | [0, 100] |
+    | 0 | throttle pedal u_th | % | [throttle_min, 100], throttle_min = 0 by default |
+
+    The car has no electronic brake (6.4.2). The thesis's continuous-time
+    CLF-CBF simulations solve the QP in closed form, without input bounds, on
+    the linear model (6.59), which then reads a negative throttle as braking:
+    ``throttle_min=-100`` reproduces that set-up.
 
     ## Observation Space
     | index | observation | unit |
@@ -119,9 +124,12 @@ class CruiseDelayEnv(CruiseEnv):
         substeps: int = 1,
         scenario: str | CruiseScenario = "sim1",
         initial_state: str = "thesis",
+        throttle_min: float = 0.0,
         render_mode: str | None = None,
     ) -> None:
         nominal, true = resolve_params(ThrottleVehicleParams(), dynamics, params, nominal_params)
+        if not (isinstance(throttle_min, (int, float)) and -100.0 <= throttle_min <= 0.0):
+            raise ParameterError(f"throttle_min must be in [-100, 0] %, got {throttle_min!r}")
         self.params = true
         self.nominal_params = nominal
         self._setup_scenario(scenario, initial_state)
@@ -137,7 +145,7 @@ class CruiseDelayEnv(CruiseEnv):
             true_model=throttle_model(true),
             barriers=(barrier,),
             candidate_barriers={"cbf": (barrier,), "dcbf": (barrier,)},
-            action_low=[0.0],
+            action_low=[float(throttle_min)],
             action_high=[100.0],
             dt=dt,
             substeps=substeps,

@@ -64,8 +64,15 @@ class LQRPolicy(NominalPolicy):
             raise ParameterError(f"reference_states {bad} are not state indices in [0, {self.n})")
 
     @classmethod
-    def from_weights(cls, A: npt.ArrayLike, B: npt.ArrayLike, Q: npt.ArrayLike, R: npt.ArrayLike,
-                     discrete: bool = False, **kwargs: object) -> LQRPolicy:
+    def from_weights(
+        cls,
+        A: npt.ArrayLike,
+        B: npt.ArrayLike,
+        Q: npt.ArrayLike,
+        R: npt.ArrayLike,
+        discrete: bool = False,
+        **kwargs: object,
+    ) -> LQRPolicy:
         """Design the gains from Q, R (continuous (E.4) or discrete (E.9) Riccati equation)."""
         K = dlqr_gain(A, B, Q, R) if discrete else lqr_gain(A, B, Q, R)
         return cls(K, **kwargs)  # type: ignore[arg-type]

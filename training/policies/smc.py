@@ -51,9 +51,16 @@ class MaglevSMCPolicy(NominalPolicy):
         The nominal parameters.
     """
 
-    def __init__(self, reference: ReferenceFn, dt: float, lam: Sequence[float] = (50, 50, 50),
-                 eta: Sequence[float] = (30, 30, 30), phi: Sequence[float] = (0.05, 0.05, 0.05),
-                 beta: float = 1.5, params: MaglevParams = MaglevParams()) -> None:
+    def __init__(
+        self,
+        reference: ReferenceFn,
+        dt: float,
+        lam: Sequence[float] = (50, 50, 50),
+        eta: Sequence[float] = (30, 30, 30),
+        phi: Sequence[float] = (0.05, 0.05, 0.05),
+        beta: float = 1.5,
+        params: MaglevParams = MaglevParams(),
+    ) -> None:
         self.lam, self.eta, self.phi = (np.asarray(v, dtype=float).reshape(3) for v in (lam, eta, phi))
         if np.any(self.lam <= 0) or np.any(self.eta <= 0) or np.any(self.phi <= 0):
             raise ParameterError(f"lam, eta and phi must be positive, got {self.lam}, {self.eta}, {self.phi}")

@@ -1,0 +1,130 @@
+r"""The adaptive cruise control laws of section 6.4.
+
+Application 1 (6.4.2): the vehicle has a 0.5 s input delay; a Smith predictor
+(6.61)-(6.62) feeds the controller with the delay-free model's prediction. Our
+``CruiseDelay-v0`` observes the commands already sent, so the prediction is a
+function of the observation: simulate the nominal model (exact zero-order
+hold) over the delay with those commands, from the measured state. With an
+exact model the prediction error :math:`e_p` of Fig. 30 is zero and this is the
+Smith predictor's :math:`\hat y(t + \tau_d) + e_p(t)`; the same predicted state
+feeds the CBF (the notes on (6.67): "with the Smith predictor, v_h is the
+predicted speed"; we predict the gap too).
+
+* :class:`SmithPIPolicy`: the incremental PI (6.66) on the predicted speed.
+* :class:`ClfCbfPolicy`: the CLF-CBF QP (2.15) with V = (v_c - v_h)^2 (6.65)/(6.69).
+* :func:`smith_state_fn`: the predicted state, for a shield's ``state_fn``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import gymnasium as gym
+import numpy as np
+import numpy.typing as npt
+
+from safe_envs.cruise_common import headway_barrier, v_h
+from safe_envs.model import ControlAffineModel
+from shields.clf_cbf import ClfCbfQP
+from training.policies.base import NominalPolicy
+
+__all__ = ["SmithPredictor", "SmithPIPolicy", "ClfCbfPolicy", "smith_state_fn"]
+
+Array = npt.NDArray[np.float64]
+
+
+class SmithPredictor:
+    """Predict the state ``d`` periods ahead with the nominal affine model and the pending commands."""
+
+    def __init__(self, model: ControlAffineModel, dt: float, delay_steps: int) -> None:
+        self.G, self.H, self.w = model.discretize_affine(dt)
+        self.n, self.d = model.n, int(delay_steps)
+
+    def __call__(self, x: Array, pending: Array) -> Array:
+        """``x`` (n,) measured state; ``pending`` the last d commands, oldest first."""
+        x = np.asarray(x, dtype=np.float64)
+        for u in np.asarray(pending, dtype=np.float64).reshape(-1)[-self.d :] if self.d else []:
+            x = self.G @ x + self.H[:, 0] * u + self.w
+        return x
+
+    def split(self, obs: Array) -> tuple[Array, Array, float]:
+        """(state, pending commands, cruise speed) from a ``CruiseDelay-v0`` observation."""
+        return obs[: self.n], obs[self.n : self.n + self.d], float(obs[self.n + self.d])
+
+
+def smith_state_fn(env: gym.Env) -> Callable[[gym.Env], Array]:
+    """A shield ``state_fn`` giving the Smith-predicted state of a ``CruiseDelay-v0`` env."""
+    base = env.unwrapped
+    pred = SmithPredictor(base.model, base.dt, base.nominal_delay_steps)
+    return lambda e: pred(e.unwrapped.measured_state, e.unwrapped.pending_inputs)
+
+
+class SmithPIPolicy(NominalPolicy):
+    r"""Incremental PI (6.66) on the Smith-predicted speed, for ``CruiseDelay-v0``.
+
+    :math:`u_k = u_{k-1} + K_P (e_k - e_{k-1}) + K_I T e_k`, :math:`e_k = v_c - \hat v_h(k + d)`,
+    with :math:`u_{k-1}` the last command actually sent (read from the observation,
+    so that a shield's correction is accounted for), clipped to [0, 100] %.
+    """
+
+    def __init__(
+        self,
+        model: ControlAffineModel,
+        dt: float,
+        delay_steps: int,
+        kp: float = 10.0,
+        ki: float = 5.0,
+        u_max: float = 100.0,
+    ) -> None:
+        self.pred = SmithPredictor(model, dt, delay_steps)
+        self.kp, self.ki, self.dt, self.u_max = float(kp), float(ki), float(dt), float(u_max)
+        self._e_prev: float | None = None
+        self._u_prev = 0.0
+
+    def reset(self) -> None:
+        self._e_prev, self._u_prev = None, 0.0
+
+    def act(self, obs: Array) -> Array:
+        x, pending, vc = self.pred.split(obs)
+        e = vc - self.pred(x, pending)[0]
+        u_prev = float(pending[-1]) if pending.size else self._u_prev
+        e_prev = e if self._e_prev is None else self._e_prev
+        u = u_prev + self.kp * (e - e_prev) + self.ki * self.dt * e
+        u = min(max(u, 0.0), self.u_max)
+        self._e_prev, self._u_prev = e, u
+        return np.array([u])
+
+
+class ClfCbfPolicy(NominalPolicy):
+    """The CLF-CBF QP (2.15) on the Smith-predicted state of ``CruiseDelay-v0`` (section 6.4.2.3).
+
+    V = (v_c - v_h)^2 (6.65), h = x_r - tau_th v_h, H = diag(1, p_delta), F = 0, the throttle within
+    ``throttle_range`` (%; the thesis's closed form has no bounds, see ``CruiseDelay-v0``).
+    """
+
+    def __init__(
+        self,
+        model: ControlAffineModel,
+        dt: float,
+        delay_steps: int,
+        cruise_speed: float,
+        c_v: float = 5.0,
+        gamma: float = 10.0,
+        p_delta: float = 100.0,
+        tau_th: float = 1.8,
+        throttle_range: tuple[float, float] = (0.0, 100.0),
+    ) -> None:
+        self.pred = SmithPredictor(model, dt, delay_steps)
+        self.qp = ClfCbfQP(
+            model,
+            (cruise_speed - v_h) ** 2,
+            [headway_barrier(tau_th)],
+            c_v=c_v,
+            gamma=gamma,
+            H=np.diag([1.0, p_delta]),
+            input_bounds=throttle_range,
+        )
+
+    def act(self, obs: Array) -> Array:
+        x, pending, _ = self.pred.split(obs)
+        return self.qp(self.pred(x, pending))
