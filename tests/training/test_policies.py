@@ -83,15 +83,19 @@ def test_smith_predictor_is_exact_on_the_nominal_plant() -> None:
 def test_algebraic_estimator_recovers_a_constant_disturbance() -> None:
     # ultra-local model y' = phi + alpha u with phi = -1.7 and a known input
     phi, alpha, dt = -1.7, 0.5, 0.01
-    for inputs, tol in [(lambda k: 0.8, 1e-9), (lambda k: np.sin(0.05 * k), 2e-2)]:
-        est = AlgebraicEstimator(alpha, dt, window=30)
+    def estimate(inputs, window: int) -> float:
+        est = AlgebraicEstimator(alpha, dt, window=window)
         y = 0.3
-        for k in range(200):
+        for k in range(400):
             u = inputs(k)
             phi_hat = est.update(y, u)
             y += dt * (phi + alpha * u)  # exact for the input held over the step
-        # exact for a constant input (y is then linear in time); O(dt) for an input varying over the window
-        assert phi_hat == pytest.approx(phi, abs=tol)
+        return phi_hat
+
+    const = lambda k: 0.8  # noqa: E731
+    e30, e120 = abs(estimate(const, 30) - phi), abs(estimate(const, 120) - phi)
+    assert e30 < 5e-3 and e120 < e30 / 10  # the trapezoidal rule's O(1/N^2) error on quadratic integrands
+    assert estimate(lambda k: np.sin(0.05 * k), 30) == pytest.approx(phi, abs=2e-2)
     ctrl = ModelFreeController(alpha, kp=5.0, dt=dt, window=30, u_range=(-100, 100))
     y, u = 0.0, 0.0
     for _ in range(1000):

@@ -68,6 +68,7 @@ class MaglevSMCPolicy(NominalPolicy):
             raise ParameterError(f"beta must be >= 1 (the mismatch K covers), got {beta!r}")
         self.beta = float(beta)
         self.reference, self.dt = reference, float(dt)
+        params = MaglevParams() if params is None else params
         model = maglev_model(params)
         y = sp.Matrix(output_exprs(params))
         X = sp.Matrix(model.states)
