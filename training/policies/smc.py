@@ -59,7 +59,7 @@ class MaglevSMCPolicy(NominalPolicy):
         eta: Sequence[float] = (30, 30, 30),
         phi: Sequence[float] = (0.05, 0.05, 0.05),
         beta: float = 1.5,
-        params: MaglevParams = MaglevParams(),
+        params: MaglevParams | None = None,
     ) -> None:
         self.lam, self.eta, self.phi = (np.asarray(v, dtype=float).reshape(3) for v in (lam, eta, phi))
         if np.any(self.lam <= 0) or np.any(self.eta <= 0) or np.any(self.phi <= 0):
@@ -68,6 +68,7 @@ class MaglevSMCPolicy(NominalPolicy):
             raise ParameterError(f"beta must be >= 1 (the mismatch K covers), got {beta!r}")
         self.beta = float(beta)
         self.reference, self.dt = reference, float(dt)
+        params = MaglevParams() if params is None else params
         params = MaglevParams() if params is None else params
         model = maglev_model(params)
         y = sp.Matrix(output_exprs(params))
