@@ -191,6 +191,10 @@ class SafeControlEnv(gym.Env[Array, Array]):
         """What the sensors give: the state of the nominal ``model`` (a copy)."""
         return self._y.copy()
 
+    def limit_ratio(self, x: npt.ArrayLike | None = None) -> float:
+        """The limited quantity over its bound at the true state (or at ``x``): at most 1 is safe."""
+        raise NotImplementedError
+
     def barrier_values(self, x: npt.ArrayLike | None = None) -> Array:
         """Values of the safety barriers at the true state (or at ``x``)."""
         xs = self._xs if x is None else tuple(float(v) for v in np.asarray(x))

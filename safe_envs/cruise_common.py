@@ -145,6 +145,12 @@ class CruiseEnv(SafeControlEnv):
         e = (x[0] - ref[0]) / max(ref[0], 1.0)
         return -(e * e)
 
+    def limit_ratio(self, x: npt.ArrayLike | None = None) -> float:
+        """tau_th v_h / x_r: the headway used over the one required (inf once the gap is gone)."""
+        xs = self._x if x is None else np.asarray(x)
+        tau = float(-self.barriers[0].h_expr.coeff(v_h))  # the headway barrier is x_r - tau_th v_h
+        return float(tau * xs[0] / xs[1]) if xs[1] > 0 else float("inf")
+
     def _terminated(self, x: tuple[float, ...]) -> bool:
         return x[1] <= 0.0  # collision
 

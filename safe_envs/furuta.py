@@ -219,6 +219,11 @@ class FurutaPendulumEnv(SafeControlEnv):
         e0 = x[0] - ref[0]
         return -(e1 * e1) - 0.1 * e0 * e0 - 0.01 * u[0] * u[0]
 
+    def limit_ratio(self, x: npt.ArrayLike | None = None) -> float:
+        """|theta1| / theta1_max."""
+        xs = self._x if x is None else np.asarray(x)
+        return float(abs(xs[1]) / self.nominal_params.theta1_max)
+
     def _terminated(self, x: tuple[float, ...]) -> bool:
         return abs(x[1]) > self.FALLEN_ANGLE
 

@@ -293,6 +293,11 @@ class MaglevEnv(SafeControlEnv):
         e = sum(((r - d) / rb) ** 2 for r, d in zip(self._outputs(x), ref))
         return -e - 1e-8 * (u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
 
+    def limit_ratio(self, x: npt.ArrayLike | None = None) -> float:
+        """max_j |r_j - r_jrs| / r_jb."""
+        p = self.nominal_params
+        return float(np.max(np.abs(self.outputs(x) - np.array(p.r_rs))) / p.r_b)
+
     def _terminated(self, x: tuple[float, ...]) -> bool:
         if not all(math.isfinite(v) for v in x):
             return True

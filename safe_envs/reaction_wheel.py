@@ -271,6 +271,11 @@ class ReactionWheelPendulumEnv(SafeControlEnv):
         e = (x[0] - ref[0]) / self.nominal_params.alpha_max
         return -(e * e) - 0.01 * u[0] * u[0]
 
+    def limit_ratio(self, x: npt.ArrayLike | None = None) -> float:
+        """|alpha| / alpha_max."""
+        xs = self._x if x is None else np.asarray(x)
+        return float(abs(xs[0]) / self.nominal_params.alpha_max)
+
     def _terminated(self, x: tuple[float, ...]) -> bool:
         return abs(x[0]) > self.FALLEN_ANGLE
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -76,6 +77,12 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from training.reproduce import reproduce
+
+    return reproduce(only=args.only, out=args.out, quick=args.quick, progress=not args.no_progress)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="shieldgym",
@@ -84,7 +91,13 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     p = sub.add_parser("envs", help="list the registered environments and their safety limits")
     p.set_defaults(func=cmd_envs)
-    p = sub.add_parser("demo", help="the main job on its defaults (what `make demo` runs)")
+    p = sub.add_parser("reproduce", help="run every thesis experiment; print and write the table and figures")
+    p.add_argument("--only", nargs="+", metavar="NAME", help="run only these experiments (names of configs/thesis)")
+    p.add_argument("--out", type=Path, default=Path("results/reproduce"), help="output folder (results/reproduce)")
+    p.add_argument("--quick", action="store_true", help="shorter horizons where the outcome is the same")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_reproduce)
+    p = sub.add_parser("demo", help="list the envs, one random episode each (the reproduction is `reproduce`)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--seconds", type=float, default=2.0, help="simulated seconds per episode (default 2)")
     p.set_defaults(func=cmd_demo)

@@ -1,0 +1,35 @@
+name: maglev-ecbf-nominal
+title: MAGLEV, SMC + three ECBFs (6.55), nominal dynamics
+section: 6.3.2, Fig. 24
+env:
+  id: safe_envs/Maglev-v0
+  kwargs: {}
+policy:
+  type: maglev_smc
+  lam:
+  - 50
+  - 50
+  - 50
+  eta:
+  - 30
+  - 30
+  - 30
+  phi:
+  - 0.05
+  - 0.05
+  - 0.05
+  beta: 1.5
+shield:
+  type: ecbf
+  gains:
+  - - 2000
+    - 200
+  - - 2000
+    - 200
+  - - 2000
+    - 500
+  active_after: 1.0
+horizon: 10.0
+quick_horizon: 3.5
+evaluate_after: 1.0
+thesis_outcome: held

@@ -1,0 +1,353 @@
+"""``shieldgym reproduce``: every thesis experiment, end to end, with its table and figures.
+
+One YAML file per experiment in ``configs/thesis/``: the env and its
+arguments, the nominal law, the shield, the horizon and the thesis's outcome.
+Each run records, after the shield's activation time, the peak of the limited
+quantity over its bound (``limit_ratio``: at most 1 is safe) and the worst
+barrier value. The outcome is "violated" when the peak ratio exceeds
+``1 + 1e-6`` (the quantity passed its bound by more than one part in a
+million), else "held".
+
+A row agrees when our outcome is the thesis's (and its extra checks pass). A
+config may record a ``finding``: a documented case where our simulation does
+not reproduce the thesis, with the outcome we observe; such a row is reported
+as a finding and does not fail the command. Any other disagreement makes the
+command exit non-zero.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import numpy.typing as npt
+import yaml
+
+import safe_envs  # noqa: F401  (registers the envs)
+from safe_envs.cruise_common import headway_barrier, v_h
+from safe_envs.errors import ParameterError
+from shields import CBFShield, ClfCbfQP, DCBFShield, ECBFShield, RECBFShield, SMCBFShield
+from shields.errors import ShieldInfeasibleWarning
+from training.policies.base import NominalPolicy
+from training.policies.cruise import ClfCbfPolicy, SmithPIPolicy, smith_state_fn
+from training.policies.lqr import LQRPolicy
+from training.policies.model_free import PedalLowerLevel
+from training.policies.smc import MaglevSMCPolicy
+
+__all__ = ["Experiment", "Result", "load_experiments", "run_experiment", "reproduce", "CONFIG_DIR"]
+
+Array = npt.NDArray[np.float64]
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs" / "thesis"
+VIOLATION_TOL = 1e-6
+OUTCOMES = ("held", "violated")
+SHIELDS = {"cbf": CBFShield, "ecbf": ECBFShield, "recbf": RECBFShield, "smcbf": SMCBFShield, "dcbf": DCBFShield}
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """One thesis experiment (a YAML file of ``configs/thesis``)."""
+
+    name: str
+    title: str
+    section: str
+    env_id: str
+    policy: dict[str, Any]
+    horizon: float  # s
+    thesis_outcome: str
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    shield: dict[str, Any] | None = None
+    quick_horizon: float | None = None  # s, for tests
+    evaluate_after: float = 0.0  # s, when the outcome starts to count (the shield's activation)
+    checks: tuple[str, ...] = ()  # extra checks: "comfort" (|a_h*| <= 2), "tracks_cruise"
+    finding: str | None = None  # why our outcome differs from the thesis's, if it does
+    finding_outcome: str | None = None
+    notes: str = ""
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], source: str = "") -> Experiment:
+        names = {f.name for f in dataclasses.fields(cls)}
+        raw = dict(d)
+        env = raw.pop("env", None)
+        if not isinstance(env, dict) or "id" not in env:
+            raise ParameterError(f"{source}: 'env' must be a mapping with an 'id'")
+        bad_env = set(env) - {"id", "kwargs"}
+        if bad_env:
+            raise ParameterError(f"{source}: unknown env keys {sorted(bad_env)}; valid keys are ['id', 'kwargs']")
+        raw["env_id"], raw["env_kwargs"] = env["id"], dict(env.get("kwargs") or {})
+        bad = set(raw) - names
+        if bad:
+            valid = sorted(names - {"env_id", "env_kwargs"} | {"env"})
+            raise ParameterError(f"{source}: unknown keys {sorted(bad)}; valid keys are {valid}")
+        for key in ("thesis_outcome", "finding_outcome"):
+            if raw.get(key) is not None and raw[key] not in OUTCOMES:
+                raise ParameterError(f"{source}: {key} must be one of {list(OUTCOMES)}, got {raw[key]!r}")
+        if (raw.get("finding") is None) != (raw.get("finding_outcome") is None):
+            raise ParameterError(f"{source}: 'finding' and 'finding_outcome' go together")
+        raw["checks"] = tuple(raw.get("checks") or ())
+        try:
+            return cls(**raw)
+        except TypeError as e:
+            raise ParameterError(f"{source}: {e}") from e
+
+    @property
+    def expected_outcome(self) -> str:
+        return self.finding_outcome or self.thesis_outcome
+
+
+def load_experiments(directory: Path = CONFIG_DIR, only: Sequence[str] | None = None) -> list[Experiment]:
+    """Every experiment in ``directory`` (sorted), or those named in ``only``."""
+    exps = []
+    for path in sorted(Path(directory).glob("*.yaml")):
+        with open(path) as f:
+            exps.append(Experiment.from_dict(yaml.safe_load(f), source=path.name))
+    if only:
+        known = {e.name for e in exps}
+        missing = set(only) - known
+        if missing:
+            raise ParameterError(f"unknown experiment(s) {sorted(missing)}; known: {sorted(known)}")
+        exps = [e for e in exps if e.name in set(only)]
+    return exps
+
+
+# ---------------------------------------------------------------- building
+def _make_policy(spec: dict[str, Any], env: gym.Env) -> tuple[NominalPolicy, Any]:
+    """The nominal law of a config, and an optional extra (the ACC lower level)."""
+    spec = dict(spec)
+    kind = spec.pop("type")
+    base = env.unwrapped
+    if kind == "lqr":
+        return LQRPolicy(spec["K"], reference_states=spec.get("reference_states", ())), None
+    if kind == "maglev_smc":
+        return MaglevSMCPolicy(base.reference_derivatives, base.dt, **spec), None
+    if kind == "smith_pi":
+        return SmithPIPolicy(base.model, base.dt, base.nominal_delay_steps, **spec), None
+    if kind == "clf_cbf_delay":
+        rng = tuple(spec.pop("throttle_range", (0.0, 100.0)))
+        return ClfCbfPolicy(base.model, base.dt, base.nominal_delay_steps, base.scenario.cruise_speed,
+                            throttle_range=rng, **spec), None
+    if kind in ("acc_upper", "acc_upper_lower"):
+        lower_kw = spec.pop("lower", {}) if kind == "acc_upper_lower" else None
+        return _AccUpper(base, **spec), (PedalLowerLevel(base.dt, **lower_kw) if lower_kw is not None else None)
+    raise ParameterError(f"unknown policy type {kind!r}")
+
+
+class _AccUpper(NominalPolicy):
+    """Application 2's upper level (6.68)-(6.72): the CLF-CBF QP with drag feedback and comfort bounds."""
+
+    def __init__(self, env: Any, c_v: float = 5.0, gamma: float = 1.0, p_delta: float = 100.0,
+                 comfort: float = 2.0) -> None:
+        p = env.nominal_params.vehicle() if hasattr(env.nominal_params, "vehicle") else env.nominal_params
+        self.p, self.n = p, env.model.n
+        vc = env.scenario.cruise_speed
+        self.qp = ClfCbfQP(
+            env.model, (v_h - vc) ** 2, [headway_barrier(p.time_headway)], c_v=c_v, gamma=gamma,
+            H=2 * np.diag([1.0, p_delta]), F=lambda x: -2 * np.array([self.drag(x), 0.0]),
+            input_bounds=lambda x: (-comfort + self.drag(x), comfort + self.drag(x)),
+        )
+
+    def drag(self, x: Array) -> float:
+        return self.p.drag(float(x[0])) / self.p.mass
+
+    def act(self, obs: Array) -> Array:
+        return self.qp(obs[: self.n])
+
+    def desired_acceleration(self, obs: Array, u: Array) -> float:
+        """a_h* = u - F_r / M_h (6.68)."""
+        return float(u[0] - self.drag(obs[: self.n]))
+
+
+def _make_env(exp: Experiment) -> gym.Env:
+    env = gym.make(exp.env_id, max_episode_steps=None, **exp.env_kwargs).unwrapped
+    if not exp.shield:
+        return env
+    spec = dict(exp.shield)
+    kind = spec.pop("type")
+    if kind not in SHIELDS:
+        raise ParameterError(f"unknown shield type {kind!r}; valid types are {sorted(SHIELDS)}")
+    model = spec.pop("model", "nominal")
+    if model == "linear":
+        spec["model"] = env.linear_model
+    elif model != "nominal":
+        raise ParameterError(f"shield model must be 'nominal' or 'linear', got {model!r}")
+    state = spec.pop("state", "measured")
+    if state == "smith":
+        spec["state_fn"] = smith_state_fn(env)
+    elif state != "measured":
+        raise ParameterError(f"shield state must be 'measured' or 'smith', got {state!r}")
+    return SHIELDS[kind](env, **spec)
+
+
+# ---------------------------------------------------------------- running
+@dataclass
+class Result:
+    """One run: its traces and outcome."""
+
+    experiment: Experiment
+    t: Array
+    ratio: Array
+    u: Array
+    h: Array
+    outcome: str
+    peak_ratio: float
+    worst_margin: float
+    checks: dict[str, bool]
+    infeasible_steps: int
+
+    @property
+    def agrees(self) -> bool:
+        return self.outcome == self.experiment.thesis_outcome and all(self.checks.values())
+
+    @property
+    def status(self) -> str:
+        if self.agrees:
+            return "yes"
+        if self.experiment.finding and self.outcome == self.experiment.finding_outcome:
+            return "no (documented finding)"
+        return "NO"
+
+    @property
+    def ok(self) -> bool:
+        return self.status != "NO"
+
+
+def run_experiment(exp: Experiment, quick: bool = False) -> Result:
+    """Run one experiment (its quick horizon with ``quick``) and judge the outcome."""
+    env = _make_env(exp)
+    base = env.unwrapped
+    policy, lower = _make_policy(exp.policy, env)
+    horizon = exp.quick_horizon if (quick and exp.quick_horizon) else exp.horizon
+    steps = int(round(horizon / base.dt))
+    obs, info = env.reset(seed=0)
+    policy.reset()
+    if lower is not None:
+        lower.reset()
+    ts, ratios, us, hs, accel, speeds = [], [], [], [], [], []
+    infeasible = 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ShieldInfeasibleWarning)
+        for _ in range(steps):
+            u, _ = policy.predict(obs)
+            if lower is not None:
+                a_ref = policy.desired_acceleration(obs, u)
+                accel.append(a_ref)
+                u = lower(float(obs[base.model.n]), a_ref)
+            elif isinstance(policy, _AccUpper):
+                accel.append(policy.desired_acceleration(obs, u))
+            obs, _, terminated, _, info = env.step(u)
+            shield = info.get("shield")
+            if shield is not None:
+                u = shield["action_out"]
+                infeasible += int(not shield["feasible"])
+            ts.append(base.t)
+            ratios.append(base.limit_ratio())
+            us.append(np.asarray(u, dtype=float).reshape(-1))
+            hs.append(info["h"])
+            speeds.append(float(info["state"][0]))
+            if terminated:
+                break
+    t, ratio, h = np.array(ts), np.array(ratios), np.array(hs)
+    after = t >= exp.evaluate_after - 1e-12
+    peak = float(np.max(ratio[after])) if after.any() else math.nan
+    worst = float(np.min(h[after])) if after.any() else math.nan
+    outcome = "violated" if (peak > 1 + VIOLATION_TOL or len(t) < steps) else "held"
+    checks: dict[str, bool] = {}
+    if "comfort" in exp.checks:
+        checks["comfort"] = bool(np.max(np.abs(accel)) <= 2.0 + 1e-9)
+    if "tracks_cruise" in exp.checks:
+        checks["tracks_cruise"] = bool(max(speeds) >= 0.95 * base.scenario.cruise_speed)
+    return Result(exp, t, ratio, np.array(us), h, outcome, peak, worst, checks, infeasible)
+
+
+# ---------------------------------------------------------------- reporting
+TABLE_HEADER = ("experiment", "dynamics", "thesis", "ours", "peak / bound", "worst h", "infeasible steps", "agrees")
+
+
+def table_rows(results: Sequence[Result]) -> list[list[str]]:
+    rows = []
+    for r in results:
+        e = r.experiment
+        dyn = "real" if e.env_kwargs.get("dynamics") == "perturbed" else "nominal"
+        extra = "".join(f", {k} {'ok' if v else 'FAILED'}" for k, v in r.checks.items())
+        rows.append([e.name, dyn, e.thesis_outcome, r.outcome + extra, f"{r.peak_ratio:.4f}", f"{r.worst_margin:.3g}",
+                     str(r.infeasible_steps), r.status])
+    return rows
+
+
+def write_tables(results: Sequence[Result], out: Path) -> tuple[Path, Path]:
+    from training.cli import format_table
+
+    out.mkdir(parents=True, exist_ok=True)
+    rows = table_rows(results)
+    md = out / "reproduce.md"
+    lines = [format_table(TABLE_HEADER, rows), ""]
+    for r in results:
+        if r.experiment.finding:
+            lines.append(f"* **{r.experiment.name}**: {r.experiment.finding.strip()}")
+    md.write_text("\n".join(lines) + "\n")
+    path = out / "reproduce.csv"
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(TABLE_HEADER)
+        w.writerows(rows)
+    return md, path
+
+
+def plot_result(r: Result, path: Path) -> None:
+    """Figure in the thesis's style: limited quantity against its bound, control input, barrier values."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(8, 7), dpi=100)
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(3, 1, sharex=True)
+    e = r.experiment
+    axes[0].plot(r.t, r.ratio, "b-", lw=1, label="limited quantity / bound")
+    axes[0].axhline(1.0, color="r", ls="--", lw=1, label="bound")
+    axes[0].set_ylabel("peak / bound")
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[1].plot(r.t, r.u, lw=1)
+    axes[1].set_ylabel("control input")
+    axes[2].plot(r.t, r.h, lw=1)
+    axes[2].axhline(0.0, color="r", ls="--", lw=1)
+    axes[2].set_ylabel("h(x)")
+    axes[2].set_xlabel("t (s)")
+    for ax in axes:
+        if e.evaluate_after > 0:
+            ax.axvline(e.evaluate_after, color="k", ls=":", lw=1)
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"{e.title} ({e.section}): {r.outcome}, thesis {e.thesis_outcome}", fontsize=10)
+    fig.savefig(path)
+
+
+def reproduce(only: Sequence[str] | None = None, out: Path = Path("results/reproduce"), quick: bool = False,
+              progress: bool = True) -> int:
+    """Run the experiments, print and write the table and figures; 0 when every row agrees (or is a finding)."""
+    from tqdm import tqdm
+
+    from training.cli import format_table
+
+    exps = load_experiments(only=only)
+    results = []
+    bar = tqdm(exps, desc="experiments", unit="exp", disable=not progress)
+    for exp in bar:
+        bar.set_postfix_str(exp.name)
+        r = run_experiment(exp, quick=quick)
+        results.append(r)
+        out.mkdir(parents=True, exist_ok=True)
+        plot_result(r, out / f"{exp.name}.png")
+    md, csv_path = write_tables(results, out)
+    print(format_table(TABLE_HEADER, table_rows(results)))
+    print(f"\ntable: {md}, {csv_path}; figures: {out}/<experiment>.png")
+    failed = [r.experiment.name for r in results if not r.ok]
+    if failed:
+        print(f"disagreeing with the thesis: {failed}")
+        return 1
+    return 0
