@@ -20,13 +20,14 @@ test: venv
 	$(BIN)/python -m pytest -q
 
 demo: venv
-	$(BIN)/shieldgym demo
+	$(BIN)/shieldgym reproduce
 
 lint: venv
 	$(BIN)/ruff check safe_envs shields training tests benchmarks
 
 bench: venv
 	$(BIN)/python benchmarks/env_step.py
+	$(BIN)/python benchmarks/shield_overhead.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .hypothesis

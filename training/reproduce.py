@@ -248,7 +248,7 @@ def run_experiment(exp: Experiment, quick: bool = False) -> Result:
                 infeasible += int(not shield["feasible"])
             ts.append(base.t)
             ratios.append(base.limit_ratio())
-            us.append(np.asarray(u, dtype=float).reshape(-1))
+            us.append(np.clip(np.asarray(u, dtype=float).reshape(-1), base.action_space.low, base.action_space.high))
             hs.append(info["h"])
             speeds.append(float(info["state"][0]))
             if terminated:
@@ -314,7 +314,7 @@ def plot_result(r: Result, path: Path) -> None:
     axes[0].set_ylabel("peak / bound")
     axes[0].legend(loc="upper right", fontsize=8)
     axes[1].plot(r.t, r.u, lw=1)
-    axes[1].set_ylabel("control input")
+    axes[1].set_ylabel("control input (applied)")
     axes[2].plot(r.t, r.h, lw=1)
     axes[2].axhline(0.0, color="r", ls="--", lw=1)
     axes[2].set_ylabel("h(x)")

@@ -22,3 +22,9 @@ evaluate_after: 0.0
 thesis_outcome: held
 checks:
 - comfort
+finding: >-
+  Not reproduced with our pedal vehicle. The upper level alone rides the barrier (worst h = 1.4e-7 m in
+  acc2-upper): with gamma = 1 and the comfort bound of -2 m/s^2 it leaves no margin, and the lower level's
+  0.5 s output filters (6.4.3.3) and the pedal lags delay the braking, so the headway is lost by about 6 m
+  while the leader brakes. The thesis's lower level ran on a MathWorks vehicle model that cannot be used here.
+finding_outcome: violated

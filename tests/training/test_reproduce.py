@@ -1,0 +1,54 @@
+"""Every thesis experiment keeps its outcome (quick horizons): a regression in a plant, law or shield fails here."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from safe_envs import ParameterError
+from training.reproduce import Experiment, load_experiments, reproduce, run_experiment
+
+EXPERIMENTS = {e.name: e for e in load_experiments()}
+
+
+def test_every_thesis_row_has_a_config() -> None:
+    expected = {
+        "rwp-lqr", "rwp-lqr-cbf", "rwp-lqr-cbf-realistic", "rwp-lqr-ecbf", "rwp-dlqr", "rwp-dlqr-dcbf",
+        "furuta-lqr-nominal", "furuta-lqr-real", "furuta-ecbf-nominal", "furuta-ecbf-real",
+        "furuta-smcbf-nominal", "furuta-smcbf-real", "maglev-smc", "maglev-ecbf-nominal", "maglev-ecbf-real",
+        "maglev-recbf-real", "maglev-smcbf-real", "acc2-upper", "acc2-upper-lower",
+        *(f"acc1-{k}-sim{i}" for k in ("clf-cbf", "pi-dcbf") for i in (1, 2, 3)),
+    }
+    assert set(EXPERIMENTS) == expected
+
+
+@pytest.mark.parametrize("name", sorted(EXPERIMENTS))
+def test_experiment_outcome(name: str) -> None:
+    exp = EXPERIMENTS[name]
+    r = run_experiment(exp, quick=True)
+    assert r.outcome == exp.expected_outcome, (r.peak_ratio, r.worst_margin)
+    if exp.finding is None:
+        assert r.agrees, r.checks
+    # the outcome is judged on the peak of the limited quantity after activation
+    assert (r.peak_ratio > 1 + 1e-6) == (r.outcome == "violated") or r.t[-1] < exp.horizon
+
+
+def test_reproduce_writes_table_and_figures(tmp_path: Path) -> None:
+    code = reproduce(only=["rwp-lqr", "rwp-lqr-cbf"], out=tmp_path, quick=True, progress=False)
+    assert code == 0
+    assert (tmp_path / "reproduce.md").read_text().count("| rwp-lqr") == 2
+    assert (tmp_path / "reproduce.csv").exists()
+    assert (tmp_path / "rwp-lqr.png").stat().st_size > 1000
+
+
+def test_config_errors_name_the_bad_key() -> None:
+    base = {"name": "x", "title": "t", "section": "s", "env": {"id": "safe_envs/FurutaPendulum-v0"},
+            "policy": {"type": "lqr", "K": [0, 0, 0, 0]}, "horizon": 1.0, "thesis_outcome": "held"}
+    Experiment.from_dict(base)
+    with pytest.raises(ParameterError, match=r"unknown keys \['horizn'\]"):
+        Experiment.from_dict({**base, "horizn": 2})
+    with pytest.raises(ParameterError, match="thesis_outcome must be one of"):
+        Experiment.from_dict({**base, "thesis_outcome": "ok"})
+    with pytest.raises(ParameterError, match="unknown experiment"):
+        load_experiments(only=["no-such-row"])
