@@ -131,8 +131,9 @@ def _make_policy(spec: dict[str, Any], env: gym.Env) -> tuple[NominalPolicy, Any
         return SmithPIPolicy(base.model, base.dt, base.nominal_delay_steps, **spec), None
     if kind == "clf_cbf_delay":
         rng = tuple(spec.pop("throttle_range", (0.0, 100.0)))
-        return ClfCbfPolicy(base.model, base.dt, base.nominal_delay_steps, base.scenario.cruise_speed,
-                            throttle_range=rng, **spec), None
+        return ClfCbfPolicy(
+            base.model, base.dt, base.nominal_delay_steps, base.scenario.cruise_speed, throttle_range=rng, **spec
+        ), None
     if kind in ("acc_upper", "acc_upper_lower"):
         lower_kw = spec.pop("lower", {}) if kind == "acc_upper_lower" else None
         return _AccUpper(base, **spec), (PedalLowerLevel(base.dt, **lower_kw) if lower_kw is not None else None)
@@ -142,14 +143,20 @@ def _make_policy(spec: dict[str, Any], env: gym.Env) -> tuple[NominalPolicy, Any
 class _AccUpper(NominalPolicy):
     """Application 2's upper level (6.68)-(6.72): the CLF-CBF QP with drag feedback and comfort bounds."""
 
-    def __init__(self, env: Any, c_v: float = 5.0, gamma: float = 1.0, p_delta: float = 100.0,
-                 comfort: float = 2.0) -> None:
+    def __init__(
+        self, env: Any, c_v: float = 5.0, gamma: float = 1.0, p_delta: float = 100.0, comfort: float = 2.0
+    ) -> None:
         p = env.nominal_params.vehicle() if hasattr(env.nominal_params, "vehicle") else env.nominal_params
         self.p, self.n = p, env.model.n
         vc = env.scenario.cruise_speed
         self.qp = ClfCbfQP(
-            env.model, (v_h - vc) ** 2, [headway_barrier(p.time_headway)], c_v=c_v, gamma=gamma,
-            H=2 * np.diag([1.0, p_delta]), F=lambda x: -2 * np.array([self.drag(x), 0.0]),
+            env.model,
+            (v_h - vc) ** 2,
+            [headway_barrier(p.time_headway)],
+            c_v=c_v,
+            gamma=gamma,
+            H=2 * np.diag([1.0, p_delta]),
+            F=lambda x: -2 * np.array([self.drag(x), 0.0]),
             input_bounds=lambda x: (-comfort + self.drag(x), comfort + self.drag(x)),
         )
 
@@ -276,8 +283,18 @@ def table_rows(results: Sequence[Result]) -> list[list[str]]:
         e = r.experiment
         dyn = "real" if e.env_kwargs.get("dynamics") == "perturbed" else "nominal"
         extra = "".join(f", {k} {'ok' if v else 'FAILED'}" for k, v in r.checks.items())
-        rows.append([e.name, dyn, e.thesis_outcome, r.outcome + extra, f"{r.peak_ratio:.4f}", f"{r.worst_margin:.3g}",
-                     str(r.infeasible_steps), r.status])
+        rows.append(
+            [
+                e.name,
+                dyn,
+                e.thesis_outcome,
+                r.outcome + extra,
+                f"{r.peak_ratio:.4f}",
+                f"{r.worst_margin:.3g}",
+                str(r.infeasible_steps),
+                r.status,
+            ]
+        )
     return rows
 
 
@@ -327,8 +344,9 @@ def plot_result(r: Result, path: Path) -> None:
     fig.savefig(path)
 
 
-def reproduce(only: Sequence[str] | None = None, out: Path = Path("results/reproduce"), quick: bool = False,
-              progress: bool = True) -> int:
+def reproduce(
+    only: Sequence[str] | None = None, out: Path = Path("results/reproduce"), quick: bool = False, progress: bool = True
+) -> int:
     """Run the experiments, print and write the table and figures; 0 when every row agrees (or is a finding)."""
     from tqdm import tqdm
 

@@ -83,6 +83,7 @@ def test_smith_predictor_is_exact_on_the_nominal_plant() -> None:
 def test_algebraic_estimator_recovers_a_constant_disturbance() -> None:
     # ultra-local model y' = phi + alpha u with phi = -1.7 and a known input
     phi, alpha, dt = -1.7, 0.5, 0.01
+
     def estimate(inputs, window: int) -> float:
         est = AlgebraicEstimator(alpha, dt, window=window)
         y = 0.3

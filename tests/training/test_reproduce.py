@@ -14,10 +14,25 @@ EXPERIMENTS = {e.name: e for e in load_experiments()}
 
 def test_every_thesis_row_has_a_config() -> None:
     expected = {
-        "rwp-lqr", "rwp-lqr-cbf", "rwp-lqr-cbf-realistic", "rwp-lqr-ecbf", "rwp-dlqr", "rwp-dlqr-dcbf",
-        "furuta-lqr-nominal", "furuta-lqr-real", "furuta-ecbf-nominal", "furuta-ecbf-real",
-        "furuta-smcbf-nominal", "furuta-smcbf-real", "maglev-smc", "maglev-ecbf-nominal", "maglev-ecbf-real",
-        "maglev-recbf-real", "maglev-smcbf-real", "acc2-upper", "acc2-upper-lower",
+        "rwp-lqr",
+        "rwp-lqr-cbf",
+        "rwp-lqr-cbf-realistic",
+        "rwp-lqr-ecbf",
+        "rwp-dlqr",
+        "rwp-dlqr-dcbf",
+        "furuta-lqr-nominal",
+        "furuta-lqr-real",
+        "furuta-ecbf-nominal",
+        "furuta-ecbf-real",
+        "furuta-smcbf-nominal",
+        "furuta-smcbf-real",
+        "maglev-smc",
+        "maglev-ecbf-nominal",
+        "maglev-ecbf-real",
+        "maglev-recbf-real",
+        "maglev-smcbf-real",
+        "acc2-upper",
+        "acc2-upper-lower",
         *(f"acc1-{k}-sim{i}" for k in ("clf-cbf", "pi-dcbf") for i in (1, 2, 3)),
     }
     assert set(EXPERIMENTS) == expected
@@ -43,8 +58,15 @@ def test_reproduce_writes_table_and_figures(tmp_path: Path) -> None:
 
 
 def test_config_errors_name_the_bad_key() -> None:
-    base = {"name": "x", "title": "t", "section": "s", "env": {"id": "safe_envs/FurutaPendulum-v0"},
-            "policy": {"type": "lqr", "K": [0, 0, 0, 0]}, "horizon": 1.0, "thesis_outcome": "held"}
+    base = {
+        "name": "x",
+        "title": "t",
+        "section": "s",
+        "env": {"id": "safe_envs/FurutaPendulum-v0"},
+        "policy": {"type": "lqr", "K": [0, 0, 0, 0]},
+        "horizon": 1.0,
+        "thesis_outcome": "held",
+    }
     Experiment.from_dict(base)
     with pytest.raises(ParameterError, match=r"unknown keys \['horizn'\]"):
         Experiment.from_dict({**base, "horizn": 2})
