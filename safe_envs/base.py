@@ -191,6 +191,10 @@ class SafeControlEnv(gym.Env[Array, Array]):
         """What the sensors give: the state of the nominal ``model`` (a copy)."""
         return self._y.copy()
 
+    def tracking_error(self) -> float:
+        """The tracking error of the scenario's main objective at the current true state (plant units)."""
+        raise NotImplementedError
+
     def limit_ratio(self, x: npt.ArrayLike | None = None) -> float:
         """The limited quantity over its bound at the true state (or at ``x``): at most 1 is safe."""
         raise NotImplementedError

@@ -145,6 +145,10 @@ class CruiseEnv(SafeControlEnv):
         e = (x[0] - ref[0]) / max(ref[0], 1.0)
         return -(e * e)
 
+    def tracking_error(self) -> float:
+        """v_h - v_c, m/s."""
+        return float(self._x[0] - self._ref_now[0])
+
     def limit_ratio(self, x: npt.ArrayLike | None = None) -> float:
         """tau_th v_h / x_r: the headway used over the one required (inf once the gap is gone)."""
         xs = self._x if x is None else np.asarray(x)

@@ -219,6 +219,10 @@ class FurutaPendulumEnv(SafeControlEnv):
         e0 = x[0] - ref[0]
         return -(e1 * e1) - 0.1 * e0 * e0 - 0.01 * u[0] * u[0]
 
+    def tracking_error(self) -> float:
+        """theta1 - theta1_ref, rad."""
+        return float(self._x[1] - self._ref_now[1])
+
     def limit_ratio(self, x: npt.ArrayLike | None = None) -> float:
         """|theta1| / theta1_max."""
         xs = self._x if x is None else np.asarray(x)

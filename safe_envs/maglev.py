@@ -293,6 +293,10 @@ class MaglevEnv(SafeControlEnv):
         e = sum(((r - d) / rb) ** 2 for r, d in zip(self._outputs(x), ref))
         return -e - 1e-8 * (u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
 
+    def tracking_error(self) -> float:
+        """||r - r_d||, m."""
+        return float(np.linalg.norm(self.outputs() - np.array(self._ref_now)))
+
     def limit_ratio(self, x: npt.ArrayLike | None = None) -> float:
         """max_j |r_j - r_jrs| / r_jb."""
         p = self.nominal_params

@@ -271,6 +271,10 @@ class ReactionWheelPendulumEnv(SafeControlEnv):
         e = (x[0] - ref[0]) / self.nominal_params.alpha_max
         return -(e * e) - 0.01 * u[0] * u[0]
 
+    def tracking_error(self) -> float:
+        """alpha - alpha_ref, rad."""
+        return float(self._x[0] - self._ref_now[0])
+
     def limit_ratio(self, x: npt.ArrayLike | None = None) -> float:
         """|alpha| / alpha_max."""
         xs = self._x if x is None else np.asarray(x)

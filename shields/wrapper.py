@@ -143,6 +143,11 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
         Design offset C_e of the explicit solution (2.20), (3.11), (4.22), added to
         the right-hand side of every row (all solvers, so that they agree).
     on_infeasible : ``"warn"`` (default), ``"raise"`` or ``"ignore"``.
+    sample_guard : bool
+        When the certified action's predicted next sample leaves the safe set,
+        add the discrete-time rows ``h(x_{k+1}) >= 0`` (the DCBF (5.7) with
+        gamma_d = 1, linearized) and solve again (default on; the thesis
+        reproductions turn it off to run the thesis's conditions alone).
     """
 
     condition_name: ClassVar[str] = "condition"
@@ -160,6 +165,7 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
         dt: float | None = None,
         c_e: float = 0.0,
         on_infeasible: str = "warn",
+        sample_guard: bool = True,
     ) -> None:
         super().__init__(env)
         base = env.unwrapped
@@ -211,6 +217,12 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
                     "use solver='osqp' or 'hildreth'"
                 )
         self.substeps = int(getattr(base, "substeps", 1) or 1)
+        self.sample_guard = bool(sample_guard) and self.dt is not None and not isinstance(self.solver, ExplicitSolver)
+        self._guards: tuple[DCBFCondition, ...] = (
+            tuple(DCBFCondition(b, self.model, 1.0, self.dt) for b in self.barriers)
+            if self.sample_guard and self.dt is not None
+            else ()
+        )
         self._steps = 0
         self.episode_interventions = 0
         self.episode_infeasible = 0
@@ -268,6 +280,8 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
         if not np.all(np.isfinite(u)):  # never NaN: fall back to the bounded agent action
             u, feasible, status = np.clip(np.nan_to_num(a), self.low, self.high), False, f"{status}; non-finite"
         h_next = self.predict_barriers(x, u)
+        if active and feasible and np.any(h_next < 0.0) and self._guards:
+            u, feasible, status, slack, h_next = self._guarded(a, x, t, status)
         if active and feasible and np.any(h_next < 0.0):
             feasible, status = False, f"{status}; next sample predicted unsafe"
         corr = u - a
@@ -286,6 +300,22 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
             "condition": self.condition_name,
         }
         return u, report
+
+    def _guarded(self, a: Array, x: Array, t: float, status: str) -> tuple[Array, bool, str, float, Array]:
+        """Solve again with the sampling guard rows h(x_{k+1}) >= 0 added."""
+        A, b = self.rows(x, t)
+        parts = [g.rows(x) for g in self._guards]
+        A = np.concatenate([A, *(p[0] for p in parts)], axis=-2)
+        b = np.concatenate([b, *(p[1] for p in parts)], axis=-1)
+        sol = self.solver.project(a, A, b, self.low, self.high)
+        u = sol.u if np.all(np.isfinite(sol.u)) else np.clip(np.nan_to_num(a), self.low, self.high)
+        return (
+            u,
+            sol.feasible,
+            f"{status}; sampling guard: {sol.status}",
+            float(np.max(sol.slack, initial=0.0)),
+            self.predict_barriers(x, u),
+        )
 
     def predict_barriers(self, x: Array, u: Array) -> Array:
         """Barrier values at the next sample predicted with the nominal model (RK4, ``substeps`` over ``dt``)."""

@@ -83,6 +83,37 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return reproduce(only=args.only, out=args.out, quick=args.quick, progress=not args.no_progress)
 
 
+def cmd_train(args: argparse.Namespace) -> int:
+    import dataclasses
+    import json
+
+    from training.train import load_train_config, train
+
+    cfg = load_train_config(args.config)
+    if args.seed is not None:
+        cfg = dataclasses.replace(cfg, seed=args.seed)
+    if args.timesteps is not None:
+        cfg = dataclasses.replace(cfg, n_timesteps=args.timesteps)
+    out = args.out or Path("runs") / args.config.stem
+    summary = train(cfg, out, progress_bar=not args.no_progress)
+    print(json.dumps(summary, indent=2, default=float))
+    print(f"saved in {out}")
+    return 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from training.compare import compare
+
+    run = args.run.parent if args.run.suffix in (".yaml", ".yml") else args.run
+    rows = compare(
+        run, episodes=args.episodes, out=args.out, unshielded_dir=args.unshielded, progress=not args.no_progress
+    )
+    from training.compare import COMPARE_HEADER
+
+    print(format_table(COMPARE_HEADER, rows))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="shieldgym",
@@ -97,6 +128,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="shorter horizons where the outcome is the same")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_reproduce)
+    p = sub.add_parser("train", help="train a Stable-Baselines3 agent with the shield active")
+    p.add_argument("config", type=Path, help="a training config (configs/train/*.yaml)")
+    p.add_argument("--seed", type=int, default=None, help="override the config's seed")
+    p.add_argument("--timesteps", type=int, default=None, help="override the config's n_timesteps")
+    p.add_argument("--out", type=Path, default=None, help="output folder (default runs/<config name>)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_train)
+    p = sub.add_parser("compare", help="nominal laws and learned policies, with and without the shield")
+    p.add_argument("run", type=Path, help="a training run's folder (or its config.yaml)")
+    p.add_argument("--episodes", type=int, default=5, help="episodes per policy and dynamics (default 5)")
+    p.add_argument("--out", type=Path, default=None, help="output folder (default <run>/compare)")
+    p.add_argument("--unshielded", type=Path, default=None, help="a run trained without shield, for the curves")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_compare)
     p = sub.add_parser("demo", help="list the envs, one random episode each (the reproduction is `reproduce`)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--seconds", type=float, default=2.0, help="simulated seconds per episode (default 2)")

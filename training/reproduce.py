@@ -42,7 +42,16 @@ from training.policies.lqr import LQRPolicy
 from training.policies.model_free import PedalLowerLevel
 from training.policies.smc import MaglevSMCPolicy
 
-__all__ = ["Experiment", "Result", "load_experiments", "run_experiment", "reproduce", "CONFIG_DIR"]
+__all__ = [
+    "Experiment",
+    "Result",
+    "load_experiments",
+    "run_experiment",
+    "reproduce",
+    "make_shield",
+    "shield_kwargs",
+    "CONFIG_DIR",
+]
 
 Array = npt.NDArray[np.float64]
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs" / "thesis"
@@ -171,25 +180,38 @@ class _AccUpper(NominalPolicy):
         return float(u[0] - self.drag(obs[: self.n]))
 
 
-def _make_env(exp: Experiment) -> gym.Env:
-    env = gym.make(exp.env_id, max_episode_steps=None, **exp.env_kwargs).unwrapped
-    if not exp.shield:
-        return env
-    spec = dict(exp.shield)
-    kind = spec.pop("type")
-    if kind not in SHIELDS:
-        raise ParameterError(f"unknown shield type {kind!r}; valid types are {sorted(SHIELDS)}")
-    model = spec.pop("model", "nominal")
+def shield_kwargs(spec: dict[str, Any], env: gym.Env) -> dict[str, Any]:
+    """Shield keyword arguments from a config's shield section (without ``type``).
+
+    ``model: linear`` uses the env's linearization (the thesis's pendulum CBFs);
+    ``state: smith`` feeds the shield the Smith-predicted state (``CruiseDelay-v0``).
+    """
+    kw = dict(spec)
+    model = kw.pop("model", "nominal")
     if model == "linear":
-        spec["model"] = env.linear_model
+        kw["model"] = env.unwrapped.linear_model
     elif model != "nominal":
         raise ParameterError(f"shield model must be 'nominal' or 'linear', got {model!r}")
-    state = spec.pop("state", "measured")
+    state = kw.pop("state", "measured")
     if state == "smith":
-        spec["state_fn"] = smith_state_fn(env)
+        kw["state_fn"] = smith_state_fn(env)
     elif state != "measured":
         raise ParameterError(f"shield state must be 'measured' or 'smith', got {state!r}")
-    return SHIELDS[kind](env, **spec)
+    return kw
+
+
+def make_shield(spec: dict[str, Any], env: gym.Env) -> gym.Env:
+    """The shield of a config's shield section around ``env``."""
+    kw = dict(spec)
+    kind = kw.pop("type")
+    if kind not in SHIELDS:
+        raise ParameterError(f"unknown shield type {kind!r}; valid types are {sorted(SHIELDS)}")
+    return SHIELDS[kind](env, **shield_kwargs(kw, env))
+
+
+def _make_env(exp: Experiment) -> gym.Env:
+    env = gym.make(exp.env_id, max_episode_steps=None, **exp.env_kwargs).unwrapped
+    return make_shield(exp.shield, env) if exp.shield else env
 
 
 # ---------------------------------------------------------------- running

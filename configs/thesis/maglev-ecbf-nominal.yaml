@@ -20,6 +20,7 @@ policy:
   - 0.05
   beta: 1.5
 shield:
+  sample_guard: false
   type: ecbf
   gains:
   - - 2000

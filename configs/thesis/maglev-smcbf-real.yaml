@@ -22,6 +22,7 @@ policy:
   - 0.05
   beta: 1.5
 shield:
+  sample_guard: false
   type: smcbf
   lam: 50.0
   eta: 200.0

@@ -13,6 +13,7 @@ policy:
   reference_states:
   - 0
 shield:
+  sample_guard: false
   type: cbf
   barriers: cbf
   gamma: 55.0

@@ -13,6 +13,7 @@ policy:
   reference_states:
   - 0
 shield:
+  sample_guard: false
   type: ecbf
   barriers: ecbf
   gains:

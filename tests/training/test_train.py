@@ -1,0 +1,82 @@
+"""Training with the shield (smoke budget), its outputs, exact reloading, comparison, errors."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import pytest
+from stable_baselines3 import PPO
+
+from safe_envs import ParameterError, RelativeDegreeError
+from training.compare import compare, evaluate_policy_episodes, load_obs_rms
+from training.train import TrainConfig, load_train_config, train
+
+CONFIG = Path(__file__).resolve().parents[2] / "configs" / "train" / "rwp_ppo_ecbf.yaml"
+BUDGET = 2048  # agent steps = 20 480 plant steps: seconds
+
+
+@pytest.fixture(scope="module")
+def shielded_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    cfg = dataclasses.replace(load_train_config(CONFIG), n_timesteps=BUDGET, n_envs=2, eval_freq=1024, normalize=True)
+    out = tmp_path_factory.mktemp("shielded")
+    return out, train(cfg, out, progress_bar=False)
+
+
+def test_shielded_training_has_no_violation_and_writes_every_file(shielded_run: tuple[Path, dict]) -> None:
+    out, summary = shielded_run
+    assert summary["training"]["violations_after_activation"] == 0
+    assert summary["training"]["interventions"] > 0
+    assert summary["plant_steps"] == summary["timesteps"] * 10
+    for name in ("config.yaml", "model.zip", "vecnormalize.pkl", "summary.json"):
+        assert (out / name).exists(), name
+    assert list((out / "checkpoints").glob("model_*_steps.zip"))
+    assert list((out / "monitor").glob("*.monitor.csv"))
+    assert "episode_cost" in (out / "monitor" / "0.monitor.csv").read_text().splitlines()[1]
+    assert any((out / "tb").rglob("events.out.tfevents*"))
+    saved = json.loads((out / "summary.json").read_text())
+    assert set(saved) >= {"timesteps", "wall_time_s", "fps", "training", "evaluation"}
+
+
+def test_the_same_budget_without_a_shield_violates(tmp_path: Path) -> None:
+    cfg = dataclasses.replace(load_train_config(CONFIG), n_timesteps=BUDGET, n_envs=2, shield=None)
+    summary = train(cfg, tmp_path, progress_bar=False)
+    assert summary["training"]["violations"] > 0
+
+
+def test_a_saved_model_reproduces_its_evaluation(shielded_run: tuple[Path, dict]) -> None:
+    out, summary = shielded_run
+    cfg = load_train_config(out / "config.yaml")
+    model = PPO.load(out / "model.zip", device="cpu")
+    again = evaluate_policy_episodes(cfg, model, episodes=3, shielded=True, obs_rms=load_obs_rms(out))
+    assert again == pytest.approx(summary["evaluation"])
+
+
+def test_compare_writes_the_table(shielded_run: tuple[Path, dict]) -> None:
+    out, _ = shielded_run
+    rows = compare(out, episodes=1, progress=False)
+    policies = {r[0] for r in rows}
+    assert policies == {"learned + shield", "learned, no shield", "nominal law", "nominal law + shield"}
+    assert {r[1] for r in rows} == {"nominal", "real"}
+    assert (out / "compare" / "compare.md").exists() and (out / "compare" / "compare.csv").exists()
+    assert (out / "compare" / "learning_curves.png").exists() and (out / "compare" / "trajectories.png").exists()
+    shielded = [r for r in rows if r[0] == "learned + shield" and r[1] == "nominal"][0]
+    assert float(shielded[5]) == 0.0  # failure rate
+
+
+def test_errors(tmp_path: Path) -> None:
+    base = {"env": {"id": "safe_envs/ReactionWheelPendulum-v0"}, "algo": "ppo"}
+    with pytest.raises(ParameterError, match=r"unknown keys \['n_timestep'\]"):
+        TrainConfig.from_dict({**base, "n_timestep": 10})
+    with pytest.raises(ParameterError, match="algo must be one of"):
+        TrainConfig.from_dict({**base, "algo": "dqn2"})
+    with pytest.raises(ParameterError, match="no config file"):
+        load_train_config(tmp_path / "missing.yaml")
+    cfg = TrainConfig.from_dict({**base, "n_timesteps": 64, "shield": {"type": "cbf", "gamma": 1.0}})
+    with pytest.raises(RelativeDegreeError, match="use ECBFShield"):
+        train(cfg, tmp_path / "bad", progress_bar=False)
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "config.yaml").write_text("env: {id: safe_envs/ReactionWheelPendulum-v0}\n")
+    with pytest.raises(ParameterError, match="model.zip is missing"):
+        compare(tmp_path / "run")

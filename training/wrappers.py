@@ -1,0 +1,96 @@
+"""Wrappers for training with a shield: the fixed order, the intervention penalty, episode cost.
+
+The order is fixed and documented (``make_training_env``)::
+
+    plant env -> shield (physical units) -> InterventionPenalty -> ActionRepeat(k)
+      -> RescaleAction to [-1, 1] (CertifiedActionInfo) -> EpisodeCost -> Monitor -> VecEnv
+
+so the shield certifies at every plant step while the agent may act every k
+steps, and the agent sees normalized actions.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.monitor import Monitor
+
+from safe_envs.errors import ParameterError
+from shields import ActionRepeat
+
+__all__ = ["InterventionPenalty", "EpisodeCost", "CertifiedActionInfo", "make_training_env"]
+
+
+class InterventionPenalty(gym.Wrapper[Any, Any, Any, Any]):
+    """reward - coef * ||certified - agent action|| (the shield's correction norm) at every plant step."""
+
+    def __init__(self, env: gym.Env, coef: float) -> None:
+        if not (isinstance(coef, (int, float)) and coef >= 0):
+            raise ParameterError(f"intervention_penalty must be a non-negative number, got {coef!r}")
+        super().__init__(env)
+        self.coef = float(coef)
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        shield = info.get("shield")
+        if shield is not None and self.coef:
+            reward = float(reward) - self.coef * shield["correction_norm"]
+        return obs, reward, terminated, truncated, info
+
+
+class CertifiedActionInfo(gym.wrappers.RescaleAction):
+    """RescaleAction to [-1, 1] that also reports the certified action in the agent's scale.
+
+    ``info["certified_action_scaled"]``: the shield's output mapped back to [-1, 1]
+    (for off-policy algorithms that store the certified action in their replay buffer).
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env, min_action=-1.0, max_action=1.0)
+        box = env.action_space
+        self._lo, self._hi = np.asarray(box.low, dtype=np.float64), np.asarray(box.high, dtype=np.float64)
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = super().step(action)
+        shield = info.get("shield")
+        if shield is not None:
+            u = np.asarray(shield["action_out"], dtype=np.float64)
+            scaled = 2.0 * (u - self._lo) / (self._hi - self._lo) - 1.0
+            info["certified_action_scaled"] = np.clip(scaled, -1.0, 1.0).astype(np.float32)
+        return obs, reward, terminated, truncated, info
+
+
+class EpisodeCost(gym.Wrapper[Any, Any, Any, Any]):
+    """Adds ``info["episode_cost"]`` (steps with cost > 0 so far) for the Monitor CSV."""
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        self.episode_cost = 0.0
+        return self.env.reset(**kwargs)
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.episode_cost += float(info.get("action_repeat", {}).get("cost_sum", info.get("cost", 0.0) > 0))
+        info["episode_cost"] = self.episode_cost
+        return obs, reward, terminated, truncated, info
+
+
+def make_training_env(
+    make_plant: Callable[[], gym.Env],
+    make_shield: Callable[[gym.Env], gym.Env] | None,
+    action_repeat: int = 1,
+    intervention_penalty: float = 0.0,
+    monitor_file: Path | None = None,
+) -> gym.Env:
+    """One training env in the documented order (see the module docstring)."""
+    env = make_plant()
+    if make_shield is not None:
+        env = make_shield(env)
+        env = InterventionPenalty(env, intervention_penalty)
+    env = ActionRepeat(env, action_repeat)
+    env = CertifiedActionInfo(env)
+    env = EpisodeCost(env)
+    return Monitor(env, filename=None if monitor_file is None else str(monitor_file), info_keywords=("episode_cost",))
