@@ -18,7 +18,6 @@ command exit non-zero.
 from __future__ import annotations
 
 import csv
-import dataclasses
 import math
 import warnings
 from collections.abc import Sequence
@@ -36,6 +35,7 @@ from safe_envs.cruise_common import headway_barrier, v_h
 from safe_envs.errors import ParameterError
 from shields import CBFShield, ClfCbfQP, DCBFShield, ECBFShield, RECBFShield, SMCBFShield
 from shields.errors import ShieldInfeasibleWarning
+from training.configs import config_fields
 from training.policies.base import NominalPolicy
 from training.policies.cruise import ClfCbfPolicy, SmithPIPolicy, smith_state_fn
 from training.policies.lqr import LQRPolicy
@@ -82,19 +82,7 @@ class Experiment:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], source: str = "") -> Experiment:
-        names = {f.name for f in dataclasses.fields(cls)}
-        raw = dict(d)
-        env = raw.pop("env", None)
-        if not isinstance(env, dict) or "id" not in env:
-            raise ParameterError(f"{source}: 'env' must be a mapping with an 'id'")
-        bad_env = set(env) - {"id", "kwargs"}
-        if bad_env:
-            raise ParameterError(f"{source}: unknown env keys {sorted(bad_env)}; valid keys are ['id', 'kwargs']")
-        raw["env_id"], raw["env_kwargs"] = env["id"], dict(env.get("kwargs") or {})
-        bad = set(raw) - names
-        if bad:
-            valid = sorted(names - {"env_id", "env_kwargs"} | {"env"})
-            raise ParameterError(f"{source}: unknown keys {sorted(bad)}; valid keys are {valid}")
+        raw = config_fields(cls, d, source)
         for key in ("thesis_outcome", "finding_outcome"):
             if raw.get(key) is not None and raw[key] not in OUTCOMES:
                 raise ParameterError(f"{source}: {key} must be one of {list(OUTCOMES)}, got {raw[key]!r}")

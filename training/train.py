@@ -33,6 +33,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv,
 import safe_envs  # noqa: F401  (registers the envs)
 from safe_envs.errors import ParameterError
 from shields.errors import ShieldInfeasibleWarning
+from training.configs import config_fields
 from training.wrappers import make_training_env
 
 __all__ = ["TrainConfig", "SafetyCallback", "train", "load_train_config", "ALGOS", "make_shield_factory"]
@@ -72,19 +73,7 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], source: str = "config") -> TrainConfig:
-        raw = dict(d)
-        env = raw.pop("env", None)
-        if not isinstance(env, dict) or "id" not in env:
-            raise ParameterError(f"{source}: 'env' must be a mapping with an 'id'")
-        bad_env = set(env) - {"id", "kwargs"}
-        if bad_env:
-            raise ParameterError(f"{source}: unknown env keys {sorted(bad_env)}; valid keys are ['id', 'kwargs']")
-        raw["env_id"], raw["env_kwargs"] = env["id"], dict(env.get("kwargs") or {})
-        names = {f.name for f in dataclasses.fields(cls)}
-        bad = set(raw) - names
-        if bad:
-            valid = sorted(names - {"env_id", "env_kwargs"} | {"env"})
-            raise ParameterError(f"{source}: unknown keys {sorted(bad)}; valid keys are {valid}")
+        raw = config_fields(cls, d, source)
         cfg = cls(**raw)
         cfg.validate(source)
         return cfg
