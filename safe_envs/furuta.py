@@ -40,8 +40,9 @@ import numpy.typing as npt
 import sympy as sp
 
 from safe_envs.barrier import symmetric_limit
-from safe_envs.base import SafeControlEnv, check_choice, initial_state_option, resolve_params
+from safe_envs.base import check_choice, initial_state_option, resolve_params
 from safe_envs.model import ControlAffineModel
+from safe_envs.pendulum_common import AngleLimitedEnv
 from safe_envs.scenarios import PulseReference, make_pulse_reference
 
 __all__ = ["FurutaParams", "FurutaPendulumEnv", "furuta_model", "STATES", "INPUTS"]
@@ -121,7 +122,7 @@ def furuta_model(p: FurutaParams = FurutaParams()) -> ControlAffineModel:
     return ControlAffineModel.from_sympy(STATES, INPUTS, f, g, name="Furuta pendulum")
 
 
-class FurutaPendulumEnv(SafeControlEnv):
+class FurutaPendulumEnv(AngleLimitedEnv):
     r"""Furuta pendulum balanced at upright (thesis section 6.2).
 
     ## Description
@@ -166,7 +167,8 @@ class FurutaPendulumEnv(SafeControlEnv):
     """
 
     reference_names = ("theta0_ref", "theta1_ref")
-    FALLEN_ANGLE = math.pi / 4  # rad
+    ANGLE_INDEX = 1
+    REFERENCE_INDEX = 1
 
     def __init__(
         self,
@@ -201,6 +203,10 @@ class FurutaPendulumEnv(SafeControlEnv):
         self.pulses = make_pulse_reference(reference, 0.052)
         self.initial_state_mode = initial_state
 
+    @property
+    def angle_max(self) -> float:
+        return self.nominal_params.theta1_max
+
     def _reference(self, t: float) -> tuple[float, ...]:
         return (0.0, 0.0 if self.pulses is None else self.pulses(t))
 
@@ -218,18 +224,6 @@ class FurutaPendulumEnv(SafeControlEnv):
         e1 = (x[1] - ref[1]) / self.nominal_params.theta1_max
         e0 = x[0] - ref[0]
         return -(e1 * e1) - 0.1 * e0 * e0 - 0.01 * u[0] * u[0]
-
-    def tracking_error(self) -> float:
-        """theta1 - theta1_ref, rad."""
-        return float(self._x[1] - self._ref_now[1])
-
-    def limit_ratio(self, x: npt.ArrayLike | None = None) -> float:
-        """|theta1| / theta1_max."""
-        xs = self._x if x is None else np.asarray(x)
-        return float(abs(xs[1]) / self.nominal_params.theta1_max)
-
-    def _terminated(self, x: tuple[float, ...]) -> bool:
-        return abs(x[1]) > self.FALLEN_ANGLE
 
     def _draw(self, ax: Any) -> None:
         th0, th1 = float(self._x[0]), float(self._x[1])

@@ -36,9 +36,10 @@ import numpy.typing as npt
 import sympy as sp
 
 from safe_envs.barrier import Barrier, symmetric_limit
-from safe_envs.base import SafeControlEnv, check_choice, initial_state_option, resolve_params
+from safe_envs.base import check_choice, initial_state_option, resolve_params
 from safe_envs.errors import ParameterError
 from safe_envs.model import ControlAffineModel
+from safe_envs.pendulum_common import AngleLimitedEnv
 from safe_envs.rendering import circle_patch
 from safe_envs.scenarios import PulseReference, make_pulse_reference
 
@@ -117,7 +118,7 @@ def reaction_wheel_barriers(
     }
 
 
-class ReactionWheelPendulumEnv(SafeControlEnv):
+class ReactionWheelPendulumEnv(AngleLimitedEnv):
     r"""Reaction wheel pendulum balanced at upright (thesis section 6.1).
 
     ## Description
@@ -177,7 +178,8 @@ class ReactionWheelPendulumEnv(SafeControlEnv):
 
     reference_names = ("alpha_ref",)
     ENCODER_RESOLUTION = (2 * math.pi / 2048, 2 * math.pi / 230.7)  # rad: pendulum, wheel
-    FALLEN_ANGLE = math.pi / 4  # rad
+    ANGLE_INDEX = 0
+    REFERENCE_INDEX = 0
 
     def __init__(
         self,
@@ -222,6 +224,10 @@ class ReactionWheelPendulumEnv(SafeControlEnv):
         self.initial_state_mode = initial_state
         self._wheel_angle = 0.0
         self._prev_angles = np.zeros(2)
+
+    @property
+    def angle_max(self) -> float:
+        return self.nominal_params.alpha_max
 
     def _reference(self, t: float) -> tuple[float, ...]:
         return (0.0 if self.pulses is None else self.pulses(t),)
@@ -270,18 +276,6 @@ class ReactionWheelPendulumEnv(SafeControlEnv):
     def _reward(self, x: tuple[float, ...], u: tuple[float, ...], ref: tuple[float, ...]) -> float:
         e = (x[0] - ref[0]) / self.nominal_params.alpha_max
         return -(e * e) - 0.01 * u[0] * u[0]
-
-    def tracking_error(self) -> float:
-        """alpha - alpha_ref, rad."""
-        return float(self._x[0] - self._ref_now[0])
-
-    def limit_ratio(self, x: npt.ArrayLike | None = None) -> float:
-        """|alpha| / alpha_max."""
-        xs = self._x if x is None else np.asarray(x)
-        return float(abs(xs[0]) / self.nominal_params.alpha_max)
-
-    def _terminated(self, x: tuple[float, ...]) -> bool:
-        return abs(x[0]) > self.FALLEN_ANGLE
 
     def _draw(self, ax: Any) -> None:
         a = float(self._x[0])
