@@ -80,3 +80,14 @@ def test_errors(tmp_path: Path) -> None:
     (tmp_path / "run" / "config.yaml").write_text("env: {id: safe_envs/ReactionWheelPendulum-v0}\n")
     with pytest.raises(ParameterError, match="model.zip is missing"):
         compare(tmp_path / "run")
+
+
+@pytest.mark.parametrize("path", sorted((CONFIG.parent).glob("*.yaml")), ids=lambda p: p.stem)
+def test_shipped_training_configs_load_and_build(path: Path) -> None:
+    from training.train import make_vec_env
+
+    cfg = load_train_config(path)
+    venv = make_vec_env(dataclasses.replace(cfg, n_envs=1))
+    obs = venv.reset()
+    assert obs.shape[0] == 1
+    venv.close()

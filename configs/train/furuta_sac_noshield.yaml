@@ -1,0 +1,18 @@
+# The same SAC run without a shield.
+# barriers theta1_max -/+ theta1 >= 0 (no L_g L_f h = 0 point): agent at 100 Hz, shield at 1 kHz.
+algo: sac
+env:
+  id: safe_envs/FurutaPendulum-v0
+  kwargs: {initial_state: random}
+shield: null
+action_repeat: 10
+max_episode_seconds: 4.0
+n_envs: 1
+n_timesteps: 30000
+seed: 0
+eval_freq: 10000
+policy: MlpPolicy
+policy_kwargs: {net_arch: [64, 64]}
+hyperparams: {learning_rate: 3.0e-4, buffer_size: 100000, batch_size: 256, gamma: 0.99, learning_starts: 1000, train_freq: 1, gradient_steps: 1}
+baseline:
+  policy: {type: lqr, K: [-0.1812, -8.8716, -0.2146, -0.9226], reference_states: [0, 1]}
