@@ -275,7 +275,7 @@ def _figures(run_dir: Path, unshielded_dir: Path | None, traces: dict[str, Any],
     fig = Figure(figsize=(8, 6), dpi=100)
     FigureCanvasAgg(fig)
     ax1, ax2 = fig.subplots(2, 1, sharex=True)
-    for label, d in (("this run", run_dir), ("unshielded run", unshielded_dir)):
+    for label, d in (("this run (shielded)", run_dir), ("unshielded run", unshielded_dir)):
         if d is None:
             continue
         s, r, c = _monitor_curves(Path(d))
