@@ -37,7 +37,8 @@ notes: 'Inside its boundary layer the SMCBF acts like an ECBF with poles near -5
   1e-4 m^2): it needs a 20 us control period; the plant runs at that period.'
 finding: >-
   Not reproduced to our tolerance: at a 20 us control period the plate positions peak at 1.0001 of their
-  band (1.4 um past it, worst h = -2.8e-8 m^2) when the heave reference first leaves the band (t = 3 s);
+  band (1.4 um past it, worst h = -2.8e-8 m^2) during the first excursion of the heave reference (t < 3.5 s);
   the thesis's figure shows them at the bound. The SMCBF row is stiff (effective pole near -70,000 rad/s)
-  and the shield reports it cannot certify the next sample on many steps. At 0.5 ms it diverges.
+  and the shield reports it cannot certify the next sample on many steps (the notes on the thesis report
+  that it diverges at a 0.5 ms period).
 finding_outcome: violated

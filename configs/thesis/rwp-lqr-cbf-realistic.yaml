@@ -21,11 +21,11 @@ shield:
   gamma: 55.0
   model: linear
 horizon: 10.0
-quick_horizon: 10.0
+quick_horizon: 6.0
 evaluate_after: 0.0
 thesis_outcome: held
 finding: >-
-  Not reproduced: |alpha| passes its bound by 0.009 deg (peak 1.0018 of 0.087 rad, at t = 9.1 s), less than
+  Not reproduced: |alpha| passes its bound by 0.009 deg (peak 1.0018 of 0.087 rad, at t = 5.2 s), less than
   one pendulum encoder count (2 pi / 2048 rad = 0.18 deg). The CBF acts on the measured angle, which the
   quantization noise shifts by up to half a count, and the dead-zone removes the small corrections the
   CBF asks for near the bound. Without these two effects (rwp-lqr-cbf) the bound holds.
