@@ -541,7 +541,8 @@ def explicit_projection(u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) 
         raise ParameterError(
             "the explicit solution handles action bounds only for a scalar input; use solver='osqp' or 'hildreth'"
         )
-    step = np.where(nrm2 > ROW_NORM_EPS**2, np.maximum(viol, 0.0) / np.where(nrm2 > 0, nrm2, 1.0), 0.0)
+    has_input = nrm2 > ROW_NORM_EPS**2
+    step = np.where(has_input, np.maximum(viol, 0.0) / np.where(has_input, nrm2, 1.0), 0.0)
     u = u_ref + step[..., None] * a
     return u, (nrm2 > ROW_NORM_EPS**2) | (bb <= INPUT_FREE_TOL)
 
