@@ -531,12 +531,13 @@ def explicit_projection(u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) 
         low = np.where(aa > 0, np.maximum(lo[..., 0], edge), lo[..., 0])
         high = np.where(aa < 0, np.minimum(hi[..., 0], edge), hi[..., 0])
         no_input = nrm2 <= ROW_NORM_EPS**2
-        feasible = np.where(no_input, bb <= INPUT_FREE_TOL, low <= high + 1e-15 * np.maximum(1.0, np.abs(high)))
+        tol = FEASIBILITY_TOL * np.maximum(1.0, np.abs(high))
+        feasible = np.where(no_input, bb <= INPUT_FREE_TOL, low <= high + tol)
         inside = np.clip(u_ref[..., 0], low, np.maximum(high, low))
         clipped = np.clip(u_ref[..., 0], lo[..., 0], hi[..., 0])
         best = np.where(aa > 0, hi[..., 0], np.where(aa < 0, lo[..., 0], clipped))
         u = np.where(feasible, np.where(no_input, clipped, inside), best)
-        return u[..., None], feasible
+        return np.clip(u, lo[..., 0], hi[..., 0])[..., None], feasible
     if np.any(np.isfinite(lo)) or np.any(np.isfinite(hi)):
         raise ParameterError(
             "the explicit solution handles action bounds only for a scalar input; use solver='osqp' or 'hildreth'"
