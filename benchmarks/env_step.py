@@ -42,19 +42,22 @@ def time_steps(env_id: str, steps: int, repeats: int) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=2000)
-    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--rounds", type=int, default=7)
     args = parser.parse_args()
     ids = ["Pendulum-v1", *safe_envs.ENVS]
-    # interleave the measurements so that machine noise hits every env alike
+    # interleaved rounds so that machine noise hits every env alike; the ratio is taken within each round
     results: dict[str, list[float]] = {i: [] for i in ids}
-    for _ in range(3):
-        for env_id in ids:
-            results[env_id].append(time_steps(env_id, args.steps, args.repeats))
-    base = statistics.median(results["Pendulum-v1"])
-    print(f"{'env':38s} {'us/step':>9s} {'x Pendulum-v1':>14s}")
+    ratios: dict[str, list[float]] = {i: [] for i in ids}
+    for _ in range(args.rounds):
+        times = {env_id: time_steps(env_id, args.steps, args.repeats) for env_id in ids}
+        for env_id, t in times.items():
+            results[env_id].append(t)
+            ratios[env_id].append(t / times["Pendulum-v1"])
+    print(f"{'env':38s} {'us/step':>9s} {'x Pendulum-v1 (median of rounds)':>34s}")
     for env_id in ids:
         t = statistics.median(results[env_id])
-        print(f"{env_id:38s} {t * 1e6:9.1f} {t / base:14.2f}")
+        print(f"{env_id:38s} {t * 1e6:9.1f} {statistics.median(ratios[env_id]):34.2f}")
 
 
 if __name__ == "__main__":
