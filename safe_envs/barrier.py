@@ -139,11 +139,7 @@ class Barrier:
         cached = self._cache.get(model)
         if cached is not None:
             return cached
-        if tuple(model.states) != self.states:
-            raise ParameterError(
-                f"barrier {self.name!r} is written in states {[str(s) for s in self.states]} "
-                f"but the model {model.name!r} has states {list(model.state_names)}"
-            )
+        self.check_states(model)
         x = sp.Matrix(self.states)
         rng = np.random.default_rng(0)
         lie = [self.h_expr]
@@ -174,6 +170,14 @@ class Barrier:
         )
         self._cache[model] = d
         return d
+
+    def check_states(self, model: ControlAffineModel) -> None:
+        """Raise :class:`ParameterError` unless the model's states are the barrier's, in order."""
+        if tuple(model.states) != self.states:
+            raise ParameterError(
+                f"barrier {self.name!r} is written in states {[str(s) for s in self.states]} "
+                f"but the model {model.name!r} has states {list(model.state_names)}"
+            )
 
     def relative_degree(self, model: ControlAffineModel) -> int:
         """The relative degree r of h with respect to ``model`` (Definition 3.1)."""

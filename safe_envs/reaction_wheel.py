@@ -222,8 +222,7 @@ class ReactionWheelPendulumEnv(AngleLimitedEnv):
         self.encoder_noise = bool(encoder_noise)
         self.velocity_estimate = velocity_estimate
         self.initial_state_mode = initial_state
-        self._wheel_angle = 0.0
-        self._prev_angles = np.zeros(2)
+        self._reset_extra()
 
     @property
     def angle_max(self) -> float:
@@ -243,9 +242,11 @@ class ReactionWheelPendulumEnv(AngleLimitedEnv):
         )
 
     def _reset_extra(self) -> None:
+        # sensor memory: wheel angle (rad, integrated from its speed), last measured angles, last wheel speed
         self._wheel_angle = 0.0
         self._prev_angles = np.zeros(2)
-        self._fresh = True
+        self._last_theta_dot = 0.0
+        self._fresh = True  # no previous sample yet
 
     def _actuate(self, u: tuple[float, ...]) -> tuple[float, ...]:
         if self.deadzone > 0.0 and abs(u[0]) < self.deadzone:
@@ -255,7 +256,8 @@ class ReactionWheelPendulumEnv(AngleLimitedEnv):
     def _measure(self, x: tuple[float, ...]) -> tuple[float, ...]:
         if not self.encoder_noise and self.velocity_estimate == "exact":
             return x
-        if not getattr(self, "_fresh", True):
+        fresh, self._fresh = self._fresh, False
+        if not fresh:
             # wheel angle by the trapezoidal rule over the period (the state holds its speed)
             self._wheel_angle += 0.5 * self.dt * (self._last_theta_dot + x[2])
         self._last_theta_dot = float(x[2])
@@ -265,11 +267,7 @@ class ReactionWheelPendulumEnv(AngleLimitedEnv):
             angles = angles + self.np_random.uniform(-res / 2, res / 2)
         if self.velocity_estimate == "exact":
             return (float(angles[0]), x[1], x[2])
-        if getattr(self, "_fresh", True):
-            rates = np.array([x[1], x[2]])
-        else:
-            rates = (angles - self._prev_angles) / self.dt
-        self._fresh = False
+        rates = np.array([x[1], x[2]]) if fresh else (angles - self._prev_angles) / self.dt
         self._prev_angles = angles
         return (float(angles[0]), float(rates[0]), float(rates[1]))
 

@@ -325,11 +325,7 @@ class DCBFCondition(Condition):
         self.barrier = barrier
         self.model = model
         self.r = 1
-        if tuple(model.states) != barrier.states:
-            raise ParameterError(
-                f"barrier {barrier.name!r} is written in states {[str(s) for s in barrier.states]} "
-                f"but the model has {list(model.state_names)}"
-            )
+        barrier.check_states(model)
         g = float(gamma_d) if isinstance(gamma_d, (int, float)) and not isinstance(gamma_d, bool) else math.nan
         if not (0.0 < g <= 1.0):
             raise ParameterError(f"gamma_d must be in (0, 1], got {gamma_d!r}")

@@ -219,8 +219,8 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
         self.substeps = int(getattr(base, "substeps", 1) or 1)
         self.sample_guard = bool(sample_guard) and self.dt is not None and not isinstance(self.solver, ExplicitSolver)
         self._guards: tuple[DCBFCondition, ...] = (
-            tuple(DCBFCondition(b, self.model, 1.0, self.dt) for b in self.barriers)
-            if self.sample_guard and self.dt is not None
+            tuple(DCBFCondition(b, self.model, 1.0, self.dt) for b in self.barriers)  # type: ignore[arg-type]
+            if self.sample_guard
             else ()
         )
         self._steps = 0
