@@ -21,6 +21,7 @@ follow the text of 6.4.2.3 and 6.4.3.2 (written in :data:`SCENARIOS`).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -152,8 +153,12 @@ class CruiseEnv(SafeControlEnv):
     def limit_ratio(self, x: npt.ArrayLike | None = None) -> float:
         """tau_th v_h / x_r: the headway used over the one required (inf once the gap is gone)."""
         xs = self._x if x is None else np.asarray(x)
-        tau = float(-self.barriers[0].h_expr.coeff(v_h))  # the headway barrier is x_r - tau_th v_h
-        return float(tau * xs[0] / xs[1]) if xs[1] > 0 else float("inf")
+        return float(self._tau_th * xs[0] / xs[1]) if xs[1] > 0 else float("inf")
+
+    @functools.cached_property
+    def _tau_th(self) -> float:
+        """tau_th of the headway barrier x_r - tau_th v_h (read once from the barrier), s."""
+        return float(-self.barriers[0].h_expr.coeff(v_h))
 
     def _terminated(self, x: tuple[float, ...]) -> bool:
         return x[1] <= 0.0  # collision
