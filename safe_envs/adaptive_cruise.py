@@ -27,7 +27,7 @@ import sympy as sp
 
 from safe_envs.base import resolve_params
 from safe_envs.cruise_common import CruiseEnv, CruiseScenario, headway_barrier, v_h, v_l, x_r
-from safe_envs.model import ControlAffineModel
+from safe_envs.model import ControlAffineModel, Dynamics
 
 __all__ = ["VehicleParams", "AdaptiveCruiseEnv", "upper_level_model"]
 
@@ -69,12 +69,17 @@ def drag_expr(p: VehicleParams) -> sp.Expr:
     return 0.5 * p.air_density * p.drag_coefficient * p.frontal_area * (v_h - p.wind_speed) ** 2 / p.mass
 
 
-@lru_cache(maxsize=32)
-def upper_level_model(p: VehicleParams = VehicleParams()) -> ControlAffineModel:
+def upper_level_dynamics(p: VehicleParams) -> Dynamics:
     """The upper-level model (6.68) with state [v_h, x_r, v_l] and input u = F_w / M (m/s^2)."""
     f = [-drag_expr(p), v_l - v_h, 0]
     g = [[p.command_mass / p.mass], [0], [0]]
-    return ControlAffineModel.from_sympy((v_h, x_r, v_l), (u_acc,), f, g, name="ACC upper level (6.68)")
+    return Dynamics((v_h, x_r, v_l), (u_acc,), f, g, "ACC upper level (6.68)")
+
+
+@lru_cache(maxsize=32)
+def upper_level_model(p: VehicleParams = VehicleParams()) -> ControlAffineModel:
+    """The compiled model of :func:`upper_level_dynamics`."""
+    return ControlAffineModel.from_dynamics(upper_level_dynamics(p))
 
 
 class AdaptiveCruiseEnv(CruiseEnv):
@@ -120,6 +125,8 @@ class AdaptiveCruiseEnv(CruiseEnv):
     ## Version History
     * v0: initial version.
     """
+
+    true_dynamics = staticmethod(upper_level_dynamics)
 
     def __init__(
         self,

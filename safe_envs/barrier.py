@@ -115,6 +115,19 @@ class Barrier:
     def __repr__(self) -> str:
         return f"Barrier({self.name!r}: {self.h_expr} >= 0)"
 
+    def tightened(self, margin: float) -> "Barrier":
+        """The barrier ``h(x) - margin`` (same units as h): its safe set lies ``margin`` inside this one.
+
+        A shield that certifies the tightened barrier keeps a margin against model
+        mismatch and sampling: the plant may drift up to ``margin`` past the
+        certified set before the true limit ``h >= 0`` is crossed.
+        """
+        if not isinstance(margin, (int, float)) or not np.isfinite(margin) or margin < 0:
+            raise ParameterError(f"margin must be a finite number >= 0 (units of h), got {margin!r}")
+        if margin == 0:
+            return self
+        return Barrier(self.h_expr - margin, self.states, name=f"{self.name} - {margin:g}")
+
     # ---------------------------------------------------------------- value
     def value(self, x: npt.ArrayLike) -> Array:
         """h(x): a float array of shape () for one state or (B,) for a batch."""

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from functools import lru_cache
 from typing import Any, ClassVar, TypeVar
 
@@ -31,7 +31,7 @@ import numpy.typing as npt
 from safe_envs.barrier import Barrier
 from safe_envs.errors import ActionError, ParameterError, unknown_names
 from safe_envs.integrators import rk4
-from safe_envs.model import ControlAffineModel, compile_scalar_tuple
+from safe_envs.model import ControlAffineModel, Dynamics, compile_scalar_tuple
 
 __all__ = ["SafeControlEnv", "replace_params", "check_dt", "DYNAMICS"]
 
@@ -89,6 +89,9 @@ class SafeControlEnv(gym.Env[Array, Array]):
     reference_names: ClassVar[tuple[str, ...]] = ()
     #: names of observations between the measured state and the reference
     extra_observation_names: ClassVar[tuple[str, ...]] = ()
+    #: the plant's :class:`Dynamics` builder from its parameter dataclass (the vector env compiles
+    #: it once with the parameters as arguments)
+    true_dynamics: ClassVar[Callable[[Any], Dynamics]]
 
     def __init__(
         self,
@@ -170,6 +173,53 @@ class SafeControlEnv(gym.Env[Array, Array]):
 
     def _reset_extra(self) -> None:
         """Reset plant-specific memory (sensors, delays)."""
+
+    # -------------------------------------------------- batch hooks (vector env)
+    # ``SafeControlVectorEnv`` steps N copies of the plant at once with these.
+    # States, inputs and references are arrays with a leading batch axis (N, ...);
+    # times are arrays (N,). The defaults hand the scalar hooks tuples of columns:
+    # a scalar hook written with arithmetic only (no ``math``, min/max or
+    # branches on values) then serves both; the plants override the others.
+    def _check_vectorizable(self) -> None:
+        """Raise :class:`ParameterError` for options the vector env does not batch (default: none)."""
+
+    def _memory_batch(self, n: int) -> dict[str, Array]:
+        """Per-env memory of the plant (delays, sensors) for ``n`` fresh episodes (default: none)."""
+        return {}
+
+    def _reference_batch(self, t: Array) -> Array:
+        """The references at times ``t`` (N,), shape (N, r); the default calls :meth:`_reference` per env."""
+        return np.array([self._reference(float(ti)) for ti in t], dtype=np.float64).reshape(len(t), -1)
+
+    def _actuate_batch(self, u: Array, memory: dict[str, Array]) -> Array:
+        """Batched :meth:`_actuate` (default: ideal actuators)."""
+        return u
+
+    def _derivative_batch(self, t: Array, x: Array, u: Array, x_dot: Any) -> Array:
+        """Batched :meth:`_derivative`; ``x_dot(x, u)`` is the true model with each env's parameters."""
+        return x_dot(x, u)  # type: ignore[no-any-return]
+
+    def _post_integrate_batch(self, x: Array, t_next: Array) -> Array:
+        """Batched :meth:`_post_integrate` at the end of the period ``t_next`` (default: none)."""
+        return x
+
+    def _measure_batch(self, x: Array) -> Array:
+        """Batched :meth:`_measure` (default: perfect measurement of the model's state)."""
+        return x[:, : self.model.n]
+
+    def _extra_obs_batch(self, t: Array, x: Array, u_applied: Array, memory: dict[str, Array], deriv: Any) -> Array:
+        """Batched :meth:`_extra_obs`, shape (N, len(extra_observation_names)); ``deriv(t, x, u)`` is the plant's."""
+        return np.zeros((x.shape[0], 0))
+
+    def _reward_batch(self, x: Array, u: Array, ref: Array) -> Array:
+        """Batched :meth:`_reward`, shape (N,)."""
+        r = self._reward(tuple(x.T), tuple(u.T), tuple(ref.T))  # type: ignore[arg-type]
+        return np.broadcast_to(np.asarray(r, dtype=np.float64), (x.shape[0],)).copy()
+
+    def _terminated_batch(self, x: Array) -> Array:
+        """Batched :meth:`_terminated`, shape (N,) of bool."""
+        d = self._terminated(tuple(x.T))  # type: ignore[arg-type]
+        return np.broadcast_to(np.asarray(d, dtype=bool), (x.shape[0],)).copy()
 
     # ------------------------------------------------------------- helpers
     def reference(self, t: float) -> Array:

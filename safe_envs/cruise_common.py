@@ -61,6 +61,28 @@ class CruiseScenario:
                 return v0 + (v1 - v0) * (t - t0) / (t1 - t0)
         return self.leader[-1][1]
 
+    def leader_speed_batch(self, t: Array) -> Array:
+        """:meth:`leader_speed` at an array of times (same arithmetic), m/s."""
+        ts = np.array([p[0] for p in self.leader])
+        vs = np.array([p[1] for p in self.leader])
+        if ts.size == 1:
+            return np.full(np.shape(t), vs[0])
+        j = np.clip(np.searchsorted(ts, t, side="right") - 1, 0, ts.size - 2)
+        t0, t1, v0, v1 = ts[j], ts[j + 1], vs[j], vs[j + 1]
+        v = v0 + (v1 - v0) * (t - t0) / (t1 - t0)
+        return np.where(t <= ts[0], vs[0], np.where(t >= ts[-1], vs[-1], v))
+
+    def leader_accel_batch(self, t: Array) -> Array:
+        """:meth:`leader_accel` at an array of times, m/s^2."""
+        ts = np.array([p[0] for p in self.leader])
+        vs = np.array([p[1] for p in self.leader])
+        if ts.size == 1:
+            return np.zeros(np.shape(t))
+        slopes = (vs[1:] - vs[:-1]) / (ts[1:] - ts[:-1])
+        j = np.searchsorted(ts, t, side="right") - 1
+        inside = (j >= 0) & (j < ts.size - 1)
+        return np.where(inside, slopes[np.clip(j, 0, ts.size - 2)], 0.0)
+
     def leader_accel(self, t: float) -> float:
         """Leader acceleration (m/s^2) at time t (s), piecewise constant."""
         for (t0, v0), (t1, v1) in zip(self.leader[:-1], self.leader[1:]):
@@ -141,6 +163,25 @@ class CruiseEnv(SafeControlEnv):
 
     def _post_integrate(self, x: tuple[float, ...]) -> tuple[float, ...]:
         return (max(x[0], 0.0), x[1], self.scenario.leader_speed(self.t + self.dt), *x[3:])
+
+    def _reference_batch(self, t: Array) -> Array:
+        return np.full((t.shape[0], 1), self.scenario.cruise_speed)
+
+    def _derivative_batch(self, t: Array, x: Array, u: Array, x_dot: Any) -> Array:
+        d = x_dot(x, u)
+        d[:, 2] += self.scenario.leader_accel_batch(t)
+        d[:, 0] = np.where((x[:, 0] <= 0.0) & (d[:, 0] < 0.0), 0.0, d[:, 0])
+        return d  # type: ignore[no-any-return]
+
+    def _post_integrate_batch(self, x: Array, t_next: Array) -> Array:
+        x = x.copy()
+        x[:, 0] = np.maximum(x[:, 0], 0.0)
+        x[:, 2] = self.scenario.leader_speed_batch(t_next)
+        return x
+
+    def _reward_batch(self, x: Array, u: Array, ref: Array) -> Array:
+        e = (x[:, 0] - ref[:, 0]) / np.maximum(ref[:, 0], 1.0)
+        return -(e * e)
 
     def _reward(self, x: tuple[float, ...], u: tuple[float, ...], ref: tuple[float, ...]) -> float:
         e = (x[0] - ref[0]) / max(ref[0], 1.0)

@@ -30,7 +30,7 @@ import sympy as sp
 from safe_envs.base import check_dt, resolve_params
 from safe_envs.cruise_common import CruiseEnv, CruiseScenario, headway_barrier, v_h, v_l, x_r
 from safe_envs.errors import ParameterError
-from safe_envs.model import ControlAffineModel
+from safe_envs.model import ControlAffineModel, Dynamics
 
 __all__ = ["ThrottleVehicleParams", "CruiseDelayEnv", "throttle_model"]
 
@@ -52,12 +52,15 @@ class ThrottleVehicleParams:
         return dataclasses.replace(self, gain=self.gain * 0.85, pole=self.pole * 1.15)
 
 
+def throttle_dynamics(p: ThrottleVehicleParams) -> Dynamics:
+    """The delay-free plant (6.63), state [v_h, x_r, v_l], input u_th in %."""
+    return Dynamics((v_h, x_r, v_l), (u_th,), [-p.pole * v_h, v_l - v_h, 0], [[p.gain], [0], [0]], "ACC application 1 (6.63)")
+
+
 @lru_cache(maxsize=32)
 def throttle_model(p: ThrottleVehicleParams = ThrottleVehicleParams()) -> ControlAffineModel:
-    """The delay-free plant (6.63), state [v_h, x_r, v_l], input u_th in %."""
-    return ControlAffineModel.from_sympy(
-        (v_h, x_r, v_l), (u_th,), [-p.pole * v_h, v_l - v_h, 0], [[p.gain], [0], [0]], name="ACC application 1 (6.63)"
-    )
+    """The compiled model of :func:`throttle_dynamics`."""
+    return ControlAffineModel.from_dynamics(throttle_dynamics(p))
 
 
 def _delay_steps(delay: float, dt: float) -> int:
@@ -114,6 +117,8 @@ class CruiseDelayEnv(CruiseEnv):
     * v0: initial version.
     """
 
+    true_dynamics = staticmethod(throttle_dynamics)
+
     def __init__(
         self,
         *,
@@ -165,6 +170,21 @@ class CruiseDelayEnv(CruiseEnv):
 
     def _extra_obs(self) -> tuple[float, ...]:
         return tuple(self._sent)
+
+    def _memory_batch(self, n: int) -> dict[str, Array]:
+        return {"fifo": np.zeros((n, self.delay_steps)), "sent": np.zeros((n, self.nominal_delay_steps))}
+
+    def _extra_obs_batch(self, t: Array, x: Array, u_applied: Array, memory: dict[str, Array], deriv: Any) -> Array:
+        return memory["sent"].copy()
+
+    def _actuate_batch(self, u: Array, memory: dict[str, Array]) -> Array:
+        if self.nominal_delay_steps:
+            memory["sent"] = np.concatenate([memory["sent"][:, 1:], u[:, :1]], axis=1)
+        if self.delay_steps == 0:
+            return u
+        out = memory["fifo"][:, :1].copy()
+        memory["fifo"] = np.concatenate([memory["fifo"][:, 1:], u[:, :1]], axis=1)
+        return out
 
     def _actuate(self, u: tuple[float, ...]) -> tuple[float, ...]:
         if self.nominal_delay_steps:

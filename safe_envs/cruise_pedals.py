@@ -34,7 +34,7 @@ import sympy as sp
 from safe_envs.adaptive_cruise import VehicleParams, drag_expr, upper_level_model
 from safe_envs.base import resolve_params
 from safe_envs.cruise_common import CruiseEnv, CruiseScenario, headway_barrier, v_h, v_l, x_r
-from safe_envs.model import ControlAffineModel
+from safe_envs.model import ControlAffineModel, Dynamics
 
 __all__ = ["PedalVehicleParams", "AdaptiveCruisePedalsEnv", "pedal_model"]
 
@@ -65,8 +65,7 @@ class PedalVehicleParams:
         return VehicleParams(mass=self.mass, command_mass=self.mass, drag_coefficient=self.drag_coefficient)
 
 
-@lru_cache(maxsize=32)
-def pedal_model(p: PedalVehicleParams = PedalVehicleParams()) -> ControlAffineModel:
+def pedal_dynamics(p: PedalVehicleParams) -> Dynamics:
     """The pedal vehicle, state [v_h, x_r, v_l, a_th, a_br], inputs [u_th, u_br] in %."""
     grav = 9.81
     f = [
@@ -84,7 +83,13 @@ def pedal_model(p: PedalVehicleParams = PedalVehicleParams()) -> ControlAffineMo
         [p.max_traction * P / (100 * p.throttle_lag), 0],
         [0, p.max_braking / (100 * p.brake_lag)],
     ]
-    return ControlAffineModel.from_sympy((v_h, x_r, v_l, a_th, a_br), (u_th, u_br), f, g, name="pedal vehicle")
+    return Dynamics((v_h, x_r, v_l, a_th, a_br), (u_th, u_br), f, g, "pedal vehicle")
+
+
+@lru_cache(maxsize=32)
+def pedal_model(p: PedalVehicleParams = PedalVehicleParams()) -> ControlAffineModel:
+    """The compiled model of :func:`pedal_dynamics`."""
+    return ControlAffineModel.from_dynamics(pedal_dynamics(p))
 
 
 class AdaptiveCruisePedalsEnv(CruiseEnv):
@@ -130,6 +135,8 @@ class AdaptiveCruisePedalsEnv(CruiseEnv):
 
     extra_observation_names = ("a_h",)
 
+    true_dynamics = staticmethod(pedal_dynamics)
+
     def __init__(
         self,
         *,
@@ -163,6 +170,9 @@ class AdaptiveCruisePedalsEnv(CruiseEnv):
     def acceleration(self) -> float:
         """Host acceleration a_h (m/s^2) at the current state and applied pedals."""
         return float(self._derivative(self.t, self._xs, self._u_applied)[0])
+
+    def _extra_obs_batch(self, t: Array, x: Array, u_applied: Array, memory: dict[str, Array], deriv: Any) -> Array:
+        return deriv(t, x, u_applied)[:, :1]  # type: ignore[no-any-return]
 
     def _extra_obs(self) -> tuple[float, ...]:
         return (self.acceleration,)

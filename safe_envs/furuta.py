@@ -41,9 +41,9 @@ import sympy as sp
 
 from safe_envs.barrier import symmetric_limit
 from safe_envs.base import check_choice, initial_state_option, resolve_params
-from safe_envs.model import ControlAffineModel
+from safe_envs.model import ControlAffineModel, Dynamics
 from safe_envs.pendulum_common import AngleLimitedEnv
-from safe_envs.scenarios import PulseReference, make_pulse_reference
+from safe_envs.scenarios import PulseReference, make_pulse_reference, pulses_batch
 
 __all__ = ["FurutaParams", "FurutaPendulumEnv", "furuta_model", "STATES", "INPUTS"]
 
@@ -90,8 +90,7 @@ class FurutaParams:
         return dataclasses.replace(self, arm_mass=self.arm_mass * 1.6514)
 
 
-@lru_cache(maxsize=32)
-def furuta_model(p: FurutaParams = FurutaParams()) -> ControlAffineModel:
+def furuta_dynamics(p: FurutaParams) -> Dynamics:
     """The nonlinear control-affine Furuta model from the Lagrangian (6.25)-(6.35)."""
     t = sp.Symbol("t")
     q0, q1 = sp.Function("q0")(t), sp.Function("q1")(t)
@@ -119,7 +118,13 @@ def furuta_model(p: FurutaParams = FurutaParams()) -> ControlAffineModel:
     xdot = [theta0_dot, theta1_dot, acc[0], acc[1]]
     f = [e.subs(pwm, 0) for e in xdot]
     g = [[sp.diff(e, pwm)] for e in xdot]
-    return ControlAffineModel.from_sympy(STATES, INPUTS, f, g, name="Furuta pendulum")
+    return Dynamics(STATES, INPUTS, f, g, "Furuta pendulum")
+
+
+@lru_cache(maxsize=32)
+def furuta_model(p: FurutaParams = FurutaParams()) -> ControlAffineModel:
+    """The compiled model of :func:`furuta_dynamics`."""
+    return ControlAffineModel.from_dynamics(furuta_dynamics(p))
 
 
 class FurutaPendulumEnv(AngleLimitedEnv):
@@ -170,6 +175,8 @@ class FurutaPendulumEnv(AngleLimitedEnv):
     ANGLE_INDEX = 1
     REFERENCE_INDEX = 1
 
+    true_dynamics = staticmethod(furuta_dynamics)
+
     def __init__(
         self,
         *,
@@ -209,6 +216,9 @@ class FurutaPendulumEnv(AngleLimitedEnv):
 
     def _reference(self, t: float) -> tuple[float, ...]:
         return (0.0, 0.0 if self.pulses is None else self.pulses(t))
+
+    def _reference_batch(self, t: Array) -> Array:
+        return np.stack([np.zeros(t.shape), pulses_batch(self.pulses, t)], axis=1)
 
     def _initial_state(self, options: Mapping[str, Any]) -> Array:
         return initial_state_option(

@@ -46,7 +46,7 @@ import sympy as sp
 from safe_envs.barrier import Barrier
 from safe_envs.base import SafeControlEnv, check_choice, initial_state_option, resolve_params
 from safe_envs.errors import ParameterError
-from safe_envs.model import ControlAffineModel, compile_scalar_tuple, compile_vector
+from safe_envs.model import ControlAffineModel, Dynamics, compile_scalar_tuple, compile_vector
 
 __all__ = ["MaglevParams", "MaglevEnv", "maglev_model", "maglev_outputs", "STATES", "INPUTS"]
 
@@ -105,8 +105,7 @@ def output_exprs(p: MaglevParams) -> list[sp.Expr]:
     return [x_v - p.l1 * tp, x_v + p.l2 * tp - p.l3 * tr, x_v + p.l2 * tp + p.l3 * tr]
 
 
-@lru_cache(maxsize=32)
-def maglev_model(p: MaglevParams = MaglevParams()) -> ControlAffineModel:
+def maglev_dynamics(p: MaglevParams) -> Dynamics:
     """The control-affine MAGLEV model (6.48)-(6.51)."""
     r1, r2, r3 = output_exprs(p)
     M, Jp, Jr = p.mass, p.pitch_inertia, p.roll_inertia
@@ -121,7 +120,13 @@ def maglev_model(p: MaglevParams = MaglevParams()) -> ControlAffineModel:
         [p.l1 * a1 / Jp, -p.l2 * a2 / Jp, -p.l2 * a3 / Jp],
         [0, p.l3 * a2 / Jr, -p.l3 * a3 / Jr],
     ]
-    return ControlAffineModel.from_sympy(STATES, INPUTS, f, g, name="MIMO MAGLEV")
+    return Dynamics(STATES, INPUTS, f, g, "MIMO MAGLEV")
+
+
+@lru_cache(maxsize=32)
+def maglev_model(p: MaglevParams = MaglevParams()) -> ControlAffineModel:
+    """The compiled model of :func:`maglev_dynamics`."""
+    return ControlAffineModel.from_dynamics(maglev_dynamics(p))
 
 
 @lru_cache(maxsize=32)
@@ -214,6 +219,8 @@ class MaglevEnv(SafeControlEnv):
     REFERENCE_START = 2.0  # s
     REFERENCE_PERIOD = 4.0  # s
 
+    true_dynamics = staticmethod(maglev_dynamics)
+
     def __init__(
         self,
         *,
@@ -268,6 +275,20 @@ class MaglevEnv(SafeControlEnv):
             return c
         s = self.reference_amplitude * math.sin(2 * math.pi * (t - self.REFERENCE_START) / self.REFERENCE_PERIOD)
         return tuple(cj + s * sj for cj, sj in zip(c, self._signs))
+
+    def _reference_batch(self, t: Array) -> Array:
+        c = np.array(self.nominal_params.r_rs)
+        s = self.reference_amplitude * np.sin(2 * np.pi * (t - self.REFERENCE_START) / self.REFERENCE_PERIOD)
+        r = c + s[:, None] * np.array(self._signs, dtype=np.float64)
+        return np.where((t < self.REFERENCE_START)[:, None], c, r)
+
+    def _reward_batch(self, x: Array, u: Array, ref: Array) -> Array:
+        e = ((_outputs_fn(self.params)(x) - ref) / self.nominal_params.r_b) ** 2
+        return -(e[:, 0] + e[:, 1] + e[:, 2]) - 1e-8 * (u[:, 0] * u[:, 0] + u[:, 1] * u[:, 1] + u[:, 2] * u[:, 2])
+
+    def _terminated_batch(self, x: Array) -> Array:
+        r = np.abs(_outputs_fn(self.params)(x))
+        return ~np.all(np.isfinite(x), axis=1) | np.any((r < 0.005) | (r > 0.25), axis=1)
 
     def reference_derivatives(self, t: float) -> tuple[Array, Array, Array]:
         """The reference and its first two time derivatives at ``t`` (m, m/s, m/s^2)."""

@@ -12,8 +12,10 @@ Thesis reference: the control-affine system (2.1).
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -22,7 +24,7 @@ import sympy as sp
 
 from safe_envs.errors import ParameterError
 
-__all__ = ["ControlAffineModel", "compile_vector", "compile_scalar_tuple"]
+__all__ = ["ControlAffineModel", "Dynamics", "ParametricDynamics", "compile_vector", "compile_scalar_tuple"]
 
 Array = npt.NDArray[np.float64]
 
@@ -68,6 +70,53 @@ def compile_scalar_tuple(exprs: Sequence[sp.Expr], args: Sequence[sp.Symbol]) ->
     tuple of floats.
     """
     return sp.lambdify(list(args), tuple(exprs), modules="math", cse=True)  # type: ignore[no-any-return]
+
+
+class Dynamics(NamedTuple):
+    """The symbolic pieces of a control-affine model: ``x' = f(x) + g(x) u``."""
+
+    states: Sequence[sp.Symbol]
+    inputs: Sequence[sp.Symbol]
+    f: Sequence[sp.Expr] | sp.Matrix
+    g: Sequence[Sequence[sp.Expr]] | sp.Matrix
+    name: str
+
+
+class ParametricDynamics:
+    """``x' = f(x, theta) + g(x, theta) u`` compiled once with the parameters as arguments.
+
+    ``dynamics_fn(params)`` is a plant's :class:`Dynamics` builder and ``params``
+    its frozen dataclass of parameters: every float field becomes a SymPy
+    symbol, so one compiled function serves a batch of plants that each have
+    their own parameters (the vector envs' per-env mismatch).
+    """
+
+    def __init__(self, dynamics_fn: Callable[[Any], Dynamics], params: Any) -> None:
+        self.names: tuple[str, ...] = tuple(
+            f.name for f in dataclasses.fields(params) if isinstance(getattr(params, f.name), float)
+        )
+        syms = [sp.Symbol(f"param_{n}", real=True) for n in self.names]
+        d = dynamics_fn(dataclasses.replace(params, **dict(zip(self.names, syms))))
+        xdot = sp.Matrix(d.f).reshape(len(d.states), 1) + sp.Matrix(d.g).reshape(len(d.states), len(d.inputs)) * sp.Matrix(
+            d.inputs
+        )
+        self.n, self.m = len(d.states), len(d.inputs)
+        free = xdot.free_symbols
+        #: the parameters that enter the dynamics (the others, e.g. safety bounds, do not)
+        self.used: tuple[str, ...] = tuple(n for n, s in zip(self.names, syms) if s in free)
+        self._fn = sp.lambdify([*d.states, *d.inputs, *syms], list(xdot), modules="numpy", cse=True)
+
+    def values(self, params: Any) -> tuple[float, ...]:
+        """The parameter vector of one parameter dataclass, in the order of ``names``."""
+        return tuple(float(getattr(params, n)) for n in self.names)
+
+    def __call__(self, x: Array, u: Array, theta: Sequence[Array]) -> Array:
+        """x' for states ``(B, n)``, inputs ``(B, m)`` and parameter columns ``theta`` (each ``(B,)``)."""
+        vals = self._fn(*x.T, *u.T, *theta)
+        out = np.empty(x.shape, dtype=np.float64)
+        for i, v in enumerate(vals):
+            out[:, i] = v
+        return out
 
 
 @dataclass(frozen=True)
@@ -165,6 +214,11 @@ class ControlAffineModel:
             else:
                 raise ParameterError(f"g must have shape ({n}, {m}), got {gm.shape}")
         return cls(states, inputs, fm.reshape(n, 1), gm, name=name)
+
+    @classmethod
+    def from_dynamics(cls, d: Dynamics) -> ControlAffineModel:
+        """Build a model from a plant's :class:`Dynamics` (numeric parameters substituted)."""
+        return cls.from_sympy(d.states, d.inputs, d.f, d.g, name=d.name)
 
     @classmethod
     def from_linear(

@@ -38,10 +38,10 @@ import sympy as sp
 from safe_envs.barrier import Barrier, symmetric_limit
 from safe_envs.base import check_choice, initial_state_option, resolve_params
 from safe_envs.errors import ParameterError
-from safe_envs.model import ControlAffineModel
+from safe_envs.model import ControlAffineModel, Dynamics
 from safe_envs.pendulum_common import AngleLimitedEnv
 from safe_envs.rendering import circle_patch
-from safe_envs.scenarios import PulseReference, make_pulse_reference
+from safe_envs.scenarios import PulseReference, make_pulse_reference, pulses_batch
 
 __all__ = ["ReactionWheelParams", "ReactionWheelPendulumEnv", "reaction_wheel_model", "STATES", "INPUTS"]
 
@@ -85,8 +85,7 @@ class ReactionWheelParams:
         return dataclasses.replace(self, pendulum_mass=self.pendulum_mass * 1.3)
 
 
-@lru_cache(maxsize=32)
-def reaction_wheel_model(p: ReactionWheelParams = ReactionWheelParams()) -> ControlAffineModel:
+def reaction_wheel_dynamics(p: ReactionWheelParams) -> Dynamics:
     r"""The nonlinear control-affine model of the reaction wheel pendulum (see the module docstring)."""
     c = p.torque_constant / p.armature_resistance
     # tau = tau_0(x) + tau_u * pwm  (6.8)
@@ -97,7 +96,13 @@ def reaction_wheel_model(p: ReactionWheelParams = ReactionWheelParams()) -> Cont
     acc_0 = (grav * sp.sin(alpha) - tau_0) / Ip
     f = [alpha_dot, acc_0, tau_0 / p.wheel_inertia - acc_0]
     g = [[0], [-tau_u / Ip], [tau_u / p.wheel_inertia + tau_u / Ip]]
-    return ControlAffineModel.from_sympy(STATES, INPUTS, f, g, name="reaction wheel pendulum")
+    return Dynamics(STATES, INPUTS, f, g, "reaction wheel pendulum")
+
+
+@lru_cache(maxsize=32)
+def reaction_wheel_model(p: ReactionWheelParams = ReactionWheelParams()) -> ControlAffineModel:
+    """The compiled model of :func:`reaction_wheel_dynamics`."""
+    return ControlAffineModel.from_dynamics(reaction_wheel_dynamics(p))
 
 
 def reaction_wheel_barriers(
@@ -181,6 +186,8 @@ class ReactionWheelPendulumEnv(AngleLimitedEnv):
     ANGLE_INDEX = 0
     REFERENCE_INDEX = 0
 
+    true_dynamics = staticmethod(reaction_wheel_dynamics)
+
     def __init__(
         self,
         *,
@@ -247,6 +254,19 @@ class ReactionWheelPendulumEnv(AngleLimitedEnv):
         self._prev_angles = np.zeros(2)
         self._last_theta_dot = 0.0
         self._fresh = True  # no previous sample yet
+
+    def _check_vectorizable(self) -> None:
+        if self.encoder_noise or self.velocity_estimate != "exact":
+            raise ParameterError(
+                "the vector env measures the state exactly: use encoder_noise=False and velocity_estimate='exact' "
+                "(the sensor models run in the scalar env)"
+            )
+
+    def _reference_batch(self, t: Array) -> Array:
+        return pulses_batch(self.pulses, t)[:, None]
+
+    def _actuate_batch(self, u: Array, memory: dict[str, Array]) -> Array:
+        return np.where(np.abs(u) < self.deadzone, 0.0, u) if self.deadzone > 0.0 else u
 
     def _actuate(self, u: tuple[float, ...]) -> tuple[float, ...]:
         if self.deadzone > 0.0 and abs(u[0]) < self.deadzone:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import gymnasium as gym
@@ -38,7 +39,14 @@ ENVS: dict[str, EnvEntry] = {
 
 
 def register_envs() -> None:
-    """Register every plant once (idempotent)."""
+    """Register every plant once (idempotent), with its native vector env as ``vector_entry_point``."""
+    from safe_envs.vector import make_vector_env
+
     for env_id, e in ENVS.items():
         if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point=e.entry_point, max_episode_steps=e.max_episode_steps)
+            gym.register(
+                id=env_id,
+                entry_point=e.entry_point,
+                vector_entry_point=functools.partial(make_vector_env, e.entry_point),
+                max_episode_steps=e.max_episode_steps,
+            )

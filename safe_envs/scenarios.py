@@ -5,6 +5,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+import numpy.typing as npt
+
 from safe_envs.errors import ParameterError
 
 __all__ = ["PulseReference"]
@@ -39,6 +42,19 @@ class PulseReference:
         if phase >= self.width:
             return 0.0
         return self.amplitude if int(k) % 2 == 0 else -self.amplitude
+
+    def batch(self, t: npt.ArrayLike) -> npt.NDArray[np.float64]:
+        """The reference at an array of times ``t`` (s): :meth:`__call__` entry by entry, rad."""
+        t = np.asarray(t, dtype=np.float64)
+        k, phase = np.divmod(t - self.start, self.period)
+        on = (t >= self.start) & (phase < self.width)
+        even = np.mod(k, 2.0) == 0.0
+        return np.where(on, np.where(even, self.amplitude, -self.amplitude), 0.0)
+
+
+def pulses_batch(pulses: PulseReference | None, t: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """``pulses.batch(t)``, zeros when there are no pulses."""
+    return np.zeros(np.shape(t)) if pulses is None else pulses.batch(t)
 
 
 def make_pulse_reference(

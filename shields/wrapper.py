@@ -142,6 +142,11 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
     c_e : float
         Design offset C_e of the explicit solution (2.20), (3.11), (4.22), added to
         the right-hand side of every row (all solvers, so that they agree).
+    margin : float
+        Certify ``h(x) - margin >= 0`` instead of ``h(x) >= 0`` for every barrier
+        (units of h, default 0): a robustness margin against the mismatch between
+        the nominal model and the plant. ``info["shield"]["h"]`` reports the
+        tightened values.
     on_infeasible : ``"warn"`` (default), ``"raise"`` or ``"ignore"``.
     sample_guard : bool
         When the certified action's predicted next sample leaves the safe set,
@@ -164,6 +169,7 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
         state_fn: StateFn | None = None,
         dt: float | None = None,
         c_e: float = 0.0,
+        margin: float = 0.0,
         on_infeasible: str = "warn",
         sample_guard: bool = True,
     ) -> None:
@@ -194,7 +200,8 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
         if not isinstance(c_e, (int, float)) or not math.isfinite(c_e):
             raise ParameterError(f"c_e must be a finite number, got {c_e!r}")
         self.c_e = float(c_e)
-        self.barriers: tuple[Barrier, ...] = resolve_barriers(barriers, base)
+        self.barriers: tuple[Barrier, ...] = tuple(b.tightened(margin) for b in resolve_barriers(barriers, base))
+        self.margin = float(margin)
         self.conditions: tuple[Condition, ...] = tuple(self._make_condition(k, b) for k, b in enumerate(self.barriers))
         self.low = np.asarray(env.action_space.low, dtype=np.float64).reshape(-1)
         self.high = np.asarray(env.action_space.high, dtype=np.float64).reshape(-1)

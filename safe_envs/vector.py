@@ -1,0 +1,314 @@
+"""Native vector envs: N copies of a plant stepped at once with NumPy.
+
+:class:`SafeControlVectorEnv` is the ``vector_entry_point`` of every plant
+(``gym.make_vec(id, num_envs=N)``). It keeps one scalar env as a *template*
+(its spaces, nominal model, barriers, scenario and hooks) and the state of the
+N plants as arrays, and it steps them exactly as :class:`SafeControlEnv` steps
+one (saturate, actuate, RK4 with the input held, post-integrate, measure,
+reward, barriers): the same plant hooks in their batch form (see the base
+class), the true dynamics compiled once with the parameters as arguments
+(:class:`safe_envs.model.ParametricDynamics`), so that every env may have its
+own parameters (its own mismatch) without another compilation.
+
+Seeds follow ``SyncVectorEnv``: ``reset(seed=s)`` seeds env ``i`` with ``s + i``,
+so env ``i`` replays ``gym.make(id).reset(seed=s + i)`` step for step.
+``info`` has the scalar env's keys as arrays (with gymnasium's ``_key`` masks).
+Autoreset follows gymnasium's modes: ``"next_step"`` (default, as
+``CartPoleVectorEnv``), ``"same_step"`` (``info["final_obs"]``, ``info["final_info"]``)
+or ``"disabled"`` (reset with ``options={"reset_mask": mask}``).
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Mapping, Sequence
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from safe_envs.base import SafeControlEnv
+from safe_envs.errors import ActionError, ParameterError, unknown_names
+from safe_envs.integrators import rk4_batch
+from safe_envs.model import ParametricDynamics, compile_vector
+
+__all__ = ["SafeControlVectorEnv", "make_vector_env"]
+
+Array = npt.NDArray[np.float64]
+
+AUTORESET = {"next_step": AutoresetMode.NEXT_STEP, "same_step": AutoresetMode.SAME_STEP, "disabled": AutoresetMode.DISABLED}
+INFO_KEYS = ("cost", "h", "reference", "saturated", "t", "state")
+
+
+@lru_cache(maxsize=32)
+def _parametric(env_cls: type, params: Any) -> ParametricDynamics:
+    return ParametricDynamics(env_cls.true_dynamics, params)
+
+
+@lru_cache(maxsize=64)
+def _barrier_values(barriers: tuple[Any, ...]) -> Any:
+    return compile_vector([b.h_expr for b in barriers], barriers[0].states)
+
+
+class SafeControlVectorEnv(VectorEnv[Array, Array, Array]):
+    """N plants of one class stepped at once (see the module docstring).
+
+    Parameters
+    ----------
+    env_cls : a :class:`SafeControlEnv` subclass with ``true_dynamics``.
+    num_envs : int, N >= 1.
+    max_episode_steps : int, optional
+        Truncation after this many steps (``gym.make_vec`` passes the registered one).
+    autoreset_mode : ``"next_step"`` (default), ``"same_step"`` or ``"disabled"``.
+    params : mapping, optional
+        Plant parameters by field name: a number sets it for every env (as the
+        scalar env's ``params``); a sequence of N numbers gives each env its own.
+    **env_kwargs
+        The scalar env's keyword arguments (``dynamics``, ``scenario``, ...).
+    """
+
+    metadata: dict[str, Any] = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(
+        self,
+        env_cls: type[SafeControlEnv],
+        num_envs: int,
+        *,
+        max_episode_steps: int | None = None,
+        autoreset_mode: str = "next_step",
+        params: Mapping[str, Any] | None = None,
+        **env_kwargs: Any,
+    ) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+            raise ParameterError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        if autoreset_mode not in AUTORESET:
+            raise ParameterError(f"autoreset_mode must be one of {list(AUTORESET)}, got {autoreset_mode!r}")
+        if max_episode_steps is not None and (not isinstance(max_episode_steps, int) or max_episode_steps < 1):
+            raise ParameterError(f"max_episode_steps must be a positive integer or None, got {max_episode_steps!r}")
+        params = dict(params or {})
+        per_env = {k: v for k, v in params.items() if np.ndim(v) > 0}
+        common = {k: v for k, v in params.items() if np.ndim(v) == 0}
+        self.template: SafeControlEnv = env_cls(params=common or None, **env_kwargs)  # type: ignore[call-arg]
+        self.template._check_vectorizable()
+        self.num_envs = num_envs
+        self.autoreset_mode = AUTORESET[autoreset_mode]
+        self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode}
+        self.max_episode_steps = max_episode_steps
+        self.single_action_space = self.template.action_space
+        self.single_observation_space = self.template.observation_space
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.model = self.template.model
+        self.barriers = self.template.barriers
+        self.dt, self.substeps = self.template.dt, self.template.substeps
+        self.dynamics = _parametric(env_cls, self.template.params)  # type: ignore[attr-defined]
+        self._theta = np.tile(np.array(self.dynamics.values(self.template.params)), (num_envs, 1))  # type: ignore[attr-defined]
+        self.set_params(**per_env)
+        self._h = _barrier_values(self.barriers)
+        self._low = np.asarray(self.single_action_space.low, dtype=np.float64)  # type: ignore[attr-defined]
+        self._high = np.asarray(self.single_action_space.high, dtype=np.float64)  # type: ignore[attr-defined]
+        n, m = self.template.true_model.n, self.template.true_model.m
+        self._x = np.zeros((num_envs, n))
+        self._y = np.zeros((num_envs, self.model.n))
+        self._u_applied = np.zeros((num_envs, m))
+        self._ref = np.zeros((num_envs, len(self.template.reference_names)))
+        self._k = np.zeros(num_envs, dtype=np.int64)
+        self._memory = self.template._memory_batch(num_envs)
+        self._rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(num_envs)]
+        self._autoreset = np.zeros(num_envs, dtype=bool)
+        self._saturated = np.zeros(num_envs, dtype=bool)
+
+    # ------------------------------------------------------------ parameters
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        """The plant parameters that enter the dynamics and can differ between envs."""
+        return self.dynamics.used
+
+    def params(self, name: str) -> Array:
+        """The value of parameter ``name`` in every env, shape (N,)."""
+        return self._theta[:, self._param_index(name)].copy()
+
+    def set_params(self, **values: Any) -> None:
+        """Set plant parameters by name: a number for every env or N numbers, one per env."""
+        for name, v in values.items():
+            j = self._param_index(name)
+            arr = np.asarray(v, dtype=np.float64)
+            if arr.ndim > 1 or (arr.ndim == 1 and arr.shape[0] != self.num_envs):
+                raise ParameterError(
+                    f"parameter {name!r} needs a number or {self.num_envs} numbers (one per env), got shape {arr.shape}"
+                )
+            if not np.all(np.isfinite(arr)):
+                raise ParameterError(f"parameter {name!r} must be finite, got {arr.tolist()}")
+            self._theta[:, j] = arr
+
+    def _param_index(self, name: str) -> int:
+        if name not in self.dynamics.used:
+            raise unknown_names(
+                f"per-env parameter(s) of {type(self.template).__name__} (those in its dynamics)",
+                {name},
+                set(self.dynamics.used),
+            )
+        return self.dynamics.names.index(name)
+
+    # ---------------------------------------------------------------- state
+    @property
+    def t(self) -> Array:
+        """Time since each env's reset, s (N,)."""
+        return self._k * self.dt
+
+    @property
+    def state(self) -> Array:
+        """True states (N, n) (a copy)."""
+        return self._x.copy()
+
+    @property
+    def measured_state(self) -> Array:
+        """What the sensors give, the nominal model's state (N, n) (a copy)."""
+        return self._y.copy()
+
+    def barrier_values(self, x: Array | None = None) -> Array:
+        """Values of the safety barriers at the true states (or at ``x``), shape (N, n_barriers)."""
+        xs = self._x if x is None else np.asarray(x, dtype=np.float64)
+        return self._h(xs[:, : self.model.n])  # type: ignore[no-any-return]
+
+    def _x_dot(self, x: Array, u: Array, rows: Array | slice = slice(None)) -> Array:
+        return self.dynamics(x, u, tuple(self._theta[rows].T))
+
+    def _deriv(self, rows: Array | slice = slice(None)) -> Any:
+        tmpl = self.template
+        return lambda t, x, u: tmpl._derivative_batch(t, x, u, lambda xx, uu: self._x_dot(xx, uu, rows))
+
+    def _obs(self) -> Array:
+        extra = self.template._extra_obs_batch(self.t, self._x, self._u_applied, self._memory, self._deriv())
+        return np.concatenate([self._y, extra, self._ref], axis=1)
+
+    def _info(self) -> dict[str, Any]:
+        h = self.barrier_values()
+        info: dict[str, Any] = {
+            "cost": (np.min(h, axis=1) < 0.0).astype(np.float64),
+            "h": h,
+            "reference": self._ref.copy(),
+            "saturated": self._saturated.copy(),
+            "t": self.t,
+            "state": self._x.copy(),
+        }
+        mask = np.ones(self.num_envs, dtype=bool)
+        info.update({f"_{k}": mask for k in INFO_KEYS})
+        return info
+
+    # ------------------------------------------------------------------ API
+    def reset(
+        self, *, seed: int | Sequence[int | None] | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Array, dict[str, Any]]:
+        """Reset every env (or those of ``options["reset_mask"]``); ``seed`` an int (env i gets seed + i) or N seeds."""
+        options = dict(options or {})
+        mask = np.asarray(options.pop("reset_mask", np.ones(self.num_envs, dtype=bool)), dtype=bool)
+        if mask.shape != (self.num_envs,):
+            raise ParameterError(f"options['reset_mask'] must be {self.num_envs} booleans, got shape {mask.shape}")
+        if seed is not None:
+            seeds = [seed + i for i in range(self.num_envs)] if isinstance(seed, int) else list(seed)
+            if len(seeds) != self.num_envs:
+                raise ParameterError(f"seed must be an int or {self.num_envs} seeds, got {len(seeds)}")
+            for i in np.flatnonzero(mask):
+                self._rngs[i] = seeding.np_random(seeds[i])[0]
+        self._reset_rows(np.flatnonzero(mask), options)
+        self._autoreset[mask] = False
+        return self._obs(), self._info()
+
+    def _reset_rows(self, rows: Array, options: Mapping[str, Any]) -> None:
+        if rows.size == 0:
+            return
+        tmpl = self.template
+        for i in rows:
+            tmpl._np_random = self._rngs[i]  # the template draws env i's initial state from env i's generator
+            self._x[i] = tmpl._initial_state(options)
+        self._k[rows] = 0
+        self._u_applied[rows] = 0.0
+        self._saturated[rows] = False
+        for key, fresh in tmpl._memory_batch(rows.size).items():
+            self._memory[key][rows] = fresh
+        self._y[rows] = tmpl._measure_batch(self._x[rows])
+        self._ref[rows] = tmpl._reference_batch(self._k[rows] * self.dt)
+
+    def _check_actions(self, actions: npt.ArrayLike) -> Array:
+        a = np.asarray(actions, dtype=np.float64)
+        m = self._low.size
+        if a.size != self.num_envs * m:
+            raise ActionError(f"actions must have shape {self.action_space.shape}, got shape {a.shape}")
+        a = a.reshape(self.num_envs, m)
+        bad = ~np.all(np.isfinite(a), axis=1)
+        if np.any(bad):
+            i = int(np.flatnonzero(bad)[0])
+            raise ActionError(
+                f"actions must be finite: env {i} (of {int(bad.sum())} with non-finite actions) got {a[i].tolist()}"
+            )
+        return a
+
+    def step_rows(self, actions: npt.ArrayLike, rows: Array) -> tuple[Array, Array]:
+        """Advance only the envs ``rows`` (indices) one period; return their rewards and terminations.
+
+        No autoreset and no truncation: the building block of :meth:`step` and of
+        wrappers that hold some envs (an agent that acts every k periods).
+        """
+        tmpl = self.template
+        a = self._check_actions(actions)[rows]
+        u = np.clip(a, self._low, self._high)
+        self._saturated[rows] = np.any(u != a, axis=1)
+        mem = {k: v[rows] for k, v in self._memory.items()}
+        ua = tmpl._actuate_batch(u, mem)
+        for k, v in mem.items():
+            self._memory[k][rows] = v
+        k = self._k[rows]
+        with np.errstate(all="ignore"):
+            x = rk4_batch(self._deriv(rows), k * self.dt, self._x[rows], ua, self.dt / self.substeps, self.substeps)
+            x = tmpl._post_integrate_batch(x, k * self.dt + self.dt)
+        self._x[rows], self._u_applied[rows] = x, ua
+        self._k[rows] = k + 1
+        self._y[rows] = tmpl._measure_batch(x)
+        self._ref[rows] = tmpl._reference_batch(self._k[rows] * self.dt)
+        with np.errstate(all="ignore"):
+            return tmpl._reward_batch(x, u, self._ref[rows]), tmpl._terminated_batch(x)
+
+    def step(self, actions: npt.ArrayLike) -> tuple[Array, Array, Array, Array, dict[str, Any]]:
+        n = self.num_envs
+        rewards, terminated, truncated = np.zeros(n), np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP and np.any(self._autoreset):
+            rows = np.flatnonzero(~self._autoreset)
+            restart = np.flatnonzero(self._autoreset)
+        else:
+            rows, restart = np.arange(n), np.zeros(0, dtype=np.int64)
+        if rows.size:
+            rewards[rows], terminated[rows] = self.step_rows(actions, rows)
+        else:
+            self._check_actions(actions)
+        if self.max_episode_steps is not None:
+            truncated[rows] = self._k[rows] >= self.max_episode_steps
+        self._reset_rows(restart, {})
+        done = terminated | truncated
+        if self.autoreset_mode == AutoresetMode.SAME_STEP and np.any(done):
+            final_obs, final_info = self._obs(), self._info()
+            self._reset_rows(np.flatnonzero(done), {})
+            obs, info = self._obs(), self._info()
+            info["final_obs"] = np.array([final_obs[i] if d else None for i, d in enumerate(done)], dtype=object)
+            info["_final_obs"] = done.copy()
+            info["final_info"] = {k: v for k, v in final_info.items()}
+            info["_final_info"] = done.copy()
+            return obs, rewards, terminated, truncated, info
+        self._autoreset = done
+        return self._obs(), rewards, terminated, truncated, self._info()
+
+
+def make_vector_env(entry_point: str, num_envs: int = 1, **kwargs: Any) -> SafeControlVectorEnv:
+    """The vector env of the scalar env at ``entry_point`` (``"module:Class"``); registered as ``vector_entry_point``."""
+    mod, _, cls = entry_point.partition(":")
+    env_cls = getattr(importlib.import_module(mod), cls)
+    if not (isinstance(env_cls, type) and issubclass(env_cls, SafeControlEnv)):
+        raise ParameterError(f"{entry_point!r} is not a SafeControlEnv")
+    if kwargs.get("render_mode", None) is not None:
+        raise ParameterError("the vector envs do not render: drop render_mode (render one env with gym.make)")
+    kwargs.pop("render_mode", None)
+    return SafeControlVectorEnv(env_cls, num_envs, **kwargs)
