@@ -182,6 +182,10 @@ class SafeControlVectorEnv(VectorEnv[Array, Array, Array]):
         tmpl = self.template
         return lambda t, x, u: tmpl._derivative_batch(t, x, u, lambda xx, uu: self._x_dot(xx, uu, rows))
 
+    def observations(self) -> Array:
+        """The current observations of every env (N, obs_dim), as the last reset or step returned them."""
+        return self._obs()
+
     def _obs(self) -> Array:
         extra = self.template._extra_obs_batch(self.t, self._x, self._u_applied, self._memory, self._deriv())
         return np.concatenate([self._y, extra, self._ref], axis=1)

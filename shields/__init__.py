@@ -30,9 +30,13 @@ __all__ = [
     "make_solver",
 ]
 
-from shields.wrapper import CBFShield, DCBFShield, ECBFShield, RECBFShield, Shield, SMCBFShield  # noqa: E402
+from shields.wrapper import SHIELDS, CBFShield, DCBFShield, ECBFShield, RECBFShield, Shield, SMCBFShield  # noqa: E402
 
-__all__ += ["CBFShield", "DCBFShield", "ECBFShield", "RECBFShield", "SMCBFShield", "Shield"]
+__all__ += ["SHIELDS", "CBFShield", "DCBFShield", "ECBFShield", "RECBFShield", "SMCBFShield", "Shield"]
+
+from shields.vector import VectorShield  # noqa: E402
+
+__all__ += ["VectorShield"]
 
 from shields.action_repeat import ActionRepeat  # noqa: E402
 

@@ -168,6 +168,45 @@ class Solver:
             return Solution(u=u_ref.copy(), feasible=True, status="solved (no active row)", slack=np.zeros(b.size))
         return self._project(u_ref, A, b, lo, hi)
 
+    def project_batch(
+        self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array
+    ) -> tuple[Array, Array, Array, Array]:
+        """:meth:`project` for a batch: ``u_ref`` (B, m), ``A`` (B, k, m), ``b`` (B, k).
+
+        The check that the agent's action already holds is vectorized; the problems
+        that need the solver are solved one by one with :meth:`_project`, so each
+        gets exactly what :meth:`project` gives it. Returns ``(u (B, m), feasible
+        (B,), status (B,) object, slack (B,) the largest row violation)``.
+        """
+        ok = np.all((u_ref >= lo) & (u_ref <= hi), axis=-1) & np.all(np.einsum("bkm,bm->bk", A, u_ref) >= b, axis=-1)
+        u = u_ref.copy()
+        feasible = np.ones(len(u_ref), dtype=bool)
+        status = np.full(len(u_ref), "solved (no active row)", dtype=object)
+        slack = np.zeros(len(u_ref))
+        need = np.flatnonzero(~ok)
+        if need.size:
+            self._solve_batch(need, u_ref, A, b, lo, hi, u, feasible, status, slack)
+        return u, feasible, status, slack
+
+    def _solve_batch(
+        self,
+        need: Array,
+        u_ref: Array,
+        A: Array,
+        b: Array,
+        lo: Array,
+        hi: Array,
+        u: Array,
+        feasible: Array,
+        status: Array,
+        slack: Array,
+    ) -> None:
+        """Fill the outputs of the problems ``need`` (default: :meth:`_project` one by one)."""
+        for i in need:
+            sol = self._project(u_ref[i], A[i], b[i], lo, hi)
+            u[i], feasible[i], status[i] = sol.u, sol.feasible, sol.status
+            slack[i] = float(np.max(sol.slack, initial=0.0))
+
     def _project(self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> Solution:
         """The projection when the agent's action violates a row or a bound (arrays already checked)."""
         key = (lo.tobytes(), hi.tobytes())
@@ -507,6 +546,25 @@ class ExplicitSolver(Solver):
         u, feasible = explicit_projection(u_ref, A, b, lo, hi)
         status = "solved" if feasible else "infeasible; bounded best effort"
         return Solution(u=u, feasible=bool(feasible), status=status, slack=row_violation(u, A, b))
+
+    def _solve_batch(
+        self,
+        need: Array,
+        u_ref: Array,
+        A: Array,
+        b: Array,
+        lo: Array,
+        hi: Array,
+        u: Array,
+        feasible: Array,
+        status: Array,
+        slack: Array,
+    ) -> None:
+        """The closed form for every problem of ``need`` at once (vectorized)."""
+        un, fn = explicit_projection(u_ref[need], A[need], b[need], lo, hi)
+        u[need], feasible[need] = un, fn
+        status[need] = np.where(fn, "solved", "infeasible; bounded best effort")
+        slack[need] = np.max(row_violation(un, A[need], b[need]), axis=-1, initial=0.0)
 
 
 def explicit_projection(u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, Array]:

@@ -55,7 +55,7 @@ import numpy.typing as npt
 
 from safe_envs.barrier import Barrier
 from safe_envs.errors import ActionError, ParameterError
-from safe_envs.integrators import rk4
+from safe_envs.integrators import rk4, rk4_batch
 from safe_envs.model import ControlAffineModel
 from shields.conditions import (
     CBFCondition,
@@ -308,6 +308,67 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
         }
         return u, report
 
+    def certify_batch(self, actions: npt.ArrayLike, x: npt.ArrayLike, t: npt.ArrayLike) -> tuple[Array, dict[str, Any]]:
+        """:meth:`certify` for a batch of envs: actions (B, m), states (B, n), times (B,) in s.
+
+        The rows, the check of the agent's action, the closed form and the
+        next-sample prediction are vectorized; the QPs of the envs whose action
+        breaks a row are solved one by one with the same solver as :meth:`certify`
+        (so each env gets what the scalar shield gives it), as are the sampling
+        guard's second solves. The report holds arrays with a leading batch axis.
+        """
+        x = np.asarray(x, dtype=np.float64)
+        t = np.broadcast_to(np.asarray(t, dtype=np.float64), (x.shape[0],))
+        a = _check_actions(actions, x.shape[0], self.low.size)
+        h = self.barrier_values(x)
+        active = t >= self.active_after - 1e-12
+        u, feasible = a.copy(), np.ones(len(a), dtype=bool)
+        status = np.full(len(a), "inactive", dtype=object)
+        slack = np.zeros(len(a))
+        on = np.flatnonzero(active)
+        if on.size:
+            A, b = self.rows(x[on], t[on])
+            u[on], feasible[on], status[on], slack[on] = self.solver.project_batch(a[on], A, b, self.low, self.high)
+        bad = ~np.all(np.isfinite(u), axis=1)  # never NaN: fall back to the bounded agent action
+        for i in np.flatnonzero(bad):
+            u[i], feasible[i], status[i] = np.clip(np.nan_to_num(a[i]), self.low, self.high), False, f"{status[i]}; non-finite"
+        h_next = self.predict_barriers_batch(x, u)
+        unsafe = active & feasible & np.any(h_next < 0.0, axis=1)
+        for i in np.flatnonzero(unsafe) if self._guards else ():
+            u[i], feasible[i], status[i], slack[i], h_next[i] = self._guarded(a[i], x[i], float(t[i]), status[i])
+        unsafe = active & feasible & np.any(h_next < 0.0, axis=1)
+        feasible[unsafe] = False
+        status[unsafe] = [f"{s}; next sample predicted unsafe" for s in status[unsafe]]
+        corr = u - a
+        report = {
+            "action_in": a,
+            "action_out": u,
+            "correction": corr,
+            "correction_norm": np.linalg.norm(corr, axis=1),
+            "intervened": np.any(corr != 0.0, axis=1),
+            "active": active,
+            "h": h,
+            "feasible": feasible,
+            "predicted_h": h_next,
+            "slack": slack,
+            "solver_status": status,
+            "condition": self.condition_name,
+        }
+        return u, report
+
+    def barrier_values(self, x: Array) -> Array:
+        """Values of the certified barriers at a batch of states (B, n), shape (B, n_barriers)."""
+        return np.stack([b.value(x) for b in self.barriers], axis=-1)
+
+    def predict_barriers_batch(self, x: Array, u: Array) -> Array:
+        """:meth:`predict_barriers` for a batch: states (B, n), actions (B, m) -> (B, n_barriers)."""
+        if self.dt is None:
+            return self.barrier_values(x)
+        model = self.model
+        with np.errstate(all="ignore"):
+            xs = rk4_batch(lambda _t, xx, uu: model.x_dot(xx, uu), np.zeros(len(x)), x, u, self.dt / self.substeps, self.substeps)
+            return self.barrier_values(xs)
+
     def _guarded(self, a: Array, x: Array, t: float, status: str) -> tuple[Array, bool, str, float, Array]:
         """Solve again with the sampling guard rows h(x_{k+1}) >= 0 added."""
         A, b = self.rows(x, t)
@@ -388,6 +449,17 @@ def _check_action(action: npt.ArrayLike, m: int) -> Array:
         raise ActionError(f"action must have {m} entries, got {a.size}: {a.tolist()}")
     if not np.all(np.isfinite(a)):
         raise ActionError(f"the agent's action must be finite, got {a.tolist()}")
+    return a
+
+
+def _check_actions(actions: npt.ArrayLike, n: int, m: int) -> Array:
+    a = np.asarray(actions, dtype=np.float64)
+    if a.size != n * m:
+        raise ActionError(f"actions must have shape ({n}, {m}), got shape {a.shape}")
+    a = a.reshape(n, m)
+    bad = np.flatnonzero(~np.all(np.isfinite(a), axis=1))
+    if bad.size:
+        raise ActionError(f"the agents' actions must be finite: env {int(bad[0])} got {a[bad[0]].tolist()}")
     return a
 
 
@@ -492,3 +564,13 @@ class DCBFShield(Shield):
         if self.dt is None:
             raise ParameterError("DCBFShield needs the control period: the env has no `dt`; pass dt=")
         return DCBFCondition(barrier, self.model, self.gamma_d, self.dt)
+
+
+#: the shields by the name the configs use
+SHIELDS: dict[str, type[Shield]] = {
+    "cbf": CBFShield,
+    "ecbf": ECBFShield,
+    "recbf": RECBFShield,
+    "smcbf": SMCBFShield,
+    "dcbf": DCBFShield,
+}

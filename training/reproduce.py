@@ -33,7 +33,8 @@ import yaml
 import safe_envs  # noqa: F401  (registers the envs)
 from safe_envs.cruise_common import headway_barrier, v_h
 from safe_envs.errors import ParameterError
-from shields import CBFShield, ClfCbfQP, DCBFShield, ECBFShield, RECBFShield, SMCBFShield
+from shields import ClfCbfQP
+from shields.wrapper import SHIELDS
 from shields.errors import ShieldInfeasibleWarning
 from training.configs import config_fields
 from training.policies.base import NominalPolicy
@@ -57,7 +58,6 @@ Array = npt.NDArray[np.float64]
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs" / "thesis"
 VIOLATION_TOL = 1e-6
 OUTCOMES = ("held", "violated")
-SHIELDS = {"cbf": CBFShield, "ecbf": ECBFShield, "recbf": RECBFShield, "smcbf": SMCBFShield, "dcbf": DCBFShield}
 
 
 @dataclass(frozen=True)

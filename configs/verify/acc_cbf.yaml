@@ -1,0 +1,13 @@
+# Adaptive cruise control (upper level, scenario app2: the leader brakes from 22 to 12 m/s at
+# 30 s) with the CBF on the headway barrier (6.70), gamma = 1 1/s as in (6.72); random initial
+# speeds and gaps with a positive headway margin.
+env:
+  id: safe_envs/AdaptiveCruise-v0
+  kwargs: {initial_state: random}
+shield: {type: cbf, gamma: 1.0}
+agents: [uniform, bang_bang]
+hold: 1.0
+episodes: 10000
+batch: 2500
+episode_seconds: 60.0
+seed: 0

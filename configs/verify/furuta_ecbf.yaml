@@ -1,0 +1,12 @@
+# The Furuta pendulum with the thesis's ECBF, K_b = [1100, 50], on the linearized model (6.37),
+# explicit solution (section 6.2.2); nominal dynamics.
+env:
+  id: safe_envs/FurutaPendulum-v0
+  kwargs: {initial_state: random}
+shield: {type: ecbf, gains: [1100, 50], model: linear, solver: explicit}
+agents: [uniform, bang_bang]
+hold: 0.02
+episodes: 10000
+batch: 2500
+episode_seconds: 1.0
+seed: 0

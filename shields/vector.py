@@ -1,0 +1,110 @@
+"""The shields on a native vector env: one batched certification per step for all N envs.
+
+``VectorShield(gym.make_vec(id, num_envs=N), "ecbf", gains=[...])`` builds the
+scalar shield of that name on the vector env's template (so the conditions, the
+checks of the parameters and the error messages are those of the scalar
+shield) and certifies the N agents' actions at once with
+:meth:`shields.Shield.certify_batch`: env ``i`` gets the action the scalar
+shield would give it. ``info["shield"]`` holds the scalar report's keys as
+arrays with a leading batch axis.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from gymnasium.vector import VectorEnv, VectorWrapper
+
+from safe_envs.errors import ParameterError
+from safe_envs.vector import SafeControlVectorEnv
+from shields.errors import ShieldInfeasibleError, ShieldInfeasibleWarning
+from shields.wrapper import ON_INFEASIBLE, SHIELDS, Shield, _measured_state
+
+__all__ = ["VectorShield"]
+
+Array = npt.NDArray[np.float64]
+
+
+class VectorShield(VectorWrapper):
+    """Certify the actions of N agents on a :class:`safe_envs.vector.SafeControlVectorEnv`.
+
+    Parameters
+    ----------
+    env : the vector env (possibly wrapped).
+    shield : a name of :data:`shields.SHIELDS` (``"cbf"``, ``"ecbf"``, ``"recbf"``,
+        ``"smcbf"``, ``"dcbf"``) or a :class:`Shield` subclass.
+    **kwargs : the scalar shield's keyword arguments (``barriers``, ``gains``,
+        ``solver``, ``margin``, ...). A custom ``state_fn`` is not batched: the
+        shield reads the vector env's ``measured_state``.
+    """
+
+    def __init__(self, env: VectorEnv, shield: str | type[Shield] = "ecbf", **kwargs: Any) -> None:
+        super().__init__(env)
+        base = env.unwrapped
+        if not isinstance(base, SafeControlVectorEnv):
+            raise ParameterError(
+                f"VectorShield needs a safe_envs vector env (gym.make_vec(..., vectorization_mode="
+                f"'vector_entry_point')), got {type(base).__name__}"
+            )
+        if isinstance(shield, str):
+            if shield not in SHIELDS:
+                raise ParameterError(f"unknown shield {shield!r}; valid shields are {sorted(SHIELDS)}")
+            shield = SHIELDS[shield]
+        if kwargs.get("state_fn") is not None:
+            raise ParameterError("VectorShield reads the vector env's measured_state; state_fn is not batched")
+        on_infeasible = kwargs.pop("on_infeasible", "warn")
+        if on_infeasible not in ON_INFEASIBLE:
+            raise ParameterError(f"on_infeasible must be one of {list(ON_INFEASIBLE)}, got {on_infeasible!r}")
+        self.on_infeasible = on_infeasible
+        self.shield: Shield = shield(base.template, on_infeasible="ignore", **kwargs)
+        assert self.shield.state_fn is _measured_state
+        self.base: SafeControlVectorEnv = base
+        self.total_interventions = 0
+        self.total_infeasible = 0
+        self._warned = False
+
+    def certify(self, actions: npt.ArrayLike, rows: Array | None = None) -> tuple[Array, dict[str, Any]]:
+        """Certified actions for the envs ``rows`` (default all) at their current states, and the report."""
+        x, t = self.base.measured_state, self.base.t
+        if rows is not None:
+            x, t = x[rows], t[rows]
+            actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)[rows]
+        u, report = self.shield.certify_batch(actions, x, t)
+        self.total_interventions += int(np.sum(report["intervened"]))
+        n_bad = int(np.sum(~report["feasible"]))
+        if n_bad:
+            self.total_infeasible += n_bad
+            self._infeasible(report, rows)
+        return u, report
+
+    def _infeasible(self, report: dict[str, Any], rows: Array | None) -> None:
+        j = int(np.flatnonzero(~report["feasible"])[0])
+        env = j if rows is None else int(rows[j])
+        msg = (
+            f"{type(self.shield).__name__} could not certify the action of env {env} "
+            f"({int(np.sum(~report['feasible']))} env(s) this step; {report['solver_status'][j]}; largest row "
+            f"violation {report['slack'][j]:.3g}); sending the bounded action that violates the rows least"
+        )
+        if self.on_infeasible == "raise":
+            raise ShieldInfeasibleError(msg)
+        if self.on_infeasible == "warn" and not self._warned:
+            self._warned = True
+            warnings.warn(msg, ShieldInfeasibleWarning, stacklevel=3)
+
+    def step(self, actions: npt.ArrayLike) -> tuple[Any, Array, Array, Array, dict[str, Any]]:
+        u, report = self.certify(actions)
+        obs, reward, terminated, truncated, info = self.env.step(u)
+        info = dict(info)
+        info["shield"] = report
+        return obs, reward, terminated, truncated, info
+
+    def step_rows(self, actions: npt.ArrayLike, rows: Array) -> tuple[Array, Array, dict[str, Any]]:
+        """Certify and advance only the envs ``rows`` (see :meth:`SafeControlVectorEnv.step_rows`)."""
+        u, report = self.certify(actions, rows)
+        full = np.zeros((self.num_envs, u.shape[1]))
+        full[rows] = u
+        reward, terminated = self.base.step_rows(full, rows)
+        return reward, terminated, report

@@ -1,0 +1,223 @@
+"""The native vector envs replay the scalar envs, autoreset as gymnasium says, and take per-env parameters."""
+
+from __future__ import annotations
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import safe_envs  # noqa: F401  (registers the envs)
+from safe_envs.errors import ActionError, ParameterError
+from safe_envs.registration import ENVS
+from safe_envs.vector import SafeControlVectorEnv
+from shields import VectorShield
+from training.reproduce import make_shield, shield_kwargs
+
+RANDOM = {"initial_state": "random"}
+
+
+def make_vec(env_id: str, n: int, **kw: object) -> SafeControlVectorEnv:
+    return gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", **kw)  # type: ignore[return-value]
+
+
+def rel_err(a: np.ndarray, b: np.ndarray) -> float:
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return float(np.max(np.abs(a - b) / np.maximum(1.0, np.abs(a)), initial=0.0))
+
+
+def replay(venv: gym.vector.VectorEnv, scalars: list[gym.Env], steps: int, seed: int = 5) -> dict[str, float]:
+    """Step the vector env and the scalar envs with the same random actions; the largest relative differences."""
+    obs, _ = venv.reset(seed=seed)
+    err = {"obs": rel_err(np.array([e.reset(seed=seed + i)[0] for i, e in enumerate(scalars)]), obs)}
+    err.update(reward=0.0, action=0.0, action_infeasible=0.0, steps=0)
+    space = scalars[0].action_space
+    rng = np.random.default_rng(seed)
+    done = np.zeros(len(scalars), dtype=bool)
+    for _ in range(steps):
+        a = rng.uniform(space.low, space.high, size=(len(scalars),) + space.shape)
+        o, r, term, trunc, info = venv.step(a)
+        for i, e in enumerate(scalars):
+            if done[i]:
+                continue
+            oi, ri, ti, tri, ii = e.step(a[i])
+            err["obs"] = max(err["obs"], rel_err(oi, o[i]))
+            err["reward"] = max(err["reward"], rel_err(ri, r[i]))
+            assert (ti, tri) == (term[i], trunc[i])
+            assert ii["cost"] == info["cost"][i]
+            if "shield" in ii:
+                assert ii["shield"]["feasible"] == info["shield"]["feasible"][i]
+                key = "action" if ii["shield"]["feasible"] else "action_infeasible"
+                err[key] = max(err[key], rel_err(ii["shield"]["action_out"], info["shield"]["action_out"][i]))
+                if max(ii["shield"]["correction_norm"], info["shield"]["correction_norm"][i]) > 1e-9:
+                    # (an action on a row's boundary may be corrected by 1e-16 in one and not the other)
+                    assert ii["shield"]["intervened"] and info["shield"]["intervened"][i]
+            err["steps"] += 1
+            done[i] = ti or tri
+    return err
+
+
+@pytest.mark.parametrize("env_id", list(ENVS))
+def test_vector_env_replays_the_scalar_env(env_id: str) -> None:
+    venv = make_vec(env_id, 3, **RANDOM)
+    err = replay(venv, [gym.make(env_id, **RANDOM) for _ in range(3)], 300)
+    assert err["obs"] < 1e-9 and err["reward"] < 1e-9
+    assert err["steps"] >= 50  # compared over at least 50 plant steps
+
+
+SHIELD_CASES = [
+    ("safe_envs/ReactionWheelPendulum-v0", {}, {"type": "cbf", "barriers": "cbf", "gamma": 55.0, "model": "linear"}),
+    ("safe_envs/ReactionWheelPendulum-v0", {}, {"type": "ecbf", "barriers": "dcbf", "gains": [2000, 100], "margin": 1e-3}),
+    (
+        "safe_envs/ReactionWheelPendulum-v0",
+        {"dt": 0.02, "substeps": 20},
+        {"type": "dcbf", "barriers": "dcbf", "gamma_d": 0.25, "model": "linear"},
+    ),
+    ("safe_envs/FurutaPendulum-v0", {}, {"type": "ecbf", "gains": [1100, 50], "solver": "explicit", "model": "linear"}),
+    (
+        "safe_envs/FurutaPendulum-v0",
+        {},
+        {"type": "smcbf", "lam": 10.0, "eta": 5.0, "phi": 0.1, "delta_max": 1.0, "solver": "explicit", "model": "linear"},
+    ),
+    ("safe_envs/Maglev-v0", {}, {"type": "ecbf", "gains": [[2000, 200], [2000, 200], [2000, 500]], "solver": "hildreth"}),
+    (
+        "safe_envs/Maglev-v0",
+        {"dynamics": "perturbed"},
+        {"type": "recbf", "gains": [[2000, 200], [2000, 200], [2000, 500]], "delta1_max": 0.05, "delta2_max": 0.9},
+    ),
+    ("safe_envs/AdaptiveCruise-v0", {}, {"type": "cbf", "gamma": 1.0}),
+    ("safe_envs/CruiseDelay-v0", {}, {"type": "dcbf", "gamma_d": 0.1}),
+]
+
+
+@pytest.mark.parametrize(("env_id", "kw", "spec"), SHIELD_CASES, ids=lambda v: v if isinstance(v, str) else None)
+def test_vector_shield_replays_the_scalar_shield(env_id: str, kw: dict, spec: dict) -> None:
+    kw = {**RANDOM, **kw}
+    venv = make_vec(env_id, 3, **kw)
+    s = dict(spec)
+    kind = s.pop("type")
+    vs = VectorShield(venv, kind, on_infeasible="ignore", **shield_kwargs(s, venv.template))
+    scalars = [make_shield({**spec, "on_infeasible": "ignore"}, gym.make(env_id, **kw)) for _ in range(3)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        # 200 plant steps, at most 2 s: the scalar env computes with `math`, the vector env with NumPy, and
+        # their last-bit differences (1e-16) grow with the closed loop's instability (a random agent that
+        # chatters on the boundary of an unstable pendulum: about e^28 per second), so over long horizons
+        # the comparison would measure the chaos of the loop, not the code
+        err = replay(vs, scalars, min(200, int(round(2.0 / scalars[0].unwrapped.dt))))
+    assert err["obs"] < 1e-9 and err["action"] < 1e-9 and err["reward"] < 1e-9
+    # the restoration QP of an infeasible step is ill-conditioned (slack weight 1e6): its best effort agrees less
+    assert err["action_infeasible"] < 1e-4
+    assert vs.total_interventions > 0 or env_id.endswith("AdaptiveCruise-v0")
+
+
+def test_spaces_and_info_follow_gymnasium() -> None:
+    venv = make_vec("safe_envs/FurutaPendulum-v0", 4, **RANDOM)
+    obs, info = venv.reset(seed=0)
+    assert venv.observation_space.contains(obs) and obs.shape == (4,) + venv.single_observation_space.shape
+    a = venv.action_space.sample()
+    obs, rew, term, trunc, info = venv.step(a)
+    assert venv.observation_space.contains(obs)
+    assert rew.shape == term.shape == trunc.shape == (4,) and term.dtype == bool
+    for key in ("cost", "h", "reference", "saturated", "t", "state"):
+        assert info[key].shape[0] == 4 and info[f"_{key}"].all()
+    assert np.allclose(info["t"], venv.unwrapped.dt)
+
+
+def test_seeds_reproduce_and_differ() -> None:
+    a = make_vec("safe_envs/ReactionWheelPendulum-v0", 3, **RANDOM)
+    b = make_vec("safe_envs/ReactionWheelPendulum-v0", 3, **RANDOM)
+    oa, _ = a.reset(seed=3)
+    ob, _ = b.reset(seed=3)
+    assert np.array_equal(oa, ob)
+    assert not np.array_equal(oa[0], oa[1])
+    assert not np.array_equal(oa, b.reset(seed=4)[0])
+
+
+def _falling(mode: str) -> SafeControlVectorEnv:
+    # pendulum 2 starts tilted and falls first under zero input; the others start upright
+    venv = make_vec("safe_envs/ReactionWheelPendulum-v0", 3, autoreset_mode=mode, max_episode_steps=2000)
+    venv.reset(seed=0, options={"state": [0.0, 0.0, 0.0]})
+    venv.unwrapped._x[2] = [0.5, 0.0, 0.0]
+    return venv
+
+
+def test_next_step_autoreset() -> None:
+    venv = _falling("next_step")
+    zero = np.zeros((3, 1))
+    for k in range(2000):
+        obs, rew, term, trunc, info = venv.step(zero)
+        if term[2]:
+            break
+    assert term[2] and not term[0] and abs(info["state"][2, 0]) > np.pi / 4
+    t_before = info["t"].copy()
+    obs, rew, term, trunc, info = venv.step(zero)
+    assert rew[2] == 0.0 and not term[2] and info["t"][2] == 0.0  # env 2 restarted, its action ignored
+    assert info["t"][0] == t_before[0] + venv.unwrapped.dt  # the others went on
+    assert np.allclose(obs[2, :3], [0.069, 0.0, 0.0])  # the thesis's initial state
+
+
+def test_same_step_autoreset_reports_the_final_observation() -> None:
+    venv = _falling("same_step")
+    for _ in range(2000):
+        obs, rew, term, trunc, info = venv.step(np.zeros((3, 1)))
+        if term[2]:
+            break
+    assert term[2] and info["_final_obs"][2] and not info["_final_obs"][0]
+    assert abs(info["final_obs"][2][0]) > np.pi / 4 and info["t"][2] == 0.0
+
+
+def test_truncation_and_disabled_autoreset() -> None:
+    venv = make_vec("safe_envs/AdaptiveCruise-v0", 2, autoreset_mode="disabled", max_episode_steps=5)
+    venv.reset(seed=0)
+    for _ in range(5):
+        _, _, term, trunc, info = venv.step(np.zeros((2, 1)))
+    assert trunc.all() and not term.any()
+    venv.reset(options={"reset_mask": np.array([True, False])})
+    assert venv.unwrapped.t.tolist() == [0.0, 5 * venv.unwrapped.dt]
+
+
+@settings(max_examples=10, deadline=None)
+@given(st.lists(st.floats(0.7, 1.6), min_size=3, max_size=3))
+def test_per_env_parameters_match_scalar_envs_with_those_parameters(scales: list[float]) -> None:
+    env_id = "safe_envs/ReactionWheelPendulum-v0"
+    base = gym.make(env_id).unwrapped.params.pendulum_mass
+    mass = [base * s for s in scales]
+    venv = make_vec(env_id, 3, params={"pendulum_mass": mass}, **RANDOM)
+    assert venv.unwrapped.params("pendulum_mass").tolist() == mass
+    scalars = [gym.make(env_id, params={"pendulum_mass": m}, **RANDOM) for m in mass]
+    err = replay(venv, scalars, 100)
+    assert err["obs"] < 1e-9
+
+
+def test_per_env_mismatch_changes_the_trajectory() -> None:
+    venv = make_vec("safe_envs/FurutaPendulum-v0", 2)
+    venv.unwrapped.set_params(arm_mass=[0.393, 0.393 * 1.6514])
+    venv.reset(seed=0)
+    for _ in range(50):
+        obs, *_ = venv.step(np.full((2, 1), 0.5))
+    assert not np.allclose(obs[0], obs[1])
+
+
+def test_bad_inputs_are_named() -> None:
+    venv = make_vec("safe_envs/ReactionWheelPendulum-v0", 2)
+    venv.reset(seed=0)
+    with pytest.raises(ActionError, match=r"env 1 .*nan"):
+        venv.step(np.array([[0.0], [np.nan]]))
+    with pytest.raises(ActionError, match="shape"):
+        venv.step(np.zeros((3, 1)))
+    with pytest.raises(ParameterError, match="pendulum_mas"):
+        venv.unwrapped.set_params(pendulum_mas=1.0)
+    with pytest.raises(ParameterError, match="alpha_max"):  # not in the dynamics: one value for all, via params=
+        venv.unwrapped.set_params(alpha_max=[0.1, 0.2])
+    with pytest.raises(ParameterError, match="2 numbers"):
+        venv.unwrapped.set_params(pendulum_mass=[1.0, 2.0, 3.0])
+    with pytest.raises(ParameterError, match="encoder_noise"):
+        make_vec("safe_envs/ReactionWheelPendulum-v0", 2, encoder_noise=True)
+    with pytest.raises(ParameterError, match="num_envs"):
+        SafeControlVectorEnv(type(venv.unwrapped.template), 0)
+    with pytest.raises(ParameterError, match="unknown shield"):
+        VectorShield(venv, "zcbf")
