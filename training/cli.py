@@ -117,6 +117,23 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_verify(args: argparse.Namespace) -> int:
+    import json
+
+    from training.verify import VerifyConfig, format_report, replay, verify
+
+    cfg = VerifyConfig.load(args.config)
+    if args.replay is not None:
+        print(json.dumps(replay(cfg, args.replay), indent=2))
+        return 0
+    out = args.out or Path("results/verify") / args.config.stem
+    report = verify(cfg, episodes=args.episodes, out=out, progress=not args.no_progress)
+    print(format_report(report))
+    print(f"replay the worst episode: shieldgym verify {args.config} --replay {report['worst_episode']['seed']}")
+    print(f"saved in {out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="shieldgym",
@@ -145,6 +162,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--unshielded", type=Path, default=None, help="a run trained without shield, for the curves")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_compare)
+    p = sub.add_parser("verify", help="many shielded episodes at once: violation rate with a 95 % upper bound")
+    p.add_argument("config", type=Path, help="a verify config (configs/verify/*.yaml)")
+    p.add_argument("--episodes", type=int, default=None, help="override the config's number of episodes")
+    p.add_argument("--out", type=Path, default=None, help="output folder (default results/verify/<config name>)")
+    p.add_argument("--replay", type=int, default=None, metavar="SEED", help="replay one episode in the scalar env")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_verify)
     p = sub.add_parser("demo", help="list the envs, one random episode each (the reproduction is `reproduce`)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--seconds", type=float, default=2.0, help="simulated seconds per episode (default 2)")

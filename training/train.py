@@ -61,7 +61,7 @@ class TrainConfig:
     policy_kwargs: dict[str, Any] = field(default_factory=dict)
     hyperparams: dict[str, Any] = field(default_factory=dict)
     n_envs: int = 1
-    vec_env: str = "dummy"  # "dummy" or "subproc"
+    vec_env: str = "dummy"  # "dummy", "subproc" or "native" (the plants' NumPy vector env)
     normalize: bool = False
     action_repeat: int = 1  # plant steps per agent action (the shield certifies every plant step)
     max_episode_seconds: float | None = None  # episode length (default: the env's registered one)
@@ -83,8 +83,8 @@ class TrainConfig:
             raise ParameterError(f"{source}: algo must be one of {sorted(ALGOS)}, got {self.algo!r}")
         if self.env_id not in gym.registry:
             raise ParameterError(f"{source}: unknown env id {self.env_id!r}")
-        if self.vec_env not in ("dummy", "subproc"):
-            raise ParameterError(f"{source}: vec_env must be 'dummy' or 'subproc', got {self.vec_env!r}")
+        if self.vec_env not in ("dummy", "subproc", "native"):
+            raise ParameterError(f"{source}: vec_env must be 'dummy', 'subproc' or 'native', got {self.vec_env!r}")
         if self.replay_action not in ("agent", "certified"):
             raise ParameterError(f"{source}: replay_action must be 'agent' or 'certified', got {self.replay_action!r}")
         for name in ("n_timesteps", "n_envs", "action_repeat"):
@@ -129,6 +129,8 @@ def _plant_factory(cfg: TrainConfig) -> Any:
 
 def make_vec_env(cfg: TrainConfig, monitor_dir: Path | None = None, seed_offset: int = 0) -> VecEnv:
     """The training (or evaluation) VecEnv of a config, in the documented wrapper order."""
+    if cfg.vec_env == "native":
+        return _native_vec_env(cfg, monitor_dir, seed_offset)
     make_shield = make_shield_factory(cfg.shield)
     plant = _plant_factory(cfg)
 
@@ -144,6 +146,31 @@ def make_vec_env(cfg: TrainConfig, monitor_dir: Path | None = None, seed_offset:
 
     fns = [thunk(i) for i in range(cfg.n_envs)]
     return SubprocVecEnv(fns) if (cfg.vec_env == "subproc" and cfg.n_envs > 1) else DummyVecEnv(fns)
+
+
+def _native_vec_env(cfg: TrainConfig, monitor_dir: Path | None, seed_offset: int) -> VecEnv:
+    """``vec_env: native``: the plants' vector env and batched shield behind :class:`NativeVecEnv` and VecMonitor."""
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from safe_envs.vector import make_vector_env
+    from shields import VectorShield
+    from training.native_vec import NativeVecEnv
+    from training.reproduce import shield_kwargs
+
+    venv = make_vector_env(str(gym.spec(cfg.env_id).entry_point), cfg.n_envs, autoreset_mode="disabled", **cfg.env_kwargs)
+    shield = None
+    if cfg.shield:
+        kw = dict(cfg.shield)
+        kind = kw.pop("type")
+        shield = VectorShield(venv, kind, **shield_kwargs(kw, venv.template))
+    steps = None if cfg.max_episode_seconds is None else int(round(cfg.max_episode_seconds / venv.dt))
+    if steps is None:
+        steps = gym.spec(cfg.env_id).max_episode_steps
+    env = NativeVecEnv(venv, shield, cfg.action_repeat, cfg.intervention_penalty, steps)
+    env.seed(cfg.seed + seed_offset)
+    env.reset()
+    mon = None if monitor_dir is None else str(monitor_dir / "native.monitor.csv")
+    return VecMonitor(env, filename=mon, info_keywords=("episode_cost",))
 
 
 class SafetyCallback(BaseCallback):

@@ -91,3 +91,19 @@ def test_shipped_training_configs_load_and_build(path: Path) -> None:
     obs = venv.reset()
     assert obs.shape[0] == 1
     venv.close()
+
+
+@pytest.mark.parametrize("shielded", [True, False], ids=["shield", "no-shield"])
+def test_native_vector_env_trains_with_the_same_safety_counts(tmp_path: Path, shielded: bool) -> None:
+    base = load_train_config(CONFIG)
+    counts = {}
+    for vec_env in ("dummy", "native"):
+        cfg = dataclasses.replace(
+            base, n_timesteps=1024, n_envs=2, eval_freq=10**6, vec_env=vec_env, shield=base.shield if shielded else None
+        )
+        summary = train(cfg, tmp_path / vec_env, progress_bar=False)
+        t = summary["training"]
+        counts[vec_env] = (t["violations"], t["episodes"], t["episodes_with_violation"], t["interventions"], t["infeasible"])
+        assert list((tmp_path / vec_env / "monitor").glob("*.monitor.csv"))
+    assert counts["native"] == counts["dummy"]
+    assert (counts["dummy"][3] > 0) if shielded else (counts["dummy"][0] > 0)

@@ -1,0 +1,165 @@
+"""Stable-Baselines3 on the native vector env: a ``VecEnv`` with the training stack's semantics.
+
+``vec_env: native`` in a training config trains on :class:`NativeVecEnv`, which
+steps all ``n_envs`` plants with one NumPy call (and certifies all actions with
+one :class:`shields.VectorShield` call) but keeps, env by env, what the
+DummyVecEnv path does with its scalar wrappers (``training.wrappers``):
+
+* the agent's action in [-1, 1] is rescaled to the plant's bounds as
+  ``gymnasium.wrappers.RescaleAction`` does;
+* it is held for ``action_repeat`` plant steps (an env whose episode ends
+  meanwhile waits for the others), the rewards summed, minus the intervention
+  penalty times the correction norm at every plant step;
+* ``info`` carries ``cost``, ``h``, ``t``, ``action_repeat`` (steps, cost, cost_sum,
+  interventions, infeasible), ``shield`` (the last plant step's ``intervened``
+  and ``correction_norm``), ``certified_action_scaled`` and ``episode_cost``;
+* episodes end by termination or after ``max_episode_steps`` plant steps; the env
+  resets at once and ``info["terminal_observation"]`` holds the last observation
+  (SB3's convention). Wrap it in ``VecMonitor`` for the episode statistics.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import numpy.typing as npt
+from gymnasium.wrappers.utils import rescale_box
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvObs, VecEnvStepReturn
+
+from safe_envs.errors import ParameterError
+from safe_envs.vector import SafeControlVectorEnv
+from shields import VectorShield
+
+__all__ = ["NativeVecEnv"]
+
+Array = npt.NDArray[np.float64]
+
+
+class NativeVecEnv(VecEnv):
+    """An SB3 ``VecEnv`` over a :class:`SafeControlVectorEnv`, optionally shielded (see the module docstring)."""
+
+    def __init__(
+        self,
+        venv: SafeControlVectorEnv,
+        shield: VectorShield | None = None,
+        action_repeat: int = 1,
+        intervention_penalty: float = 0.0,
+        max_episode_steps: int | None = None,
+    ) -> None:
+        if isinstance(action_repeat, bool) or not isinstance(action_repeat, int) or action_repeat < 1:
+            raise ParameterError(f"action_repeat must be an integer >= 1, got {action_repeat!r}")
+        if not (isinstance(intervention_penalty, (int, float)) and intervention_penalty >= 0):
+            raise ParameterError(f"intervention_penalty must be a non-negative number, got {intervention_penalty!r}")
+        self.base = venv
+        self.shield = shield
+        self.k = action_repeat
+        self.coef = float(intervention_penalty)
+        self.max_episode_steps = max_episode_steps
+        box = venv.single_action_space
+        scaled, _, self._to_plant = rescale_box(box, -1.0, 1.0)  # type: ignore[arg-type]
+        self._lo = np.asarray(box.low, dtype=np.float64)  # type: ignore[attr-defined]
+        self._hi = np.asarray(box.high, dtype=np.float64)  # type: ignore[attr-defined]
+        super().__init__(venv.num_envs, venv.single_observation_space, scaled)
+        self._actions: Array = np.zeros((venv.num_envs,) + box.shape)  # type: ignore[operator]
+        self._episode_cost = np.zeros(venv.num_envs)
+
+    # ----------------------------------------------------------- VecEnv API
+    def reset(self) -> VecEnvObs:
+        seeds = [s for s in self._seeds] if any(s is not None for s in self._seeds) else None
+        obs, _ = self.base.reset(seed=seeds)  # type: ignore[arg-type]
+        self._reset_seeds()
+        self._episode_cost[:] = 0.0
+        return obs
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        n = self.num_envs
+        u = self._to_plant(np.asarray(self._actions, dtype=np.float64).reshape(n, -1))
+        reward, cost_max, cost_sum = np.zeros(n), np.zeros(n), np.zeros(n)
+        interventions, infeasible, steps = (np.zeros(n, dtype=np.int64) for _ in range(3))
+        terminated, truncated = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+        intervened, correction, certified = np.zeros(n, dtype=bool), np.zeros(n), u.copy()
+        active = np.ones(n, dtype=bool)
+        for _ in range(self.k):
+            rows = np.flatnonzero(active)
+            if rows.size == 0:
+                break
+            if self.shield is not None:
+                r, term, rep = self.shield.step_rows(u, rows)
+                r = r - self.coef * rep["correction_norm"] if self.coef else r
+                interventions[rows] += rep["intervened"]
+                infeasible[rows] += ~rep["feasible"]
+                intervened[rows], correction[rows] = rep["intervened"], rep["correction_norm"]
+                certified[rows] = rep["action_out"]
+            else:
+                r, term = self.base.step_rows(u, rows)
+            cost = (np.min(self.base.barrier_values()[rows], axis=1) < 0.0).astype(np.float64)
+            reward[rows] += r
+            cost_max[rows] = np.maximum(cost_max[rows], cost)
+            cost_sum[rows] += cost
+            steps[rows] += 1
+            trunc = (
+                self.base._k[rows] >= self.max_episode_steps
+                if self.max_episode_steps is not None
+                else np.zeros(rows.size, dtype=bool)
+            )
+            terminated[rows] |= term
+            truncated[rows] |= trunc
+            active[rows[term | trunc]] = False
+        self._episode_cost += cost_sum
+        obs = self.base.observations()
+        h, t = self.base.barrier_values(), self.base.t
+        scaled = np.clip(2.0 * (certified - self._lo) / (self._hi - self._lo) - 1.0, -1.0, 1.0).astype(np.float32)
+        infos: list[dict[str, Any]] = []
+        for i in range(n):
+            info: dict[str, Any] = {
+                "cost": float(cost_max[i]),
+                "h": h[i],
+                "t": float(t[i]),
+                "action_repeat": {
+                    "steps": int(steps[i]),
+                    "cost": float(cost_max[i]),
+                    "cost_sum": float(cost_sum[i]),
+                    "interventions": int(interventions[i]),
+                    "infeasible": int(infeasible[i]),
+                },
+                "episode_cost": float(self._episode_cost[i]),
+            }
+            if self.shield is not None:
+                info["shield"] = {"intervened": bool(intervened[i]), "correction_norm": float(correction[i])}
+                info["certified_action_scaled"] = scaled[i]
+            infos.append(info)
+        done = terminated | truncated
+        if np.any(done):
+            for i in np.flatnonzero(done):
+                infos[i]["terminal_observation"] = obs[i].copy()
+                infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
+            self.base.reset(options={"reset_mask": done})
+            self._episode_cost[done] = 0.0
+            obs = self.base.observations()
+        return obs, reward.astype(np.float32), done, infos
+
+    def close(self) -> None:
+        return None
+
+    def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
+        return [getattr(self.base.template, attr_name) for _ in self._indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
+        raise ParameterError(f"NativeVecEnv shares one template env: cannot set {attr_name!r} per env")
+
+    def env_method(self, method_name: str, *args: Any, indices: Any = None, **kwargs: Any) -> list[Any]:
+        return [getattr(self.base.template, method_name)(*args, **kwargs) for _ in self._indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: Any = None) -> list[bool]:
+        return [False for _ in self._indices(indices)]
+
+    def _indices(self, indices: Any) -> Sequence[int]:
+        if indices is None:
+            return range(self.num_envs)
+        return [indices] if isinstance(indices, int) else list(indices)
