@@ -144,6 +144,9 @@ class SafeControlVectorEnv(VectorEnv[Array, Array, Array]):
             if not np.all(np.isfinite(arr)):
                 raise ParameterError(f"parameter {name!r} must be finite, got {arr.tolist()}")
             self._theta[:, j] = arr
+        self._cols = [
+            float(c[0]) if np.all(c == c[0]) else c.copy() for c in self._theta.T
+        ]
 
     def _param_index(self, name: str) -> int:
         if name not in self.dynamics.used:
@@ -176,7 +179,11 @@ class SafeControlVectorEnv(VectorEnv[Array, Array, Array]):
         return self._h(xs[:, : self.model.n])  # type: ignore[no-any-return]
 
     def _x_dot(self, x: Array, u: Array, rows: Array | slice = slice(None)) -> Array:
-        return self.dynamics(x, u, tuple(self._theta[rows].T))
+        return self.dynamics(x, u, self._theta_cols(rows))
+
+    def _theta_cols(self, rows: Array | slice) -> tuple[Any, ...]:
+        # a parameter shared by every env goes in as a float (cheaper than a column of copies)
+        return tuple(c if isinstance(c, float) else c[rows] for c in self._cols)
 
     def _deriv(self, rows: Array | slice = slice(None)) -> Any:
         tmpl = self.template
@@ -259,6 +266,8 @@ class SafeControlVectorEnv(VectorEnv[Array, Array, Array]):
         wrappers that hold some envs (an agent that acts every k periods).
         """
         tmpl = self.template
+        if len(rows) == self.num_envs:  # every env: views, not copies
+            rows = slice(None)  # type: ignore[assignment]
         a = self._check_actions(actions)[rows]
         u = np.clip(a, self._low, self._high)
         self._saturated[rows] = np.any(u != a, axis=1)

@@ -4,7 +4,7 @@
 env:
   id: safe_envs/AdaptiveCruise-v0
   kwargs: {initial_state: random}
-shield: {type: cbf, gamma: 1.0}
+shield: {type: cbf, gamma: 1.0, solver: explicit}
 agents: [uniform, bang_bang]
 hold: 1.0
 episodes: 10000

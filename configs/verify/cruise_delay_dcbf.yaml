@@ -3,7 +3,7 @@
 env:
   id: safe_envs/CruiseDelay-v0
   kwargs: {initial_state: random}
-shield: {type: dcbf, gamma_d: 0.1}
+shield: {type: dcbf, gamma_d: 0.1, solver: explicit}
 agents: [uniform, bang_bang]
 hold: 2.0
 episodes: 10000

@@ -1,0 +1,100 @@
+"""Env-steps per second of the native vector envs, with and without the shield, beside CartPoleVectorEnv.
+
+For every plant and N in {1, 64, 1024, 8192}: the vector env alone and with
+the shield of its verify config (``configs/verify``), stepped with uniformly
+random actions (autoreset on), and gymnasium's ``CartPoleVectorEnv`` (a plain
+Euler step, no shield) measured in the same run. Each measurement is the median
+of ``--rounds`` interleaved rounds of ``--seconds`` each; the ratio is to
+CartPole's env-steps per second at the same N in the same round. Target: with
+RK4 and the shield, at N = 1024, at least half of CartPole's (ratio >= 0.5).
+
+    python benchmarks/vector_throughput.py [--n 1 64 1024 8192] [--rounds 3] [--seconds 0.3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+import warnings
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+import safe_envs  # noqa: F401
+from safe_envs.registration import ENVS
+from shields import VectorShield
+from training.reproduce import shield_kwargs
+
+VERIFY = Path(__file__).resolve().parents[1] / "configs" / "verify"
+SHIELDS = {  # env id -> verify config whose shield is measured
+    "safe_envs/ReactionWheelPendulum-v0": "rwp_ecbf.yaml",
+    "safe_envs/FurutaPendulum-v0": "furuta_ecbf.yaml",
+    "safe_envs/Maglev-v0": "maglev_ecbf.yaml",
+    "safe_envs/AdaptiveCruise-v0": "acc_cbf.yaml",
+    "safe_envs/CruiseDelay-v0": "cruise_delay_dcbf.yaml",
+}
+
+
+def make(env_id: str, n: int, shielded: bool) -> gym.vector.VectorEnv:
+    import yaml
+
+    if env_id == "CartPole-v1":
+        return gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point")
+    kwargs = {"initial_state": "random"}
+    venv = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", **kwargs)
+    if not shielded:
+        return venv
+    spec = dict(yaml.safe_load((VERIFY / SHIELDS[env_id]).read_text())["shield"])
+    kind = spec.pop("type")
+    return VectorShield(venv, kind, on_infeasible="ignore", **shield_kwargs(spec, venv.unwrapped.template))
+
+
+def rate(venv: gym.vector.VectorEnv, seconds: float, seed: int) -> float:
+    """Env-steps per second (N times the vector steps per second) over about ``seconds``."""
+    rng = np.random.default_rng(seed)
+    space = venv.single_action_space
+    n = venv.num_envs
+    if isinstance(space, gym.spaces.Discrete):
+        actions = [rng.integers(0, 2, size=n) for _ in range(16)]
+    else:
+        actions = [rng.uniform(space.low, space.high, size=(n,) + space.shape) for _ in range(16)]
+    venv.reset(seed=seed)
+    venv.step(actions[0])  # warm caches (compiled functions, solver workspaces)
+    steps, t0 = 0, time.perf_counter()
+    while True:
+        venv.step(actions[steps % 16])
+        steps += 1
+        elapsed = time.perf_counter() - t0
+        if elapsed >= seconds and steps >= 2:
+            return n * steps / elapsed
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, nargs="+", default=[1, 64, 1024, 8192])
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--seconds", type=float, default=0.3)
+    ap.add_argument("--envs", nargs="+", default=list(ENVS))
+    args = ap.parse_args()
+    warnings.simplefilter("ignore")
+    cases = [("CartPole-v1", False)] + [(e, s) for e in args.envs for s in ((False, True) if e in SHIELDS else (False,))]
+    print(f"{'env':<28} {'shield':<7} " + " ".join(f"{'N=' + str(n):>22}" for n in args.n))
+    print(f"{'':<28} {'':<7} " + " ".join(f"{'steps/s (ratio)':>22}" for _ in args.n))
+    for env_id, shielded in cases:
+        cells = []
+        for n in args.n:
+            ours, ref = [], []
+            a, b = make(env_id, n, shielded), make("CartPole-v1", n, False)
+            for r in range(args.rounds):  # interleaved: both in the same round, so load hits both
+                ref.append(rate(b, args.seconds, r))
+                ours.append(rate(a, args.seconds, r))
+            ratio = statistics.median(o / c for o, c in zip(ours, ref))
+            cells.append(f"{statistics.median(ours):>12.3g} ({ratio:5.2f}x)")
+        name = env_id.split("/")[-1]
+        print(f"{name:<28} {'yes' if shielded else 'no':<7} " + " ".join(f"{c:>22}" for c in cells), flush=True)
+
+
+if __name__ == "__main__":
+    main()
