@@ -48,7 +48,7 @@ def make(env_id: str, n: int, shielded: bool) -> gym.vector.VectorEnv:
         return venv
     spec = dict(yaml.safe_load((VERIFY / SHIELDS[env_id]).read_text())["shield"])
     kind = spec.pop("type")
-    return VectorShield(venv, kind, on_infeasible="ignore", **shield_kwargs(spec, venv.unwrapped.template))
+    return VectorShield(venv, kind, on_infeasible="ignore", **shield_kwargs(spec, venv))
 
 
 def rate(venv: gym.vector.VectorEnv, seconds: float, seed: int) -> float:

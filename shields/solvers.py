@@ -532,6 +532,114 @@ class HildrethSolver(Solver):
         return np.clip(z, lo, hi), status, ok, sweeps
 
 
+    def _solve_batch(
+        self,
+        need: Array,
+        u_ref: Array,
+        A: Array,
+        b: Array,
+        lo: Array,
+        hi: Array,
+        u: Array,
+        feasible: Array,
+        status: Array,
+        slack: Array,
+    ) -> None:
+        """Hildreth's sweeps on every problem of ``need`` at once, each as :meth:`_project` solves it.
+
+        The scaling, the unconstrained optimum, the sweeps (chunks of :attr:`POLISH_EVERY`)
+        and the stopping tests are vectorized; the refinement on the active set and the
+        restoration of an infeasible problem run per problem. Problems with an input-free
+        row take the scalar path.
+        """
+        key = (lo.tobytes(), hi.tobytes())
+        if self._bounds_key != key:
+            self._bounds_key, self._bounds = key, _bound_scaling(lo, hi)
+        bs = self._bounds
+        assert bs is not None
+        As = A[need] * bs.s
+        bb = b[need] - np.einsum("bkm,m->bk", A[need], bs.c)
+        nrm = np.sqrt(np.einsum("bkm,bkm->bk", As, As))
+        regular = np.all(nrm >= ROW_NORM_EPS, axis=1)
+        Solver._solve_batch(self, need[~regular], u_ref, A, b, lo, hi, u, feasible, status, slack)
+        if not np.any(regular):
+            return
+        idx, As, bb, nrm = need[regular], As[regular], bb[regular], nrm[regular]
+        As, bb = As / nrm[..., None], bb / nrm
+        z_ref = (u_ref[idx] - bs.c) / bs.s
+        q = -2.0 * bs.w * z_ref
+        n_b = len(idx)
+        P = np.broadcast_to(bs.P, (n_b,) + bs.P.shape)
+        z = -np.linalg.solve(P, q[..., None])[..., 0]  # the unconstrained optimum, as solve_qp computes it
+        stat = np.full(n_b, "solved (no active row)", dtype=object)
+        ok = _feasible_batch(z, As, bb, bs.zlo, bs.zhi)
+        its = np.zeros(n_b, dtype=np.int64)
+        todo = np.flatnonzero(~ok)
+        if todo.size:
+            M, g = _as_upper_rows_batch(As[todo], bb[todo], bs.zlo, bs.zhi)
+            zt, st, okt, itt = self._sweeps(P[todo], q[todo], M, g, As[todo], bb[todo], bs.zlo, bs.zhi)
+            z[todo], stat[todo], ok[todo], its[todo] = zt, st, okt, itt
+        for j in np.flatnonzero(~ok):  # restoration, per problem (exact, DAQP)
+            zr, st2, _, _ = restore(bs.P, q[j], As[j], bb[j], bs.zlo, bs.zhi)
+            z[j], stat[j] = zr, f"{stat[j]}; restored ({st2})"
+        uu = np.clip(bs.c + bs.s * z, lo, hi)
+        u[idx], feasible[idx], status[idx] = uu, ok, stat
+        slack[idx] = np.max(row_violation(uu, A[idx], b[idx]), axis=-1, initial=0.0)
+
+    def _sweeps(
+        self, P: Array, q: Array, M: Array, g: Array, A: Array, b: Array, lo: Array, hi: Array
+    ) -> tuple[Array, Array, Array, Array]:
+        """The chunked sweeps of :meth:`_solve_qp` for a batch; returns z, status, solved, sweeps."""
+        n_b = len(q)
+        z = np.zeros(q.shape)
+        lam = np.zeros(g.shape)
+        sweeps = np.zeros(n_b, dtype=np.int64)
+        done = np.zeros(n_b, dtype=bool)
+        conv = np.zeros(n_b, dtype=bool)
+        hopeless = np.zeros(n_b, dtype=bool)
+        first = True
+        while True:
+            act = np.flatnonzero(~done & (sweeps < self.max_iter))
+            if act.size == 0:
+                break
+            chunk = int(min(self.POLISH_EVERY, self.max_iter - sweeps[act].min()))
+            za, la, ca, k = hildreth(P[act], q[act], M[act], g[act], chunk, self.tol, lam0=lam[act])
+            sweeps[act] += k
+            lam[act] = la
+            for j, i in enumerate(act):
+                zj = za[j]
+                zp = polish(P[i], q[i], M[i], g[i], zj, la[j])
+                polished = zp is not zj
+                z[i], conv[i] = zp, bool(ca[j])
+                if first and not (ca[j] or polished) and not _has_feasible_point(A[i], b[i], lo, hi):
+                    hopeless[i] = done[i] = True
+                    z[i] = np.clip(z[i], lo, hi)
+                elif ca[j] or polished:
+                    done[i] = True
+            first = False
+        ok = _feasible_batch(z, A, b, lo, hi) & ~hopeless
+        stat = np.where(ok & (conv | done), "solved", np.where(ok, "solved (max sweeps)", "infeasible"))
+        stat = np.where(hopeless, "infeasible (certified after the first sweeps)", stat).astype(object)
+        return np.clip(z, lo, hi), stat, ok, sweeps
+
+
+def _as_upper_rows_batch(A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, Array]:
+    """:func:`_as_upper_rows` for a batch of row sets with shared bounds."""
+    n_b, _, n = A.shape
+    fl, fh = np.isfinite(lo), np.isfinite(hi)
+    eye = np.eye(n)
+    bounds = np.concatenate([eye[fh], -eye[fl]], axis=0)
+    M = np.concatenate([-A, np.broadcast_to(bounds, (n_b,) + bounds.shape)], axis=1)
+    g = np.concatenate([-b, np.broadcast_to(np.concatenate([hi[fh], -lo[fl]]), (n_b, int(fh.sum() + fl.sum())))], axis=1)
+    return M, g
+
+
+def _feasible_batch(z: Array, A: Array, b: Array, lo: Array, hi: Array) -> Array:
+    """:func:`_feasible` for a batch: z (B, n), A (B, k, n), b (B, k)."""
+    rows_ok = np.max(b - np.einsum("bkn,bn->bk", A, z), axis=1, initial=-np.inf) <= FEASIBILITY_TOL
+    return rows_ok & np.all(z >= lo - FEASIBILITY_TOL, axis=1) & np.all(z <= hi + FEASIBILITY_TOL, axis=1)
+
+
 class ExplicitSolver(Solver):
     r"""The explicit solution (2.19), (3.10), (4.21): closed-form projection onto one row.
 

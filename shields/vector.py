@@ -21,7 +21,7 @@ from gymnasium.vector import VectorEnv, VectorWrapper
 from safe_envs.errors import ParameterError
 from safe_envs.vector import SafeControlVectorEnv
 from shields.errors import ShieldInfeasibleError, ShieldInfeasibleWarning
-from shields.wrapper import ON_INFEASIBLE, SHIELDS, Shield, _measured_state
+from shields.wrapper import ON_INFEASIBLE, SHIELDS, Shield
 
 __all__ = ["VectorShield"]
 
@@ -37,8 +37,8 @@ class VectorShield(VectorWrapper):
     shield : a name of :data:`shields.SHIELDS` (``"cbf"``, ``"ecbf"``, ``"recbf"``,
         ``"smcbf"``, ``"dcbf"``) or a :class:`Shield` subclass.
     **kwargs : the scalar shield's keyword arguments (``barriers``, ``gains``,
-        ``solver``, ``margin``, ...). A custom ``state_fn`` is not batched: the
-        shield reads the vector env's ``measured_state``.
+        ``solver``, ``margin``, ...); ``state_fn``, when given, maps the vector env
+        to the states (N, n) to certify for (default its ``measured_state``).
     """
 
     def __init__(self, env: VectorEnv, shield: str | type[Shield] = "ecbf", **kwargs: Any) -> None:
@@ -53,22 +53,22 @@ class VectorShield(VectorWrapper):
             if shield not in SHIELDS:
                 raise ParameterError(f"unknown shield {shield!r}; valid shields are {sorted(SHIELDS)}")
             shield = SHIELDS[shield]
-        if kwargs.get("state_fn") is not None:
-            raise ParameterError("VectorShield reads the vector env's measured_state; state_fn is not batched")
+        state_fn = kwargs.pop("state_fn", None)
         on_infeasible = kwargs.pop("on_infeasible", "warn")
         if on_infeasible not in ON_INFEASIBLE:
             raise ParameterError(f"on_infeasible must be one of {list(ON_INFEASIBLE)}, got {on_infeasible!r}")
         self.on_infeasible = on_infeasible
         self.shield: Shield = shield(base.template, on_infeasible="ignore", **kwargs)
-        assert self.shield.state_fn is _measured_state
         self.base: SafeControlVectorEnv = base
+        #: ``state_fn(vector_env) -> (N, n)``: the states the shield certifies for (default the measured states)
+        self.state_fn = state_fn if state_fn is not None else (lambda v: v.measured_state)
         self.total_interventions = 0
         self.total_infeasible = 0
         self._warned = False
 
     def certify(self, actions: npt.ArrayLike, rows: Array | None = None) -> tuple[Array, dict[str, Any]]:
         """Certified actions for the envs ``rows`` (default all) at their current states, and the report."""
-        x, t = self.base.measured_state, self.base.t
+        x, t = self.state_fn(self.base), self.base.t
         if rows is not None:
             x, t = x[rows], t[rows]
             actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)[rows]

@@ -38,7 +38,7 @@ from shields.wrapper import SHIELDS
 from shields.errors import ShieldInfeasibleWarning
 from training.configs import config_fields
 from training.policies.base import NominalPolicy
-from training.policies.cruise import ClfCbfPolicy, SmithPIPolicy, smith_state_fn
+from training.policies.cruise import ClfCbfPolicy, SmithPIPolicy, smith_state_fn, smith_state_fn_batch
 from training.policies.lqr import LQRPolicy
 from training.policies.model_free import PedalLowerLevel
 from training.policies.smc import MaglevSMCPolicy
@@ -168,21 +168,30 @@ class _AccUpper(NominalPolicy):
         return float(u[0] - self.drag(obs[: self.n]))
 
 
-def shield_kwargs(spec: dict[str, Any], env: gym.Env) -> dict[str, Any]:
+def shield_kwargs(spec: dict[str, Any], env: Any) -> dict[str, Any]:
     """Shield keyword arguments from a config's shield section (without ``type``).
 
-    ``model: linear`` uses the env's linearization (the thesis's pendulum CBFs);
-    ``state: smith`` feeds the shield the Smith-predicted state (``CruiseDelay-v0``).
+    ``env`` is the env to shield, a scalar env or a native vector env (for
+    :class:`shields.VectorShield`). ``model: linear`` uses the env's linearization
+    (the thesis's pendulum CBFs); ``state: smith`` feeds the shield the
+    Smith-predicted state (``CruiseDelay-v0``).
     """
+    from safe_envs.vector import SafeControlVectorEnv
+
+    vector = isinstance(getattr(env, "unwrapped", env), SafeControlVectorEnv)
+    base = env.unwrapped.template if vector else env.unwrapped
     kw = dict(spec)
     model = kw.pop("model", "nominal")
     if model == "linear":
-        kw["model"] = env.unwrapped.linear_model
+        kw["model"] = base.linear_model
     elif model != "nominal":
         raise ParameterError(f"shield model must be 'nominal' or 'linear', got {model!r}")
     state = kw.pop("state", "measured")
     if state == "smith":
-        kw["state_fn"] = smith_state_fn(env)
+        if vector:
+            kw["state_fn"] = smith_state_fn_batch(env.unwrapped)
+        else:
+            kw["state_fn"] = smith_state_fn(env)
     elif state != "measured":
         raise ParameterError(f"shield state must be 'measured' or 'smith', got {state!r}")
     return kw

@@ -162,7 +162,7 @@ def _native_vec_env(cfg: TrainConfig, monitor_dir: Path | None, seed_offset: int
     if cfg.shield:
         kw = dict(cfg.shield)
         kind = kw.pop("type")
-        shield = VectorShield(venv, kind, **shield_kwargs(kw, venv.template))
+        shield = VectorShield(venv, kind, **shield_kwargs(kw, venv))
     steps = None if cfg.max_episode_seconds is None else int(round(cfg.max_episode_seconds / venv.dt))
     if steps is None:
         steps = gym.spec(cfg.env_id).max_episode_steps

@@ -186,7 +186,7 @@ def _vector_env(cfg: VerifyConfig, n: int) -> tuple[SafeControlVectorEnv, Vector
     venv = make_vector_env(str(spec.entry_point), n, autoreset_mode="disabled", **cfg.env_kwargs)
     kw = dict(cfg.shield)
     kind = kw.pop("type")
-    return venv, VectorShield(venv, kind, on_infeasible="ignore", **shield_kwargs(kw, venv.template))
+    return venv, VectorShield(venv, kind, on_infeasible="ignore", **shield_kwargs(kw, venv))
 
 
 def _agent_kinds(cfg: VerifyConfig, episodes: Array) -> list[str]:
@@ -248,14 +248,25 @@ def _report(cfg: VerifyConfig, res: dict[str, Array], total: int) -> dict[str, A
     j = int(np.argmin(res["worst"]))
     seed = cfg.seed + j
     params = {name: float(v[0]) for name, v in episode_params(cfg, _nominal(cfg), np.array([seed])).items()}
-    kinds = _agent_kinds(cfg, np.arange(total))
+    kinds = np.array(_agent_kinds(cfg, np.arange(total)))
+    by_agent = {
+        a: {
+            "episodes": int(np.sum(kinds == a)),
+            "episodes_with_violation": int(np.sum(failed[kinds == a])),
+            "violation_rate_upper_95": clopper_pearson_upper(int(np.sum(failed[kinds == a])), int(np.sum(kinds == a))),
+            "infeasible_steps": int(np.sum(res["infeasible"][kinds == a])),
+            "worst_margin": float(np.min(res["worst"][kinds == a], initial=np.inf)),
+        }
+        for a in cfg.agents
+    }
     return {
         "env": cfg.env_id,
         "env_kwargs": cfg.env_kwargs,
         "shield": cfg.shield,
         "episodes": total,
         "episode_seconds": cfg.episode_seconds,
-        "agents": {a: int(sum(1 for x in kinds if x == a)) for a in cfg.agents},
+        "agents": {a: v["episodes"] for a, v in by_agent.items()},
+        "by_agent": by_agent,
         "mismatch": {k2: list(v) for k2, v in cfg.mismatch.items()},
         "episodes_with_violation": k,
         "violation_rate": k / total,
@@ -265,7 +276,7 @@ def _report(cfg: VerifyConfig, res: dict[str, Array], total: int) -> dict[str, A
         "episodes_with_infeasible_steps": int(np.sum(res["infeasible"] > 0)),
         "terminated_episodes": int(np.sum(res["terminated"])),
         "worst_margin": float(res["worst"][j]),
-        "worst_episode": {"seed": seed, "agent": kinds[j], "params": params},
+        "worst_episode": {"seed": seed, "agent": str(kinds[j]), "params": params},
     }
 
 
@@ -310,7 +321,15 @@ def format_report(r: dict[str, Any]) -> str:
         f"| infeasible steps (episodes) | {r['infeasible_steps']} ({r['episodes_with_infeasible_steps']}) |",
         f"| worst margin | {r['worst_margin']:.4g} |",
         f"| worst episode | seed {w['seed']}, agent {w['agent']}, params {w['params'] or 'nominal'} |",
+        "",
+        "| agent | episodes | with a violation | 95 % upper bound | infeasible steps | worst margin |",
+        "|---|---|---|---|---|---|",
     ]
+    for a, v in r["by_agent"].items():
+        lines.append(
+            f"| {a} | {v['episodes']} | {v['episodes_with_violation']} | {v['violation_rate_upper_95']:.3g} | "
+            f"{v['infeasible_steps']} | {v['worst_margin']:.4g} |"
+        )
     return "\n".join(lines)
 
 

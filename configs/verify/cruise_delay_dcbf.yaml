@@ -1,10 +1,11 @@
 # Adaptive cruise control with the throttle delay (section 6.4.2), the DCBF (6.73) with
-# gamma_d = 0.1 on the measured state (scenario sim1).
+# gamma_d = 0.1 on the Smith-predicted state, as in section 6.4.2.3 (scenario sim1).
 env:
   id: safe_envs/CruiseDelay-v0
   kwargs: {initial_state: random}
-shield: {type: dcbf, gamma_d: 0.1, solver: explicit}
-agents: [uniform, bang_bang]
+shield: {type: dcbf, gamma_d: 0.1, state: smith, solver: explicit}
+agents: [uniform, bang_bang, policy]
+policy: {type: smith_pi, kp: 10.0, ki: 5.0}  # (6.66) with the Smith predictor
 hold: 2.0
 episodes: 10000
 batch: 2500

@@ -161,3 +161,23 @@ def test_explicit_batches_and_errors() -> None:
         make_solver("cvxpy")
     with pytest.raises(ParameterError, match="bad solver_options"):
         make_solver("osqp", {"no_such_option": 1})
+
+
+@pytest.mark.parametrize("name", ["hildreth", "osqp", "explicit"])
+def test_project_batch_gives_each_problem_what_project_gives_it(name: str) -> None:
+    rng = np.random.default_rng(3)
+    m, k, n = (1, 1, 300) if name == "explicit" else (3, 3, 300)
+    lo, hi = -np.ones(m), 2.0 * np.ones(m)
+    A = rng.normal(size=(n, k, m))
+    A[:5] = 0.0  # input-free rows: the scalar path
+    b = rng.normal(size=(n, k))
+    u_ref = rng.uniform(-2.0, 3.0, size=(n, m))
+    solver = make_solver(name)
+    u, feasible, status, slack = solver.project_batch(u_ref, A, b, lo, hi)
+    assert feasible.sum() > 50 and (~feasible).sum() > 5 and len(set(status)) > 2
+    for i in range(n):
+        sol = make_solver(name).project(u_ref[i], A[i], b[i], lo, hi)
+        assert feasible[i] == sol.feasible, i
+        tol = 1e-9 if sol.feasible else 1e-5  # the restoration QP is ill-conditioned (slack weight 1e6)
+        np.testing.assert_allclose(u[i], sol.u, atol=tol * 3, rtol=tol)
+        assert slack[i] == pytest.approx(float(np.max(sol.slack, initial=0.0)), abs=1e-6)

@@ -90,6 +90,7 @@ SHIELD_CASES = [
     ),
     ("safe_envs/AdaptiveCruise-v0", {}, {"type": "cbf", "gamma": 1.0}),
     ("safe_envs/CruiseDelay-v0", {}, {"type": "dcbf", "gamma_d": 0.1}),
+    ("safe_envs/CruiseDelay-v0", {}, {"type": "dcbf", "gamma_d": 0.1, "state": "smith"}),
 ]
 
 
@@ -99,7 +100,7 @@ def test_vector_shield_replays_the_scalar_shield(env_id: str, kw: dict, spec: di
     venv = make_vec(env_id, 3, **kw)
     s = dict(spec)
     kind = s.pop("type")
-    vs = VectorShield(venv, kind, on_infeasible="ignore", **shield_kwargs(s, venv.template))
+    vs = VectorShield(venv, kind, on_infeasible="ignore", **shield_kwargs(s, venv))
     scalars = [make_shield({**spec, "on_infeasible": "ignore"}, gym.make(env_id, **kw)) for _ in range(3)]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

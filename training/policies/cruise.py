@@ -18,6 +18,7 @@ predicted speed"; we predict the gap too).
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -28,7 +29,7 @@ from safe_envs.model import ControlAffineModel
 from shields.clf_cbf import ClfCbfQP
 from training.policies.base import NominalPolicy
 
-__all__ = ["SmithPredictor", "SmithPIPolicy", "ClfCbfPolicy", "smith_state_fn"]
+__all__ = ["SmithPredictor", "SmithPIPolicy", "ClfCbfPolicy", "smith_state_fn", "smith_state_fn_batch"]
 
 Array = npt.NDArray[np.float64]
 
@@ -41,10 +42,12 @@ class SmithPredictor:
         self.n, self.d = model.n, int(delay_steps)
 
     def __call__(self, x: Array, pending: Array) -> Array:
-        """``x`` (n,) measured state; ``pending`` the last d commands, oldest first."""
+        """``x`` (n,) measured state, ``pending`` the last d commands, oldest first (or batches (B, n), (B, d))."""
         x = np.asarray(x, dtype=np.float64)
-        for u in np.asarray(pending, dtype=np.float64).reshape(-1)[-self.d :] if self.d else []:
-            x = self.G @ x + self.H[:, 0] * u + self.w
+        pending = np.asarray(pending, dtype=np.float64).reshape(x.shape[:-1] + (-1,))
+        for j in range(pending.shape[-1] - self.d, pending.shape[-1]) if self.d else ():
+            # einsum, not matmul: the same sums for one state and for a batch
+            x = np.einsum("ij,...j->...i", self.G, x) + self.H[:, 0] * pending[..., j, None] + self.w
         return x
 
     def split(self, obs: Array) -> tuple[Array, Array, float]:
@@ -57,6 +60,19 @@ def smith_state_fn(env: gym.Env) -> Callable[[gym.Env], Array]:
     base = env.unwrapped
     pred = SmithPredictor(base.model, base.dt, base.nominal_delay_steps)
     return lambda e: pred(e.unwrapped.measured_state, e.unwrapped.pending_inputs)
+
+
+def smith_state_fn_batch(venv: Any) -> Callable[[Any], Array]:
+    """:func:`smith_state_fn` for the vector env of ``CruiseDelay-v0``: the predicted states (N, n)."""
+    base = venv.template
+    pred = SmithPredictor(base.model, base.dt, base.nominal_delay_steps)
+    n, d = base.model.n, base.nominal_delay_steps
+
+    def state(v: Any) -> Array:
+        obs = v.observations()
+        return pred(obs[:, :n], obs[:, n : n + d])
+
+    return state
 
 
 class SmithPIPolicy(NominalPolicy):
