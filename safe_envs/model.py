@@ -53,7 +53,7 @@ def compile_vector(exprs: Sequence[sp.Expr], args: Sequence[sp.Symbol]) -> Calla
 
     def call(z: Array) -> Array:
         z = np.asarray(z, dtype=np.float64)
-        values = fn(*np.moveaxis(z, -1, 0))
+        values = fn(*(z.T if z.ndim == 2 else np.moveaxis(z, -1, 0)))
         batch = z.shape[:-1]
         out = np.empty(batch + (k,), dtype=np.float64)
         for i, v in enumerate(values):
@@ -292,6 +292,10 @@ class ControlAffineModel:
         x = np.broadcast_to(x, batch + (self.n,))
         u = np.broadcast_to(u, batch + (self.m,))
         return self._c.x_dot(np.concatenate([x, u], axis=-1))
+
+    def x_dot_batch(self, x: Array, u: Array) -> Array:
+        """Batch hot path: states (B, n) and inputs (B, m) as float arrays in, (B, n) out (no validation)."""
+        return self._c.x_dot(np.concatenate([x, u], axis=1))
 
     def x_dot_fast(self, x: Sequence[float], u: Sequence[float]) -> tuple[float, ...]:
         """Scalar hot path: floats in, tuple of floats out (no validation)."""

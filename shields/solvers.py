@@ -181,7 +181,8 @@ class Solver:
         ok = np.all((u_ref >= lo) & (u_ref <= hi), axis=-1) & np.all(np.einsum("bkm,bm->bk", A, u_ref) >= b, axis=-1)
         u = u_ref.copy()
         feasible = np.ones(len(u_ref), dtype=bool)
-        status = np.full(len(u_ref), "solved (no active row)", dtype=object)
+        status = np.empty(len(u_ref), dtype=object)
+        status[:] = "solved (no active row)"
         slack = np.zeros(len(u_ref))
         need = np.flatnonzero(~ok)
         if need.size:
@@ -671,7 +672,8 @@ class ExplicitSolver(Solver):
         """The closed form for every problem of ``need`` at once (vectorized)."""
         un, fn = explicit_projection(u_ref[need], A[need], b[need], lo, hi)
         u[need], feasible[need] = un, fn
-        status[need] = np.where(fn, "solved", "infeasible; bounded best effort")
+        status[need[fn]] = "solved"
+        status[need[~fn]] = "infeasible; bounded best effort"
         slack[need] = np.max(row_violation(un, A[need], b[need]), axis=-1, initial=0.0)
 
 

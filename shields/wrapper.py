@@ -56,7 +56,7 @@ import numpy.typing as npt
 from safe_envs.barrier import Barrier
 from safe_envs.errors import ActionError, ParameterError
 from safe_envs.integrators import rk4, rk4_batch
-from safe_envs.model import ControlAffineModel
+from safe_envs.model import ControlAffineModel, compile_vector
 from shields.conditions import (
     CBFCondition,
     Condition,
@@ -230,6 +230,7 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
             if self.sample_guard
             else ()
         )
+        self._h_batch: Callable[[Array], Array] | None = None
         self._steps = 0
         self.episode_interventions = 0
         self.episode_infeasible = 0
@@ -323,7 +324,8 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
         h = self.barrier_values(x)
         active = t >= self.active_after - 1e-12
         u, feasible = a.copy(), np.ones(len(a), dtype=bool)
-        status = np.full(len(a), "inactive", dtype=object)
+        status = np.empty(len(a), dtype=object)
+        status[:] = "inactive"
         slack = np.zeros(len(a))
         on = np.flatnonzero(active)
         if on.size:
@@ -336,9 +338,10 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
         unsafe = active & feasible & np.any(h_next < 0.0, axis=1)
         for i in np.flatnonzero(unsafe) if self._guards else ():
             u[i], feasible[i], status[i], slack[i], h_next[i] = self._guarded(a[i], x[i], float(t[i]), status[i])
-        unsafe = active & feasible & np.any(h_next < 0.0, axis=1)
+        unsafe = np.flatnonzero(active & feasible & np.any(h_next < 0.0, axis=1))
         feasible[unsafe] = False
-        status[unsafe] = [f"{s}; next sample predicted unsafe" for s in status[unsafe]]
+        for i in unsafe:
+            status[i] = f"{status[i]}; next sample predicted unsafe"
         corr = u - a
         report = {
             "action_in": a,
@@ -358,7 +361,9 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
 
     def barrier_values(self, x: Array) -> Array:
         """Values of the certified barriers at a batch of states (B, n), shape (B, n_barriers)."""
-        return np.stack([b.value(x) for b in self.barriers], axis=-1)
+        if self._h_batch is None:  # compiled once, all barriers in one function
+            self._h_batch = compile_vector([b.h_expr for b in self.barriers], self.barriers[0].states)
+        return self._h_batch(x)  # type: ignore[no-any-return]
 
     def predict_barriers_batch(self, x: Array, u: Array) -> Array:
         """:meth:`predict_barriers` for a batch: states (B, n), actions (B, m) -> (B, n_barriers)."""
@@ -366,7 +371,7 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
             return self.barrier_values(x)
         model = self.model
         with np.errstate(all="ignore"):
-            xs = rk4_batch(lambda _t, xx, uu: model.x_dot(xx, uu), np.zeros(len(x)), x, u, self.dt / self.substeps, self.substeps)
+            xs = rk4_batch(lambda _t, xx, uu: model.x_dot_batch(xx, uu), 0.0, x, u, self.dt / self.substeps, self.substeps)  # type: ignore[arg-type]
             return self.barrier_values(xs)
 
     def _guarded(self, a: Array, x: Array, t: float, status: str) -> tuple[Array, bool, str, float, Array]:
