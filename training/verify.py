@@ -139,11 +139,17 @@ class Agents:
         self.kinds = np.array(kinds)
         self.hold = max(1, int(round(cfg.hold / template.unwrapped.dt)))
         self.policies: dict[int, Any] = {}
-        if cfg.policy is not None:
+        self.shared: Any = None  # one memoryless law for every policy episode, vectorized
+        self.policy_rows = np.flatnonzero(self.kinds == "policy")
+        if cfg.policy is not None and self.policy_rows.size:
             from training.reproduce import _make_policy
 
-            for i in np.flatnonzero(self.kinds == "policy"):
-                self.policies[int(i)] = _make_policy(cfg.policy, template)[0]
+            first = _make_policy(cfg.policy, template)[0]
+            if first.stateless_batch:
+                self.shared = first
+            else:  # laws with memory: one instance per episode
+                for i in self.policy_rows:
+                    self.policies[int(i)] = _make_policy(cfg.policy, template)[0]
 
     def actions(self, k: int, obs: Array) -> Array:
         m = self.low.size
@@ -153,6 +159,8 @@ class Agents:
         flip = episode_uniform(self.seeds[:, None], 2, np.uint64((k // self.hold) * m) + j[None, :])
         bang = np.where(flip < 0.5, self.low, self.high)
         a = np.where((self.kinds == "uniform")[:, None], uniform, bang)
+        if self.shared is not None:
+            a[self.policy_rows] = np.clip(np.nan_to_num(self.shared.act_batch(obs[self.policy_rows])), self.low, self.high)
         for i, pol in self.policies.items():
             a[i] = np.clip(np.nan_to_num(pol.act(obs[i])), self.low, self.high)
         return a

@@ -5,6 +5,8 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import safe_envs  # noqa: F401
 from safe_envs.model import zoh
@@ -103,3 +105,11 @@ def test_algebraic_estimator_recovers_a_constant_disturbance() -> None:
         u = ctrl.control(y, 1.0, 0.0, u)
         y += dt * (phi + alpha * u)
     assert y == pytest.approx(1.0, abs=1e-2)  # the estimate cancels phi: no steady-state error
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.lists(st.floats(-1.0, 1.0), min_size=20, max_size=20))
+def test_lqr_act_batch_is_act_row_by_row(values: list[float]) -> None:
+    pol = LQRPolicy([[-3.906, -0.599, -0.0569]], reference_states=[0])
+    obs = np.array(values).reshape(5, 4)
+    np.testing.assert_allclose(pol.act_batch(obs), np.stack([pol.act(o) for o in obs]), rtol=1e-12, atol=1e-14)

@@ -35,9 +35,16 @@ class NominalPolicy:
             return np.stack([self.act(o) for o in obs]), state
         return self.act(obs), state
 
+    #: whether :meth:`act_batch` is vectorized and the law has no memory (one instance serves N envs)
+    stateless_batch: bool = False
+
     def act(self, obs: Array) -> Array:
         """The action for one observation."""
         raise NotImplementedError
+
+    def act_batch(self, obs: Array) -> Array:
+        """The actions for a batch of observations (N, obs_dim) (default: :meth:`act` row by row)."""
+        return np.stack([self.act(o) for o in obs])
 
     def reset(self) -> None:
         """Forget the memory of the previous episode (none by default)."""

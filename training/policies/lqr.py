@@ -77,6 +77,15 @@ class LQRPolicy(NominalPolicy):
         K = dlqr_gain(A, B, Q, R) if discrete else lqr_gain(A, B, Q, R)
         return cls(K, **kwargs)  # type: ignore[arg-type]
 
+    stateless_batch = True
+
+    def act_batch(self, obs: Array) -> Array:
+        x = obs[:, : self.n].copy()
+        refs = obs[:, self.n : self.n + len(self.reference_states)]
+        for j, i in enumerate(self.reference_states):
+            x[:, i] -= refs[:, j]
+        return -np.einsum("mn,bn->bm", self.K, x)
+
     def act(self, obs: Array) -> Array:
         x = obs[: self.n].copy()
         refs = obs[self.n : self.n + len(self.reference_states)]
