@@ -33,7 +33,7 @@ from safe_envs.errors import ActionError, ParameterError, unknown_names
 from safe_envs.integrators import rk4
 from safe_envs.model import ControlAffineModel, Dynamics, compile_scalar_tuple
 
-__all__ = ["SafeControlEnv", "replace_params", "check_dt", "DYNAMICS"]
+__all__ = ["SafeControlEnv", "PlantViews", "replace_params", "check_dt", "DYNAMICS"]
 
 Array = npt.NDArray[np.float64]
 P = TypeVar("P")
@@ -63,7 +63,31 @@ def check_dt(dt: float, substeps: int) -> None:
         raise ParameterError(f"substeps must be an integer >= 1, got {substeps!r}")
 
 
-class SafeControlEnv(gym.Env[Array, Array]):
+class PlantViews:
+    """``t``, ``state`` and ``measured_state`` of one plant, or of N plants (a leading axis) in a vector env."""
+
+    dt: float
+    _k: Any
+    _x: Array
+    _y: Array
+
+    @property
+    def t(self) -> Any:
+        """Time since reset, s (an array (N,) in a vector env)."""
+        return self._k * self.dt
+
+    @property
+    def state(self) -> Array:
+        """The true state of the integrated plant (a copy)."""
+        return self._x.copy()
+
+    @property
+    def measured_state(self) -> Array:
+        """What the sensors give: the state of the nominal ``model`` (a copy)."""
+        return self._y.copy()
+
+
+class SafeControlEnv(PlantViews, gym.Env[Array, Array]):
     """Base class of the thesis plants (see the module docstring for the step).
 
     Subclasses set the class attributes and implement the ``_`` hooks. Public
@@ -225,21 +249,6 @@ class SafeControlEnv(gym.Env[Array, Array]):
     def reference(self, t: float) -> Array:
         """The scenario's reference signal at time ``t`` (s)."""
         return np.array(self._reference(t), dtype=np.float64)
-
-    @property
-    def t(self) -> float:
-        """Time since reset, in seconds."""
-        return self._k * self.dt
-
-    @property
-    def state(self) -> Array:
-        """The true state of the integrated plant (a copy)."""
-        return self._x.copy()
-
-    @property
-    def measured_state(self) -> Array:
-        """What the sensors give: the state of the nominal ``model`` (a copy)."""
-        return self._y.copy()
 
     def tracking_error(self) -> float:
         """The tracking error of the scenario's main objective at the current true state (plant units)."""

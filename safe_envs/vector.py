@@ -31,7 +31,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from safe_envs.base import SafeControlEnv
+from safe_envs.base import PlantViews, SafeControlEnv
 from safe_envs.errors import ActionError, ParameterError, unknown_names
 from safe_envs.integrators import rk4_batch
 from safe_envs.model import ParametricDynamics, compile_vector
@@ -54,8 +54,11 @@ def _barrier_values(barriers: tuple[Any, ...]) -> Any:
     return compile_vector([b.h_expr for b in barriers], barriers[0].states)
 
 
-class SafeControlVectorEnv(VectorEnv[Array, Array, Array]):
+class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
     """N plants of one class stepped at once (see the module docstring).
+
+    ``t``, ``state`` and ``measured_state`` are those of the scalar env with a
+    leading axis (N, ...).
 
     Parameters
     ----------
@@ -158,21 +161,6 @@ class SafeControlVectorEnv(VectorEnv[Array, Array, Array]):
         return self.dynamics.names.index(name)
 
     # ---------------------------------------------------------------- state
-    @property
-    def t(self) -> Array:
-        """Time since each env's reset, s (N,)."""
-        return self._k * self.dt
-
-    @property
-    def state(self) -> Array:
-        """True states (N, n) (a copy)."""
-        return self._x.copy()
-
-    @property
-    def measured_state(self) -> Array:
-        """What the sensors give, the nominal model's state (N, n) (a copy)."""
-        return self._y.copy()
-
     def barrier_values(self, x: Array | None = None) -> Array:
         """Values of the safety barriers at the true states (or at ``x``), shape (N, n_barriers)."""
         xs = self._x if x is None else np.asarray(x, dtype=np.float64)

@@ -90,6 +90,23 @@ class Solution:
 
 
 @dataclass
+class BatchSolution:
+    """What a solver returns for a batch of problems (leading axis B): see :class:`Solution`."""
+
+    u: Array
+    feasible: Array
+    status: Array
+    slack: Array
+
+    @classmethod
+    def unchanged(cls, u_ref: Array) -> BatchSolution:
+        """Every agent action kept (the problems whose action already holds)."""
+        status = np.empty(len(u_ref), dtype=object)
+        status[:] = "solved (no active row)"
+        return cls(u_ref.copy(), np.ones(len(u_ref), dtype=bool), status, np.zeros(len(u_ref)))
+
+
+@dataclass
 class _Scaled:
     """The problem in scaled variables z = (u - c) / s with unit-norm rows."""
 
@@ -179,41 +196,29 @@ class Solver:
         (B,), status (B,) object, slack (B,) the largest row violation)``.
         """
         ok = np.all((u_ref >= lo) & (u_ref <= hi), axis=-1) & np.all(np.einsum("bkm,bm->bk", A, u_ref) >= b, axis=-1)
-        u = u_ref.copy()
-        feasible = np.ones(len(u_ref), dtype=bool)
-        status = np.empty(len(u_ref), dtype=object)
-        status[:] = "solved (no active row)"
-        slack = np.zeros(len(u_ref))
+        out = BatchSolution.unchanged(u_ref)
         need = np.flatnonzero(~ok)
         if need.size:
-            self._solve_batch(need, u_ref, A, b, lo, hi, u, feasible, status, slack)
-        return u, feasible, status, slack
+            self._solve_batch(need, u_ref, A, b, lo, hi, out)
+        return out.u, out.feasible, out.status, out.slack
 
-    def _solve_batch(
-        self,
-        need: Array,
-        u_ref: Array,
-        A: Array,
-        b: Array,
-        lo: Array,
-        hi: Array,
-        u: Array,
-        feasible: Array,
-        status: Array,
-        slack: Array,
-    ) -> None:
+    def _solve_batch(self, need: Array, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array, out: BatchSolution) -> None:
         """Fill the outputs of the problems ``need`` (default: :meth:`_project` one by one)."""
         for i in need:
             sol = self._project(u_ref[i], A[i], b[i], lo, hi)
-            u[i], feasible[i], status[i] = sol.u, sol.feasible, sol.status
-            slack[i] = float(np.max(sol.slack, initial=0.0))
+            out.u[i], out.feasible[i], out.status[i] = sol.u, sol.feasible, sol.status
+            out.slack[i] = float(np.max(sol.slack, initial=0.0))
+
+    def _scaling_of(self, lo: Array, hi: Array) -> _BoundScaling:
+        """The scaling of the bounds ``lo``, ``hi`` (computed once while they stay the same)."""
+        key = (lo.tobytes(), hi.tobytes())
+        if self._bounds_key != key or self._bounds is None:
+            self._bounds_key, self._bounds = key, _bound_scaling(lo, hi)
+        return self._bounds
 
     def _project(self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> Solution:
         """The projection when the agent's action violates a row or a bound (arrays already checked)."""
-        key = (lo.tobytes(), hi.tobytes())
-        if self._bounds_key != key:
-            self._bounds_key, self._bounds = key, _bound_scaling(lo, hi)
-        sc = _scale(u_ref, A, b, self._bounds)
+        sc = _scale(u_ref, A, b, self._scaling_of(lo, hi))
         z, status, ok, it = self.solve_qp(sc.P, sc.q, sc.A, sc.b, sc.lo, sc.hi)
         feasible = ok and not sc.impossible
         if not feasible:
@@ -533,19 +538,7 @@ class HildrethSolver(Solver):
         return np.clip(z, lo, hi), status, ok, sweeps
 
 
-    def _solve_batch(
-        self,
-        need: Array,
-        u_ref: Array,
-        A: Array,
-        b: Array,
-        lo: Array,
-        hi: Array,
-        u: Array,
-        feasible: Array,
-        status: Array,
-        slack: Array,
-    ) -> None:
+    def _solve_batch(self, need: Array, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array, out: BatchSolution) -> None:
         """Hildreth's sweeps on every problem of ``need`` at once, each as :meth:`_project` solves it.
 
         The scaling, the unconstrained optimum, the sweeps (chunks of :attr:`POLISH_EVERY`)
@@ -553,16 +546,12 @@ class HildrethSolver(Solver):
         restoration of an infeasible problem run per problem. Problems with an input-free
         row take the scalar path.
         """
-        key = (lo.tobytes(), hi.tobytes())
-        if self._bounds_key != key:
-            self._bounds_key, self._bounds = key, _bound_scaling(lo, hi)
-        bs = self._bounds
-        assert bs is not None
+        bs = self._scaling_of(lo, hi)
         As = A[need] * bs.s
         bb = b[need] - np.einsum("bkm,m->bk", A[need], bs.c)
         nrm = np.sqrt(np.einsum("bkm,bkm->bk", As, As))
         regular = np.all(nrm >= ROW_NORM_EPS, axis=1)
-        Solver._solve_batch(self, need[~regular], u_ref, A, b, lo, hi, u, feasible, status, slack)
+        Solver._solve_batch(self, need[~regular], u_ref, A, b, lo, hi, out)
         if not np.any(regular):
             return
         idx, As, bb, nrm = need[regular], As[regular], bb[regular], nrm[regular]
@@ -584,8 +573,8 @@ class HildrethSolver(Solver):
             zr, st2, _, _ = restore(bs.P, q[j], As[j], bb[j], bs.zlo, bs.zhi)
             z[j], stat[j] = zr, f"{stat[j]}; restored ({st2})"
         uu = np.clip(bs.c + bs.s * z, lo, hi)
-        u[idx], feasible[idx], status[idx] = uu, ok, stat
-        slack[idx] = np.max(row_violation(uu, A[idx], b[idx]), axis=-1, initial=0.0)
+        out.u[idx], out.feasible[idx], out.status[idx] = uu, ok, stat
+        out.slack[idx] = np.max(row_violation(uu, A[idx], b[idx]), axis=-1, initial=0.0)
 
     def _sweeps(
         self, P: Array, q: Array, M: Array, g: Array, A: Array, b: Array, lo: Array, hi: Array
@@ -656,25 +645,13 @@ class ExplicitSolver(Solver):
         status = "solved" if feasible else "infeasible; bounded best effort"
         return Solution(u=u, feasible=bool(feasible), status=status, slack=row_violation(u, A, b))
 
-    def _solve_batch(
-        self,
-        need: Array,
-        u_ref: Array,
-        A: Array,
-        b: Array,
-        lo: Array,
-        hi: Array,
-        u: Array,
-        feasible: Array,
-        status: Array,
-        slack: Array,
-    ) -> None:
+    def _solve_batch(self, need: Array, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array, out: BatchSolution) -> None:
         """The closed form for every problem of ``need`` at once (vectorized)."""
         un, fn = explicit_projection(u_ref[need], A[need], b[need], lo, hi)
-        u[need], feasible[need] = un, fn
-        status[need[fn]] = "solved"
-        status[need[~fn]] = "infeasible; bounded best effort"
-        slack[need] = np.max(row_violation(un, A[need], b[need]), axis=-1, initial=0.0)
+        out.u[need], out.feasible[need] = un, fn
+        out.status[need[fn]] = "solved"
+        out.status[need[~fn]] = "infeasible; bounded best effort"
+        out.slack[need] = np.max(row_violation(un, A[need], b[need]), axis=-1, initial=0.0)
 
 
 def explicit_projection(u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, Array]:
