@@ -123,15 +123,26 @@ def cmd_verify(args: argparse.Namespace) -> int:
     from training.verify import VerifyConfig, format_report, replay, verify
 
     cfg = VerifyConfig.load(args.config)
+    if args.agents:
+        cfg = VerifyConfig.from_dict({**_config_dict(cfg), "agents": args.agents}, source=str(args.config))
     if args.replay is not None:
         print(json.dumps(replay(cfg, args.replay), indent=2))
         return 0
     out = args.out or Path("results/verify") / args.config.stem
     report = verify(cfg, episodes=args.episodes, out=out, progress=not args.no_progress)
     print(format_report(report))
-    print(f"replay the worst episode: shieldgym verify {args.config} --replay {report['worst_episode']['seed']}")
+    agents = f" --agents {' '.join(args.agents)}" if args.agents else ""
+    print(f"replay the worst episode: shieldgym verify {args.config}{agents} --replay {report['worst_episode']['seed']}")
     print(f"saved in {out}")
     return 0
+
+
+def _config_dict(cfg: object) -> dict[str, object]:
+    import dataclasses
+
+    d = dataclasses.asdict(cfg)  # type: ignore[call-overload]
+    d["env"] = {"id": d.pop("env_id"), "kwargs": d.pop("env_kwargs")}
+    return d
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -167,6 +178,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=None, help="override the config's number of episodes")
     p.add_argument("--out", type=Path, default=None, help="output folder (default results/verify/<config name>)")
     p.add_argument("--replay", type=int, default=None, metavar="SEED", help="replay one episode in the scalar env")
+    p.add_argument("--agents", nargs="+", default=None, help="override the config's agents (uniform, bang_bang, policy)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_verify)
     p = sub.add_parser("demo", help="list the envs, one random episode each (the reproduction is `reproduce`)")
