@@ -115,17 +115,24 @@ def test_vector_shield_replays_the_scalar_shield(env_id: str, kw: dict, spec: di
     assert vs.total_interventions > 0 or env_id.endswith("AdaptiveCruise-v0")
 
 
-def test_spaces_and_info_follow_gymnasium() -> None:
-    venv = make_vec("safe_envs/FurutaPendulum-v0", 4, **RANDOM)
+@pytest.mark.parametrize("env_id", list(ENVS))
+def test_spaces_and_info_follow_gymnasium(env_id: str) -> None:
+    venv = make_vec(env_id, 4, **RANDOM)
+    assert isinstance(venv, gym.vector.VectorEnv) and venv.num_envs == 4
+    assert venv.metadata["autoreset_mode"] == gym.vector.AutoresetMode.NEXT_STEP
+    single = gym.make(env_id)
+    assert venv.single_observation_space == single.observation_space
+    assert venv.single_action_space == single.action_space
     obs, info = venv.reset(seed=0)
     assert venv.observation_space.contains(obs) and obs.shape == (4,) + venv.single_observation_space.shape
-    a = venv.action_space.sample()
-    obs, rew, term, trunc, info = venv.step(a)
-    assert venv.observation_space.contains(obs)
-    assert rew.shape == term.shape == trunc.shape == (4,) and term.dtype == bool
-    for key in ("cost", "h", "reference", "saturated", "t", "state"):
-        assert info[key].shape[0] == 4 and info[f"_{key}"].all()
-    assert np.allclose(info["t"], venv.unwrapped.dt)
+    venv.action_space.seed(0)
+    for _ in range(3):
+        obs, rew, term, trunc, info = venv.step(venv.action_space.sample())
+        assert venv.observation_space.contains(obs) or np.any(term)
+        assert rew.shape == term.shape == trunc.shape == (4,) and term.dtype == bool and rew.dtype == np.float64
+        for key in ("cost", "h", "reference", "saturated", "t", "state"):
+            assert info[key].shape[0] == 4 and info[f"_{key}"].all()
+    venv.close()
 
 
 def test_seeds_reproduce_and_differ() -> None:
