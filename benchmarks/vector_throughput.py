@@ -79,7 +79,9 @@ def main() -> None:
     ap.add_argument("--envs", nargs="+", default=list(ENVS))
     args = ap.parse_args()
     warnings.simplefilter("ignore")
-    cases = [("CartPole-v1", False)] + [(e, s) for e in args.envs for s in ((False, True) if e in SHIELDS else (False,))]
+    cases = [("CartPole-v1", False)] + [
+        (e, s) for e in args.envs for s in ((False, True) if e in SHIELDS else (False,))
+    ]
     print(f"{'env':<28} {'shield':<7} " + " ".join(f"{'N=' + str(n):>22}" for n in args.n))
     print(f"{'':<28} {'':<7} " + " ".join(f"{'steps/s (ratio)':>22}" for _ in args.n))
     for env_id, shielded in cases:

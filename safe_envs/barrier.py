@@ -115,7 +115,7 @@ class Barrier:
     def __repr__(self) -> str:
         return f"Barrier({self.name!r}: {self.h_expr} >= 0)"
 
-    def tightened(self, margin: float) -> "Barrier":
+    def tightened(self, margin: float) -> Barrier:
         """The barrier ``h(x) - margin`` (same units as h): its safe set lies ``margin`` inside this one.
 
         A shield that certifies the tightened barrier keeps a margin against model

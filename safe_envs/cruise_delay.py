@@ -54,7 +54,9 @@ class ThrottleVehicleParams:
 
 def throttle_dynamics(p: ThrottleVehicleParams) -> Dynamics:
     """The delay-free plant (6.63), state [v_h, x_r, v_l], input u_th in %."""
-    return Dynamics((v_h, x_r, v_l), (u_th,), [-p.pole * v_h, v_l - v_h, 0], [[p.gain], [0], [0]], "ACC application 1 (6.63)")
+    return Dynamics(
+        (v_h, x_r, v_l), (u_th,), [-p.pole * v_h, v_l - v_h, 0], [[p.gain], [0], [0]], "ACC application 1 (6.63)"
+    )
 
 
 @lru_cache(maxsize=32)

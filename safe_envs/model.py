@@ -97,9 +97,9 @@ class ParametricDynamics:
         )
         syms = [sp.Symbol(f"param_{n}", real=True) for n in self.names]
         d = dynamics_fn(dataclasses.replace(params, **dict(zip(self.names, syms))))
-        xdot = sp.Matrix(d.f).reshape(len(d.states), 1) + sp.Matrix(d.g).reshape(len(d.states), len(d.inputs)) * sp.Matrix(
-            d.inputs
-        )
+        xdot = sp.Matrix(d.f).reshape(len(d.states), 1) + sp.Matrix(d.g).reshape(
+            len(d.states), len(d.inputs)
+        ) * sp.Matrix(d.inputs)
         self.n, self.m = len(d.states), len(d.inputs)
         free = xdot.free_symbols
         #: the parameters that enter the dynamics (the others, e.g. safety bounds, do not)

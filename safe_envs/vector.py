@@ -40,7 +40,11 @@ __all__ = ["SafeControlVectorEnv", "make_vector_env"]
 
 Array = npt.NDArray[np.float64]
 
-AUTORESET = {"next_step": AutoresetMode.NEXT_STEP, "same_step": AutoresetMode.SAME_STEP, "disabled": AutoresetMode.DISABLED}
+AUTORESET = {
+    "next_step": AutoresetMode.NEXT_STEP,
+    "same_step": AutoresetMode.SAME_STEP,
+    "disabled": AutoresetMode.DISABLED,
+}
 INFO_KEYS = ("cost", "h", "reference", "saturated", "t", "state")
 
 
@@ -147,9 +151,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
             if not np.all(np.isfinite(arr)):
                 raise ParameterError(f"parameter {name!r} must be finite, got {arr.tolist()}")
             self._theta[:, j] = arr
-        self._cols = [
-            float(c[0]) if np.all(c == c[0]) else c.copy() for c in self._theta.T
-        ]
+        self._cols = [float(c[0]) if np.all(c == c[0]) else c.copy() for c in self._theta.T]
 
     def _param_index(self, name: str) -> int:
         if name not in self.dynamics.used:
@@ -304,7 +306,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
 
 
 def make_vector_env(entry_point: str, num_envs: int = 1, **kwargs: Any) -> SafeControlVectorEnv:
-    """The vector env of the scalar env at ``entry_point`` (``"module:Class"``); registered as ``vector_entry_point``."""
+    """The vector env of the scalar env at ``entry_point`` (``"module:Class"``): the ``vector_entry_point``."""
     mod, _, cls = entry_point.partition(":")
     env_cls = getattr(importlib.import_module(mod), cls)
     if not (isinstance(env_cls, type) and issubclass(env_cls, SafeControlEnv)):

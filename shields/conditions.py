@@ -341,7 +341,9 @@ class DCBFCondition(Condition):
         """Prediction with zero input, ``x_bar`` (…, n), and the input matrix ``H`` (…, n, m)."""
         if self.affine:
             # einsum, not matmul: the same sum order for one state and for a batch (BLAS would differ)
-            return np.einsum("ij,...j->...i", self._G, x) + self._w, np.broadcast_to(self._H, x.shape[:-1] + self._H.shape)
+            return np.einsum("ij,...j->...i", self._G, x) + self._w, np.broadcast_to(
+                self._H, x.shape[:-1] + self._H.shape
+            )
         xs = x.reshape(-1, self.model.n)
         xbar, Hs = [], []
         m = self.model.m

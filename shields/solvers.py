@@ -202,7 +202,9 @@ class Solver:
             self._solve_batch(need, u_ref, A, b, lo, hi, out)
         return out.u, out.feasible, out.status, out.slack
 
-    def _solve_batch(self, need: Array, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array, out: BatchSolution) -> None:
+    def _solve_batch(
+        self, need: Array, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array, out: BatchSolution
+    ) -> None:
         """Fill the outputs of the problems ``need`` (default: :meth:`_project` one by one)."""
         for i in need:
             sol = self._project(u_ref[i], A[i], b[i], lo, hi)
@@ -537,8 +539,9 @@ class HildrethSolver(Solver):
         status = "solved" if (ok and (conv or polished)) else ("solved (max sweeps)" if ok else "infeasible")
         return np.clip(z, lo, hi), status, ok, sweeps
 
-
-    def _solve_batch(self, need: Array, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array, out: BatchSolution) -> None:
+    def _solve_batch(
+        self, need: Array, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array, out: BatchSolution
+    ) -> None:
         """Hildreth's sweeps on every problem of ``need`` at once, each as :meth:`_project` solves it.
 
         The scaling, the unconstrained optimum, the sweeps (chunks of :attr:`POLISH_EVERY`)
@@ -620,7 +623,9 @@ def _as_upper_rows_batch(A: Array, b: Array, lo: Array, hi: Array) -> tuple[Arra
     eye = np.eye(n)
     bounds = np.concatenate([eye[fh], -eye[fl]], axis=0)
     M = np.concatenate([-A, np.broadcast_to(bounds, (n_b,) + bounds.shape)], axis=1)
-    g = np.concatenate([-b, np.broadcast_to(np.concatenate([hi[fh], -lo[fl]]), (n_b, int(fh.sum() + fl.sum())))], axis=1)
+    g = np.concatenate(
+        [-b, np.broadcast_to(np.concatenate([hi[fh], -lo[fl]]), (n_b, int(fh.sum() + fl.sum())))], axis=1
+    )
     return M, g
 
 
@@ -645,7 +650,9 @@ class ExplicitSolver(Solver):
         status = "solved" if feasible else "infeasible; bounded best effort"
         return Solution(u=u, feasible=bool(feasible), status=status, slack=row_violation(u, A, b))
 
-    def _solve_batch(self, need: Array, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array, out: BatchSolution) -> None:
+    def _solve_batch(
+        self, need: Array, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array, out: BatchSolution
+    ) -> None:
         """The closed form for every problem of ``need`` at once (vectorized)."""
         un, fn = explicit_projection(u_ref[need], A[need], b[need], lo, hi)
         out.u[need], out.feasible[need] = un, fn

@@ -333,7 +333,11 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
             u[on], feasible[on], status[on], slack[on] = self.solver.project_batch(a[on], A, b, self.low, self.high)
         bad = ~np.all(np.isfinite(u), axis=1)  # never NaN: fall back to the bounded agent action
         for i in np.flatnonzero(bad):
-            u[i], feasible[i], status[i] = np.clip(np.nan_to_num(a[i]), self.low, self.high), False, f"{status[i]}; non-finite"
+            u[i], feasible[i], status[i] = (
+                np.clip(np.nan_to_num(a[i]), self.low, self.high),
+                False,
+                f"{status[i]}; non-finite",
+            )
         h_next = self.predict_barriers_batch(x, u)
         unsafe = active & feasible & np.any(h_next < 0.0, axis=1)
         for i in np.flatnonzero(unsafe) if self._guards else ():
@@ -371,7 +375,9 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
             return self.barrier_values(x)
         model = self.model
         with np.errstate(all="ignore"):
-            xs = rk4_batch(lambda _t, xx, uu: model.x_dot_batch(xx, uu), 0.0, x, u, self.dt / self.substeps, self.substeps)  # type: ignore[arg-type]
+            xs = rk4_batch(
+                lambda _t, xx, uu: model.x_dot_batch(xx, uu), 0.0, x, u, self.dt / self.substeps, self.substeps
+            )  # type: ignore[arg-type]
             return self.barrier_values(xs)
 
     def _guarded(self, a: Array, x: Array, t: float, status: str) -> tuple[Array, bool, str, float, Array]:

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from safe_envs.errors import ParameterError
+
 __all__ = ["main", "build_parser"]
 
 
@@ -108,8 +110,22 @@ def cmd_compare(args: argparse.Namespace) -> int:
     from training.compare import compare
 
     run = args.run.parent if args.run.suffix in (".yaml", ".yml") else args.run
+    sweep = None
+    if args.sweep:
+        name, _, values = args.sweep.partition("=")
+        try:
+            sweep = (name, [float(v) for v in values.split(",")])
+        except ValueError:
+            sweep = None
+        if not name or sweep is None or not sweep[1]:
+            raise ParameterError(f"--sweep must be NAME=F1,F2,... (factors of a plant parameter), got {args.sweep!r}")
     rows = compare(
-        run, episodes=args.episodes, out=args.out, unshielded_dir=args.unshielded, progress=not args.no_progress
+        run,
+        episodes=args.episodes,
+        out=args.out,
+        unshielded_dir=args.unshielded,
+        progress=not args.no_progress,
+        sweep=sweep,
     )
     from training.compare import COMPARE_HEADER
 
@@ -132,7 +148,9 @@ def cmd_verify(args: argparse.Namespace) -> int:
     report = verify(cfg, episodes=args.episodes, out=out, progress=not args.no_progress)
     print(format_report(report))
     agents = f" --agents {' '.join(args.agents)}" if args.agents else ""
-    print(f"replay the worst episode: shieldgym verify {args.config}{agents} --replay {report['worst_episode']['seed']}")
+    print(
+        f"replay the worst episode: shieldgym verify {args.config}{agents} --replay {report['worst_episode']['seed']}"
+    )
     print(f"saved in {out}")
     return 0
 
@@ -171,6 +189,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=5, help="episodes per policy and dynamics (default 5)")
     p.add_argument("--out", type=Path, default=None, help="output folder (default <run>/compare)")
     p.add_argument("--unshielded", type=Path, default=None, help="a run trained without shield, for the curves")
+    p.add_argument("--sweep", default=None, metavar="NAME=F1,F2", help="also a plant parameter times these factors")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_compare)
     p = sub.add_parser("verify", help="many shielded episodes at once: violation rate with a 95 % upper bound")
@@ -178,7 +197,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=None, help="override the config's number of episodes")
     p.add_argument("--out", type=Path, default=None, help="output folder (default results/verify/<config name>)")
     p.add_argument("--replay", type=int, default=None, metavar="SEED", help="replay one episode in the scalar env")
-    p.add_argument("--agents", nargs="+", default=None, help="override the config's agents (uniform, bang_bang, policy)")
+    p.add_argument(
+        "--agents", nargs="+", default=None, help="override the config's agents (uniform, bang_bang, policy)"
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_verify)
     p = sub.add_parser("demo", help="list the envs, one random episode each (the reproduction is `reproduce`)")

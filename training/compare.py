@@ -2,7 +2,9 @@
 
 For a training run's folder: the learned policy with the shield and without
 it, the config's nominal law (``baseline``) alone and with the shield, each
-under the nominal and the "real" (perturbed) dynamics. The table (Markdown and
+under the nominal and the "real" (perturbed) dynamics, and optionally a sweep
+of one plant parameter (``--sweep NAME=F1,F2``: the parameter times each
+factor, the shield and the nominal law keeping the nominal model). The table (Markdown and
 CSV) gives the mean and standard deviation of the return, the tracking RMSE,
 the failure rate (share of episodes with any violation), the mean violating
 plant steps per episode, the worst barrier value, the intervention rate
@@ -102,7 +104,7 @@ def _has_repeat(env: gym.Env) -> bool:
 EvalResult = dict[str, Any]
 
 
-def _learned_env(cfg: Any, shielded: bool, dynamics: str) -> gym.Env:
+def _learned_env(cfg: Any, shielded: bool, dynamics: Any) -> gym.Env:
     from training.train import _plant_factory, make_shield_factory
     from training.wrappers import make_training_env
 
@@ -112,10 +114,28 @@ def _learned_env(cfg: Any, shielded: bool, dynamics: str) -> gym.Env:
     )
 
 
-def _with_dynamics(cfg: Any, dynamics: str) -> Any:
+def _with_dynamics(cfg: Any, dynamics: Any) -> Any:
+    """The config with the plant's dynamics: ``"nominal"``, ``"perturbed"`` or ``(parameter, factor)``.
+
+    A ``(parameter, factor)`` pair keeps the nominal dynamics and multiplies that
+    plant parameter by ``factor`` (the shield and the nominal law keep the nominal model).
+    """
     import dataclasses
 
-    return dataclasses.replace(cfg, env_kwargs={**cfg.env_kwargs, "dynamics": dynamics})
+    if isinstance(dynamics, str):
+        return dataclasses.replace(cfg, env_kwargs={**cfg.env_kwargs, "dynamics": dynamics})
+    name, factor = dynamics
+    nominal = gym.make(cfg.env_id, **cfg.env_kwargs).unwrapped.nominal_params
+    if not hasattr(nominal, name):
+        raise ParameterError(f"sweep names unknown parameter {name!r} of {type(nominal).__name__}")
+    params = {**dict(cfg.env_kwargs.get("params") or {}), name: float(getattr(nominal, name)) * float(factor)}
+    return dataclasses.replace(cfg, env_kwargs={**cfg.env_kwargs, "dynamics": "nominal", "params": params})
+
+
+def _label(dynamics: Any) -> str:
+    if isinstance(dynamics, str):
+        return "real" if dynamics == "perturbed" else "nominal"
+    return f"{dynamics[0]} x{dynamics[1]:g}"
 
 
 def evaluate_policy_episodes(
@@ -148,7 +168,7 @@ def load_obs_rms(run_dir: Path) -> Any:
         return pickle.load(f).obs_rms
 
 
-def _baseline(cfg: Any, dynamics: str, shielded: bool) -> tuple[gym.Env, Actor]:
+def _baseline(cfg: Any, dynamics: Any, shielded: bool) -> tuple[gym.Env, Actor]:
     from training.reproduce import _make_policy, make_shield
     from training.train import _plant_factory
 
@@ -172,9 +192,17 @@ def _baseline(cfg: Any, dynamics: str, shielded: bool) -> tuple[gym.Env, Actor]:
 
 
 def compare(
-    run_dir: Path, episodes: int = 5, out: Path | None = None, unshielded_dir: Path | None = None, progress: bool = True
+    run_dir: Path,
+    episodes: int = 5,
+    out: Path | None = None,
+    unshielded_dir: Path | None = None,
+    progress: bool = True,
+    sweep: tuple[str, list[float]] | None = None,
 ) -> list[list[str]]:
-    """Evaluate the policies of a training run and write the table and figures."""
+    """Evaluate the policies of a training run and write the table and figures.
+
+    ``sweep = (parameter, factors)`` adds rows with that plant parameter multiplied by each factor.
+    """
     from stable_baselines3.common.base_class import BaseAlgorithm  # noqa: F401
     from tqdm import tqdm
 
@@ -192,7 +220,10 @@ def compare(
     out = Path(out) if out is not None else run_dir / "compare"
     out.mkdir(parents=True, exist_ok=True)
     jobs: list[tuple[str, str, Callable[[], tuple[gym.Env, Actor]]]] = []
-    for dyn in ("nominal", "perturbed"):
+    dynamics: list[Any] = ["nominal", "perturbed"]
+    if sweep is not None:
+        dynamics += [(sweep[0], float(f)) for f in sweep[1]]
+    for dyn in dynamics:
         if cfg.shield:
             jobs.append(
                 ("learned + shield", dyn, lambda d=dyn: (_learned_env(cfg, True, d), _model_actor(model, obs_rms)))
@@ -210,7 +241,7 @@ def compare(
         r = _rollouts(env, actor, episodes, seed=10_000)
         if dyn == "nominal":
             traces[name] = (r["trace"], r["dt"])
-        label = "real" if dyn == "perturbed" else "nominal"
+        label = _label(dyn)
         rows.append(
             [
                 name,

@@ -157,7 +157,9 @@ def _native_vec_env(cfg: TrainConfig, monitor_dir: Path | None, seed_offset: int
     from training.native_vec import NativeVecEnv
     from training.reproduce import shield_kwargs
 
-    venv = make_vector_env(str(gym.spec(cfg.env_id).entry_point), cfg.n_envs, autoreset_mode="disabled", **cfg.env_kwargs)
+    venv = make_vector_env(
+        str(gym.spec(cfg.env_id).entry_point), cfg.n_envs, autoreset_mode="disabled", **cfg.env_kwargs
+    )
     shield = None
     if cfg.shield:
         kw = dict(cfg.shield)

@@ -160,7 +160,9 @@ class Agents:
         bang = np.where(flip < 0.5, self.low, self.high)
         a = np.where((self.kinds == "uniform")[:, None], uniform, bang)
         if self.shared is not None:
-            a[self.policy_rows] = np.clip(np.nan_to_num(self.shared.act_batch(obs[self.policy_rows])), self.low, self.high)
+            a[self.policy_rows] = np.clip(
+                np.nan_to_num(self.shared.act_batch(obs[self.policy_rows])), self.low, self.high
+            )
         for i, pol in self.policies.items():
             a[i] = np.clip(np.nan_to_num(pol.act(obs[i])), self.low, self.high)
         return a
@@ -316,12 +318,13 @@ def _write(report: dict[str, Any], res: dict[str, Array], out: Path) -> None:
 def format_report(r: dict[str, Any]) -> str:
     """The report as Markdown."""
     w = r["worst_episode"]
+    agents = ", ".join(f"{k}: {v}" for k, v in r["agents"].items())
     lines = [
         f"# verify: {r['env']} with the {r['shield']['type']} shield",
         "",
         "| quantity | value |",
         "|---|---|",
-        f"| episodes ({r['episode_seconds']} s each) | {r['episodes']} ({', '.join(f'{k}: {v}' for k, v in r['agents'].items())}) |",
+        f"| episodes ({r['episode_seconds']} s each) | {r['episodes']} ({agents}) |",
         f"| parameter mismatch (factors) | {r['mismatch'] or 'none'} |",
         f"| episodes with a violation | {r['episodes_with_violation']} |",
         f"| violation rate | {r['violation_rate']:.3g} (95 % upper bound {r['violation_rate_upper_95']:.3g}) |",
@@ -376,4 +379,3 @@ def replay(cfg: VerifyConfig, seed: int) -> dict[str, Any]:
         "violating_steps": violating,
         "infeasible_steps": infeasible,
     }
-

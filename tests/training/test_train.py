@@ -53,6 +53,18 @@ def test_a_saved_model_reproduces_its_evaluation(shielded_run: tuple[Path, dict]
     assert again == pytest.approx(summary["evaluation"])
 
 
+def test_compare_sweeps_a_parameter(shielded_run: tuple[Path, dict], tmp_path: Path) -> None:
+    out, _ = shielded_run
+    rows = compare(out, episodes=1, out=tmp_path, progress=False, sweep=("pendulum_mass", [0.8, 1.5]))
+    labels = {r[1] for r in rows}
+    assert {"nominal", "real", "pendulum_mass x0.8", "pendulum_mass x1.5"} <= labels
+    heavy = [r for r in rows if r[1] == "pendulum_mass x1.5" and r[0] == "learned, no shield"][0]
+    light = [r for r in rows if r[1] == "pendulum_mass x0.8" and r[0] == "learned, no shield"][0]
+    assert heavy[2] != light[2]  # the plant changed
+    with pytest.raises(ParameterError, match="pendulum_mas"):
+        compare(out, episodes=1, out=tmp_path, progress=False, sweep=("pendulum_mas", [1.0]))
+
+
 def test_compare_writes_the_table(shielded_run: tuple[Path, dict]) -> None:
     out, _ = shielded_run
     rows = compare(out, episodes=1, progress=False)
@@ -103,7 +115,13 @@ def test_native_vector_env_trains_with_the_same_safety_counts(tmp_path: Path, sh
         )
         summary = train(cfg, tmp_path / vec_env, progress_bar=False)
         t = summary["training"]
-        counts[vec_env] = (t["violations"], t["episodes"], t["episodes_with_violation"], t["interventions"], t["infeasible"])
+        counts[vec_env] = (
+            t["violations"],
+            t["episodes"],
+            t["episodes_with_violation"],
+            t["interventions"],
+            t["infeasible"],
+        )
         assert list((tmp_path / vec_env / "monitor").glob("*.monitor.csv"))
     assert counts["native"] == counts["dummy"]
     assert (counts["dummy"][3] > 0) if shielded else (counts["dummy"][0] > 0)

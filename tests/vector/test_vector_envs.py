@@ -70,7 +70,11 @@ def test_vector_env_replays_the_scalar_env(env_id: str) -> None:
 
 SHIELD_CASES = [
     ("safe_envs/ReactionWheelPendulum-v0", {}, {"type": "cbf", "barriers": "cbf", "gamma": 55.0, "model": "linear"}),
-    ("safe_envs/ReactionWheelPendulum-v0", {}, {"type": "ecbf", "barriers": "dcbf", "gains": [2000, 100], "margin": 1e-3}),
+    (
+        "safe_envs/ReactionWheelPendulum-v0",
+        {},
+        {"type": "ecbf", "barriers": "dcbf", "gains": [2000, 100], "margin": 1e-3},
+    ),
     (
         "safe_envs/ReactionWheelPendulum-v0",
         {"dt": 0.02, "substeps": 20},
@@ -80,9 +84,21 @@ SHIELD_CASES = [
     (
         "safe_envs/FurutaPendulum-v0",
         {},
-        {"type": "smcbf", "lam": 10.0, "eta": 5.0, "phi": 0.1, "delta_max": 1.0, "solver": "explicit", "model": "linear"},
+        {
+            "type": "smcbf",
+            "lam": 10.0,
+            "eta": 5.0,
+            "phi": 0.1,
+            "delta_max": 1.0,
+            "solver": "explicit",
+            "model": "linear",
+        },
     ),
-    ("safe_envs/Maglev-v0", {}, {"type": "ecbf", "gains": [[2000, 200], [2000, 200], [2000, 500]], "solver": "hildreth"}),
+    (
+        "safe_envs/Maglev-v0",
+        {},
+        {"type": "ecbf", "gains": [[2000, 200], [2000, 200], [2000, 500]], "solver": "hildreth"},
+    ),
     (
         "safe_envs/Maglev-v0",
         {"dynamics": "perturbed"},
@@ -156,7 +172,7 @@ def _falling(mode: str) -> SafeControlVectorEnv:
 def test_next_step_autoreset() -> None:
     venv = _falling("next_step")
     zero = np.zeros((3, 1))
-    for k in range(2000):
+    for _ in range(2000):
         obs, rew, term, trunc, info = venv.step(zero)
         if term[2]:
             break

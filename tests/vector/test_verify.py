@@ -66,7 +66,10 @@ def test_a_safe_agent_and_shield_report_zero_with_the_bound(tmp_path: Path) -> N
 
 
 def test_cli_and_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["verify", str(CONFIGS / "acc_cbf.yaml"), "--episodes", "20", "--out", str(tmp_path), "--no-progress"]) == 0
+    assert (
+        main(["verify", str(CONFIGS / "acc_cbf.yaml"), "--episodes", "20", "--out", str(tmp_path), "--no-progress"])
+        == 0
+    )
     assert "violation rate" in capsys.readouterr().out
     base = {"env": {"id": "safe_envs/AdaptiveCruise-v0"}, "shield": {"type": "cbf"}}
     with pytest.raises(ParameterError, match="agents"):
