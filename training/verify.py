@@ -151,7 +151,8 @@ class Agents:
                 for i in self.policy_rows:
                     self.policies[int(i)] = _make_policy(cfg.policy, template)[0]
 
-    def actions(self, k: int, obs: Array) -> Array:
+    def actions(self, k: int, obs: Array | None) -> Array:
+        """The actions at plant step ``k``; ``obs`` (N, obs_dim) is needed only when a policy episode is in the batch."""
         m = self.low.size
         j = np.arange(m, dtype=np.uint64)
         u01 = episode_uniform(self.seeds[:, None], 1, np.uint64(k * m) + j[None, :])
@@ -220,7 +221,7 @@ def run_batch(cfg: VerifyConfig, episodes: Array) -> dict[str, Array]:
         rows = np.flatnonzero(alive)
         if rows.size == 0:
             break
-        a = agents.actions(k, venv.observations())
+        a = agents.actions(k, venv.observations() if agents.policy_rows.size else None)
         _, terminated, report = shield.step_rows(a, rows)
         h = np.min(venv.barrier_values()[rows], axis=1)
         worst[rows] = np.minimum(worst[rows], h)
