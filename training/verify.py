@@ -152,7 +152,7 @@ class Agents:
                     self.policies[int(i)] = _make_policy(cfg.policy, template)[0]
 
     def actions(self, k: int, obs: Array | None) -> Array:
-        """The actions at plant step ``k``; ``obs`` (N, obs_dim) is needed only when a policy episode is in the batch."""
+        """The actions at plant step ``k``; ``obs`` (N, obs_dim) is read only for the policy episodes."""
         m = self.low.size
         j = np.arange(m, dtype=np.uint64)
         u01 = episode_uniform(self.seeds[:, None], 1, np.uint64(k * m) + j[None, :])
