@@ -245,3 +245,22 @@ def test_bad_inputs_are_named() -> None:
         SafeControlVectorEnv(type(venv.unwrapped.template), 0)
     with pytest.raises(ParameterError, match="unknown shield"):
         VectorShield(venv, "zcbf")
+
+
+def test_vector_shield_reports_infeasible_envs_by_index() -> None:
+    from shields.errors import ShieldInfeasibleError, ShieldInfeasibleWarning
+
+    venv = make_vec("safe_envs/AdaptiveCruise-v0", 2)
+    vs = VectorShield(venv, "cbf", gamma=1.0, solver="explicit", on_infeasible="raise")
+    vs.reset(seed=0, options={"state": [30.0, 60.0, 20.0]})
+    venv.unwrapped._x[1] = [30.0, 1.0, 0.0]  # env 1: fast, 1 m behind a stopped car: no braking is enough
+    venv.unwrapped._y[1] = [30.0, 1.0, 0.0]
+    with pytest.raises(ShieldInfeasibleError, match="env 1"):
+        vs.step(np.zeros((2, 1)))
+    vs.on_infeasible = "warn"
+    with pytest.warns(ShieldInfeasibleWarning, match="env 1"):
+        _, _, _, _, info = vs.step(np.zeros((2, 1)))
+    assert info["shield"]["feasible"].tolist() == [True, False]
+    assert np.all(np.isfinite(info["shield"]["action_out"]))
+    assert info["shield"]["action_out"][1, 0] == venv.unwrapped.single_action_space.low[0]  # brakes fully
+    assert vs.total_infeasible >= 2
