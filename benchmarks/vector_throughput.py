@@ -24,8 +24,7 @@ import numpy as np
 
 import safe_envs  # noqa: F401
 from safe_envs.registration import ENVS
-from shields import VectorShield
-from training.reproduce import shield_kwargs
+from training.reproduce import make_vector_shield
 
 VERIFY = Path(__file__).resolve().parents[1] / "configs" / "verify"
 SHIELDS = {  # env id -> verify config whose shield is measured
@@ -46,9 +45,8 @@ def make(env_id: str, n: int, shielded: bool) -> gym.vector.VectorEnv:
     venv = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", **kwargs)
     if not shielded:
         return venv
-    spec = dict(yaml.safe_load((VERIFY / SHIELDS[env_id]).read_text())["shield"])
-    kind = spec.pop("type")
-    return VectorShield(venv, kind, on_infeasible="ignore", **shield_kwargs(spec, venv))
+    spec = yaml.safe_load((VERIFY / SHIELDS[env_id]).read_text())["shield"]
+    return make_vector_shield(spec, venv, on_infeasible="ignore")
 
 
 def rate(venv: gym.vector.VectorEnv, seconds: float, seed: int) -> float:

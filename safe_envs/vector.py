@@ -36,7 +36,7 @@ from safe_envs.errors import ActionError, ParameterError, unknown_names
 from safe_envs.integrators import rk4_batch
 from safe_envs.model import ParametricDynamics, compile_vector
 
-__all__ = ["SafeControlVectorEnv", "make_vector_env"]
+__all__ = ["SafeControlVectorEnv", "make_vector_env", "check_actions"]
 
 Array = npt.NDArray[np.float64]
 
@@ -236,18 +236,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         self._ref[rows] = tmpl._reference_batch(self._k[rows] * self.dt)
 
     def _check_actions(self, actions: npt.ArrayLike) -> Array:
-        a = np.asarray(actions, dtype=np.float64)
-        m = self._low.size
-        if a.size != self.num_envs * m:
-            raise ActionError(f"actions must have shape {self.action_space.shape}, got shape {a.shape}")
-        a = a.reshape(self.num_envs, m)
-        bad = ~np.all(np.isfinite(a), axis=1)
-        if np.any(bad):
-            i = int(np.flatnonzero(bad)[0])
-            raise ActionError(
-                f"actions must be finite: env {i} (of {int(bad.sum())} with non-finite actions) got {a[i].tolist()}"
-            )
-        return a
+        return check_actions(actions, self.num_envs, self._low.size)
 
     def step_rows(self, actions: npt.ArrayLike, rows: Array) -> tuple[Array, Array]:
         """Advance only the envs ``rows`` (indices) one period; return their rewards and terminations.
@@ -303,6 +292,22 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
             return obs, rewards, terminated, truncated, info
         self._autoreset = done
         return self._obs(), rewards, terminated, truncated, self._info()
+
+
+def check_actions(actions: npt.ArrayLike, n: int, m: int) -> Array:
+    """The actions of ``n`` envs as an (n, m) float array; a wrong size or a non-finite action raises
+    :class:`ActionError` naming the first bad env."""
+    a = np.asarray(actions, dtype=np.float64)
+    if a.size != n * m:
+        raise ActionError(f"actions must have shape ({n}, {m}), got shape {a.shape}")
+    a = a.reshape(n, m)
+    bad = ~np.all(np.isfinite(a), axis=1)
+    if np.any(bad):
+        i = int(np.flatnonzero(bad)[0])
+        raise ActionError(
+            f"actions must be finite: env {i} (of {int(bad.sum())} with non-finite actions) got {a[i].tolist()}"
+        )
+    return a
 
 
 def make_vector_env(entry_point: str, num_envs: int = 1, **kwargs: Any) -> SafeControlVectorEnv:

@@ -57,6 +57,7 @@ from safe_envs.barrier import Barrier
 from safe_envs.errors import ActionError, ParameterError
 from safe_envs.integrators import rk4, rk4_batch
 from safe_envs.model import ControlAffineModel, compile_vector
+from safe_envs.vector import check_actions
 from shields.conditions import (
     CBFCondition,
     Condition,
@@ -320,7 +321,7 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
         """
         x = np.asarray(x, dtype=np.float64)
         t = np.broadcast_to(np.asarray(t, dtype=np.float64), (x.shape[0],))
-        a = _check_actions(actions, x.shape[0], self.low.size)
+        a = check_actions(actions, x.shape[0], self.low.size)
         h = self.barrier_values(x)
         active = t >= self.active_after - 1e-12
         u, feasible = a.copy(), np.ones(len(a), dtype=bool)
@@ -460,17 +461,6 @@ def _check_action(action: npt.ArrayLike, m: int) -> Array:
         raise ActionError(f"action must have {m} entries, got {a.size}: {a.tolist()}")
     if not np.all(np.isfinite(a)):
         raise ActionError(f"the agent's action must be finite, got {a.tolist()}")
-    return a
-
-
-def _check_actions(actions: npt.ArrayLike, n: int, m: int) -> Array:
-    a = np.asarray(actions, dtype=np.float64)
-    if a.size != n * m:
-        raise ActionError(f"actions must have shape ({n}, {m}), got shape {a.shape}")
-    a = a.reshape(n, m)
-    bad = np.flatnonzero(~np.all(np.isfinite(a), axis=1))
-    if bad.size:
-        raise ActionError(f"the agents' actions must be finite: env {int(bad[0])} got {a[bad[0]].tolist()}")
     return a
 
 

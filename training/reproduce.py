@@ -206,6 +206,15 @@ def make_shield(spec: dict[str, Any], env: gym.Env) -> gym.Env:
     return SHIELDS[kind](env, **shield_kwargs(kw, env))
 
 
+def make_vector_shield(spec: dict[str, Any], venv: Any, **kwargs: Any) -> Any:
+    """The :class:`shields.VectorShield` of a config's shield section around a native vector env."""
+    from shields import VectorShield
+
+    kw = dict(spec)
+    kind = kw.pop("type")
+    return VectorShield(venv, kind, **kwargs, **shield_kwargs(kw, venv))
+
+
 def _make_env(exp: Experiment) -> gym.Env:
     env = gym.make(exp.env_id, max_episode_steps=None, **exp.env_kwargs).unwrapped
     return make_shield(exp.shield, env) if exp.shield else env

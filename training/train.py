@@ -153,18 +153,13 @@ def _native_vec_env(cfg: TrainConfig, monitor_dir: Path | None, seed_offset: int
     from stable_baselines3.common.vec_env import VecMonitor
 
     from safe_envs.vector import make_vector_env
-    from shields import VectorShield
     from training.native_vec import NativeVecEnv
-    from training.reproduce import shield_kwargs
+    from training.reproduce import make_vector_shield
 
     venv = make_vector_env(
         str(gym.spec(cfg.env_id).entry_point), cfg.n_envs, autoreset_mode="disabled", **cfg.env_kwargs
     )
-    shield = None
-    if cfg.shield:
-        kw = dict(cfg.shield)
-        kind = kw.pop("type")
-        shield = VectorShield(venv, kind, **shield_kwargs(kw, venv))
+    shield = make_vector_shield(cfg.shield, venv) if cfg.shield else None
     steps = None if cfg.max_episode_seconds is None else int(round(cfg.max_episode_seconds / venv.dt))
     if steps is None:
         steps = gym.spec(cfg.env_id).max_episode_steps

@@ -191,13 +191,11 @@ def clopper_pearson_upper(k: int, n: int, confidence: float = 0.95) -> float:
 
 # --------------------------------------------------------------- running
 def _vector_env(cfg: VerifyConfig, n: int) -> tuple[SafeControlVectorEnv, VectorShield]:
-    from training.reproduce import shield_kwargs
+    from training.reproduce import make_vector_shield
 
     spec = gym.spec(cfg.env_id)
     venv = make_vector_env(str(spec.entry_point), n, autoreset_mode="disabled", **cfg.env_kwargs)
-    kw = dict(cfg.shield)
-    kind = kw.pop("type")
-    return venv, VectorShield(venv, kind, on_infeasible="ignore", **shield_kwargs(kw, venv))
+    return venv, make_vector_shield(cfg.shield, venv, on_infeasible="ignore")
 
 
 def _agent_kinds(cfg: VerifyConfig, episodes: Array) -> list[str]:

@@ -15,7 +15,7 @@ from safe_envs.errors import ActionError, ParameterError
 from safe_envs.registration import ENVS
 from safe_envs.vector import SafeControlVectorEnv
 from shields import VectorShield
-from training.reproduce import make_shield, shield_kwargs
+from training.reproduce import make_shield, make_vector_shield
 
 RANDOM = {"initial_state": "random"}
 
@@ -114,9 +114,7 @@ SHIELD_CASES = [
 def test_vector_shield_replays_the_scalar_shield(env_id: str, kw: dict, spec: dict) -> None:
     kw = {**RANDOM, **kw}
     venv = make_vec(env_id, 3, **kw)
-    s = dict(spec)
-    kind = s.pop("type")
-    vs = VectorShield(venv, kind, on_infeasible="ignore", **shield_kwargs(s, venv))
+    vs = make_vector_shield(spec, venv, on_infeasible="ignore")
     scalars = [make_shield({**spec, "on_infeasible": "ignore"}, gym.make(env_id, **kw)) for _ in range(3)]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
