@@ -36,7 +36,7 @@ from safe_envs.errors import ActionError, ParameterError, unknown_names
 from safe_envs.integrators import rk4_batch
 from safe_envs.model import ParametricDynamics, compile_vector
 
-__all__ = ["SafeControlVectorEnv", "make_vector_env", "check_actions"]
+__all__ = ["SafeControlVectorEnv", "make_vector_env", "check_actions", "barrier_values_batch"]
 
 Array = npt.NDArray[np.float64]
 
@@ -54,7 +54,8 @@ def _parametric(env_cls: type, params: Any) -> ParametricDynamics:
 
 
 @lru_cache(maxsize=64)
-def _barrier_values(barriers: tuple[Any, ...]) -> Any:
+def barrier_values_batch(barriers: tuple[Any, ...]) -> Any:
+    """One compiled NumPy function (B, n) -> (B, len(barriers)) of the barriers' values (cached per tuple)."""
     return compile_vector([b.h_expr for b in barriers], barriers[0].states)
 
 
@@ -115,7 +116,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         self.dynamics = _parametric(env_cls, self.template.params)  # type: ignore[attr-defined]
         self._theta = np.tile(np.array(self.dynamics.values(self.template.params)), (num_envs, 1))  # type: ignore[attr-defined]
         self.set_params(**per_env)
-        self._h = _barrier_values(self.barriers)
+        self._h = barrier_values_batch(self.barriers)
         self._low = np.asarray(self.single_action_space.low, dtype=np.float64)  # type: ignore[attr-defined]
         self._high = np.asarray(self.single_action_space.high, dtype=np.float64)  # type: ignore[attr-defined]
         n, m = self.template.true_model.n, self.template.true_model.m

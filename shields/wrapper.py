@@ -56,8 +56,8 @@ import numpy.typing as npt
 from safe_envs.barrier import Barrier
 from safe_envs.errors import ActionError, ParameterError
 from safe_envs.integrators import rk4, rk4_batch
-from safe_envs.model import ControlAffineModel, compile_vector
-from safe_envs.vector import check_actions
+from safe_envs.model import ControlAffineModel
+from safe_envs.vector import barrier_values_batch, check_actions
 from shields.conditions import (
     CBFCondition,
     Condition,
@@ -231,7 +231,6 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
             if self.sample_guard
             else ()
         )
-        self._h_batch: Callable[[Array], Array] | None = None
         self._steps = 0
         self.episode_interventions = 0
         self.episode_infeasible = 0
@@ -366,9 +365,7 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
 
     def barrier_values(self, x: Array) -> Array:
         """Values of the certified barriers at a batch of states (B, n), shape (B, n_barriers)."""
-        if self._h_batch is None:  # compiled once, all barriers in one function
-            self._h_batch = compile_vector([b.h_expr for b in self.barriers], self.barriers[0].states)
-        return self._h_batch(x)  # type: ignore[no-any-return]
+        return barrier_values_batch(self.barriers)(x)  # type: ignore[no-any-return]
 
     def predict_barriers_batch(self, x: Array, u: Array) -> Array:
         """:meth:`predict_barriers` for a batch: states (B, n), actions (B, m) -> (B, n_barriers)."""
