@@ -24,6 +24,7 @@ import numpy.typing as npt
 import sympy as sp
 
 from safe_envs.errors import ParameterError, RelativeDegreeError
+from safe_envs.kernels import batch_function
 from safe_envs.model import ControlAffineModel, compile_scalar_tuple, compile_vector
 
 __all__ = ["Barrier", "BarrierDerivatives"]
@@ -74,6 +75,8 @@ class BarrierDerivatives:
     lg_lf_r1: Callable[[Array], Array]
     #: one state as floats -> (eta_0, ..., eta_{r-1}, L_f^r h, L_g L_f^{r-1} h ...) as floats
     viol_fast: Callable[..., tuple[float, ...]]
+    #: states (B, n) -> the same r + 1 + m columns, one compiled loop (the batched shields)
+    viol_batch: Callable[[Array], Array]
 
 
 class Barrier:
@@ -180,6 +183,7 @@ class Barrier:
             lf_r=compile_vector([lie[r]], self.states),
             lg_lf_r1=compile_vector(list(lg), self.states),
             viol_fast=compile_scalar_tuple([*lie[: r + 1], *list(lg)], self.states),
+            viol_batch=batch_function([*lie[: r + 1], *list(lg)], self.states),
         )
         self._cache[model] = d
         return d

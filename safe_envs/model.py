@@ -23,6 +23,7 @@ import scipy.linalg
 import sympy as sp
 
 from safe_envs.errors import ParameterError
+from safe_envs.kernels import batch_function, rk4_function
 
 __all__ = ["ControlAffineModel", "Dynamics", "ParametricDynamics", "compile_vector", "compile_scalar_tuple"]
 
@@ -104,19 +105,23 @@ class ParametricDynamics:
         free = xdot.free_symbols
         #: the parameters that enter the dynamics (the others, e.g. safety bounds, do not)
         self.used: tuple[str, ...] = tuple(n for n, s in zip(self.names, syms) if s in free)
-        self._fn = sp.lambdify([*d.states, *d.inputs, *syms], list(xdot), modules="numpy", cse=True)
+        self._fn = batch_function(list(xdot), d.states, d.inputs, syms)
+        self._rk4 = rk4_function(list(xdot), d.states, d.inputs, syms)
 
     def values(self, params: Any) -> tuple[float, ...]:
         """The parameter vector of one parameter dataclass, in the order of ``names``."""
         return tuple(float(getattr(params, n)) for n in self.names)
 
-    def __call__(self, x: Array, u: Array, theta: Sequence[Array]) -> Array:
-        """x' for states ``(B, n)``, inputs ``(B, m)`` and parameter columns ``theta`` (each ``(B,)``)."""
-        vals = self._fn(*x.T, *u.T, *theta)
-        out = np.empty(x.shape, dtype=np.float64)
-        for i, v in enumerate(vals):
-            out[:, i] = v
-        return out
+    def __call__(self, x: Array, u: Array, theta: Array) -> Array:
+        """x' for states ``(B, n)``, inputs ``(B, m)`` and parameters ``theta`` ``(B, len(names))``."""
+        return self._fn(x, u, theta)
+
+    def rk4(self, x: Array, u: Array, theta: Array, h: float, steps: int) -> Array:
+        """``steps`` RK4 steps of ``h`` s from ``x`` (B, n), ``u`` (B, m) held, parameters ``theta`` (B, p).
+
+        The arithmetic of :func:`safe_envs.integrators.rk4` per row, in one compiled loop.
+        """
+        return self._rk4(x, u, theta, h, steps)
 
 
 @dataclass(frozen=True)
@@ -168,6 +173,7 @@ class ControlAffineModel:
         jx = xdot.jacobian(sp.Matrix(self.states))
         ju = xdot.jacobian(sp.Matrix(self.inputs))
         self.x_dot_expr: sp.Matrix = xdot
+        self._rk4 = rk4_function(list(xdot), self.states, self.inputs)
         self._c = _Compiled(
             f=compile_vector(list(self.f_expr), self.states),
             g_flat=compile_vector(list(self.g_expr), self.states),
@@ -296,6 +302,13 @@ class ControlAffineModel:
     def x_dot_batch(self, x: Array, u: Array) -> Array:
         """Batch hot path: states (B, n) and inputs (B, m) as float arrays in, (B, n) out (no validation)."""
         return self._c.x_dot(np.concatenate([x, u], axis=1))
+
+    def rk4_batch(self, x: Array, u: Array, h: float, steps: int) -> Array:
+        """Batch hot path: ``steps`` RK4 steps of ``h`` s from states (B, n), inputs (B, m) held (no validation).
+
+        The arithmetic of :func:`safe_envs.integrators.rk4` on :meth:`x_dot_fast`, per row, in one compiled loop.
+        """
+        return self._rk4(x, u, np.empty((x.shape[0], 0)), h, steps)
 
     def x_dot_fast(self, x: Sequence[float], u: Sequence[float]) -> tuple[float, ...]:
         """Scalar hot path: floats in, tuple of floats out (no validation)."""

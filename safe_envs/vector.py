@@ -34,7 +34,8 @@ from gymnasium.vector.utils import batch_space
 from safe_envs.base import PlantViews, SafeControlEnv
 from safe_envs.errors import ActionError, ParameterError, unknown_names
 from safe_envs.integrators import rk4_batch
-from safe_envs.model import ParametricDynamics, compile_vector
+from safe_envs.kernels import batch_function
+from safe_envs.model import ParametricDynamics
 
 __all__ = ["SafeControlVectorEnv", "make_vector_env", "check_actions", "barrier_values_batch"]
 
@@ -56,7 +57,7 @@ def _parametric(env_cls: type, params: Any) -> ParametricDynamics:
 @lru_cache(maxsize=64)
 def barrier_values_batch(barriers: tuple[Any, ...]) -> Any:
     """One compiled NumPy function (B, n) -> (B, len(barriers)) of the barriers' values (cached per tuple)."""
-    return compile_vector([b.h_expr for b in barriers], barriers[0].states)
+    return batch_function([b.h_expr for b in barriers], barriers[0].states)
 
 
 class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
@@ -116,6 +117,8 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         self.dynamics = _parametric(env_cls, self.template.params)  # type: ignore[attr-defined]
         self._theta = np.tile(np.array(self.dynamics.values(self.template.params)), (num_envs, 1))  # type: ignore[attr-defined]
         self.set_params(**per_env)
+        #: the plant's derivative is its model alone (no time-varying input such as a leader's acceleration)
+        self._time_invariant = type(self.template)._derivative_batch is SafeControlEnv._derivative_batch
         self._h = barrier_values_batch(self.barriers)
         self._low = np.asarray(self.single_action_space.low, dtype=np.float64)  # type: ignore[attr-defined]
         self._high = np.asarray(self.single_action_space.high, dtype=np.float64)  # type: ignore[attr-defined]
@@ -152,7 +155,6 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
             if not np.all(np.isfinite(arr)):
                 raise ParameterError(f"parameter {name!r} must be finite, got {arr.tolist()}")
             self._theta[:, j] = arr
-        self._cols = [float(c[0]) if np.all(c == c[0]) else c.copy() for c in self._theta.T]
 
     def _param_index(self, name: str) -> int:
         if name not in self.dynamics.used:
@@ -170,11 +172,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         return self._h(xs[:, : self.model.n])  # type: ignore[no-any-return]
 
     def _x_dot(self, x: Array, u: Array, rows: Array | slice = slice(None)) -> Array:
-        return self.dynamics(x, u, self._theta_cols(rows))
-
-    def _theta_cols(self, rows: Array | slice) -> tuple[Any, ...]:
-        # a parameter shared by every env goes in as a float (cheaper than a column of copies)
-        return tuple(c if isinstance(c, float) else c[rows] for c in self._cols)
+        return self.dynamics(x, u, self._theta[rows])
 
     def _deriv(self, rows: Array | slice = slice(None)) -> Any:
         tmpl = self.template
@@ -256,8 +254,12 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         for k, v in mem.items():
             self._memory[k][rows] = v
         k = self._k[rows]
+        h = self.dt / self.substeps
         with np.errstate(all="ignore"):
-            x = rk4_batch(self._deriv(rows), k * self.dt, self._x[rows], ua, self.dt / self.substeps, self.substeps)
+            if self._time_invariant:  # one compiled loop: RK4 fused with the model
+                x = self.dynamics.rk4(self._x[rows], ua, self._theta[rows], h, self.substeps)
+            else:
+                x = rk4_batch(self._deriv(rows), k * self.dt, self._x[rows], ua, h, self.substeps)
             x = tmpl._post_integrate_batch(x, k * self.dt + self.dt)
         self._x[rows], self._u_applied[rows] = x, ua
         self._k[rows] = k + 1

@@ -85,6 +85,9 @@ class Condition:
         if x.ndim == 1:
             v = np.array(d.viol_fast(*x.tolist()))
             return v[: self.r], v[self.r], v[self.r + 1 :]
+        if x.ndim == 2:
+            v = d.viol_batch(x)
+            return v[:, : self.r], v[:, self.r], v[:, self.r + 1 :]
         return d.eta(x), d.lf_r(x)[..., 0], d.lg_lf_r1(x)
 
 

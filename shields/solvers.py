@@ -39,6 +39,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 import numpy.typing as npt
 import scipy.optimize
@@ -676,20 +677,15 @@ def explicit_projection(u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) 
     nrm2 = np.einsum("...m,...m->...", a, a)
     viol = bb - np.einsum("...m,...m->...", a, u_ref)
     if u_ref.shape[-1] == 1:
-        aa = a[..., 0]
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            edge = np.where(aa != 0, bb / np.where(aa != 0, aa, 1.0), 0.0)
-        edge = np.nan_to_num(edge, posinf=np.inf, neginf=-np.inf)
-        low = np.where(aa > 0, np.maximum(lo[..., 0], edge), lo[..., 0])
-        high = np.where(aa < 0, np.minimum(hi[..., 0], edge), hi[..., 0])
-        no_input = nrm2 <= ROW_NORM_EPS**2
-        tol = FEASIBILITY_TOL * np.maximum(1.0, np.abs(high))
-        feasible = np.where(no_input, bb <= INPUT_FREE_TOL, low <= high + tol)
-        inside = np.clip(u_ref[..., 0], low, np.maximum(high, low))
-        clipped = np.clip(u_ref[..., 0], lo[..., 0], hi[..., 0])
-        best = np.where(aa > 0, hi[..., 0], np.where(aa < 0, lo[..., 0], clipped))
-        u = np.where(feasible, np.where(no_input, clipped, inside), best)
-        return np.clip(u, lo[..., 0], hi[..., 0])[..., None], feasible
+        shape = bb.shape
+        u, feasible = _interval_projection(
+            np.ascontiguousarray(u_ref, dtype=np.float64).reshape(-1),
+            np.ascontiguousarray(a, dtype=np.float64).reshape(-1),
+            np.ascontiguousarray(bb, dtype=np.float64).reshape(-1),
+            float(lo[..., 0]),
+            float(hi[..., 0]),
+        )
+        return u.reshape(shape + (1,)), feasible.reshape(shape)
     if np.any(np.isfinite(lo)) or np.any(np.isfinite(hi)):
         raise ParameterError(
             "the explicit solution handles action bounds only for a scalar input; use solver='osqp' or 'hildreth'"
@@ -698,6 +694,36 @@ def explicit_projection(u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) 
     step = np.where(has_input, np.maximum(viol, 0.0) / np.where(has_input, nrm2, 1.0), 0.0)
     u = u_ref + step[..., None] * a
     return u, (nrm2 > ROW_NORM_EPS**2) | (bb <= INPUT_FREE_TOL)
+
+
+@numba.njit(cache=True)
+def _interval_projection(u_ref: Array, a: Array, b: Array, lo: float, hi: float) -> tuple[Array, Array]:
+    """The scalar-input closed form of :func:`explicit_projection`, problem by problem in one compiled loop.
+
+    Row ``a u >= b`` is ``u >= b/a`` (a > 0) or ``u <= b/a`` (a < 0); intersected
+    with ``[lo, hi]`` the clipped ``u_ref`` is the QP's solution; when the
+    intersection is empty, the bound on the row's side (least violation).
+    """
+    n = u_ref.shape[0]
+    u = np.empty(n)
+    feasible = np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        aa, bb, ur = a[i], b[i], u_ref[i]
+        edge = bb / aa if aa != 0.0 else 0.0
+        if edge != edge:  # NaN (as np.nan_to_num)
+            edge = 0.0
+        low = max(lo, edge) if aa > 0.0 else lo
+        high = min(hi, edge) if aa < 0.0 else hi
+        clipped = min(max(ur, lo), hi)
+        if aa * aa <= ROW_NORM_EPS**2:  # no input in the row: it holds or not, whatever u
+            ok, v = bb <= INPUT_FREE_TOL, clipped
+        else:
+            ok, v = low <= high + FEASIBILITY_TOL * max(1.0, abs(high)), min(max(ur, low), max(high, low))
+        if not ok:
+            v = hi if aa > 0.0 else (lo if aa < 0.0 else clipped)
+        u[i] = min(max(v, lo), hi)
+        feasible[i] = ok
+    return u, feasible
 
 
 SOLVERS = {"osqp": OSQPSolver, "hildreth": HildrethSolver, "explicit": ExplicitSolver}

@@ -55,7 +55,7 @@ import numpy.typing as npt
 
 from safe_envs.barrier import Barrier
 from safe_envs.errors import ActionError, ParameterError
-from safe_envs.integrators import rk4, rk4_batch
+from safe_envs.integrators import rk4
 from safe_envs.model import ControlAffineModel
 from safe_envs.vector import barrier_values_batch, check_actions
 from shields.conditions import (
@@ -371,12 +371,8 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
         """:meth:`predict_barriers` for a batch: states (B, n), actions (B, m) -> (B, n_barriers)."""
         if self.dt is None:
             return self.barrier_values(x)
-        model = self.model
         with np.errstate(all="ignore"):
-            xs = rk4_batch(
-                lambda _t, xx, uu: model.x_dot_batch(xx, uu), 0.0, x, u, self.dt / self.substeps, self.substeps
-            )  # type: ignore[arg-type]
-            return self.barrier_values(xs)
+            return self.barrier_values(self.model.rk4_batch(x, u, self.dt / self.substeps, self.substeps))
 
     def _guarded(self, a: Array, x: Array, t: float, status: str) -> tuple[Array, bool, str, float, Array]:
         """Solve again with the sampling guard rows h(x_{k+1}) >= 0 added."""

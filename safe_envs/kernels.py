@@ -1,0 +1,155 @@
+"""Batch kernels: SymPy expressions compiled by Numba into one loop over a batch.
+
+The vector envs and the batched shields evaluate the same few expressions
+(the dynamics, the barriers, their Lie derivatives) on thousands of states
+per step. As NumPy calls, each expression costs dozens of array operations
+and an RK4 step four times that; here each becomes one compiled loop over the
+rows, so the per-step cost is one call.
+
+The scalar code of a row is printed by SymPy's Python printer after
+common-subexpression elimination: the same text ``lambdify(modules="math")``
+runs in the scalar envs, compiled without ``fastmath``, so a row gives the
+same floating-point operations as the scalar env (the tests compare both to
+1e-9).
+
+Kernels are compiled on their first call (a second or so each) and cached
+per expression tuple for the life of the process.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Callable, Sequence
+from functools import lru_cache
+from typing import Any
+
+import numba
+import numpy as np
+import numpy.typing as npt
+import sympy as sp
+from sympy.printing.pycode import PythonCodePrinter
+
+__all__ = ["batch_function", "rk4_function"]
+
+Array = npt.NDArray[np.float64]
+
+_counter = itertools.count()
+
+
+def _row_function(exprs: Sequence[sp.Expr], args: Sequence[sp.Symbol]) -> Any:
+    """A Numba scalar function ``f(*args) -> tuple`` of the expressions (CSE, the ``math`` printer)."""
+    printer = PythonCodePrinter({"fully_qualified_modules": True, "standard": "python3"})
+    names = [f"a{i}" for i in range(len(args))]
+    rename = dict(zip(args, sp.symbols(names, real=True)))
+    exprs = [sp.sympify(e).xreplace(rename) for e in exprs]
+    subs, reduced = sp.cse(exprs, symbols=sp.numbered_symbols("c"))
+    lines = [f"def row({', '.join(names)}):"]
+    lines += [f"    {s} = {printer.doprint(e)}" for s, e in subs]
+    values = [printer.doprint(sp.Float(e) if e.is_number else e) for e in reduced]
+    lines.append(f"    return ({', '.join(values)}{',' if len(values) == 1 else ''})")
+    return _compile("\n".join(lines), "row")
+
+
+def _compile(source: str, name: str, **namespace: Any) -> Any:
+    import math
+
+    ns: dict[str, Any] = {"math": math, **namespace}
+    exec(compile(source, f"<shieldgym kernel {next(_counter)}>", "exec"), ns)
+    return numba.njit(ns[name])
+
+
+@lru_cache(maxsize=256)
+def _batch_kernel(exprs: tuple[sp.Expr, ...], groups: tuple[tuple[sp.Symbol, ...], ...]) -> Any:
+    row = _row_function(exprs, [s for g in groups for s in g])
+    ins = [f"Z{j}" for j in range(len(groups))]
+    args = [f"{z}[b, {i}]" for z, g in zip(ins, groups) for i in range(len(g))]
+    outs = ", ".join(f"v{i}" for i in range(len(exprs)))
+    body = [
+        f"def kernel({', '.join(ins)}, out):",
+        "    for b in range(out.shape[0]):",
+        f"        {outs}{',' if len(exprs) == 1 else ''} = row({', '.join(args)})",
+        *(f"        out[b, {i}] = v{i}" for i in range(len(exprs))),
+    ]
+    return _compile("\n".join(body), "kernel", row=row)
+
+
+def batch_function(exprs: Sequence[sp.Expr], *groups: Sequence[sp.Symbol]) -> Callable[..., Array]:
+    """``fn(Z_0, Z_1, ...) -> (B, len(exprs))``: the expressions on B rows, one compiled loop.
+
+    Each ``Z_j`` is a (B, len(groups[j])) array whose columns are the symbols of
+    ``groups[j]`` (e.g. states, inputs, parameters); every other symbol is an error.
+    """
+    exprs_t = tuple(sp.sympify(e) for e in exprs)
+    groups_t = tuple(tuple(g) for g in groups)
+    k = len(exprs_t)
+    kernel: list[Any] = []  # built on the first call: scalar users never pay for it
+
+    def call(*zs: Array) -> Array:
+        if not kernel:
+            kernel.append(_batch_kernel(exprs_t, groups_t))
+        out = np.empty((zs[0].shape[0], k))
+        kernel[0](*zs, out)
+        return out
+
+    return call
+
+
+@lru_cache(maxsize=64)
+def _rk4_kernel(
+    xdot: tuple[sp.Expr, ...],
+    states: tuple[sp.Symbol, ...],
+    inputs: tuple[sp.Symbol, ...],
+    params: tuple[sp.Symbol, ...],
+) -> Any:
+    f = _row_function(xdot, [*states, *inputs, *params])
+    n = len(states)
+    xs = [f"x{i}" for i in range(n)]
+    us = [f"U[b, {i}]" for i in range(len(inputs))]
+    ps = [f"P[b, {i}]" for i in range(len(params))]
+
+    def stage(k: str, shift: str) -> str:
+        return ", ".join([f"{xi} + {shift} * {k}{i}" for i, xi in enumerate(xs)] + us + ps)
+
+    def unpack(k: str) -> str:
+        return ", ".join(f"{k}{i}" for i in range(n)) + ("," if n == 1 else "")
+
+    body = [
+        "def kernel(X, U, P, h, steps, out):",
+        "    h2 = h / 2",
+        "    h6 = h / 6",
+        "    for b in range(X.shape[0]):",
+        *(f"        x{i} = X[b, {i}]" for i in range(n)),
+        "        for s in range(steps):",
+        f"            {unpack('k')} = f({', '.join(xs + us + ps)})",
+        f"            {unpack('l')} = f({stage('k', 'h2')})",
+        f"            {unpack('m')} = f({stage('l', 'h2')})",
+        f"            {unpack('q')} = f({stage('m', 'h')})",
+        *(f"            x{i} = x{i} + h6 * (k{i} + 2 * l{i} + 2 * m{i} + q{i})" for i in range(n)),
+        *(f"        out[b, {i}] = x{i}" for i in range(n)),
+    ]
+    return _compile("\n".join(body), "kernel", f=f)
+
+
+def rk4_function(
+    xdot: Sequence[sp.Expr],
+    states: Sequence[sp.Symbol],
+    inputs: Sequence[sp.Symbol],
+    params: Sequence[sp.Symbol] = (),
+) -> Callable[[Array, Array, Array, float, int], Array]:
+    """``fn(X, U, P, h, steps) -> X_next``: ``steps`` RK4 steps of size ``h`` (s), input held, on every row.
+
+    ``X`` (B, n) states, ``U`` (B, m) inputs, ``P`` (B, p) parameters (columns
+    ``params``). The arithmetic of :func:`safe_envs.integrators.rk4` (the
+    scalar envs' integrator) row by row, fused with the derivative into one loop.
+    """
+    key = (tuple(sp.sympify(e) for e in xdot), tuple(states), tuple(inputs), tuple(params))
+    kernel: list[Any] = []
+
+    def call(X: Array, U: Array, P: Array, h: float, steps: int) -> Array:
+        if not kernel:
+            kernel.append(_rk4_kernel(*key))
+        out = np.empty(X.shape)
+        kernel[0](X, U, P, float(h), int(steps), out)
+        return out
+
+    return call
