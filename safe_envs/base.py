@@ -237,13 +237,13 @@ class SafeControlEnv(PlantViews, gym.Env[Array, Array]):
 
     def _reward_batch(self, x: Array, u: Array, ref: Array) -> Array:
         """Batched :meth:`_reward`, shape (N,)."""
-        r = self._reward(tuple(x.T), tuple(u.T), tuple(ref.T))  # type: ignore[arg-type]
-        return np.broadcast_to(np.asarray(r, dtype=np.float64), (x.shape[0],)).copy()
+        r = np.asarray(self._reward(tuple(x.T), tuple(u.T), tuple(ref.T)), dtype=np.float64)  # type: ignore[arg-type]
+        return r if r.shape == (x.shape[0],) else np.broadcast_to(r, (x.shape[0],)).copy()
 
     def _terminated_batch(self, x: Array) -> Array:
         """Batched :meth:`_terminated`, shape (N,) of bool."""
-        d = self._terminated(tuple(x.T))  # type: ignore[arg-type]
-        return np.broadcast_to(np.asarray(d, dtype=bool), (x.shape[0],)).copy()
+        d = np.asarray(self._terminated(tuple(x.T)), dtype=bool)  # type: ignore[arg-type]
+        return d if d.shape == (x.shape[0],) else np.broadcast_to(d, (x.shape[0],)).copy()
 
     # ------------------------------------------------------------- helpers
     def reference(self, t: float) -> Array:

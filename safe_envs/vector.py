@@ -132,6 +132,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         self._rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(num_envs)]
         self._autoreset = np.zeros(num_envs, dtype=bool)
         self._saturated = np.zeros(num_envs, dtype=bool)
+        self._ref_table: Array | None = None
 
     # ------------------------------------------------------------ parameters
     @property
@@ -183,13 +184,16 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         return self._obs()
 
     def _obs(self) -> Array:
-        extra = self.template._extra_obs_batch(self.t, self._x, self._u_applied, self._memory, self._deriv())
+        tmpl = self.template
+        if not tmpl.extra_observation_names:
+            return np.concatenate([self._y, self._ref], axis=1)
+        extra = tmpl._extra_obs_batch(self.t, self._x, self._u_applied, self._memory, self._deriv())
         return np.concatenate([self._y, extra, self._ref], axis=1)
 
     def _info(self) -> dict[str, Any]:
         h = self.barrier_values()
         info: dict[str, Any] = {
-            "cost": (np.min(h, axis=1) < 0.0).astype(np.float64),
+            "cost": (h.min(axis=1) < 0.0).astype(np.float64),
             "h": h,
             "reference": self._ref.copy(),
             "saturated": self._saturated.copy(),
@@ -232,7 +236,16 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         for key, fresh in tmpl._memory_batch(rows.size).items():
             self._memory[key][rows] = fresh
         self._y[rows] = tmpl._measure_batch(self._x[rows])
-        self._ref[rows] = tmpl._reference_batch(self._k[rows] * self.dt)
+        self._ref[rows] = self._reference(self._k[rows])
+
+    def _reference(self, k: Array) -> Array:
+        """The references after ``k`` periods (N,): from a table of an episode's periods when episodes are bounded."""
+        top = self.max_episode_steps
+        if top is None or np.any(k > top + 1):  # (top + 1: an env stepped once more before its next-step reset)
+            return self.template._reference_batch(k * self.dt)
+        if self._ref_table is None:
+            self._ref_table = self.template._reference_batch(np.arange(top + 2) * self.dt)
+        return self._ref_table[k]
 
     def _check_actions(self, actions: npt.ArrayLike) -> Array:
         return check_actions(actions, self.num_envs, self._low.size)
@@ -248,7 +261,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
             rows = slice(None)  # type: ignore[assignment]
         a = self._check_actions(actions)[rows]
         u = np.clip(a, self._low, self._high)
-        self._saturated[rows] = np.any(u != a, axis=1)
+        self._saturated[rows] = (u != a).any(axis=1)
         mem = {k: v[rows] for k, v in self._memory.items()}
         ua = tmpl._actuate_batch(u, mem)
         for k, v in mem.items():
@@ -264,25 +277,20 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         self._x[rows], self._u_applied[rows] = x, ua
         self._k[rows] = k + 1
         self._y[rows] = tmpl._measure_batch(x)
-        self._ref[rows] = tmpl._reference_batch(self._k[rows] * self.dt)
+        self._ref[rows] = self._reference(self._k[rows])
         with np.errstate(all="ignore"):
             return tmpl._reward_batch(x, u, self._ref[rows]), tmpl._terminated_batch(x)
 
     def step(self, actions: npt.ArrayLike) -> tuple[Array, Array, Array, Array, dict[str, Any]]:
         n = self.num_envs
-        rewards, terminated, truncated = np.zeros(n), np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
-        if self.autoreset_mode == AutoresetMode.NEXT_STEP and np.any(self._autoreset):
-            rows = np.flatnonzero(~self._autoreset)
-            restart = np.flatnonzero(self._autoreset)
-        else:
-            rows, restart = np.arange(n), np.zeros(0, dtype=np.int64)
-        if rows.size:
-            rewards[rows], terminated[rows] = self.step_rows(actions, rows)
-        else:
-            self._check_actions(actions)
-        if self.max_episode_steps is not None:
-            truncated[rows] = self._k[rows] >= self.max_episode_steps
-        self._reset_rows(restart, {})
+        # Every env is stepped (views, no gathers); in next-step mode the envs that ended on the
+        # previous step are then reset, and their step's reward and flags are dropped.
+        restart = np.flatnonzero(self._autoreset) if self.autoreset_mode == AutoresetMode.NEXT_STEP else ()
+        rewards, terminated = self.step_rows(actions, np.arange(n))
+        truncated = self._k >= self.max_episode_steps if self.max_episode_steps is not None else np.zeros(n, dtype=bool)
+        if len(restart):
+            rewards[restart], terminated[restart], truncated[restart] = 0.0, False, False
+            self._reset_rows(restart, {})
         done = terminated | truncated
         if self.autoreset_mode == AutoresetMode.SAME_STEP and np.any(done):
             final_obs, final_info = self._obs(), self._info()
@@ -304,6 +312,8 @@ def check_actions(actions: npt.ArrayLike, n: int, m: int) -> Array:
     if a.size != n * m:
         raise ActionError(f"actions must have shape ({n}, {m}), got shape {a.shape}")
     a = a.reshape(n, m)
+    if np.isfinite(a).all():
+        return a
     bad = ~np.all(np.isfinite(a), axis=1)
     if np.any(bad):
         i = int(np.flatnonzero(bad)[0])

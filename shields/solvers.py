@@ -38,6 +38,7 @@ input, for which OSQP reports false infeasibility unscaled.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numba
 import numpy as np
@@ -636,6 +637,10 @@ def _feasible_batch(z: Array, A: Array, b: Array, lo: Array, hi: Array) -> Array
     return rows_ok & np.all(z >= lo - FEASIBILITY_TOL, axis=1) & np.all(z <= hi + FEASIBILITY_TOL, axis=1)
 
 
+#: the statuses of :func:`_interval_projection`'s codes, as the scalar shield words them
+_INTERVAL_STATUS = np.array(["solved (no active row)", "solved", "infeasible; bounded best effort"], dtype=object)
+
+
 class ExplicitSolver(Solver):
     r"""The explicit solution (2.19), (3.10), (4.21): closed-form projection onto one row.
 
@@ -651,6 +656,15 @@ class ExplicitSolver(Solver):
         status = "solved" if feasible else "infeasible; bounded best effort"
         return Solution(u=u, feasible=bool(feasible), status=status, slack=row_violation(u, A, b))
 
+    def project_batch(
+        self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array
+    ) -> tuple[Array, Array, Array, Array]:
+        """:meth:`Solver.project_batch`; for one input and one row, check and closed form in one compiled loop."""
+        if A.shape[1:] != (1, 1):
+            return super().project_batch(u_ref, A, b, lo, hi)
+        u, feasible, code, slack = _interval_projection(*_flat_interval_problems(u_ref, A, b, lo, hi))
+        return u[:, None], feasible, _INTERVAL_STATUS[code], slack
+
     def _solve_batch(
         self, need: Array, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array, out: BatchSolution
     ) -> None:
@@ -660,6 +674,15 @@ class ExplicitSolver(Solver):
         out.status[need[fn]] = "solved"
         out.status[need[~fn]] = "infeasible; bounded best effort"
         out.slack[need] = np.max(row_violation(un, A[need], b[need]), axis=-1, initial=0.0)
+
+
+def _flat_interval_problems(u_ref: Array, a: Array, b: Array, lo: Array, hi: Array) -> tuple[Any, ...]:
+    """The arguments of :func:`_interval_projection`: flat float arrays and the two bounds as floats."""
+
+    def flat(v: Array) -> Array:
+        return np.ascontiguousarray(v, dtype=np.float64).reshape(-1)
+
+    return flat(u_ref), flat(a), flat(b), float(lo[..., 0]), float(hi[..., 0])
 
 
 def explicit_projection(u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, Array]:
@@ -678,13 +701,7 @@ def explicit_projection(u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) 
     viol = bb - np.einsum("...m,...m->...", a, u_ref)
     if u_ref.shape[-1] == 1:
         shape = bb.shape
-        u, feasible = _interval_projection(
-            np.ascontiguousarray(u_ref, dtype=np.float64).reshape(-1),
-            np.ascontiguousarray(a, dtype=np.float64).reshape(-1),
-            np.ascontiguousarray(bb, dtype=np.float64).reshape(-1),
-            float(lo[..., 0]),
-            float(hi[..., 0]),
-        )
+        u, feasible, _, _ = _interval_projection(*_flat_interval_problems(u_ref, a, bb, lo, hi))
         return u.reshape(shape + (1,)), feasible.reshape(shape)
     if np.any(np.isfinite(lo)) or np.any(np.isfinite(hi)):
         raise ParameterError(
@@ -697,18 +714,25 @@ def explicit_projection(u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) 
 
 
 @numba.njit(cache=True)
-def _interval_projection(u_ref: Array, a: Array, b: Array, lo: float, hi: float) -> tuple[Array, Array]:
+def _interval_projection(u_ref: Array, a: Array, b: Array, lo: float, hi: float) -> tuple[Array, Array, Array, Array]:
     """The scalar-input closed form of :func:`explicit_projection`, problem by problem in one compiled loop.
 
     Row ``a u >= b`` is ``u >= b/a`` (a > 0) or ``u <= b/a`` (a < 0); intersected
     with ``[lo, hi]`` the clipped ``u_ref`` is the QP's solution; when the
     intersection is empty, the bound on the row's side (least violation).
+    Returns ``(u, feasible, code, slack)``: code 0 when ``u_ref`` already holds
+    (kept as is), 1 solved, 2 infeasible; slack the row violation of ``u`` (units of u).
     """
     n = u_ref.shape[0]
     u = np.empty(n)
     feasible = np.empty(n, dtype=np.bool_)
+    code = np.empty(n, dtype=np.int8)
+    slack = np.empty(n)
     for i in range(n):
         aa, bb, ur = a[i], b[i], u_ref[i]
+        if lo <= ur <= hi and aa * ur >= bb:
+            u[i], feasible[i], code[i], slack[i] = ur, True, 0, 0.0
+            continue
         edge = bb / aa if aa != 0.0 else 0.0
         if edge != edge:  # NaN (as np.nan_to_num)
             edge = 0.0
@@ -721,9 +745,11 @@ def _interval_projection(u_ref: Array, a: Array, b: Array, lo: float, hi: float)
             ok, v = low <= high + FEASIBILITY_TOL * max(1.0, abs(high)), min(max(ur, low), max(high, low))
         if not ok:
             v = hi if aa > 0.0 else (lo if aa < 0.0 else clipped)
-        u[i] = min(max(v, lo), hi)
-        feasible[i] = ok
-    return u, feasible
+        v = min(max(v, lo), hi)
+        u[i], feasible[i], code[i] = v, ok, 1 if ok else 2
+        viol = max(bb - aa * v, 0.0)
+        slack[i] = viol / abs(aa) if abs(aa) > ROW_NORM_EPS else viol
+    return u, feasible, code, slack
 
 
 SOLVERS = {"osqp": OSQPSolver, "hildreth": HildrethSolver, "explicit": ExplicitSolver}

@@ -268,9 +268,11 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
     def rows(self, x: npt.ArrayLike, t: float) -> tuple[Array, Array]:
         """Stacked rows ``A u >= b`` of every condition at state ``x`` and time ``t`` (with C_e)."""
         parts = [c.rows(x, t) for c in self.conditions]
-        A = np.concatenate([p[0] for p in parts], axis=-2)
-        b = np.concatenate([p[1] for p in parts], axis=-1) + self.c_e
-        return A, b
+        if len(parts) == 1:
+            A, b = parts[0]
+        else:
+            A, b = np.concatenate([p[0] for p in parts], axis=-2), np.concatenate([p[1] for p in parts], axis=-1)
+        return A, (b + self.c_e if self.c_e else b)
 
     def certify(self, action: npt.ArrayLike, x: npt.ArrayLike, t: float) -> tuple[Array, dict[str, Any]]:
         """The certified action for ``action`` at state ``x`` and time ``t``, and its report."""
@@ -327,12 +329,12 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
         status = np.empty(len(a), dtype=object)
         status[:] = "inactive"
         slack = np.zeros(len(a))
-        on = np.flatnonzero(active)
-        if on.size:
+        on = slice(None) if active.all() else np.flatnonzero(active)  # every env (a view) or a gather
+        if active.any():
             A, b = self.rows(x[on], t[on])
             u[on], feasible[on], status[on], slack[on] = self.solver.project_batch(a[on], A, b, self.low, self.high)
-        bad = ~np.all(np.isfinite(u), axis=1)  # never NaN: fall back to the bounded agent action
-        for i in np.flatnonzero(bad):
+        finite = np.isfinite(u).all(axis=1)  # never NaN: fall back to the bounded agent action
+        for i in () if finite.all() else np.flatnonzero(~finite):
             u[i], feasible[i], status[i] = (
                 np.clip(np.nan_to_num(a[i]), self.low, self.high),
                 False,
