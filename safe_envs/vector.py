@@ -133,6 +133,9 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         self._autoreset = np.zeros(num_envs, dtype=bool)
         self._saturated = np.zeros(num_envs, dtype=bool)
         self._ref_table: Array | None = None
+        mask = np.ones(num_envs, dtype=bool)
+        mask.flags.writeable = False  # shared by every step's info: every key is there for every env
+        self._info_masks = {f"_{k}": mask for k in INFO_KEYS}
 
     # ------------------------------------------------------------ parameters
     @property
@@ -200,8 +203,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
             "t": self.t,
             "state": self._x.copy(),
         }
-        mask = np.ones(self.num_envs, dtype=bool)
-        info.update({f"_{k}": mask for k in INFO_KEYS})
+        info.update(self._info_masks)
         return info
 
     # ------------------------------------------------------------------ API

@@ -73,8 +73,8 @@ class VectorShield(VectorWrapper):
             x, t = x[rows], t[rows]
             actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)[rows]
         u, report = self.shield.certify_batch(actions, x, t)
-        self.total_interventions += int(np.sum(report["intervened"]))
-        n_bad = int(np.sum(~report["feasible"]))
+        self.total_interventions += int(np.count_nonzero(report["intervened"]))
+        n_bad = len(u) - int(np.count_nonzero(report["feasible"]))
         if n_bad:
             self.total_infeasible += n_bad
             self._infeasible(report, rows)

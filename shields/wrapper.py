@@ -325,14 +325,7 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
         a = check_actions(actions, x.shape[0], self.low.size)
         h = self.barrier_values(x)
         active = t >= self.active_after - 1e-12
-        u, feasible = a.copy(), np.ones(len(a), dtype=bool)
-        status = np.empty(len(a), dtype=object)
-        status[:] = "inactive"
-        slack = np.zeros(len(a))
-        on = slice(None) if active.all() else np.flatnonzero(active)  # every env (a view) or a gather
-        if active.any():
-            A, b = self.rows(x[on], t[on])
-            u[on], feasible[on], status[on], slack[on] = self.solver.project_batch(a[on], A, b, self.low, self.high)
+        u, feasible, status, slack = self._project_active(a, x, t, active)
         finite = np.isfinite(u).all(axis=1)  # never NaN: fall back to the bounded agent action
         for i in () if finite.all() else np.flatnonzero(~finite):
             u[i], feasible[i], status[i] = (
@@ -341,20 +334,20 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
                 f"{status[i]}; non-finite",
             )
         h_next = self.predict_barriers_batch(x, u)
-        unsafe = active & feasible & np.any(h_next < 0.0, axis=1)
-        for i in np.flatnonzero(unsafe) if self._guards else ():
-            u[i], feasible[i], status[i], slack[i], h_next[i] = self._guarded(a[i], x[i], float(t[i]), status[i])
-        unsafe = np.flatnonzero(active & feasible & np.any(h_next < 0.0, axis=1))
-        feasible[unsafe] = False
-        for i in unsafe:
-            status[i] = f"{status[i]}; next sample predicted unsafe"
+        unsafe = active & feasible & (h_next < 0.0).any(axis=1)
+        if self._guards and unsafe.any():
+            for i in np.flatnonzero(unsafe):
+                u[i], feasible[i], status[i], slack[i], h_next[i] = self._guarded(a[i], x[i], float(t[i]), status[i])
+            unsafe = active & feasible & (h_next < 0.0).any(axis=1)
+        for i in np.flatnonzero(unsafe) if unsafe.any() else ():
+            feasible[i], status[i] = False, f"{status[i]}; next sample predicted unsafe"
         corr = u - a
         report = {
             "action_in": a,
             "action_out": u,
             "correction": corr,
-            "correction_norm": np.linalg.norm(corr, axis=1),
-            "intervened": np.any(corr != 0.0, axis=1),
+            "correction_norm": np.sqrt((corr * corr).sum(axis=1)),
+            "intervened": (corr != 0.0).any(axis=1),
             "active": active,
             "h": h,
             "feasible": feasible,
@@ -364,6 +357,19 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
             "condition": self.condition_name,
         }
         return u, report
+
+    def _project_active(self, a: Array, x: Array, t: Array, active: Array) -> tuple[Array, Array, Array, Array]:
+        """The solver's (u, feasible, status, slack) for the active envs; the inactive keep their action."""
+        if active.all():
+            A, b = self.rows(x, t)
+            return self.solver.project_batch(a, A, b, self.low, self.high)
+        u, feasible, slack = a.copy(), np.ones(len(a), dtype=bool), np.zeros(len(a))
+        status = np.full(len(a), "inactive", dtype=object)
+        on = np.flatnonzero(active)
+        if on.size:
+            A, b = self.rows(x[on], t[on])
+            u[on], feasible[on], status[on], slack[on] = self.solver.project_batch(a[on], A, b, self.low, self.high)
+        return u, feasible, status, slack
 
     def barrier_values(self, x: Array) -> Array:
         """Values of the certified barriers at a batch of states (B, n), shape (B, n_barriers)."""
