@@ -243,11 +243,11 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
     def _reference(self, k: Array) -> Array:
         """The references after ``k`` periods (N,): from a table of an episode's periods when episodes are bounded."""
         top = self.max_episode_steps
-        if top is None or np.any(k > top + 1):  # (top + 1: an env stepped once more before its next-step reset)
+        if top is None or k.max(initial=0) > top + 1:  # (top + 1: an env stepped once more before its next-step reset)
             return self.template._reference_batch(k * self.dt)
         if self._ref_table is None:
             self._ref_table = self.template._reference_batch(np.arange(top + 2) * self.dt)
-        return self._ref_table[k]
+        return self._ref_table.take(k, axis=0)
 
     def _check_actions(self, actions: npt.ArrayLike) -> Array:
         return check_actions(actions, self.num_envs, self._low.size)
@@ -262,7 +262,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         if len(rows) == self.num_envs:  # every env: views, not copies
             rows = slice(None)  # type: ignore[assignment]
         a = self._check_actions(actions)[rows]
-        u = np.clip(a, self._low, self._high)
+        u = np.minimum(np.maximum(a, self._low), self._high)  # np.clip's arithmetic, fewer calls
         self._saturated[rows] = (u != a).any(axis=1)
         mem = {k: v[rows] for k, v in self._memory.items()}
         ua = tmpl._actuate_batch(u, mem)
@@ -270,17 +270,16 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
             self._memory[k][rows] = v
         k = self._k[rows]
         h = self.dt / self.substeps
-        with np.errstate(all="ignore"):
+        with np.errstate(all="ignore"):  # a diverged env gives inf/NaN states, not warnings
             if self._time_invariant:  # one compiled loop: RK4 fused with the model
                 x = self.dynamics.rk4(self._x[rows], ua, self._theta[rows], h, self.substeps)
             else:
                 x = rk4_batch(self._deriv(rows), k * self.dt, self._x[rows], ua, h, self.substeps)
             x = tmpl._post_integrate_batch(x, k * self.dt + self.dt)
-        self._x[rows], self._u_applied[rows] = x, ua
-        self._k[rows] = k + 1
-        self._y[rows] = tmpl._measure_batch(x)
-        self._ref[rows] = self._reference(self._k[rows])
-        with np.errstate(all="ignore"):
+            self._x[rows], self._u_applied[rows] = x, ua
+            self._k[rows] = k + 1
+            self._y[rows] = tmpl._measure_batch(x)
+            self._ref[rows] = self._reference(self._k[rows])
             return tmpl._reward_batch(x, u, self._ref[rows]), tmpl._terminated_batch(x)
 
     def step(self, actions: npt.ArrayLike) -> tuple[Array, Array, Array, Array, dict[str, Any]]:

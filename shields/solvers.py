@@ -662,7 +662,7 @@ class ExplicitSolver(Solver):
         """:meth:`Solver.project_batch`; for one input and one row, check and closed form in one compiled loop."""
         if A.shape[1:] != (1, 1):
             return super().project_batch(u_ref, A, b, lo, hi)
-        u, feasible, code, slack = _interval_projection(*_flat_interval_problems(u_ref, A, b, lo, hi))
+        u, feasible, code, slack = _interval_projection(u_ref[:, 0], A[:, 0, 0], b[:, 0], float(lo[0]), float(hi[0]))
         return u[:, None], feasible, _INTERVAL_STATUS[code], slack
 
     def _solve_batch(
@@ -680,7 +680,7 @@ def _flat_interval_problems(u_ref: Array, a: Array, b: Array, lo: Array, hi: Arr
     """The arguments of :func:`_interval_projection`: flat float arrays and the two bounds as floats."""
 
     def flat(v: Array) -> Array:
-        return np.ascontiguousarray(v, dtype=np.float64).reshape(-1)
+        return np.asarray(v, dtype=np.float64).reshape(-1)
 
     return flat(u_ref), flat(a), flat(b), float(lo[..., 0]), float(hi[..., 0])
 

@@ -321,7 +321,8 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
         guard's second solves. The report holds arrays with a leading batch axis.
         """
         x = np.asarray(x, dtype=np.float64)
-        t = np.broadcast_to(np.asarray(t, dtype=np.float64), (x.shape[0],))
+        t = np.asarray(t, dtype=np.float64)
+        t = t if t.shape == (x.shape[0],) else np.full(x.shape[0], t)
         a = check_actions(actions, x.shape[0], self.low.size)
         h = self.barrier_values(x)
         active = t >= self.active_after - 1e-12
