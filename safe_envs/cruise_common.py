@@ -61,10 +61,14 @@ class CruiseScenario:
                 return v0 + (v1 - v0) * (t - t0) / (t1 - t0)
         return self.leader[-1][1]
 
+    @functools.cached_property
+    def _breakpoints(self) -> tuple[Array, Array]:
+        """The leader's breakpoints as arrays: times (s) and speeds (m/s)."""
+        return np.array([p[0] for p in self.leader]), np.array([p[1] for p in self.leader])
+
     def leader_speed_batch(self, t: Array) -> Array:
         """:meth:`leader_speed` at an array of times (same arithmetic), m/s."""
-        ts = np.array([p[0] for p in self.leader])
-        vs = np.array([p[1] for p in self.leader])
+        ts, vs = self._breakpoints
         if ts.size == 1:
             return np.full(np.shape(t), vs[0])
         j = np.clip(np.searchsorted(ts, t, side="right") - 1, 0, ts.size - 2)
@@ -74,8 +78,7 @@ class CruiseScenario:
 
     def leader_accel_batch(self, t: Array) -> Array:
         """:meth:`leader_accel` at an array of times, m/s^2."""
-        ts = np.array([p[0] for p in self.leader])
-        vs = np.array([p[1] for p in self.leader])
+        ts, vs = self._breakpoints
         if ts.size == 1:
             return np.zeros(np.shape(t))
         slopes = (vs[1:] - vs[:-1]) / (ts[1:] - ts[:-1])
