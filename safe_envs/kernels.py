@@ -29,11 +29,22 @@ import numpy.typing as npt
 import sympy as sp
 from sympy.printing.pycode import PythonCodePrinter
 
+from safe_envs.errors import ParameterError
+
 __all__ = ["batch_function", "rk4_function"]
 
 Array = npt.NDArray[np.float64]
 
 _counter = itertools.count()
+
+
+def _check_symbols(exprs: Sequence[sp.Expr], args: Sequence[sp.Symbol]) -> None:
+    extra = set().union(*(e.free_symbols for e in exprs)) - set(args) if exprs else set()
+    if extra:
+        raise ParameterError(
+            f"the expressions contain symbols {sorted(map(str, extra))} that are not arguments "
+            f"(arguments: {[str(a) for a in args]})"
+        )
 
 
 def _row_function(exprs: Sequence[sp.Expr], args: Sequence[sp.Symbol]) -> Any:
@@ -81,6 +92,7 @@ def batch_function(exprs: Sequence[sp.Expr], *groups: Sequence[sp.Symbol]) -> Ca
     """
     exprs_t = tuple(sp.sympify(e) for e in exprs)
     groups_t = tuple(tuple(g) for g in groups)
+    _check_symbols(exprs_t, [s for g in groups_t for s in g])
     k = len(exprs_t)
     kernel: list[Any] = []  # built on the first call: scalar users never pay for it
 
@@ -143,6 +155,9 @@ def rk4_function(
     scalar envs' integrator) row by row, fused with the derivative into one loop.
     """
     key = (tuple(sp.sympify(e) for e in xdot), tuple(states), tuple(inputs), tuple(params))
+    _check_symbols(key[0], [*states, *inputs, *params])
+    if len(key[0]) != len(states):
+        raise ParameterError(f"rk4_function needs one derivative per state: {len(key[0])} for {len(states)} states")
     kernel: list[Any] = []
 
     def call(X: Array, U: Array, P: Array, h: float, steps: int) -> Array:

@@ -1,0 +1,100 @@
+"""The compiled batch kernels give, row by row, what the scalar envs compute (dynamics, RK4, barriers)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import sympy as sp
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import safe_envs  # noqa: F401  (registers the envs)
+from safe_envs.errors import ParameterError
+from safe_envs.integrators import rk4
+from safe_envs.kernels import batch_function, rk4_function
+from safe_envs.registration import ENVS
+from safe_envs.vector import barrier_values_batch
+
+PLANTS = sorted(ENVS)
+
+
+def vector_env(env_id: str, n: int) -> gym.vector.VectorEnv:
+    return gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", initial_state="random")
+
+
+def random_rows(venv: gym.vector.VectorEnv, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """States from the env's own random initial states, spread out, and random actions inside the bounds."""
+    rng = np.random.default_rng(seed)
+    venv.reset(seed=seed)
+    x = venv.unwrapped.state * rng.uniform(0.5, 1.5, size=venv.unwrapped.state.shape)
+    space = venv.single_action_space
+    u = rng.uniform(space.low, space.high, size=(venv.num_envs,) + space.shape)
+    return x, u, rng.uniform(0.7, 1.3, size=venv.num_envs)
+
+
+@pytest.mark.parametrize("env_id", PLANTS)
+@settings(max_examples=5, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1))
+def test_rk4_kernel_is_the_scalar_rk4_row_by_row(env_id: str, seed: int) -> None:
+    """Per-env parameters: env i integrates the scalar model built with env i's parameters (to 1e-12)."""
+    venv = vector_env(env_id, 8)
+    base = venv.unwrapped
+    x, u, scale = random_rows(venv, seed)
+    name = base.param_names[0]
+    base.set_params(**{name: base.params(name) * scale})
+    h = base.dt / base.substeps
+    got = base.dynamics.rk4(x, u, base._theta, h, base.substeps)
+    cls = type(base.template)
+    for i in range(venv.num_envs):
+        env = cls(params={name: float(base.params(name)[i])}, initial_state="random")
+        model = env.true_model
+        want = rk4(lambda _t, xx, uu, m=model: m.x_dot_fast(xx, uu), 0.0, tuple(x[i]), tuple(u[i]), h, base.substeps)
+        np.testing.assert_allclose(got[i], want, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(
+            base.dynamics(x[i : i + 1], u[i : i + 1], base._theta[i : i + 1])[0],
+            model.x_dot_fast(tuple(x[i]), tuple(u[i])),
+            rtol=1e-12,
+            atol=1e-12,
+        )
+
+
+@pytest.mark.parametrize("env_id", PLANTS)
+def test_barrier_and_lie_derivative_kernels_match_the_scalar_functions(env_id: str) -> None:
+    venv = vector_env(env_id, 16)
+    base = venv.unwrapped
+    x, _, _ = random_rows(venv, 3)
+    xm = x[:, : base.model.n]
+    h = barrier_values_batch(base.barriers)(xm)
+    for i in range(len(x)):
+        np.testing.assert_allclose(h[i], [b.value_fast(tuple(xm[i])) for b in base.barriers], rtol=1e-12, atol=1e-12)
+    for b in base.barriers:
+        d = b.derivatives(base.model)
+        v = d.viol_batch(xm)
+        for i in range(len(x)):
+            np.testing.assert_allclose(v[i], d.viol_fast(*xm[i]), rtol=1e-12, atol=1e-12)
+
+
+def test_kernels_refuse_free_symbols_and_keep_a_single_output_a_column() -> None:
+    x, y, p = sp.symbols("x y p")
+    with pytest.raises(ParameterError, match=r"symbols \['p'\] that are not arguments"):
+        batch_function([x * p], [x])
+    with pytest.raises(ParameterError, match="one derivative per state: 1 for 2 states"):
+        rk4_function([x], [x, y], [p])
+    f = batch_function([sp.sin(x) + y], [x], [y])
+    z = np.array([[0.5], [1.0]])
+    np.testing.assert_allclose(f(z, z), np.sin(z) + z)
+    const = batch_function([sp.Integer(2)], [x])
+    np.testing.assert_array_equal(const(z), [[2.0], [2.0]])
+
+
+def test_rk4_kernel_on_a_linear_system_is_the_fourth_order_taylor_step() -> None:
+    """x' = a x + u: one RK4 step is x (1 + ah + (ah)^2/2 + (ah)^3/6 + (ah)^4/24) + u-terms (exact arithmetic check)."""
+    x, u = sp.symbols("x u")
+    f = rk4_function([-2.0 * x + u], [x], [u])
+    h, a = 0.1, -2.0
+    got = f(np.array([[1.0], [0.0]]), np.array([[0.0], [1.0]]), np.empty((2, 0)), h, 1)
+    ah = a * h
+    phi = 1 + ah + ah**2 / 2 + ah**3 / 6 + ah**4 / 24
+    gamma = h * (1 + ah / 2 + ah**2 / 6 + ah**3 / 24)
+    np.testing.assert_allclose(got[:, 0], [phi, gamma], rtol=1e-14)
