@@ -115,7 +115,8 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         self.barriers = self.template.barriers
         self.dt, self.substeps = self.template.dt, self.template.substeps
         self.dynamics = _parametric(env_cls, self.template.params)  # type: ignore[attr-defined]
-        self._theta = np.tile(np.array(self.dynamics.values(self.template.params)), (num_envs, 1))  # type: ignore[attr-defined]
+        self._theta_template = np.array(self.dynamics.values(self.template.params))  # type: ignore[attr-defined]
+        self._theta = np.tile(self._theta_template, (num_envs, 1))
         self.set_params(**per_env)
         #: the plant's derivative is its model alone (no time-varying input such as a leader's acceleration)
         self._time_invariant = type(self.template)._derivative_batch is SafeControlEnv._derivative_batch
@@ -159,6 +160,8 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
             if not np.all(np.isfinite(arr)):
                 raise ParameterError(f"parameter {name!r} must be finite, got {arr.tolist()}")
             self._theta[:, j] = arr
+        #: every env has the template's parameters: integrate its true model, parameters folded in (faster)
+        self._shared = bool(np.all(self._theta == self._theta_template))
 
     def _param_index(self, name: str) -> int:
         if name not in self.dynamics.used:
@@ -271,7 +274,9 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         k = self._k[rows]
         h = self.dt / self.substeps
         with np.errstate(all="ignore"):  # a diverged env gives inf/NaN states, not warnings
-            if self._time_invariant:  # one compiled loop: RK4 fused with the model
+            if self._time_invariant and self._shared:  # one compiled loop: RK4 fused with the model
+                x = tmpl.true_model.rk4_batch(self._x[rows], ua, h, self.substeps)
+            elif self._time_invariant:
                 x = self.dynamics.rk4(self._x[rows], ua, self._theta[rows], h, self.substeps)
             else:
                 x = rk4_batch(self._deriv(rows), k * self.dt, self._x[rows], ua, h, self.substeps)
