@@ -531,12 +531,13 @@ class HildrethSolver(Solver):
             z, lam, conv_arr, done = hildreth(P, q, M, g, chunk, self.tol, lam0=lam)
             sweeps += done
             conv = bool(conv_arr)
+            if sweeps == done and not conv and not _has_feasible_point(A, b, lo, hi):
+                # an infeasible problem makes the multipliers diverge: stop after the first chunk
+                # (no refinement: it only returns feasible points)
+                return np.clip(z, lo, hi), "infeasible (certified after the first sweeps)", False, sweeps
             z_pol = polish(P, q, M, g, z, lam)
             polished = z_pol is not z
             z = z_pol
-            if sweeps == done and not (conv or polished) and not _has_feasible_point(A, b, lo, hi):
-                # an infeasible problem makes the multipliers diverge: stop after the first chunk
-                return np.clip(z, lo, hi), "infeasible (certified after the first sweeps)", False, sweeps
         ok = _feasible(z, A, b, lo, hi)
         status = "solved" if (ok and (conv or polished)) else ("solved (max sweeps)" if ok else "infeasible")
         return np.clip(z, lo, hi), status, ok, sweeps
@@ -603,13 +604,14 @@ class HildrethSolver(Solver):
             lam[act] = la
             for j, i in enumerate(act):
                 zj = za[j]
+                conv[i] = bool(ca[j])
+                if first and not ca[j] and not _has_feasible_point(A[i], b[i], lo, hi):
+                    hopeless[i] = done[i] = True  # (as _solve_qp: no refinement of an infeasible problem)
+                    z[i] = np.clip(zj, lo, hi)
+                    continue
                 zp = polish(P[i], q[i], M[i], g[i], zj, la[j])
-                polished = zp is not zj
-                z[i], conv[i] = zp, bool(ca[j])
-                if first and not (ca[j] or polished) and not _has_feasible_point(A[i], b[i], lo, hi):
-                    hopeless[i] = done[i] = True
-                    z[i] = np.clip(z[i], lo, hi)
-                elif ca[j] or polished:
+                z[i] = zp
+                if ca[j] or zp is not zj:
                     done[i] = True
             first = False
         ok = _feasible_batch(z, A, b, lo, hi) & ~hopeless
