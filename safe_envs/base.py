@@ -27,6 +27,7 @@ from typing import Any, ClassVar, TypeVar
 import gymnasium as gym
 import numpy as np
 import numpy.typing as npt
+import sympy as sp
 
 from safe_envs.barrier import Barrier
 from safe_envs.errors import ActionError, ParameterError, unknown_names
@@ -222,6 +223,19 @@ class SafeControlEnv(PlantViews, gym.Env[Array, Array]):
     def _derivative_batch(self, t: Array, x: Array, u: Array, x_dot: Any) -> Array:
         """Batched :meth:`_derivative`; ``x_dot(x, u)`` is the true model with each env's parameters."""
         return x_dot(x, u)  # type: ignore[no-any-return]
+
+    #: time-varying signals in :meth:`_derivative` (SymPy symbols), valued by :meth:`_signals_batch`
+    derivative_signals: ClassVar[tuple[sp.Symbol, ...]] = ()
+
+    def _derivative_exprs(self, x_dot: list[sp.Expr]) -> list[sp.Expr] | None:
+        """:meth:`_derivative` as expressions of the true model's ``x_dot`` and :attr:`derivative_signals`,
+        which the vector env compiles into its RK4 kernel; None: no symbolic form (RK4 in NumPy on
+        :meth:`_derivative_batch`). Default: ``x_dot`` itself, unless a plant overrides the batch derivative."""
+        return x_dot if type(self)._derivative_batch is SafeControlEnv._derivative_batch else None
+
+    def _signals_batch(self, t: Array) -> Array:
+        """The :attr:`derivative_signals` at times ``t`` (K,), shape (K, len(derivative_signals))."""
+        return np.zeros((t.shape[0], 0))
 
     def _post_integrate_batch(self, x: Array, t_next: Array) -> Array:
         """Batched :meth:`_post_integrate` at the end of the period ``t_next`` (default: none)."""

@@ -39,6 +39,7 @@ __all__ = ["CruiseScenario", "SCENARIOS", "CruiseEnv", "headway_barrier", "v_h",
 Array = npt.NDArray[np.float64]
 
 v_h, x_r, v_l = sp.symbols("v_h x_r v_l", real=True)
+a_l = sp.Symbol("a_l", real=True)  # the leader's acceleration, m/s^2: a signal of time in the derivative
 TIME_HEADWAY = 1.8  # s, tau_th
 
 
@@ -175,6 +176,19 @@ class CruiseEnv(SafeControlEnv):
         d[:, 2] += self.scenario.leader_accel_batch(t)
         d[:, 0] = np.where((x[:, 0] <= 0.0) & (d[:, 0] < 0.0), 0.0, d[:, 0])
         return d  # type: ignore[no-any-return]
+
+    derivative_signals = (a_l,)
+
+    def _derivative_exprs(self, x_dot: list[sp.Expr]) -> list[sp.Expr]:
+        """:meth:`_derivative` symbolically: the leader's acceleration ``a_l`` (a signal of time) added
+        to v_l', and the brakes holding a stopped car (v_h' = 0 when v_h <= 0 and v_h' < 0)."""
+        d = list(x_dot)
+        d[2] = d[2] + a_l
+        d[0] = sp.Piecewise((0.0, sp.And(v_h <= 0, d[0] < 0)), (d[0], True))
+        return d
+
+    def _signals_batch(self, t: Array) -> Array:
+        return self.scenario.leader_accel_batch(t)[:, None]
 
     def _post_integrate_batch(self, x: Array, t_next: Array) -> Array:
         x = x.copy()

@@ -31,7 +31,7 @@ from sympy.printing.pycode import PythonCodePrinter
 
 from safe_envs.errors import ParameterError
 
-__all__ = ["batch_function", "rk4_function"]
+__all__ = ["batch_function", "rk4_function", "stage_times"]
 
 Array = npt.NDArray[np.float64]
 
@@ -112,34 +112,46 @@ def _rk4_kernel(
     states: tuple[sp.Symbol, ...],
     inputs: tuple[sp.Symbol, ...],
     params: tuple[sp.Symbol, ...],
+    signals: tuple[sp.Symbol, ...],
 ) -> Any:
-    f = _row_function(xdot, [*states, *inputs, *params])
+    f = _row_function(xdot, [*states, *inputs, *params, *signals])
     n = len(states)
     xs = [f"x{i}" for i in range(n)]
     us = [f"U[b, {i}]" for i in range(len(inputs))]
     ps = [f"P[b, {i}]" for i in range(len(params))]
 
-    def stage(k: str, shift: str) -> str:
-        return ", ".join([f"{xi} + {shift} * {k}{i}" for i, xi in enumerate(xs)] + us + ps)
+    def ws(stage: int) -> list[str]:  # the signals at stage time 0 (t), 1 (t + h/2) or 2 (t + h)
+        return [f"W[b, 3 * s + {stage}, {i}]" for i in range(len(signals))]
+
+    def args(k: str | None, shift: str, stage: int) -> str:
+        x = xs if k is None else [f"{xi} + {shift} * {k}{i}" for i, xi in enumerate(xs)]
+        return ", ".join(x + us + ps + ws(stage))
 
     def unpack(k: str) -> str:
         return ", ".join(f"{k}{i}" for i in range(n)) + ("," if n == 1 else "")
 
     body = [
-        "def kernel(X, U, P, h, steps, out):",
+        "def kernel(X, U, P, W, h, steps, out):",
         "    h2 = h / 2",
         "    h6 = h / 6",
         "    for b in range(X.shape[0]):",
         *(f"        x{i} = X[b, {i}]" for i in range(n)),
         "        for s in range(steps):",
-        f"            {unpack('k')} = f({', '.join(xs + us + ps)})",
-        f"            {unpack('l')} = f({stage('k', 'h2')})",
-        f"            {unpack('m')} = f({stage('l', 'h2')})",
-        f"            {unpack('q')} = f({stage('m', 'h')})",
+        f"            {unpack('k')} = f({args(None, '', 0)})",
+        f"            {unpack('l')} = f({args('k', 'h2', 1)})",
+        f"            {unpack('m')} = f({args('l', 'h2', 1)})",
+        f"            {unpack('q')} = f({args('m', 'h', 2)})",
         *(f"            x{i} = x{i} + h6 * (k{i} + 2 * l{i} + 2 * m{i} + q{i})" for i in range(n)),
         *(f"        out[b, {i}] = x{i}" for i in range(n)),
     ]
     return _compile("\n".join(body), "kernel", f=f)
+
+
+def stage_times(t0: Array, h: float, steps: int) -> Array:
+    """The times (B, 3 steps) at which RK4 evaluates a derivative: ``t``, ``t + h/2``, ``t + h`` per step,
+    with ``t = t0 + i h`` (the arithmetic of :func:`safe_envs.integrators.rk4`), s."""
+    t = np.asarray(t0, dtype=np.float64)[:, None] + np.arange(steps) * h
+    return np.stack([t, t + h / 2, t + h], axis=-1).reshape(t.shape[0], 3 * steps)
 
 
 def rk4_function(
@@ -147,24 +159,31 @@ def rk4_function(
     states: Sequence[sp.Symbol],
     inputs: Sequence[sp.Symbol],
     params: Sequence[sp.Symbol] = (),
-) -> Callable[[Array, Array, Array, float, int], Array]:
-    """``fn(X, U, P, h, steps) -> X_next``: ``steps`` RK4 steps of size ``h`` (s), input held, on every row.
+    signals: Sequence[sp.Symbol] = (),
+) -> Callable[..., Array]:
+    """``fn(X, U, P, h, steps, W=None) -> X_next``: ``steps`` RK4 steps of ``h`` (s), input held, on every row.
 
     ``X`` (B, n) states, ``U`` (B, m) inputs, ``P`` (B, p) parameters (columns
-    ``params``). The arithmetic of :func:`safe_envs.integrators.rk4` (the
-    scalar envs' integrator) row by row, fused with the derivative into one loop.
+    ``params``), ``W`` (B, 3 steps, len(signals)) the values of time-varying
+    signals in the derivative at the :func:`stage_times` (omit without signals).
+    The arithmetic of :func:`safe_envs.integrators.rk4` (the scalar envs'
+    integrator) row by row, fused with the derivative into one loop.
     """
-    key = (tuple(sp.sympify(e) for e in xdot), tuple(states), tuple(inputs), tuple(params))
-    _check_symbols(key[0], [*states, *inputs, *params])
+    key = (tuple(sp.sympify(e) for e in xdot), tuple(states), tuple(inputs), tuple(params), tuple(signals))
+    _check_symbols(key[0], [*states, *inputs, *params, *signals])
     if len(key[0]) != len(states):
         raise ParameterError(f"rk4_function needs one derivative per state: {len(key[0])} for {len(states)} states")
     kernel: list[Any] = []
 
-    def call(X: Array, U: Array, P: Array, h: float, steps: int) -> Array:
+    def call(X: Array, U: Array, P: Array, h: float, steps: int, W: Array | None = None) -> Array:
         if not kernel:
             kernel.append(_rk4_kernel(*key))
+        if W is None:
+            if key[4]:
+                raise ParameterError(f"this RK4 kernel needs the values W of its signals {[str(s) for s in key[4]]}")
+            W = np.empty((X.shape[0], 3 * int(steps), 0))
         out = np.empty(X.shape)
-        kernel[0](X, U, P, float(h), int(steps), out)
+        kernel[0](X, U, P, W, float(h), int(steps), out)
         return out
 
     return call

@@ -105,8 +105,10 @@ class ParametricDynamics:
         free = xdot.free_symbols
         #: the parameters that enter the dynamics (the others, e.g. safety bounds, do not)
         self.used: tuple[str, ...] = tuple(n for n, s in zip(self.names, syms) if s in free)
-        self._fn = batch_function(list(xdot), d.states, d.inputs, syms)
-        self._rk4 = rk4_function(list(xdot), d.states, d.inputs, syms)
+        #: the symbolic pieces: x' (n expressions), the states, the inputs, the parameter symbols (as ``names``)
+        self.x_dot_expr: list[sp.Expr] = list(xdot)
+        self.states, self.inputs, self.symbols = tuple(d.states), tuple(d.inputs), tuple(syms)
+        self._fn = batch_function(self.x_dot_expr, d.states, d.inputs, syms)
 
     def values(self, params: Any) -> tuple[float, ...]:
         """The parameter vector of one parameter dataclass, in the order of ``names``."""
@@ -115,13 +117,6 @@ class ParametricDynamics:
     def __call__(self, x: Array, u: Array, theta: Array) -> Array:
         """x' for states ``(B, n)``, inputs ``(B, m)`` and parameters ``theta`` ``(B, len(names))``."""
         return self._fn(x, u, theta)
-
-    def rk4(self, x: Array, u: Array, theta: Array, h: float, steps: int) -> Array:
-        """``steps`` RK4 steps of ``h`` s from ``x`` (B, n), ``u`` (B, m) held, parameters ``theta`` (B, p).
-
-        The arithmetic of :func:`safe_envs.integrators.rk4` per row, in one compiled loop.
-        """
-        return self._rk4(x, u, theta, h, steps)
 
 
 @dataclass(frozen=True)

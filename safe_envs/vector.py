@@ -34,7 +34,7 @@ from gymnasium.vector.utils import batch_space
 from safe_envs.base import PlantViews, SafeControlEnv
 from safe_envs.errors import ActionError, ParameterError, unknown_names
 from safe_envs.integrators import rk4_batch
-from safe_envs.kernels import batch_function
+from safe_envs.kernels import batch_function, rk4_function, stage_times
 from safe_envs.model import ParametricDynamics
 
 __all__ = ["SafeControlVectorEnv", "make_vector_env", "check_actions", "barrier_values_batch"]
@@ -46,6 +46,7 @@ AUTORESET = {
     "same_step": AutoresetMode.SAME_STEP,
     "disabled": AutoresetMode.DISABLED,
 }
+_NO_PARAMS = np.empty((0, 0))  # the parameters of a kernel that has them folded in
 INFO_KEYS = ("cost", "h", "reference", "saturated", "t", "state")
 
 
@@ -58,6 +59,20 @@ def _parametric(env_cls: type, params: Any) -> ParametricDynamics:
 def barrier_values_batch(barriers: tuple[Any, ...]) -> Any:
     """One compiled NumPy function (B, n) -> (B, len(barriers)) of the barriers' values (cached per tuple)."""
     return batch_function([b.h_expr for b in barriers], barriers[0].states)
+
+
+def _rk4_kernels(tmpl: SafeControlEnv, dynamics: ParametricDynamics) -> tuple[Any, Any] | None:
+    """The plant's RK4 kernels: with the template's parameters folded in, and with the parameters as
+    arguments; None when the plant's derivative has no symbolic form."""
+    folded = tmpl._derivative_exprs(list(tmpl.true_model.x_dot_expr))
+    parametric = tmpl._derivative_exprs(list(dynamics.x_dot_expr))
+    if folded is None or parametric is None:
+        return None
+    states, inputs, signals = dynamics.states, dynamics.inputs, tmpl.derivative_signals
+    return (
+        rk4_function(folded, states, inputs, (), signals),
+        rk4_function(parametric, states, inputs, dynamics.symbols, signals),
+    )
 
 
 class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
@@ -118,8 +133,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         self._theta_template = np.array(self.dynamics.values(self.template.params))  # type: ignore[attr-defined]
         self._theta = np.tile(self._theta_template, (num_envs, 1))
         self.set_params(**per_env)
-        #: the plant's derivative is its model alone (no time-varying input such as a leader's acceleration)
-        self._time_invariant = type(self.template)._derivative_batch is SafeControlEnv._derivative_batch
+        self._kernels = _rk4_kernels(self.template, self.dynamics)
         self._h = barrier_values_batch(self.barriers)
         self._low = np.asarray(self.single_action_space.low, dtype=np.float64)  # type: ignore[attr-defined]
         self._high = np.asarray(self.single_action_space.high, dtype=np.float64)  # type: ignore[attr-defined]
@@ -243,6 +257,14 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         self._y[rows] = tmpl._measure_batch(self._x[rows])
         self._ref[rows] = self._reference(self._k[rows])
 
+    def _signals(self, t0: Array, h: float) -> Array | None:
+        """The plant's derivative signals at the RK4 stage times of a period from ``t0`` (B,), (B, 3 steps, e)."""
+        e = len(self.template.derivative_signals)
+        if e == 0:
+            return None
+        times = stage_times(t0, h, self.substeps)
+        return self.template._signals_batch(times.reshape(-1)).reshape(times.shape + (e,))
+
     def _reference(self, k: Array) -> Array:
         """The references after ``k`` periods (N,): from a table of an episode's periods when episodes are bounded."""
         top = self.max_episode_steps
@@ -274,12 +296,14 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         k = self._k[rows]
         h = self.dt / self.substeps
         with np.errstate(all="ignore"):  # a diverged env gives inf/NaN states, not warnings
-            if self._time_invariant and self._shared:  # one compiled loop: RK4 fused with the model
-                x = tmpl.true_model.rk4_batch(self._x[rows], ua, h, self.substeps)
-            elif self._time_invariant:
-                x = self.dynamics.rk4(self._x[rows], ua, self._theta[rows], h, self.substeps)
-            else:
+            if self._kernels is None:  # no symbolic form of the plant's derivative: RK4 in NumPy
                 x = rk4_batch(self._deriv(rows), k * self.dt, self._x[rows], ua, h, self.substeps)
+            else:  # one compiled loop: RK4 fused with the plant's derivative
+                w = self._signals(k * self.dt, h)
+                if self._shared:  # the template's parameters, folded into the kernel
+                    x = self._kernels[0](self._x[rows], ua, _NO_PARAMS, h, self.substeps, w)
+                else:
+                    x = self._kernels[1](self._x[rows], ua, self._theta[rows], h, self.substeps, w)
             x = tmpl._post_integrate_batch(x, k * self.dt + self.dt)
             self._x[rows], self._u_applied[rows] = x, ua
             self._k[rows] = k + 1

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 import safe_envs  # noqa: F401  (registers the envs)
 from safe_envs.errors import ParameterError
 from safe_envs.integrators import rk4
-from safe_envs.kernels import batch_function, rk4_function
+from safe_envs.kernels import batch_function, rk4_function, stage_times
 from safe_envs.registration import ENVS
 from safe_envs.vector import barrier_values_batch
 
@@ -44,7 +44,15 @@ def test_rk4_kernel_is_the_scalar_rk4_row_by_row(env_id: str, seed: int) -> None
     name = base.param_names[0]
     base.set_params(**{name: base.params(name) * scale})
     h = base.dt / base.substeps
-    got = base.dynamics.rk4(x, u, base._theta, h, base.substeps)
+    d = base.dynamics
+    theta = np.stack(
+        [
+            base.params(n) if n in base.param_names else np.full(8, v)
+            for n, v in zip(d.names, d.values(base.template.params))
+        ],
+        axis=1,
+    )
+    got = rk4_function(d.x_dot_expr, d.states, d.inputs, d.symbols)(x, u, theta, h, base.substeps)
     cls = type(base.template)
     for i in range(venv.num_envs):
         env = cls(params={name: float(base.params(name)[i])}, initial_state="random")
@@ -52,7 +60,7 @@ def test_rk4_kernel_is_the_scalar_rk4_row_by_row(env_id: str, seed: int) -> None
         want = rk4(lambda _t, xx, uu, m=model: m.x_dot_fast(xx, uu), 0.0, tuple(x[i]), tuple(u[i]), h, base.substeps)
         np.testing.assert_allclose(got[i], want, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(
-            base.dynamics(x[i : i + 1], u[i : i + 1], base._theta[i : i + 1])[0],
+            d(x[i : i + 1], u[i : i + 1], theta[i : i + 1])[0],
             model.x_dot_fast(tuple(x[i]), tuple(u[i])),
             rtol=1e-12,
             atol=1e-12,
@@ -98,3 +106,40 @@ def test_rk4_kernel_on_a_linear_system_is_the_fourth_order_taylor_step() -> None
     phi = 1 + ah + ah**2 / 2 + ah**3 / 6 + ah**4 / 24
     gamma = h * (1 + ah / 2 + ah**2 / 6 + ah**3 / 24)
     np.testing.assert_allclose(got[:, 0], [phi, gamma], rtol=1e-14)
+
+
+def test_rk4_kernel_reads_time_varying_signals_at_the_stage_times() -> None:
+    """x' = w(t): one RK4 step is Simpson's rule, x + h/6 (w(t) + 4 w(t + h/2) + w(t + h))."""
+    x, u, w = sp.symbols("x u w")
+    f = rk4_function([w + 0 * u], [x], [u], signals=[w])
+    t0, h, steps = np.array([0.0, 1.0]), 0.25, 2
+    times = stage_times(t0, h, steps)
+    np.testing.assert_array_equal(times[1], [1.0, 1.125, 1.25, 1.25, 1.375, 1.5])
+    signal = np.cos(times)[..., None]
+    got = f(np.zeros((2, 1)), np.zeros((2, 1)), np.empty((2, 0)), h, steps, signal)
+    want = sum(h / 6 * (np.cos(t) + 4 * np.cos(t + h / 2) + np.cos(t + h)) for t in (t0, t0 + h))
+    np.testing.assert_allclose(got[:, 0], want, rtol=1e-14)
+    with pytest.raises(ParameterError, match=r"needs the values W of its signals \['w'\]"):
+        f(np.zeros((2, 1)), np.zeros((2, 1)), np.empty((2, 0)), h, steps)
+
+
+@pytest.mark.parametrize("env_id", ["safe_envs/AdaptiveCruise-v0", "safe_envs/AdaptiveCruisePedals-v0"])
+def test_cruise_kernel_replays_the_leader_and_the_brakes_of_the_scalar_env(env_id: str) -> None:
+    """The cars' derivative (leader acceleration, brakes holding a stopped car) compiled: the scalar env's
+    trajectories to 1e-12 over 600 periods of a full-brake / random throttle that stops the car."""
+    venv = gym.make_vec(env_id, num_envs=4, vectorization_mode="vector_entry_point", initial_state="random")
+    envs = [gym.make(env_id, initial_state="random") for _ in range(4)]
+    venv.reset(seed=11)
+    for i, e in enumerate(envs):
+        e.reset(seed=11 + i)
+    rng = np.random.default_rng(0)
+    space = venv.single_action_space
+    stopped = 0
+    for k in range(600):
+        a = np.tile(space.low, (4, 1)) if k < 300 else rng.uniform(space.low, space.high, size=(4,) + space.shape)
+        venv.step(a)
+        for i, e in enumerate(envs):
+            e.step(a[i])
+            np.testing.assert_allclose(venv.unwrapped.state[i], e.unwrapped.state, rtol=1e-12, atol=1e-12)
+        stopped += int(np.sum(venv.unwrapped.state[:, 0] == 0.0))
+    assert stopped > 0  # the brakes' branch ran
