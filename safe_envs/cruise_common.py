@@ -79,13 +79,15 @@ class CruiseScenario:
 
     def leader_accel_batch(self, t: Array) -> Array:
         """:meth:`leader_accel` at an array of times, m/s^2."""
+        ts, _ = self._breakpoints
+        # the slope of the segment [ts[i-1], ts[i]) where i = searchsorted(..., "right"); 0 before and after
+        return self._slopes.take(np.searchsorted(ts, t, side="right"))
+
+    @functools.cached_property
+    def _slopes(self) -> Array:
+        """0, the leader's acceleration on each segment between breakpoints (m/s^2), 0."""
         ts, vs = self._breakpoints
-        if ts.size == 1:
-            return np.zeros(np.shape(t))
-        slopes = (vs[1:] - vs[:-1]) / (ts[1:] - ts[:-1])
-        j = np.searchsorted(ts, t, side="right") - 1
-        inside = (j >= 0) & (j < ts.size - 1)
-        return np.where(inside, slopes[np.clip(j, 0, ts.size - 2)], 0.0)
+        return np.concatenate([[0.0], (vs[1:] - vs[:-1]) / (ts[1:] - ts[:-1]), [0.0]])
 
     def leader_accel(self, t: float) -> float:
         """Leader acceleration (m/s^2) at time t (s), piecewise constant."""

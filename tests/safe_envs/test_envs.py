@@ -12,6 +12,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import safe_envs
 from safe_envs import ActionError, ParameterError
+from safe_envs.cruise_common import SCENARIOS
 
 IDS = sorted(safe_envs.ENVS)
 
@@ -263,3 +264,14 @@ def test_random_initial_states_are_inside_the_safe_set() -> None:
         for seed in range(20):
             _, info = env.reset(seed=seed)
             assert np.all(info["h"] > 0), (env_id, seed, info["h"])
+
+
+@pytest.mark.parametrize("name", sorted(SCENARIOS))
+def test_leader_profile_in_batch_is_the_scalar_profile(name: str) -> None:
+    """Leader speed and acceleration at many times (breakpoints, before, between and after them) equal
+    the scalar functions exactly: the vector env's leader is the scalar env's."""
+    s = SCENARIOS[name]
+    ts = np.array([p[0] for p in s.leader])
+    t = np.concatenate([ts, ts - 1e-9, ts + 1e-9, np.linspace(-5.0, ts[-1] + 5.0, 2001)])
+    np.testing.assert_array_equal(s.leader_speed_batch(t), [s.leader_speed(float(x)) for x in t])
+    np.testing.assert_array_equal(s.leader_accel_batch(t), [s.leader_accel(float(x)) for x in t])
