@@ -140,6 +140,7 @@ class Agents:
         self.hold = max(1, int(round(cfg.hold / template.unwrapped.dt)))
         self.policies: dict[int, Any] = {}
         self.shared: Any = None  # one memoryless law for every policy episode, vectorized
+        self.clocked: Any = None  # one law whose memory is its clock, vectorized (the episodes start together)
         self.policy_rows = np.flatnonzero(self.kinds == "policy")
         if cfg.policy is not None and self.policy_rows.size:
             from training.reproduce import _make_policy
@@ -147,6 +148,8 @@ class Agents:
             first = _make_policy(cfg.policy, template)[0]
             if first.stateless_batch:
                 self.shared = first
+            elif first.clocked_batch:
+                self.clocked = first
             else:  # laws with memory: one instance per episode
                 for i in self.policy_rows:
                     self.policies[int(i)] = _make_policy(cfg.policy, template)[0]
@@ -160,10 +163,10 @@ class Agents:
         flip = episode_uniform(self.seeds[:, None], 2, np.uint64((k // self.hold) * m) + j[None, :])
         bang = np.where(flip < 0.5, self.low, self.high)
         a = np.where((self.kinds == "uniform")[:, None], uniform, bang)
-        if self.shared is not None:
-            a[self.policy_rows] = np.clip(
-                np.nan_to_num(self.shared.act_batch(obs[self.policy_rows])), self.low, self.high
-            )
+        if self.shared is not None or self.clocked is not None:
+            o = obs[self.policy_rows]
+            u = self.shared.act_batch(o) if self.shared is not None else self.clocked.act_batch_at(o, k)
+            a[self.policy_rows] = np.clip(np.nan_to_num(u), self.low, self.high)
         for i, pol in self.policies.items():
             a[i] = np.clip(np.nan_to_num(pol.act(obs[i])), self.low, self.high)
         return a

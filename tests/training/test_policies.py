@@ -113,3 +113,17 @@ def test_lqr_act_batch_is_act_row_by_row(values: list[float]) -> None:
     pol = LQRPolicy([[-3.906, -0.599, -0.0569]], reference_states=[0])
     obs = np.array(values).reshape(5, 4)
     np.testing.assert_allclose(pol.act_batch(obs), np.stack([pol.act(o) for o in obs]), rtol=1e-12, atol=1e-14)
+
+
+def test_maglev_smc_clocked_batch_is_one_law_per_plate() -> None:
+    """act_batch_at(obs, k) for N plates = N separate laws each at its k-th call (the clock is its only memory)."""
+    env = gym.make("safe_envs/Maglev-v0", initial_state="random").unwrapped
+    laws = [MaglevSMCPolicy(env.reference_derivatives, env.dt, params=env.nominal_params) for _ in range(6)]
+    batch = MaglevSMCPolicy(env.reference_derivatives, env.dt, params=env.nominal_params)
+    assert batch.clocked_batch
+    rng = np.random.default_rng(4)
+    obs = np.stack([env.reset(seed=i)[0] for i in range(6)])
+    for k in range(4300):  # past the reference's start (2 s = 4000 periods), so the clock matters
+        obs = obs + rng.normal(0.0, 1e-5, size=obs.shape)
+        want = np.stack([law.act(o) for law, o in zip(laws, obs)])
+        np.testing.assert_array_equal(batch.act_batch_at(obs, k), want)

@@ -46,5 +46,13 @@ class NominalPolicy:
         """The actions for a batch of observations (N, obs_dim) (default: :meth:`act` row by row)."""
         return np.stack([self.act(o) for o in obs])
 
+    #: whether the law's only memory is its clock and :meth:`act_batch_at` is vectorized: one instance
+    #: serves N envs that started together
+    clocked_batch: bool = False
+
+    def act_batch_at(self, obs: Array, k: int) -> Array:
+        """The actions for N envs (N, obs_dim) at their ``k``-th call since reset, all at once."""
+        raise NotImplementedError
+
     def reset(self) -> None:
         """Forget the memory of the previous episode (none by default)."""

@@ -85,17 +85,24 @@ class MaglevSMCPolicy(NominalPolicy):
     def reset(self) -> None:
         self._k = 0
 
+    clocked_batch = True
+
     def act(self, obs: Array) -> Array:
-        x = obs[: self.n]
-        t = self._k * self.dt
+        u = self.act_batch_at(np.asarray(obs)[None, :], self._k)[0]
         self._k += 1
+        return u
+
+    def act_batch_at(self, obs: Array, k: int) -> Array:
+        """(F.22) for N plates (N, obs_dim) at the policy's ``k``-th period, t = k dt (s); (N, 3) currents."""
+        x = obs[:, : self.n]
         yy = self._y(x)
-        y, ydot = yy[:3], yy[3:]
+        y, ydot = yy[:, :3], yy[:, 3:]
         fg = self._fg(x)
-        fy, gy = fg[:3], fg[3:].reshape(3, 3)
-        yd, yd1, yd2 = self.reference(t)
+        fy, gy = fg[:, :3], fg[:, 3:].reshape(-1, 3, 3)
+        yd, yd1, yd2 = self.reference(k * self.dt)
         e, e1 = y - yd, ydot - yd1
         s = e1 + self.lam * e  # (F.16)
         nominal = yd2 - self.lam * e1
         K = self.beta * self.eta + (self.beta - 1.0) * (np.abs(fy) + np.abs(nominal))  # (F.21)
-        return np.linalg.solve(gy, -fy + nominal - K * np.clip(s / self.phi, -1.0, 1.0))  # (F.22)
+        rhs = -fy + nominal - K * np.clip(s / self.phi, -1.0, 1.0)
+        return np.linalg.solve(gy, rhs[..., None])[..., 0]  # (F.22)
