@@ -422,7 +422,7 @@ class OSQPSolver(Solver):
 
 def hildreth(
     P: Array, q: Array, M: Array, gamma: Array, max_iter: int = 2000, tol: float = 1e-12, lam0: Array | None = None
-) -> tuple[Array, Array, Array, int]:
+) -> tuple[Array, Array, Array, Any]:
     r"""Hildreth's procedure for :math:`\min \tfrac12 z^TPz + q^Tz` s.t. :math:`Mz \le \gamma`, batched.
 
     Dual coordinate ascent on :math:`\lambda \ge 0`: with :math:`H = MP^{-1}M^T`,
@@ -431,36 +431,86 @@ def hildreth(
     then :math:`z = -P^{-1}(q + M^T\lambda)`.
 
     Shapes: ``P`` (…, n, n), ``q`` (…, n), ``M`` (…, k, n), ``gamma`` (…, k), any
-    leading batch axes; ``lam0`` warm-starts the multipliers. Returns ``(z, lam, converged, sweeps)``.
+    leading batch axes; ``lam0`` warm-starts the multipliers. Each problem sweeps
+    until it has converged or made ``max_iter`` sweeps (the sweeps run compiled,
+    problem by problem, so a problem's result does not depend on the others in
+    its batch). Returns ``(z, lam, converged, sweeps)``, ``sweeps`` per problem
+    (an int for a single problem).
     """
+    P, q, M, gamma = (np.asarray(v, dtype=np.float64) for v in (P, q, M, gamma))
+    lead = q.shape[:-1]
+    n, k = q.shape[-1], gamma.shape[-1]
     Pinv = np.linalg.inv(P)
     MPi = M @ Pinv
     H = MPi @ np.swapaxes(M, -1, -2)
     d = gamma + np.einsum("...kn,...n->...k", MPi, q)
-    k = M.shape[-2]
     lam = np.zeros(d.shape) if lam0 is None else np.array(lam0, dtype=np.float64)
-    diag = np.diagonal(H, axis1=-2, axis2=-1)
-    safe_diag = np.where(diag > 0, diag, 1.0)
-    converged = np.zeros(d.shape[:-1], dtype=bool)
 
-    def primal(lam: Array) -> Array:
-        return -np.einsum("...nm,...m->...n", Pinv, q + np.einsum("...kn,...k->...n", M, lam))
+    def rows(v: Array, *shape: int) -> Array:
+        return np.ascontiguousarray(np.broadcast_to(v, lead + shape).reshape((-1,) + shape))
 
-    z = primal(lam)
-    sweeps = 0
-    while sweeps < max_iter and not np.all(converged):
-        sweeps += 1
-        for i in range(k):
-            w = -(d[..., i] + np.einsum("...j,...j->...", H[..., i, :], lam) - diag[..., i] * lam[..., i])
-            lam[..., i] = np.where(diag[..., i] > 0, np.maximum(0.0, w / safe_diag[..., i]), 0.0)
-        # stop when the primal iterate is feasible and has settled: with parallel rows (a scalar input
-        # and its bounds) the dual is singular and its multipliers may keep trading weight forever
-        z_new = primal(lam)
-        settled = np.max(np.abs(z_new - z), axis=-1, initial=0.0) <= tol * (1.0 + np.max(np.abs(z_new), axis=-1))
-        gap = np.einsum("...kn,...n->...k", M, z_new) - gamma
-        slack_ok = np.max(np.abs(lam * gap), axis=-1, initial=0.0) <= 1e-12  # complementary slackness
-        converged = settled & slack_ok & (np.max(gap, axis=-1, initial=-np.inf) <= 1e-10)
-        z = z_new
+    z, lam, converged, sweeps = _hildreth_sweeps(
+        rows(Pinv, n, n), rows(q, n), rows(M, k, n), rows(gamma, k), rows(H, k, k), rows(d, k), rows(lam, k),
+        int(max_iter), float(tol),
+    )  # fmt: skip
+    if not lead:
+        return z[0], lam[0], converged[0], int(sweeps[0])
+    return z.reshape(lead + (n,)), lam.reshape(lead + (k,)), converged.reshape(lead), sweeps.reshape(lead)
+
+
+@numba.njit(cache=True)
+def _hildreth_sweeps(
+    Pinv: Array, q: Array, M: Array, gamma: Array, H: Array, d: Array, lam0: Array, max_iter: int, tol: float
+) -> tuple[Array, Array, Array, Array]:
+    """The sweeps of :func:`hildreth`, problem by problem: (B, ...) arrays in, (z, lam, converged, sweeps) out.
+
+    A problem stops when its primal iterate is feasible (1e-10), has settled (relative ``tol``) and
+    satisfies complementary slackness (1e-12): with parallel rows (a scalar input and its bounds)
+    the dual is singular and its multipliers may keep trading weight forever.
+    """
+    B, k, n = M.shape
+    z = np.empty((B, n))
+    lam = lam0.copy()
+    converged = np.zeros(B, dtype=np.bool_)
+    sweeps = np.zeros(B, dtype=np.int64)
+    z_new = np.empty(n)
+    for b in range(B):
+        for r in range(n):  # z = -P^-1 (q + M^T lam)
+            acc = 0.0
+            for c in range(n):
+                mt = q[b, c]
+                for i in range(k):
+                    mt += M[b, i, c] * lam[b, i]
+                acc += Pinv[b, r, c] * mt
+            z[b, r] = -acc
+        while sweeps[b] < max_iter and not converged[b]:
+            sweeps[b] += 1
+            for i in range(k):
+                acc = d[b, i]
+                for j in range(k):
+                    acc += H[b, i, j] * lam[b, j]
+                w = -(acc - H[b, i, i] * lam[b, i])
+                lam[b, i] = max(0.0, w / H[b, i, i]) if H[b, i, i] > 0.0 else 0.0
+            step, size = 0.0, 0.0
+            for r in range(n):
+                acc = 0.0
+                for c in range(n):
+                    mt = q[b, c]
+                    for i in range(k):
+                        mt += M[b, i, c] * lam[b, i]
+                    acc += Pinv[b, r, c] * mt
+                z_new[r] = -acc
+                step = max(step, abs(z_new[r] - z[b, r]))
+                size = max(size, abs(z_new[r]))
+            worst_gap, worst_slack = -np.inf, 0.0
+            for i in range(k):
+                gap = -gamma[b, i]
+                for c in range(n):
+                    gap += M[b, i, c] * z_new[c]
+                worst_gap = max(worst_gap, gap)
+                worst_slack = max(worst_slack, abs(lam[b, i] * gap))
+            converged[b] = step <= tol * (1.0 + size) and worst_slack <= 1e-12 and worst_gap <= 1e-10
+            z[b] = z_new
     return z, lam, converged, sweeps
 
 
