@@ -459,6 +459,20 @@ def hildreth(
 
 
 @numba.njit(cache=True)
+def _primal(Pinv: Array, q: Array, M: Array, lam: Array, out: Array) -> None:
+    """z = -P^-1 (q + M^T lam) of one problem, into ``out``."""
+    n, k = q.shape[0], lam.shape[0]
+    for r in range(n):
+        acc = 0.0
+        for c in range(n):
+            mt = q[c]
+            for i in range(k):
+                mt += M[i, c] * lam[i]
+            acc += Pinv[r, c] * mt
+        out[r] = -acc
+
+
+@numba.njit(cache=True)
 def _hildreth_sweeps(
     Pinv: Array, q: Array, M: Array, gamma: Array, H: Array, d: Array, lam0: Array, max_iter: int, tol: float
 ) -> tuple[Array, Array, Array, Array]:
@@ -475,14 +489,7 @@ def _hildreth_sweeps(
     sweeps = np.zeros(B, dtype=np.int64)
     z_new = np.empty(n)
     for b in range(B):
-        for r in range(n):  # z = -P^-1 (q + M^T lam)
-            acc = 0.0
-            for c in range(n):
-                mt = q[b, c]
-                for i in range(k):
-                    mt += M[b, i, c] * lam[b, i]
-                acc += Pinv[b, r, c] * mt
-            z[b, r] = -acc
+        _primal(Pinv[b], q[b], M[b], lam[b], z[b])
         while sweeps[b] < max_iter and not converged[b]:
             sweeps[b] += 1
             for i in range(k):
@@ -491,15 +498,9 @@ def _hildreth_sweeps(
                     acc += H[b, i, j] * lam[b, j]
                 w = -(acc - H[b, i, i] * lam[b, i])
                 lam[b, i] = max(0.0, w / H[b, i, i]) if H[b, i, i] > 0.0 else 0.0
+            _primal(Pinv[b], q[b], M[b], lam[b], z_new)
             step, size = 0.0, 0.0
             for r in range(n):
-                acc = 0.0
-                for c in range(n):
-                    mt = q[b, c]
-                    for i in range(k):
-                        mt += M[b, i, c] * lam[b, i]
-                    acc += Pinv[b, r, c] * mt
-                z_new[r] = -acc
                 step = max(step, abs(z_new[r] - z[b, r]))
                 size = max(size, abs(z_new[r]))
             worst_gap, worst_slack = -np.inf, 0.0
