@@ -1,4 +1,4 @@
-"""Native vector envs: N copies of a plant stepped at once with NumPy.
+"""Native vector envs: N copies of a plant stepped at once (NumPy, and Numba kernels for the RK4 step).
 
 :class:`SafeControlVectorEnv` is the ``vector_entry_point`` of every plant
 (``gym.make_vec(id, num_envs=N)``). It keeps one scalar env as a *template*
@@ -8,7 +8,10 @@ one (saturate, actuate, RK4 with the input held, post-integrate, measure,
 reward, barriers): the same plant hooks in their batch form (see the base
 class), the true dynamics compiled once with the parameters as arguments
 (:class:`safe_envs.model.ParametricDynamics`), so that every env may have its
-own parameters (its own mismatch) without another compilation.
+own parameters (its own mismatch) without another compilation. The RK4 step is
+one compiled loop over the envs (:mod:`safe_envs.kernels`) built from the
+plant's symbolic derivative (``_derivative_exprs``, with time-varying signals
+such as a leader's acceleration); a plant without one is integrated in NumPy.
 
 Seeds follow ``SyncVectorEnv``: ``reset(seed=s)`` seeds env ``i`` with ``s + i``,
 so env ``i`` replays ``gym.make(id).reset(seed=s + i)`` step for step.
