@@ -321,6 +321,23 @@ def restore(P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tup
     return z, f"restoration (daqp exit {int(flag)})", ok, int(info.get("iterations", 0))
 
 
+def solve_exact(P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, str, bool, int]:
+    r""":math:`\min \tfrac12 z^TPz + q^Tz` s.t. :math:`Az \ge b`, :math:`lo \le z \le hi`, exactly (DAQP).
+
+    The fallback of an iterative solver that did not converge. Returns ``(z, status, solved, iterations)``;
+    ``solved`` is False when DAQP finds the problem infeasible.
+    """
+    import daqp
+
+    k, m = A.shape
+    upper = np.concatenate([np.minimum(hi, _INF), np.full(k, _INF)])  # simple bounds on z, then the rows
+    lower = np.concatenate([np.maximum(lo, -_INF), b])
+    x, _, flag, info = daqp.solve(P, q, A, upper, lower, np.zeros(m + k, dtype=np.int32))
+    z = np.clip(np.asarray(x[:m], dtype=np.float64), lo, hi)
+    ok = int(flag) > 0 and bool(np.all(np.isfinite(z)))
+    return z, f"exact (daqp exit {int(flag)})", ok, int(info.get("iterations", 0))
+
+
 def _has_feasible_point(A: Array, b: Array, lo: Array, hi: Array) -> bool:
     """Whether ``A z >= b`` and the bounds can all hold: the least-violation problem has zero violation."""
     n = A.shape[1]
@@ -414,9 +431,15 @@ class OSQPSolver(Solver):
         if not np.all(np.isfinite(z)):
             return np.clip(np.zeros(n), lo, hi), status, False, int(res.info.iter)
         if res.info.status_val != int(S.OSQP_SOLVED) or not _feasible(z, A, b, lo, hi):
-            # inaccurate or out of iterations (degenerate rows): refine on the active set
+            # inaccurate or out of iterations (degenerate rows): refine on the active set, and when no
+            # active set passes the KKT check, solve the QP exactly
             M, g = _as_upper_rows(A, b, lo, hi)
-            z = polish(P, q, M, g, z, np.zeros(g.size))
+            z_pol = polish(P, q, M, g, z, np.zeros(g.size))
+            if z_pol is z:
+                z_ex, st, ok, _ = solve_exact(P, q, A, b, lo, hi)
+                z, status = (z_ex, f"{status}; {st}") if ok else (z, status)
+            else:
+                z = z_pol
         return z, status, _feasible(z, A, b, lo, hi), int(res.info.iter)
 
 
@@ -522,8 +545,9 @@ def polish(P: Array, q: Array, M: Array, gamma: Array, z: Array, lam: Array, tol
     of equality or violated, those with a positive multiplier, and their unions. For each,
     the KKT system :math:`[P\; M_a^T; M_a\; 0][z; \lambda] = [-q; \gamma_a]` is
     solved (least squares, for parallel rows) and the point is kept if it is
-    feasible and non-negative multipliers (non-negative least squares, robust
-    to degenerate rows) satisfy stationarity. Otherwise ``z`` is returned.
+    feasible and non-negative multipliers on the rows that hold with equality there
+    (non-negative least squares, robust to degenerate rows) satisfy stationarity:
+    the KKT conditions, so the point is the optimum. Otherwise ``z`` is returned.
     """
     gap = M @ z - gamma
     positive = lam > 0
@@ -540,10 +564,14 @@ def polish(P: Array, q: Array, M: Array, gamma: Array, z: Array, lam: Array, tol
         K[:n, n:] = Ma.T
         K[n:, :n] = Ma
         z2 = np.linalg.lstsq(K, np.concatenate([-q, ga]), rcond=None)[0][:n]
-        if not np.all(M @ z2 - gamma <= 1e-12 * (1 + np.abs(gamma))):
+        gap2 = M @ z2 - gamma
+        if not np.all(gap2 <= 1e-12 * (1 + np.abs(gamma))):
             continue
+        # multipliers only on the rows that hold with equality at z2 (complementary slackness): with
+        # dependent rows the least-squares point may leave a candidate row slack
+        tight = active & (gap2 >= -1e-9 * (1 + np.abs(gamma)))
         grad = P @ z2 + q
-        _, residual = scipy.optimize.nnls(Ma.T, -grad)
+        _, residual = scipy.optimize.nnls(M[tight].T, -grad) if np.any(tight) else (None, np.linalg.norm(grad))
         if residual <= 1e-9 * (1.0 + np.linalg.norm(grad)):
             return z2
     return z

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from safe_envs import ParameterError
@@ -43,6 +43,24 @@ def _rows_hold(u: np.ndarray, A: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: 
 
 @settings(max_examples=300, deadline=None)
 @given(problems())
+@example(  # OSQP runs out of iterations at a corner where the row is slack; its refinement finds no active set
+    (
+        np.array([-4.21714841, -4.51284941]),
+        np.array([[0.31346579, 0.01]]),
+        np.array([-0.65900828]),
+        np.array([-1.98295295, -0.67723703]),
+        np.array([1.25450062, 0.67723703]),
+    )
+)
+@example(  # two rows and a bound meet at the optimum; a least-squares point left one slack yet was certified
+    (
+        np.array([-1.0, 2.0]),
+        np.array([[0.0, -1.0], [0.5, -1.0]]),
+        np.array([0.0, 0.0]),
+        np.array([-1.0, -0.0625]),
+        np.array([1.0, 1.1875]),
+    )
+)
 def test_certified_action_satisfies_rows_and_solvers_agree(p) -> None:
     u_ref, A, b, lo, hi = p
     sols = {name: s.project(u_ref, A, b, lo, hi) for name, s in SOLVERS.items()}
