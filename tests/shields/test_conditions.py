@@ -34,10 +34,11 @@ def test_cbf_and_ecbf_rows_match_hand_formulas(px: float, pv: float) -> None:
     s = np.array([px, pv])
     A, b = CBFCondition(SPEED, DI, gamma=3.0).rows(s)
     np.testing.assert_allclose(A, [[-1.0]])  # L_g h = -1
-    np.testing.assert_allclose(b, [-3.0 * (2 - pv)])  # -L_f h - gamma h, L_f h = 0
+    # (atol: where the formula is 0, one rounding of its terms leaves 1e-16)
+    np.testing.assert_allclose(b, [-3.0 * (2 - pv)], atol=1e-12)  # -L_f h - gamma h, L_f h = 0
     A, b = ECBFCondition(WALL, DI, gains=[6.0, 5.0]).rows(s)
     np.testing.assert_allclose(A, [[-1.0]])  # L_g L_f h = -1
-    np.testing.assert_allclose(b, [-(6.0 * (1 - px) + 5.0 * (-pv))])  # -L_f^2 h - K_b eta, L_f^2 h = 0
+    np.testing.assert_allclose(b, [-(6.0 * (1 - px) + 5.0 * (-pv))], atol=1e-12)  # -L_f^2 h - K_b eta, L_f^2 h = 0
 
 
 @settings(max_examples=50, deadline=None)
