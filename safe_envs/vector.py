@@ -60,7 +60,7 @@ def _parametric(env_cls: type, params: Any) -> ParametricDynamics:
 
 @lru_cache(maxsize=64)
 def barrier_values_batch(barriers: tuple[Any, ...]) -> Any:
-    """One compiled NumPy function (B, n) -> (B, len(barriers)) of the barriers' values (cached per tuple)."""
+    """One compiled batch kernel (B, n) -> (B, len(barriers)) of the barriers' values (cached per tuple)."""
     return batch_function([b.h_expr for b in barriers], barriers[0].states)
 
 
@@ -348,12 +348,10 @@ def check_actions(actions: npt.ArrayLike, n: int, m: int) -> Array:
     if np.isfinite(a).all():
         return a
     bad = ~np.all(np.isfinite(a), axis=1)
-    if np.any(bad):
-        i = int(np.flatnonzero(bad)[0])
-        raise ActionError(
-            f"actions must be finite: env {i} (of {int(bad.sum())} with non-finite actions) got {a[i].tolist()}"
-        )
-    return a
+    i = int(np.flatnonzero(bad)[0])
+    raise ActionError(
+        f"actions must be finite: env {i} (of {int(bad.sum())} with non-finite actions) got {a[i].tolist()}"
+    )
 
 
 def make_vector_env(entry_point: str, num_envs: int = 1, **kwargs: Any) -> SafeControlVectorEnv:
