@@ -252,12 +252,12 @@ class SafeControlEnv(PlantViews, gym.Env[Array, Array]):
     def _reward_batch(self, x: Array, u: Array, ref: Array) -> Array:
         """Batched :meth:`_reward`, shape (N,)."""
         r = np.asarray(self._reward(tuple(x.T), tuple(u.T), tuple(ref.T)), dtype=np.float64)  # type: ignore[arg-type]
-        return r if r.shape == (x.shape[0],) else np.broadcast_to(r, (x.shape[0],)).copy()
+        return _fresh(r, x.shape[0])
 
     def _terminated_batch(self, x: Array) -> Array:
         """Batched :meth:`_terminated`, shape (N,) of bool."""
         d = np.asarray(self._terminated(tuple(x.T)), dtype=bool)  # type: ignore[arg-type]
-        return d if d.shape == (x.shape[0],) else np.broadcast_to(d, (x.shape[0],)).copy()
+        return _fresh(d, x.shape[0])
 
     # ------------------------------------------------------------- helpers
     def reference(self, t: float) -> Array:
@@ -347,6 +347,12 @@ class SafeControlEnv(PlantViews, gym.Env[Array, Array]):
 
     def _draw(self, ax: Any) -> None:  # pragma: no cover - overridden
         ax.text(0.5, 0.5, type(self).__name__, ha="center")
+
+
+def _fresh(v: npt.NDArray[Any], n: int) -> npt.NDArray[Any]:
+    """``v`` as a new array of shape (n,): a hook's result as is when it owns its data (no copy), else a copy
+    (a scalar broadcast, or a view of the states that the caller would overwrite)."""
+    return v if v.shape == (n,) and v.base is None else np.broadcast_to(v, (n,)).copy()
 
 
 @lru_cache(maxsize=64)
