@@ -9,10 +9,16 @@ Three solvers give the same answer and are chosen by name:
 
 ``"osqp"``
     OSQP, one workspace per problem shape set up once and updated
-    (``update``) every step, warm-started, polished.
+    (``update``) every step, warm-started, polished, its answer finished by the
+    exact solve below (OSQP's tolerances leave it off the optimum on nearly
+    parallel rows).
 ``"hildreth"``
     Hildreth's dual coordinate procedure (Hildreth 1957, the thesis's embedded
-    solver), NumPy, vectorized over a leading batch axis.
+    solver), compiled, batched; a problem its first sweeps do not settle is
+    solved exactly.
+
+The exact solves (and the restoration below) use the compiled dual active-set
+method of Goldfarb and Idnani (:mod:`shields.active_set`).
 ``"explicit"``
     the closed-form projection (2.19), (3.10), (4.21) for one row; exact with
     bounds for a scalar input.
@@ -43,10 +49,11 @@ from typing import Any
 import numba
 import numpy as np
 import numpy.typing as npt
-import scipy.optimize
 import scipy.sparse as sps
 
 from safe_envs.errors import ParameterError
+from shields.active_set import STATUS as ACTIVE_SET_STATUS
+from shields.active_set import solve_qp, solve_qp_batch
 
 __all__ = [
     "Solution",
@@ -284,9 +291,6 @@ class Solver:
         raise NotImplementedError
 
 
-_INF = 1e30  # what DAQP reads as an infinite bound
-
-
 def _as_upper_rows(A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, Array]:
     """Rows ``A z >= b`` and finite bounds as ``M z <= g`` (Hildreth's form)."""
     n = A.shape[1]
@@ -295,54 +299,51 @@ def _as_upper_rows(A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, Arr
     return np.concatenate([-A, eye[fh], -eye[fl]], axis=0), np.concatenate([-b, hi[fh], -lo[fl]])
 
 
-def restore(P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, str, bool, int]:
-    r"""The restoration QP, solved exactly by a dual active-set method (DAQP).
+def _restoration_problem(
+    P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array
+) -> tuple[Array, Array, Array, Array, Array, Array]:
+    """The restoration QP in the variables [z, sigma] for a batch (leading axis B of q, A, b; P, lo, hi shared)."""
+    B, k, m = A.shape
+    H = np.zeros((m + k, m + k))
+    H[:m, :m] = P
+    H[m:, m:] = 2.0 * SLACK_WEIGHT * np.eye(k)
+    f = np.concatenate([q, np.zeros((B, k))], axis=1)
+    C = np.concatenate([A, np.broadcast_to(np.eye(k), (B, k, k))], axis=2)
+    return H, f, C, b, np.concatenate([lo, np.zeros(k)]), np.concatenate([hi, np.full(k, np.inf)])
+
+
+def restore_batch(P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, Array, Array]:
+    r"""The restoration QP of B problems (shared ``P``, ``lo``, ``hi``), solved exactly.
 
     :math:`\min_{z,\sigma} \tfrac12 z^TPz + q^Tz + \rho\|\sigma\|^2` s.t.
     :math:`Az + \sigma \ge b`, :math:`\sigma \ge 0`, :math:`lo \le z \le hi`, with
     :math:`\rho` = :data:`SLACK_WEIGHT`. Its condition number is about
-    :math:`\rho`, where ADMM (OSQP) and coordinate ascent (Hildreth) stall; an
-    active-set method is exact. Returns ``(z, status, solved, iterations)``.
+    :math:`\rho`, where ADMM (OSQP) and coordinate ascent (Hildreth) stall; the
+    dual active-set method (:mod:`shields.active_set`) is exact. Returns
+    ``(z (B, m), solved (B,), steps (B,))``.
     """
-    import daqp
+    m = P.shape[0]
+    x, code, steps = solve_qp_batch(*_restoration_problem(P, q, A, b, lo, hi))
+    z = np.clip(x[:, :m], lo, hi)
+    return z, (code == 0) & np.isfinite(z).all(axis=1), steps
 
-    k, m = A.shape
-    H = np.zeros((m + k, m + k))
-    H[:m, :m] = P
-    H[m:, m:] = 2.0 * SLACK_WEIGHT * np.eye(k)
-    f = np.concatenate([q, np.zeros(k)])
-    # simple bounds first (z, sigma), then the rows A z + sigma >= b
-    C = np.concatenate([A, np.eye(k)], axis=1)
-    upper = np.concatenate([np.minimum(hi, _INF), np.full(k, _INF), np.full(k, _INF)])
-    lower = np.concatenate([np.maximum(lo, -_INF), np.zeros(k), b])
-    x, _, flag, info = daqp.solve(H, f, C, upper, lower, np.zeros(m + 2 * k, dtype=np.int32))
-    z = np.clip(np.asarray(x[:m], dtype=np.float64), lo, hi)
-    ok = int(flag) > 0 and bool(np.all(np.isfinite(z)))
-    return z, f"restoration (daqp exit {int(flag)})", ok, int(info.get("iterations", 0))
+
+def restore(P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, str, bool, int]:
+    """:func:`restore_batch` for one problem; returns ``(z, status, solved, steps)``."""
+    z, ok, steps = restore_batch(P, q[None], A[None], b[None], lo, hi)
+    return z[0], f"restoration ({'solved' if ok[0] else 'failed'})", bool(ok[0]), int(steps[0])
 
 
 def solve_exact(P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, str, bool, int]:
-    r""":math:`\min \tfrac12 z^TPz + q^Tz` s.t. :math:`Az \ge b`, :math:`lo \le z \le hi`, exactly (DAQP).
+    r""":math:`\min \tfrac12 z^TPz + q^Tz` s.t. :math:`Az \ge b`, :math:`lo \le z \le hi`, exactly.
 
-    The fallback of an iterative solver that did not converge. Returns ``(z, status, solved, iterations)``;
-    ``solved`` is False when DAQP finds the problem infeasible.
+    The dual active-set method of :mod:`shields.active_set`. Returns ``(z, status, solved, steps)``;
+    ``solved`` is False when the problem is infeasible (certified) or the method ran out of steps.
     """
-    import daqp
-
-    k, m = A.shape
-    upper = np.concatenate([np.minimum(hi, _INF), np.full(k, _INF)])  # simple bounds on z, then the rows
-    lower = np.concatenate([np.maximum(lo, -_INF), b])
-    x, _, flag, info = daqp.solve(P, q, A, upper, lower, np.zeros(m + k, dtype=np.int32))
-    z = np.clip(np.asarray(x[:m], dtype=np.float64), lo, hi)
-    ok = int(flag) > 0 and bool(np.all(np.isfinite(z)))
-    return z, f"exact (daqp exit {int(flag)})", ok, int(info.get("iterations", 0))
-
-
-def _has_feasible_point(A: Array, b: Array, lo: Array, hi: Array) -> bool:
-    """Whether ``A z >= b`` and the bounds can all hold: the least-violation problem has zero violation."""
-    n = A.shape[1]
-    z, _, ok, _ = restore(1e-9 * np.eye(n), np.zeros(n), A, b, lo, hi)
-    return ok and _feasible(z, A, b, lo, hi)
+    z, code, steps = solve_qp(P, q, A, b, lo, hi)
+    z = np.clip(z, lo, hi)
+    ok = code == 0 and bool(np.all(np.isfinite(z)))
+    return z, f"exact ({ACTIVE_SET_STATUS[code]})", ok, steps
 
 
 def _feasible(z: Array, A: Array, b: Array, lo: Array, hi: Array) -> bool:
@@ -430,16 +431,14 @@ class OSQPSolver(Solver):
             return np.clip(np.nan_to_num(z), lo, hi), status, False, int(res.info.iter)
         if not np.all(np.isfinite(z)):
             return np.clip(np.zeros(n), lo, hi), status, False, int(res.info.iter)
-        if res.info.status_val != int(S.OSQP_SOLVED) or not _feasible(z, A, b, lo, hi):
-            # inaccurate or out of iterations (degenerate rows): refine on the active set, and when no
-            # active set passes the KKT check, solve the QP exactly
-            M, g = _as_upper_rows(A, b, lo, hi)
-            z_pol = polish(P, q, M, g, z, np.zeros(g.size))
-            if z_pol is z:
-                z_ex, st, ok, _ = solve_exact(P, q, A, b, lo, hi)
-                z, status = (z_ex, f"{status}; {st}") if ok else (z, status)
-            else:
-                z = z_pol
+        # OSQP stops at tolerances on its residuals: with nearly parallel rows that leaves the action
+        # up to 1e-5 off the optimum (its polish included), and an inaccurate or unfinished solve
+        # further. The exact dual active-set solve (a few microseconds) finishes it.
+        z_ex, st, ok, _ = solve_exact(P, q, A, b, lo, hi)
+        if ok:
+            z = z_ex
+            if res.info.status_val != int(S.OSQP_SOLVED):
+                status = f"{status}; {st}"
         return z, status, _feasible(z, A, b, lo, hi), int(res.info.iter)
 
 
@@ -538,59 +537,22 @@ def _hildreth_sweeps(
     return z, lam, converged, sweeps
 
 
-def polish(P: Array, q: Array, M: Array, gamma: Array, z: Array, lam: Array, tol: float = 1e-6) -> Array:
-    r"""Refine an approximate solution of :math:`\min \tfrac12 z^TPz + q^Tz`, :math:`Mz \le \gamma` on its active set.
-
-    Candidate active sets, in turn: the rows within ``tol`` (times 1e-3 to 1e4)
-    of equality or violated, those with a positive multiplier, and their unions. For each,
-    the KKT system :math:`[P\; M_a^T; M_a\; 0][z; \lambda] = [-q; \gamma_a]` is
-    solved (least squares, for parallel rows) and the point is kept if it is
-    feasible and non-negative multipliers on the rows that hold with equality there
-    (non-negative least squares, robust to degenerate rows) satisfy stationarity:
-    the KKT conditions, so the point is the optimum. Otherwise ``z`` is returned.
-    """
-    gap = M @ z - gamma
-    positive = lam > 0
-    n = z.size
-    candidates = [gap > -t for t in (tol * 1e-3, tol, tol * 1e2, tol * 1e4)]
-    candidates += [positive] + [c | positive for c in candidates]
-    for active in candidates:
-        if not np.any(active):
-            continue
-        Ma, ga = M[active], gamma[active]
-        k = int(active.sum())
-        K = np.zeros((n + k, n + k))
-        K[:n, :n] = P
-        K[:n, n:] = Ma.T
-        K[n:, :n] = Ma
-        z2 = np.linalg.lstsq(K, np.concatenate([-q, ga]), rcond=None)[0][:n]
-        gap2 = M @ z2 - gamma
-        if not np.all(gap2 <= 1e-12 * (1 + np.abs(gamma))):
-            continue
-        # multipliers only on the rows that hold with equality at z2 (complementary slackness): with
-        # dependent rows the least-squares point may leave a candidate row slack
-        tight = active & (gap2 >= -1e-9 * (1 + np.abs(gamma)))
-        grad = P @ z2 + q
-        _, residual = scipy.optimize.nnls(M[tight].T, -grad) if np.any(tight) else (None, np.linalg.norm(grad))
-        if residual <= 1e-9 * (1.0 + np.linalg.norm(grad)):
-            return z2
-    return z
-
-
 class HildrethSolver(Solver):
     """Hildreth's QP procedure (the thesis's embedded solver).
 
     Parameters
     ----------
     max_iter : int
-        Maximum number of sweeps (default 1000); every 20 sweeps the iterate is refined on its active
-        set (:func:`polish`), which ends the sweeps once it passes the KKT check.
+        Maximum number of sweeps (default 1000). A problem the first :attr:`EXACT_AFTER` sweeps do not
+        settle is solved exactly (:mod:`shields.active_set`): its optimum, or a certificate that the
+        rows and bounds are infeasible (whose multipliers would diverge); the sweeps go on only when
+        that solve runs out of steps.
     tol : float
         Relative change of the multipliers that ends the sweeps (default 1e-12).
     """
 
     name = "hildreth"
-    POLISH_EVERY = 20
+    EXACT_AFTER = 20
 
     def __init__(self, max_iter: int = 1000, tol: float = 1e-12) -> None:
         if not isinstance(max_iter, int) or max_iter < 1:
@@ -602,23 +564,32 @@ class HildrethSolver(Solver):
 
     def _solve_qp(self, P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, str, bool, int]:
         M, g = _as_upper_rows(A, b, lo, hi)
-        # sweeps in chunks, each followed by an exact refinement on the active set; a refinement
-        # that passes the KKT check is the optimum, so the sweeps stop there
-        lam, sweeps, conv, polished = None, 0, False, False
-        while sweeps < self.max_iter and not (conv or polished):
-            chunk = min(self.POLISH_EVERY, self.max_iter - sweeps)
-            z, lam, conv_arr, done = hildreth(P, q, M, g, chunk, self.tol, lam0=lam)
-            sweeps += done
-            conv = bool(conv_arr)
-            if sweeps == done and not conv and not _has_feasible_point(A, b, lo, hi):
-                # an infeasible problem makes the multipliers diverge: stop after the first chunk
-                # (no refinement: it only returns feasible points)
-                return np.clip(z, lo, hi), "infeasible (certified after the first sweeps)", False, sweeps
-            z_pol = polish(P, q, M, g, z, lam)
-            polished = z_pol is not z
-            z = z_pol
+        z, lam, conv, sweeps = hildreth(P, q, M, g, min(self.EXACT_AFTER, self.max_iter), self.tol)
+        z_ex, code = z, 0
+        if not conv:
+            z_ex, code, _ = solve_qp(P, q, A, b, lo, hi)
+        return self._after_sweeps(P, q, M, g, A, b, lo, hi, z, lam, bool(conv), int(sweeps), z_ex, code)
+
+    def _after_sweeps(
+        self, P: Array, q: Array, M: Array, g: Array, A: Array, b: Array, lo: Array, hi: Array,
+        z: Array, lam: Array, conv: bool, sweeps: int, z_ex: Array, code: int,
+    ) -> tuple[Array, str, bool, int]:  # fmt: skip
+        """One problem's result from its first sweeps (z, lam, conv) and, when they did not converge, its
+        exact solution (z_ex and its :data:`shields.active_set.STATUS` code)."""
+        if conv:
+            ok = _feasible(z, A, b, lo, hi)
+            return np.clip(z, lo, hi), "solved" if ok else "infeasible", ok, sweeps
+        if code == 1:  # the multipliers of an infeasible problem diverge: certified, no more sweeps
+            return np.clip(z, lo, hi), "infeasible (certified after the first sweeps)", False, sweeps
+        if code == 0:
+            ok = _feasible(z_ex, A, b, lo, hi)
+            return np.clip(z_ex, lo, hi), "solved" if ok else "infeasible", ok, sweeps
+        more = self.max_iter - sweeps  # the exact method ran out of steps: sweep on
+        if more > 0:
+            z, lam, conv_arr, done = hildreth(P, q, M, g, more, self.tol, lam0=lam)
+            conv, sweeps = bool(conv_arr), sweeps + int(done)
         ok = _feasible(z, A, b, lo, hi)
-        status = "solved" if (ok and (conv or polished)) else ("solved (max sweeps)" if ok else "infeasible")
+        status = "solved" if (ok and conv) else ("solved (max sweeps)" if ok else "infeasible")
         return np.clip(z, lo, hi), status, ok, sweeps
 
     def _solve_batch(
@@ -626,10 +597,9 @@ class HildrethSolver(Solver):
     ) -> None:
         """Hildreth's sweeps on every problem of ``need`` at once, each as :meth:`_project` solves it.
 
-        The scaling, the unconstrained optimum, the sweeps (chunks of :attr:`POLISH_EVERY`)
-        and the stopping tests are vectorized; the refinement on the active set and the
-        restoration of an infeasible problem run per problem. Problems with an input-free
-        row take the scalar path.
+        The scaling, the unconstrained optimum, the sweeps, the stopping tests, the exact
+        solves and the restoration of infeasible problems are vectorized or compiled over the
+        batch. Problems with an input-free row take the scalar path.
         """
         bs = self._scaling_of(lo, hi)
         As = A[need] * bs.s
@@ -654,9 +624,11 @@ class HildrethSolver(Solver):
             M, g = _as_upper_rows_batch(As[todo], bb[todo], bs.zlo, bs.zhi)
             zt, st, okt, itt = self._sweeps(P[todo], q[todo], M, g, As[todo], bb[todo], bs.zlo, bs.zhi)
             z[todo], stat[todo], ok[todo], its[todo] = zt, st, okt, itt
-        for j in np.flatnonzero(~ok):  # restoration, per problem (exact, DAQP)
-            zr, st2, _, _ = restore(bs.P, q[j], As[j], bb[j], bs.zlo, bs.zhi)
-            z[j], stat[j] = zr, f"{stat[j]}; restored ({st2})"
+        bad = np.flatnonzero(~ok)
+        if bad.size:  # the restoration, exact, all at once
+            z[bad], solved, _ = restore_batch(bs.P, q[bad], As[bad], bb[bad], bs.zlo, bs.zhi)
+            for j, fine in zip(bad, solved):
+                stat[j] = f"{stat[j]}; restored (restoration ({'solved' if fine else 'failed'}))"
         uu = np.clip(bs.c + bs.s * z, lo, hi)
         out.u[idx], out.feasible[idx], out.status[idx] = uu, ok, stat
         out.slack[idx] = np.max(row_violation(uu, A[idx], b[idx]), axis=-1, initial=0.0)
@@ -664,39 +636,25 @@ class HildrethSolver(Solver):
     def _sweeps(
         self, P: Array, q: Array, M: Array, g: Array, A: Array, b: Array, lo: Array, hi: Array
     ) -> tuple[Array, Array, Array, Array]:
-        """The chunked sweeps of :meth:`_solve_qp` for a batch; returns z, status, solved, sweeps."""
-        n_b = len(q)
-        z = np.zeros(q.shape)
-        lam = np.zeros(g.shape)
-        sweeps = np.zeros(n_b, dtype=np.int64)
-        done = np.zeros(n_b, dtype=bool)
-        conv = np.zeros(n_b, dtype=bool)
-        hopeless = np.zeros(n_b, dtype=bool)
-        first = True
-        while True:
-            act = np.flatnonzero(~done & (sweeps < self.max_iter))
-            if act.size == 0:
-                break
-            chunk = int(min(self.POLISH_EVERY, self.max_iter - sweeps[act].min()))
-            za, la, ca, k = hildreth(P[act], q[act], M[act], g[act], chunk, self.tol, lam0=lam[act])
-            sweeps[act] += k
-            lam[act] = la
-            for j, i in enumerate(act):
-                zj = za[j]
-                conv[i] = bool(ca[j])
-                if first and not ca[j] and not _has_feasible_point(A[i], b[i], lo, hi):
-                    hopeless[i] = done[i] = True  # (as _solve_qp: no refinement of an infeasible problem)
-                    z[i] = np.clip(zj, lo, hi)
-                    continue
-                zp = polish(P[i], q[i], M[i], g[i], zj, la[j])
-                z[i] = zp
-                if ca[j] or zp is not zj:
-                    done[i] = True
-            first = False
-        ok = _feasible_batch(z, A, b, lo, hi) & ~hopeless
-        stat = np.where(ok & (conv | done), "solved", np.where(ok, "solved (max sweeps)", "infeasible"))
-        stat = np.where(hopeless, "infeasible (certified after the first sweeps)", stat).astype(object)
-        return np.clip(z, lo, hi), stat, ok, sweeps
+        """:meth:`_solve_qp` for a batch (first sweeps and exact solves vectorized); z, status, solved, sweeps."""
+        z, lam, conv, sweeps = hildreth(P, q, M, g, min(self.EXACT_AFTER, self.max_iter), self.tol)
+        z_ex, code = z.copy(), np.zeros(len(q), dtype=np.int64)
+        todo = np.flatnonzero(~conv)
+        if todo.size:
+            z_ex[todo], code[todo], _ = solve_qp_batch(P[todo], q[todo], A[todo], b[todo], lo, hi)
+        ok = np.zeros(len(q), dtype=bool)
+        stat = np.empty(len(q), dtype=object)
+        easy = code < 2  # converged (code 0), solved exactly or certified infeasible
+        zz = np.where((conv | (code == 1))[:, None], z, z_ex)
+        ok[easy] = _feasible_batch(zz[easy], A[easy], b[easy], lo, hi) & (conv[easy] | (code[easy] == 0))
+        stat[easy] = np.where(ok[easy], "solved", "infeasible")
+        stat[easy & ~conv & (code == 1)] = "infeasible (certified after the first sweeps)"
+        z = np.clip(zz, lo, hi)
+        for i in np.flatnonzero(~easy):
+            z[i], stat[i], ok[i], sweeps[i] = self._after_sweeps(
+                P[i], q[i], M[i], g[i], A[i], b[i], lo, hi, z[i], lam[i], False, int(sweeps[i]), z_ex[i], 2
+            )
+        return z, stat, ok, sweeps
 
 
 def _as_upper_rows_batch(A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, Array]:

@@ -61,6 +61,9 @@ def _rows_hold(u: np.ndarray, A: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: 
         np.array([1.0, 1.1875]),
     )
 )
+@example(  # rows 1e-5 rad apart: OSQP (polished) stopped 5e-6 off the optimum (0, 0) within its tolerances
+    (np.array([0.0, -1.0]), np.array([[0.0, 1.0], [1e-5, 1.0]]), np.zeros(2), -np.ones(2), np.ones(2))
+)
 def test_certified_action_satisfies_rows_and_solvers_agree(p) -> None:
     u_ref, A, b, lo, hi = p
     sols = {name: s.project(u_ref, A, b, lo, hi) for name, s in SOLVERS.items()}
