@@ -314,14 +314,15 @@ class ControlAffineModel:
 
         Returns
         -------
-        A : ndarray, shape (n, n)
-        B : ndarray, shape (n, m)
+        A : ndarray, shape (n, n), or (B, n, n) for states (B, n)
+        B : ndarray, shape (n, m), or (B, n, m)
         """
         x0 = self._check_x(x0)
         u0 = np.zeros(self.m) if u0 is None else self._check_u(u0)
-        z = np.concatenate([x0, u0])
-        A = self._c.jac_x(z).reshape(self.n, self.n)
-        B = self._c.jac_u(z).reshape(self.n, self.m)
+        batch = np.broadcast_shapes(x0.shape[:-1], u0.shape[:-1])
+        z = np.concatenate([np.broadcast_to(x0, batch + (self.n,)), np.broadcast_to(u0, batch + (self.m,))], axis=-1)
+        A = self._c.jac_x(z).reshape(batch + (self.n, self.n))
+        B = self._c.jac_u(z).reshape(batch + (self.n, self.m))
         return A, B
 
     def linearized(
@@ -375,12 +376,15 @@ class ControlAffineModel:
 
 
 def zoh(A: npt.ArrayLike, B: npt.ArrayLike, dt: float) -> tuple[Array, Array]:
-    """Zero-order-hold discretization of (A, B) over ``dt`` seconds via one matrix exponential."""
+    """Zero-order-hold discretization of (A, B) over ``dt`` seconds via one matrix exponential.
+
+    ``A`` (..., n, n) and ``B`` (..., n, m) may have leading batch axes (one exponential per matrix).
+    """
     A = np.asarray(A, dtype=float)
     B = np.asarray(B, dtype=float)
-    n, m = B.shape
-    M = np.zeros((n + m, n + m))
-    M[:n, :n] = A * dt
-    M[:n, n:] = B * dt
+    n, m = B.shape[-2:]
+    M = np.zeros(B.shape[:-2] + (n + m, n + m))
+    M[..., :n, :n] = A * dt
+    M[..., :n, n:] = B * dt
     E = scipy.linalg.expm(M)
-    return E[:n, :n], E[:n, n:]
+    return E[..., :n, :n], E[..., :n, n:]

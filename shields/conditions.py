@@ -347,17 +347,14 @@ class DCBFCondition(Condition):
             return np.einsum("ij,...j->...i", self._G, x) + self._w, np.broadcast_to(
                 self._H, x.shape[:-1] + self._H.shape
             )
-        xs = x.reshape(-1, self.model.n)
-        xbar, Hs = [], []
-        m = self.model.m
-        for xi in xs:
-            # about x_k: e' = A e + f(x_k) + B u, e(0) = 0, so e(dt) = Gamma (f(x_k) + B u), Gamma = int_0^dt e^{As} ds
-            A, B = self.model.linearize(xi, np.zeros(m))
-            f0 = self.model.x_dot(xi, np.zeros(m))
-            _, GB = zoh(A, np.concatenate([B, f0.reshape(-1, 1)], axis=1), self.dt)
-            xbar.append(xi + GB[:, m])
-            Hs.append(GB[:, :m])
-        return np.array(xbar).reshape(x.shape), np.array(Hs).reshape(x.shape[:-1] + (self.model.n, self.model.m))
+        # about x_k: e' = A e + f(x_k) + B u, e(0) = 0, so e(dt) = Gamma (f(x_k) + B u), Gamma = int_0^dt e^{As} ds
+        n, m = self.model.n, self.model.m
+        xs = x.reshape(-1, n)
+        zero = np.zeros(m)
+        A, B = self.model.linearize(xs, zero)
+        f0 = self.model.x_dot(xs, zero)
+        _, GB = zoh(A, np.concatenate([B, f0[:, :, None]], axis=2), self.dt)  # one exponential per state
+        return (xs + GB[:, :, m]).reshape(x.shape), GB[:, :, :m].reshape(x.shape[:-1] + (n, m))
 
     def rows(self, x: npt.ArrayLike, t: float | Array = 0.0) -> tuple[Array, Array]:
         x = np.asarray(x, dtype=np.float64)

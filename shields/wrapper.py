@@ -291,7 +291,8 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
             u, feasible, status = np.clip(np.nan_to_num(a), self.low, self.high), False, f"{status}; non-finite"
         h_next = self.predict_barriers(x, u)
         if active and feasible and np.any(h_next < 0.0) and self._guards:
-            u, feasible, status, slack, h_next = self._guarded(a, x, t, status)
+            g = self._guarded(a[None], x[None], np.array([t]), np.array([status], dtype=object))
+            u, feasible, status, slack, h_next = g[0][0], bool(g[1][0]), g[2][0], float(g[3][0]), g[4][0]
         if active and feasible and np.any(h_next < 0.0):
             feasible, status = False, f"{status}; next sample predicted unsafe"
         corr = u - a
@@ -337,8 +338,8 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
         h_next = self.predict_barriers_batch(x, u)
         unsafe = active & feasible & (h_next < 0.0).any(axis=1)
         if self._guards and unsafe.any():
-            for i in np.flatnonzero(unsafe):
-                u[i], feasible[i], status[i], slack[i], h_next[i] = self._guarded(a[i], x[i], float(t[i]), status[i])
+            i = np.flatnonzero(unsafe)
+            u[i], feasible[i], status[i], slack[i], h_next[i] = self._guarded(a[i], x[i], t[i], status[i])
             unsafe = active & feasible & (h_next < 0.0).any(axis=1)
         for i in np.flatnonzero(unsafe) if unsafe.any() else ():
             feasible[i], status[i] = False, f"{status[i]}; next sample predicted unsafe"
@@ -383,21 +384,18 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
         with np.errstate(all="ignore"):
             return self.barrier_values(self.model.rk4_batch(x, u, self.dt / self.substeps, self.substeps))
 
-    def _guarded(self, a: Array, x: Array, t: float, status: str) -> tuple[Array, bool, str, float, Array]:
-        """Solve again with the sampling guard rows h(x_{k+1}) >= 0 added."""
+    def _guarded(self, a: Array, x: Array, t: Array, status: Array) -> tuple[Array, Array, Array, Array, Array]:
+        """Solve again with the sampling guard rows h(x_{k+1}) >= 0 added, for a batch (B, ...) of envs:
+        (u, feasible, status, slack, predicted barriers)."""
         A, b = self.rows(x, t)
         parts = [g.rows(x) for g in self._guards]
         A = np.concatenate([A, *(p[0] for p in parts)], axis=-2)
         b = np.concatenate([b, *(p[1] for p in parts)], axis=-1)
-        sol = self.solver.project(a, A, b, self.low, self.high)
-        u = sol.u if np.all(np.isfinite(sol.u)) else np.clip(np.nan_to_num(a), self.low, self.high)
-        return (
-            u,
-            sol.feasible,
-            f"{status}; sampling guard: {sol.status}",
-            float(np.max(sol.slack, initial=0.0)),
-            self.predict_barriers(x, u),
-        )
+        u, feasible, st, slack = self.solver.project_batch(a, A, b, self.low, self.high)
+        bad = ~np.isfinite(u).all(axis=1)
+        u[bad] = np.clip(np.nan_to_num(a[bad]), self.low, self.high)
+        guarded = np.array([f"{s0}; sampling guard: {s1}" for s0, s1 in zip(status, st)], dtype=object)
+        return u, feasible, guarded, slack, self.predict_barriers_batch(x, u)
 
     def predict_barriers(self, x: Array, u: Array) -> Array:
         """Barrier values at the next sample predicted with the nominal model (RK4, ``substeps`` over ``dt``)."""
