@@ -146,6 +146,42 @@ class ClfCbfQP:
         h = np.array([float(c.barrier.value(x)) for c in self.conditions])
         return ClfCbfResult(u=sol.u[:m], delta=float(sol.u[m]), feasible=sol.feasible, status=sol.status, V=V, h=h)
 
+    def solve_batch(self, x: npt.ArrayLike, t: float | Array = 0.0) -> tuple[Array, Array, Array]:
+        """The QP at B states (B, n) at once: ``(u (B, m), delta (B,), feasible (B,))``.
+
+        Each problem is solved exactly (:meth:`shields.solvers.Solver.minimize_batch`); ``F`` and
+        ``input_bounds``, when callables, get the (B, n) states and return (B, m + 1) and (B, m) arrays.
+        """
+        x = np.asarray(x, dtype=np.float64)
+        n_b, m = x.shape[0], self.model.m
+        v = self._V(x)
+        V, LfV, LgV = v[:, 0], v[:, 1], v[:, 2:]
+        rows_A = [np.concatenate([-LgV, np.ones((n_b, 1))], axis=1)[:, None, :]]
+        rows_b = [(LfV + self.c_v * V)[:, None]]
+        for c in self.conditions:
+            A, b = c.rows(x, t)
+            rows_A.append(np.concatenate([A, np.zeros(A.shape[:2] + (1,))], axis=2))
+            rows_b.append(b)
+        if self.F is None:
+            F = np.zeros((n_b, m + 1))
+        else:
+            F = np.broadcast_to(np.asarray(self.F(x) if callable(self.F) else self.F, float), (n_b, m + 1))
+        if self.input_bounds is None:
+            lo, hi = np.full((n_b, m), -np.inf), np.full((n_b, m), np.inf)
+        else:
+            lo, hi = self.input_bounds(x) if callable(self.input_bounds) else self.input_bounds
+        lo = np.broadcast_to(np.asarray(lo, float).reshape(-1, m) if np.ndim(lo) else np.full((1, m), lo), (n_b, m))
+        hi = np.broadcast_to(np.asarray(hi, float).reshape(-1, m) if np.ndim(hi) else np.full((1, m), hi), (n_b, m))
+        z, feasible = self.solver.minimize_batch(
+            self.H,
+            np.ascontiguousarray(F),
+            np.concatenate(rows_A, axis=1),
+            np.concatenate(rows_b, axis=1),
+            np.concatenate([lo, np.full((n_b, 1), -np.inf)], axis=1),
+            np.concatenate([hi, np.full((n_b, 1), np.inf)], axis=1),
+        )
+        return z[:, :m], z[:, m], feasible
+
     def __call__(self, x: npt.ArrayLike, t: float = 0.0) -> Array:
         """The control input u*(x)."""
         return self.solve(x, t).u

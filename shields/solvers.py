@@ -270,6 +270,28 @@ class Solver:
         z = np.clip(z, lo, hi)
         return Solution(u=z, feasible=feasible, status=status, slack=row_violation(z, A, b), iterations=it)
 
+    def minimize_batch(
+        self, P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array
+    ) -> tuple[Array, Array]:
+        """:meth:`minimize` for B problems with a shared ``P``: q (B, n), A (B, k, n), b (B, k), bounds (B, n).
+
+        Every problem is solved exactly by the dual active-set method in one compiled loop (as
+        OSQP's answers are finished; Hildreth's converged sweeps agree to their tolerance), the
+        infeasible ones restored. Returns ``(z (B, n), feasible (B,))``.
+        """
+        nrm = np.linalg.norm(A, axis=-1)
+        kept = nrm >= ROW_NORM_EPS
+        impossible = np.any(~kept & (b > INPUT_FREE_TOL), axis=-1)
+        scale = np.where(kept, nrm, 1.0)
+        An = np.where(kept[..., None], A / scale[..., None], 0.0)
+        bn = np.where(kept, b / scale, np.minimum(b, 0.0))  # an input-free row only decides `impossible`
+        z, code, _ = solve_qp_batch(P, q, An, bn, lo, hi)
+        feasible = (code == 0) & ~impossible
+        bad = np.flatnonzero(~feasible)
+        if bad.size:
+            z[bad] = restore_batch(P, q[bad], An[bad], bn[bad], lo[bad], hi[bad])[0]
+        return np.clip(z, lo, hi), feasible
+
     def _restore(self, sc: _Scaled) -> tuple[Array, str, bool, int]:
         return restore(sc.P, sc.q, sc.A, sc.b, sc.lo, sc.hi)
 
@@ -302,18 +324,20 @@ def _as_upper_rows(A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, Arr
 def _restoration_problem(
     P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array
 ) -> tuple[Array, Array, Array, Array, Array, Array]:
-    """The restoration QP in the variables [z, sigma] for a batch (leading axis B of q, A, b; P, lo, hi shared)."""
+    """The restoration QP in the variables [z, sigma] for a batch (leading axis B of q, A, b; P shared;
+    bounds shared (m,) or per problem (B, m))."""
     B, k, m = A.shape
     H = np.zeros((m + k, m + k))
     H[:m, :m] = P
     H[m:, m:] = 2.0 * SLACK_WEIGHT * np.eye(k)
     f = np.concatenate([q, np.zeros((B, k))], axis=1)
     C = np.concatenate([A, np.broadcast_to(np.eye(k), (B, k, k))], axis=2)
-    return H, f, C, b, np.concatenate([lo, np.zeros(k)]), np.concatenate([hi, np.full(k, np.inf)])
+    lo, hi = np.broadcast_to(lo, (B, m)), np.broadcast_to(hi, (B, m))
+    return H, f, C, b, np.concatenate([lo, np.zeros((B, k))], axis=1), np.concatenate([hi, np.full((B, k), np.inf)], 1)
 
 
 def restore_batch(P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, Array, Array]:
-    r"""The restoration QP of B problems (shared ``P``, ``lo``, ``hi``), solved exactly.
+    r"""The restoration QP of B problems (shared ``P``; bounds (m,) or (B, m)), solved exactly.
 
     :math:`\min_{z,\sigma} \tfrac12 z^TPz + q^Tz + \rho\|\sigma\|^2` s.t.
     :math:`Az + \sigma \ge b`, :math:`\sigma \ge 0`, :math:`lo \le z \le hi`, with

@@ -153,15 +153,22 @@ class _AccUpper(NominalPolicy):
             c_v=c_v,
             gamma=gamma,
             H=2 * np.diag([1.0, p_delta]),
-            F=lambda x: -2 * np.array([self.drag(x), 0.0]),
+            F=lambda x: -2 * np.stack([self.drag(x), np.zeros_like(self.drag(x))], axis=-1),
             input_bounds=lambda x: (-comfort + self.drag(x), comfort + self.drag(x)),
         )
 
-    def drag(self, x: Array) -> float:
-        return self.p.drag(float(x[0])) / self.p.mass
+    #: the QP has no memory: one instance serves a batch of envs (act_batch)
+    stateless_batch = True
+
+    def drag(self, x: Array) -> Any:
+        """F_r / M_h (m/s^2) at the state x (n,) or states (B, n)."""
+        return self.p.drag(x[..., 0]) / self.p.mass
 
     def act(self, obs: Array) -> Array:
         return self.qp(obs[: self.n])
+
+    def act_batch(self, obs: Array) -> Array:
+        return self.qp.solve_batch(obs[:, : self.n])[0]
 
     def desired_acceleration(self, obs: Array, u: Array) -> float:
         """a_h* = u - F_r / M_h (6.68)."""

@@ -5,9 +5,7 @@ env:
   id: safe_envs/AdaptiveCruise-v0
   kwargs: {initial_state: random}
 shield: {type: cbf, gamma: 1.0, solver: explicit}
-# The thesis's law is one CLF-CBF QP per env and step (about 1 ms): run it on fewer episodes with
-# shieldgym verify configs/verify/acc_cbf.yaml --agents policy --episodes 100
-agents: [uniform, bang_bang]
+agents: [uniform, bang_bang, policy]
 policy: {type: acc_upper, c_v: 5.0, gamma: 1.0, p_delta: 100.0, comfort: 2.0}  # the CLF-CBF QP (6.69)-(6.72)
 hold: 1.0
 episodes: 10000

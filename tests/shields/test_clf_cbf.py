@@ -100,3 +100,33 @@ def test_bad_arguments() -> None:
         ClfCbfQP(MODEL, (v_h - VC) ** 2, [headway_barrier()], c_v=1.0, H=np.eye(3))
     with pytest.raises(ParameterError, match="explicit"):
         ClfCbfQP(MODEL, (v_h - VC) ** 2, [headway_barrier()], c_v=1.0, solver="explicit")
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    st.lists(st.tuples(st.floats(0.0, 35.0), st.floats(-5.0, 120.0), st.floats(0.0, 30.0)), min_size=1, max_size=40),
+    st.sampled_from(["osqp", "hildreth"]),
+)
+def test_batch_solve_gives_each_state_what_solve_gives_it(states, solver: str) -> None:
+    # the comfort-bounded ACC law (6.72), with states where the headway is already broken (infeasible QPs)
+    def fr(x: np.ndarray) -> np.ndarray:
+        return P.drag(x[..., 0]) / P.mass
+
+    ctrl = ClfCbfQP(
+        MODEL,
+        (v_h - VC) ** 2,
+        [headway_barrier()],
+        c_v=5.0,
+        gamma=1.0,
+        H=2 * np.diag([1.0, 100.0]),
+        F=lambda x: -2 * np.stack([fr(x), np.zeros_like(fr(x))], axis=-1),
+        input_bounds=lambda x: (-2 + fr(x), 2 + fr(x)),
+        solver=solver,
+    )
+    X = np.array(states)
+    u, delta, feasible = ctrl.solve_batch(X)
+    for i, x in enumerate(X):
+        res = ctrl.solve(x)
+        assert feasible[i] == res.feasible
+        np.testing.assert_allclose(u[i], res.u, rtol=0, atol=1e-9 * (1 + abs(res.u[0])))
+        np.testing.assert_allclose(delta[i], res.delta, rtol=0, atol=1e-9 * (1 + abs(res.delta)))

@@ -127,3 +127,23 @@ def test_maglev_smc_clocked_batch_is_one_law_per_plate() -> None:
         obs = obs + rng.normal(0.0, 1e-5, size=obs.shape)
         want = np.stack([law.act(o) for law, o in zip(laws, obs)])
         np.testing.assert_array_equal(batch.act_batch_at(obs, k), want)
+
+
+def test_acc_law_act_batch_is_act_row_by_row_along_a_braking_episode() -> None:
+    """The ACC's CLF-CBF law (6.69)-(6.72), batched: the states of a leader-braking episode, where the CBF row and
+    the comfort bounds are active in turn, and states with a broken headway (infeasible: restored)."""
+    from training.reproduce import _make_policy
+
+    env = gym.make("safe_envs/AdaptiveCruise-v0").unwrapped
+    law = _make_policy({"type": "acc_upper", "c_v": 5.0, "gamma": 1.0, "p_delta": 100.0, "comfort": 2.0}, env)[0]
+    assert law.stateless_batch
+    obs, _ = env.reset(seed=0)
+    rows = []
+    for _ in range(900):  # 90 s: cruise, close in, follow, the leader brakes at 30 s
+        rows.append(obs)
+        obs, *_ = env.step(law.act(obs))
+    broken = np.array(rows[::50]) * np.array([1.0, 0.2, 1.0] + [1.0] * (len(obs) - 3))  # gap / 5: h < 0
+    batch = np.concatenate([np.array(rows), broken])
+    want = np.stack([law.act(o) for o in batch])
+    np.testing.assert_allclose(law.act_batch(batch), want, rtol=0, atol=1e-9)
+    assert min(law.qp.solve(o[:3]).feasible for o in broken) is False  # the restoration was exercised
