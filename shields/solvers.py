@@ -270,9 +270,7 @@ class Solver:
         z = np.clip(z, lo, hi)
         return Solution(u=z, feasible=feasible, status=status, slack=row_violation(z, A, b), iterations=it)
 
-    def minimize_batch(
-        self, P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array
-    ) -> tuple[Array, Array]:
+    def minimize_batch(self, P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, Array]:
         """:meth:`minimize` for B problems with a shared ``P``: q (B, n), A (B, k, n), b (B, k), bounds (B, n).
 
         Every problem is solved exactly by the dual active-set method in one compiled loop (as
