@@ -16,7 +16,7 @@ lower level is :math:`a_h^* = u - F_r/M_h`.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
@@ -158,5 +158,5 @@ class AdaptiveCruiseEnv(CruiseEnv):
             render_mode=render_mode,
         )
 
-    def _initial_state(self, options: Mapping[str, Any]) -> Array:
-        return self._cruise_initial(options, ())
+    def _initial_state_batch(self, rngs: Sequence[np.random.Generator], options: Mapping[str, Any]) -> Array:
+        return self._cruise_initial(rngs, options, ())

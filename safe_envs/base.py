@@ -163,8 +163,30 @@ class SafeControlEnv(PlantViews, gym.Env[Array, Array]):
     def _measured_dim(self) -> int:
         return self.model.n
 
+    def _initial_box(self) -> tuple[Array, Array, Array] | None:
+        """The thesis's initial state and the box ``(low, high)`` that ``initial_state="random"`` draws
+        from uniformly (a box inside the safe set); None for a plant that overrides the initial-state hooks."""
+        return None
+
     def _initial_state(self, options: Mapping[str, Any]) -> Array:
-        raise NotImplementedError
+        """The initial state of an episode, drawn from :attr:`np_random` (the batch hook on one generator)."""
+        return self._initial_state_batch([self.np_random], options)[0]  # type: ignore[no-any-return]
+
+    def _initial_state_batch(self, rngs: Sequence[np.random.Generator], options: Mapping[str, Any]) -> Array:
+        """The initial states (B, n) of B episodes, episode ``i`` drawn from ``rngs[i]`` exactly as
+        :meth:`_initial_state` draws from :attr:`np_random` (default: the box of :meth:`_initial_box`,
+        or :meth:`_initial_state` once per generator)."""
+        box = self._initial_box()
+        if box is not None:
+            return initial_states_option(options, *box, rngs, self.initial_state_mode)  # type: ignore[attr-defined]
+        if type(self)._initial_state is SafeControlEnv._initial_state:
+            raise NotImplementedError(f"{type(self).__name__} defines neither _initial_box nor _initial_state")
+        saved, out = self._np_random, []
+        for rng in rngs:
+            self._np_random = rng
+            out.append(self._initial_state(options))
+        self._np_random = saved
+        return np.array(out, dtype=np.float64).reshape(len(rngs), -1)
 
     def _reference(self, t: float) -> tuple[float, ...]:
         """The scenario's reference signal at time ``t`` (s), as floats."""
@@ -361,29 +383,33 @@ def _fused_values(barriers: tuple[Barrier, ...]) -> Any:
     return compile_scalar_tuple([b.h_expr for b in barriers], barriers[0].states)
 
 
-def initial_state_option(
+def initial_states_option(
     options: Mapping[str, Any],
     default: Array,
     low: Array,
     high: Array,
-    rng: np.random.Generator,
+    rngs: Sequence[np.random.Generator],
     mode: str,
 ) -> Array:
-    """Resolve the initial state: ``options["state"]`` wins, then ``mode``.
+    """Resolve the initial states of ``len(rngs)`` episodes, shape (B, n): ``options["state"]`` wins, then ``mode``.
 
     ``mode`` is ``"thesis"`` (the thesis's initial state) or ``"random"``
-    (uniform in ``[low, high]``, a box inside the safe set).
+    (uniform in ``[low, high]``, a box inside the safe set: episode ``i`` draws
+    ``low + (high - low) * rngs[i].random(n)``, NumPy's arithmetic of
+    ``rngs[i].uniform(low, high)``).
     """
+    n = len(rngs)
     if "state" in options:
         x0 = np.asarray(options["state"], dtype=np.float64)
         if x0.shape != default.shape or not np.all(np.isfinite(x0)):
             raise ParameterError(f"options['state'] must be a finite array of shape {default.shape}, got {x0!r}")
-        return x0
+        return np.tile(x0, (n, 1))
     mode = options.get("initial_state", mode)
     if mode == "thesis":
-        return default.copy()
+        return np.tile(default, (n, 1))
     if mode == "random":
-        return rng.uniform(low, high)
+        draws = np.array([rng.random(default.size) for rng in rngs]).reshape(n, default.size)
+        return low + (high - low) * draws  # type: ignore[no-any-return]
     raise ParameterError(f"initial_state must be 'thesis' or 'random', got {mode!r}")
 
 

@@ -144,21 +144,30 @@ class CruiseEnv(SafeControlEnv):
     def _reference(self, t: float) -> tuple[float, ...]:
         return (self.scenario.cruise_speed,)
 
-    def _cruise_initial(self, options: Mapping[str, Any], extra: Sequence[float]) -> Array:
+    def _cruise_initial(
+        self, rngs: Sequence[np.random.Generator], options: Mapping[str, Any], extra: Sequence[float]
+    ) -> Array:
+        """Initial states (B, 3 + len(extra)) of B episodes: ``initial_state="random"`` draws the host speed
+        uniformly in [0, cruise speed] (m/s) and the gap as the headway limit plus U(5, 60) m, from ``rngs[i]``."""
         s = self.scenario
+        n, k = len(rngs), 3 + len(extra)
         if "state" in options:
             x0 = np.asarray(options["state"], dtype=np.float64)
-            if x0.shape != (3 + len(extra),) or not np.all(np.isfinite(x0)):
-                raise ParameterError(f"options['state'] must be finite with shape ({3 + len(extra)},), got {x0!r}")
-            return x0
+            if x0.shape != (k,) or not np.all(np.isfinite(x0)):
+                raise ParameterError(f"options['state'] must be finite with shape ({k},), got {x0!r}")
+            return np.tile(x0, (n, 1))
         mode = options.get("initial_state", self.initial_state_mode)
         if mode == "random":
-            vh = self.np_random.uniform(0.0, s.cruise_speed)
-            gap = TIME_HEADWAY * vh + self.np_random.uniform(5.0, 60.0)
-            return np.array([vh, gap, s.leader_speed(0.0), *extra])
+            # rng.uniform(a, b) is a + (b - a) * rng.random(): two draws per episode, host speed first
+            u = np.array([rng.random(2) for rng in rngs]).reshape(n, 2)
+            vh = 0.0 + s.cruise_speed * u[:, 0]
+            gap = TIME_HEADWAY * vh + (5.0 + 55.0 * u[:, 1])
+            x = np.empty((n, k))
+            x[:, 0], x[:, 1], x[:, 2], x[:, 3:] = vh, gap, s.leader_speed(0.0), extra
+            return x
         if mode != "thesis":
             raise ParameterError(f"initial_state must be 'thesis' or 'random', got {mode!r}")
-        return np.array([s.host_speed, s.gap, s.leader_speed(0.0), *extra])
+        return np.tile(np.array([s.host_speed, s.gap, s.leader_speed(0.0), *extra]), (n, 1))
 
     def _derivative(self, t: float, x: Sequence[float], u: Sequence[float]) -> tuple[float, ...]:
         d = list(self.true_model.x_dot_fast(x, u))

@@ -18,7 +18,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
@@ -197,5 +197,5 @@ class CruiseDelayEnv(CruiseEnv):
         self._fifo.append(u[0])
         return (self._fifo.popleft(),)
 
-    def _initial_state(self, options: Mapping[str, Any]) -> Array:
-        return self._cruise_initial(options, ())
+    def _initial_state_batch(self, rngs: Sequence[np.random.Generator], options: Mapping[str, Any]) -> Array:
+        return self._cruise_initial(rngs, options, ())

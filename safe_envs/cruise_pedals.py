@@ -22,7 +22,7 @@ dynamics are the plant's only.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
@@ -177,5 +177,5 @@ class AdaptiveCruisePedalsEnv(CruiseEnv):
     def _extra_obs(self) -> tuple[float, ...]:
         return (self.acceleration,)
 
-    def _initial_state(self, options: Mapping[str, Any]) -> Array:
-        return self._cruise_initial(options, (0.0, 0.0))
+    def _initial_state_batch(self, rngs: Sequence[np.random.Generator], options: Mapping[str, Any]) -> Array:
+        return self._cruise_initial(rngs, options, (0.0, 0.0))

@@ -40,7 +40,7 @@ import numpy.typing as npt
 import sympy as sp
 
 from safe_envs.barrier import symmetric_limit
-from safe_envs.base import check_choice, initial_state_option, resolve_params
+from safe_envs.base import check_choice, resolve_params
 from safe_envs.model import ControlAffineModel, Dynamics
 from safe_envs.pendulum_common import AngleLimitedEnv
 from safe_envs.scenarios import PulseReference, make_pulse_reference, pulses_batch
@@ -220,15 +220,8 @@ class FurutaPendulumEnv(AngleLimitedEnv):
     def _reference_batch(self, t: Array) -> Array:
         return np.stack([np.zeros(t.shape), pulses_batch(self.pulses, t)], axis=1)
 
-    def _initial_state(self, options: Mapping[str, Any]) -> Array:
-        return initial_state_option(
-            options,
-            default=np.zeros(4),
-            low=np.array([-0.1, -0.03, -0.05, -0.05]),
-            high=np.array([0.1, 0.03, 0.05, 0.05]),
-            rng=self.np_random,
-            mode=self.initial_state_mode,
-        )
+    def _initial_box(self) -> tuple[Array, Array, Array]:
+        return np.zeros(4), np.array([-0.1, -0.03, -0.05, -0.05]), np.array([0.1, 0.03, 0.05, 0.05])
 
     def _reward(self, x: tuple[float, ...], u: tuple[float, ...], ref: tuple[float, ...]) -> float:
         e1 = (x[1] - ref[1]) / self.nominal_params.theta1_max

@@ -44,7 +44,7 @@ import numpy.typing as npt
 import sympy as sp
 
 from safe_envs.barrier import Barrier
-from safe_envs.base import SafeControlEnv, check_choice, initial_state_option, resolve_params
+from safe_envs.base import SafeControlEnv, check_choice, initial_states_option, resolve_params
 from safe_envs.errors import ParameterError
 from safe_envs.model import ControlAffineModel, Dynamics, compile_scalar_tuple, compile_vector
 
@@ -307,7 +307,7 @@ class MaglevEnv(SafeControlEnv):
         if "state" not in options and mode == "random":
             r = np.array(p.r_rs) + self.np_random.uniform(-0.5, 0.5, 3) * p.r_b
             return state_from_outputs(r, p)
-        return initial_state_option(options, default, default, default, self.np_random, mode)
+        return initial_states_option(options, default, default, default, [self.np_random], mode)[0]  # type: ignore[no-any-return]
 
     def _reward(self, x: tuple[float, ...], u: tuple[float, ...], ref: tuple[float, ...]) -> float:
         rb = self.nominal_params.r_b

@@ -36,7 +36,7 @@ import numpy.typing as npt
 import sympy as sp
 
 from safe_envs.barrier import Barrier, symmetric_limit
-from safe_envs.base import check_choice, initial_state_option, resolve_params
+from safe_envs.base import check_choice, resolve_params
 from safe_envs.errors import ParameterError
 from safe_envs.model import ControlAffineModel, Dynamics
 from safe_envs.pendulum_common import AngleLimitedEnv
@@ -238,15 +238,8 @@ class ReactionWheelPendulumEnv(AngleLimitedEnv):
     def _reference(self, t: float) -> tuple[float, ...]:
         return (0.0 if self.pulses is None else self.pulses(t),)
 
-    def _initial_state(self, options: Mapping[str, Any]) -> Array:
-        return initial_state_option(
-            options,
-            default=np.array([0.069, 0.0, 0.0]),
-            low=np.array([-0.06, -0.1, -5.0]),
-            high=np.array([0.06, 0.1, 5.0]),
-            rng=self.np_random,
-            mode=self.initial_state_mode,
-        )
+    def _initial_box(self) -> tuple[Array, Array, Array]:
+        return np.array([0.069, 0.0, 0.0]), np.array([-0.06, -0.1, -5.0]), np.array([0.06, 0.1, 5.0])
 
     def _reset_extra(self) -> None:
         # sensor memory: wheel angle (rad, integrated from its speed), last measured angles, last wheel speed

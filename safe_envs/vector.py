@@ -249,9 +249,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         if rows.size == 0:
             return
         tmpl = self.template
-        for i in rows:
-            tmpl._np_random = self._rngs[i]  # the template draws env i's initial state from env i's generator
-            self._x[i] = tmpl._initial_state(options)
+        self._x[rows] = tmpl._initial_state_batch([self._rngs[i] for i in rows], options)  # env i: its generator
         self._k[rows] = 0
         self._u_applied[rows] = 0.0
         self._saturated[rows] = False

@@ -12,7 +12,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import safe_envs
 from safe_envs import ActionError, ParameterError
-from safe_envs.cruise_common import SCENARIOS
+from safe_envs.cruise_common import SCENARIOS, TIME_HEADWAY
 
 IDS = sorted(safe_envs.ENVS)
 
@@ -275,3 +275,27 @@ def test_leader_profile_in_batch_is_the_scalar_profile(name: str) -> None:
     t = np.concatenate([ts, ts - 1e-9, ts + 1e-9, np.linspace(-5.0, ts[-1] + 5.0, 2001)])
     np.testing.assert_array_equal(s.leader_speed_batch(t), [s.leader_speed(float(x)) for x in t])
     np.testing.assert_array_equal(s.leader_accel_batch(t), [s.leader_accel(float(x)) for x in t])
+
+
+@pytest.mark.parametrize("env_id", IDS)
+@pytest.mark.parametrize("mode", ["random", "thesis"])
+def test_batched_initial_states_are_each_generators_scalar_draw(env_id: str, mode: str) -> None:
+    """The vector env's resets: B initial states at once, episode i drawn from generator i exactly as the scalar env
+    draws from its own (the box plants: NumPy's rng.uniform(low, high), bit for bit)."""
+    env = gym.make(env_id, initial_state=mode).unwrapped
+    seeds = [0, 1, 17, 2**31 + 5]
+    batch = env._initial_state_batch([np.random.default_rng(s) for s in seeds], {})
+    for i, s in enumerate(seeds):
+        env._np_random = np.random.default_rng(s)
+        np.testing.assert_array_equal(batch[i], env._initial_state({}))
+        box = env._initial_box()
+        if box is not None and mode == "random":
+            np.testing.assert_array_equal(batch[i], np.random.default_rng(s).uniform(box[1], box[2]))
+        if "Cruise" in env_id and mode == "random":  # host speed U(0, v_cruise), gap the headway limit + U(5, 60)
+            r = np.random.default_rng(s)
+            vh = r.uniform(0.0, env.scenario.cruise_speed)
+            np.testing.assert_array_equal(batch[i][:2], [vh, TIME_HEADWAY * vh + r.uniform(5.0, 60.0)])
+    if mode == "random":
+        assert len({tuple(row) for row in batch}) == len(seeds)
+    state = env._initial_state({"state": batch[0]})
+    np.testing.assert_array_equal(env._initial_state_batch([env.np_random] * 2, {"state": state}), [state, state])
