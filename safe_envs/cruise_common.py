@@ -26,6 +26,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
+import numba
 import numpy as np
 import numpy.typing as npt
 import sympy as sp
@@ -41,6 +42,35 @@ Array = npt.NDArray[np.float64]
 v_h, x_r, v_l = sp.symbols("v_h x_r v_l", real=True)
 a_l = sp.Symbol("a_l", real=True)  # the leader's acceleration, m/s^2: a signal of time in the derivative
 TIME_HEADWAY = 1.8  # s, tau_th
+
+
+@numba.njit(cache=True)
+def _leader_speeds(ts: Array, vs: Array, t: Array) -> Array:
+    """The scalar :meth:`CruiseScenario.leader_speed` at every time of ``t``: linear between breakpoints."""
+    out = np.empty(t.shape[0])
+    for i in range(t.shape[0]):
+        ti, v = t[i], vs[-1]
+        if ti <= ts[0]:
+            v = vs[0]
+        else:
+            for j in range(ts.shape[0] - 1):
+                if ts[j] <= ti < ts[j + 1]:
+                    v = vs[j] + (vs[j + 1] - vs[j]) * (ti - ts[j]) / (ts[j + 1] - ts[j])
+                    break
+        out[i] = v
+    return out
+
+
+@numba.njit(cache=True)
+def _segment_values(ts: Array, values: Array, t: Array) -> Array:
+    """``values[k]`` with k the number of breakpoints ``ts`` at or before each time (searchsorted, "right")."""
+    out = np.empty(t.shape[0])
+    for i in range(t.shape[0]):
+        k = 0
+        while k < ts.shape[0] and ts[k] <= t[i]:
+            k += 1
+        out[i] = values[k]
+    return out
 
 
 @dataclass(frozen=True)
@@ -68,20 +98,16 @@ class CruiseScenario:
         return np.array([p[0] for p in self.leader]), np.array([p[1] for p in self.leader])
 
     def leader_speed_batch(self, t: Array) -> Array:
-        """:meth:`leader_speed` at an array of times (same arithmetic), m/s."""
+        """:meth:`leader_speed` at an array of times (same arithmetic, one compiled loop), m/s."""
         ts, vs = self._breakpoints
-        if ts.size == 1:
-            return np.full(np.shape(t), vs[0])
-        j = np.clip(np.searchsorted(ts, t, side="right") - 1, 0, ts.size - 2)
-        t0, t1, v0, v1 = ts[j], ts[j + 1], vs[j], vs[j + 1]
-        v = v0 + (v1 - v0) * (t - t0) / (t1 - t0)
-        return np.where(t <= ts[0], vs[0], np.where(t >= ts[-1], vs[-1], v))
+        t = np.asarray(t, dtype=np.float64)
+        return _leader_speeds(ts, vs, t.reshape(-1)).reshape(t.shape)
 
     def leader_accel_batch(self, t: Array) -> Array:
         """:meth:`leader_accel` at an array of times, m/s^2."""
         ts, _ = self._breakpoints
-        # the slope of the segment [ts[i-1], ts[i]) where i = searchsorted(..., "right"); 0 before and after
-        return self._slopes.take(np.searchsorted(ts, t, side="right"))
+        t = np.asarray(t, dtype=np.float64)
+        return _segment_values(ts, self._slopes, t.reshape(-1)).reshape(t.shape)
 
     @functools.cached_property
     def _slopes(self) -> Array:

@@ -31,7 +31,7 @@ from sympy.printing.pycode import PythonCodePrinter
 
 from safe_envs.errors import ParameterError
 
-__all__ = ["batch_function", "rk4_function", "stage_times"]
+__all__ = ["batch_function", "rk4_function", "stage_times", "affine_map"]
 
 Array = npt.NDArray[np.float64]
 
@@ -150,8 +150,17 @@ def _rk4_kernel(
 def stage_times(t0: Array, h: float, steps: int) -> Array:
     """The times (B, 3 steps) at which RK4 evaluates a derivative: ``t``, ``t + h/2``, ``t + h`` per step,
     with ``t = t0 + i h`` (the arithmetic of :func:`safe_envs.integrators.rk4`), s."""
-    t = np.asarray(t0, dtype=np.float64)[:, None] + np.arange(steps) * h
-    return np.stack([t, t + h / 2, t + h], axis=-1).reshape(t.shape[0], 3 * steps)
+    return _stage_times(np.ascontiguousarray(t0, dtype=np.float64).reshape(-1), float(h), int(steps))
+
+
+@numba.njit(cache=True)
+def _stage_times(t0: Array, h: float, steps: int) -> Array:
+    out = np.empty((t0.shape[0], 3 * steps))
+    for b in range(t0.shape[0]):
+        for i in range(steps):
+            t = t0[b] + i * h
+            out[b, 3 * i], out[b, 3 * i + 1], out[b, 3 * i + 2] = t, t + h / 2, t + h
+    return out
 
 
 def rk4_function(
@@ -187,3 +196,34 @@ def rk4_function(
         return out
 
     return call
+
+
+def affine_map(M: Array, x: npt.ArrayLike, c: npt.ArrayLike | None = None) -> Array:
+    """``M x + c`` on the last axis of ``x`` (any leading axes), one compiled loop: M (k, n), x (..., n),
+    c (k,) or (..., k). Each row sums ``M[i, 0] x_0 + M[i, 1] x_1 + ...`` in that order, so one state and a
+    batch get the same arithmetic (a BLAS product would not)."""
+    x = np.asarray(x, dtype=np.float64)
+    k, n = M.shape
+    lead = x.shape[:-1]
+    cs = np.zeros((1, k)) if c is None else np.asarray(c, dtype=np.float64)
+    if x.ndim != 2 or cs.ndim > 2:
+        x = x.reshape(-1, n)
+        cs = np.broadcast_to(cs if c is not None else cs[0], lead + (k,)).reshape(-1, k)
+    out = _affine_rows(M, x, cs if cs.ndim == 2 else cs[None, :])
+    return out.reshape(lead + (k,))  # type: ignore[no-any-return]
+
+
+@numba.njit(cache=True)
+def _affine_rows(M: Array, x: Array, c: Array) -> Array:
+    """Rows of M x + c; ``c`` has one row (shared) or one per state."""
+    k, n = M.shape
+    shared = c.shape[0] == 1
+    out = np.empty((x.shape[0], k))
+    for b in range(x.shape[0]):
+        cb = 0 if shared else b
+        for i in range(k):
+            acc = 0.0
+            for j in range(n):
+                acc += M[i, j] * x[b, j]
+            out[b, i] = acc + c[cb, i]
+    return out

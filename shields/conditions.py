@@ -30,6 +30,7 @@ import sympy as sp
 
 from safe_envs.barrier import Barrier
 from safe_envs.errors import ParameterError, RelativeDegreeError
+from safe_envs.kernels import affine_map
 from safe_envs.model import ControlAffineModel, compile_vector, zoh
 
 __all__ = [
@@ -343,10 +344,7 @@ class DCBFCondition(Condition):
     def predict(self, x: Array) -> tuple[Array, Array]:
         """Prediction with zero input, ``x_bar`` (…, n), and the input matrix ``H`` (…, n, m)."""
         if self.affine:
-            # einsum, not matmul: the same sum order for one state and for a batch (BLAS would differ)
-            return np.einsum("ij,...j->...i", self._G, x) + self._w, np.broadcast_to(
-                self._H, x.shape[:-1] + self._H.shape
-            )
+            return affine_map(self._G, x, self._w), np.broadcast_to(self._H, x.shape[:-1] + self._H.shape)
         # about x_k: e' = A e + f(x_k) + B u, e(0) = 0, so e(dt) = Gamma (f(x_k) + B u), Gamma = int_0^dt e^{As} ds
         n, m = self.model.n, self.model.m
         xs = x.reshape(-1, n)
@@ -362,6 +360,6 @@ class DCBFCondition(Condition):
         h_now = self.barrier.value(x)
         h_bar = self.barrier.value(xbar)
         grad = self._grad(xbar)  # (…, n)
-        A = np.einsum("...n,...nm->...m", grad, H)
+        A = affine_map(self._H.T, grad) if self.affine else np.einsum("...n,...nm->...m", grad, H)
         b = (1.0 - self.gamma_d) * h_now - h_bar
         return A[..., None, :], b[..., None]

@@ -341,8 +341,9 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
             i = np.flatnonzero(unsafe)
             u[i], feasible[i], status[i], slack[i], h_next[i] = self._guarded(a[i], x[i], t[i], status[i])
             unsafe = active & feasible & (h_next < 0.0).any(axis=1)
-        for i in np.flatnonzero(unsafe) if unsafe.any() else ():
-            feasible[i], status[i] = False, f"{status[i]}; next sample predicted unsafe"
+        if unsafe.any():
+            feasible[unsafe] = False
+            status[unsafe] = status[unsafe] + "; next sample predicted unsafe"  # (object array: str + str)
         corr = u - a
         report = {
             "action_in": a,

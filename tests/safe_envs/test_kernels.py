@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 import safe_envs  # noqa: F401  (registers the envs)
 from safe_envs.errors import ParameterError
 from safe_envs.integrators import rk4
-from safe_envs.kernels import batch_function, rk4_function, stage_times
+from safe_envs.kernels import affine_map, batch_function, rk4_function, stage_times
 from safe_envs.registration import ENVS
 from safe_envs.vector import barrier_values_batch
 
@@ -143,3 +143,17 @@ def test_cruise_kernel_replays_the_leader_and_the_brakes_of_the_scalar_env(env_i
             np.testing.assert_allclose(venv.unwrapped.state[i], e.unwrapped.state, rtol=1e-12, atol=1e-12)
         stopped += int(np.sum(venv.unwrapped.state[:, 0] == 0.0))
     assert stopped > 0  # the brakes' branch ran
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.integers(1, 6), st.integers(1, 6), st.integers(1, 9), st.integers(0, 2**32 - 1))
+def test_affine_map_is_m_x_plus_c_and_one_state_gets_the_batchs_arithmetic(k: int, n: int, B: int, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    M, x, c = rng.normal(size=(k, n)), rng.normal(size=(B, n)), rng.normal(size=k)
+    y = affine_map(M, x, c)
+    np.testing.assert_allclose(y, x @ M.T + c, rtol=1e-13, atol=1e-13)
+    for b in range(B):  # bit for bit: a single state sums in the same order as its row of the batch
+        np.testing.assert_array_equal(affine_map(M, x[b], c), y[b])
+    per_state = rng.normal(size=(B, k))
+    np.testing.assert_allclose(affine_map(M, x, per_state), x @ M.T + per_state, rtol=1e-13, atol=1e-13)
+    np.testing.assert_array_equal(affine_map(M, x[None], per_state[None])[0], affine_map(M, x, per_state))

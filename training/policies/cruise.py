@@ -25,6 +25,7 @@ import numpy as np
 import numpy.typing as npt
 
 from safe_envs.cruise_common import headway_barrier, v_h
+from safe_envs.kernels import affine_map
 from safe_envs.model import ControlAffineModel
 from shields.clf_cbf import ClfCbfQP
 from training.policies.base import NominalPolicy
@@ -46,8 +47,7 @@ class SmithPredictor:
         x = np.asarray(x, dtype=np.float64)
         pending = np.asarray(pending, dtype=np.float64).reshape(x.shape[:-1] + (-1,))
         for j in range(pending.shape[-1] - self.d, pending.shape[-1]) if self.d else ():
-            # einsum, not matmul: the same sums for one state and for a batch
-            x = np.einsum("ij,...j->...i", self.G, x) + self.H[:, 0] * pending[..., j, None] + self.w
+            x = affine_map(self.G, x, self.H[:, 0] * pending[..., j, None] + self.w)  # x+ = G x + H u + w
         return x
 
     def split(self, obs: Array) -> tuple[Array, Array, float]:
