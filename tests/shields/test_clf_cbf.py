@@ -60,25 +60,31 @@ def test_matches_the_closed_form(vh: float, gap: float, vl: float, gamma: float)
     assert res.delta == pytest.approx(z[1], abs=1e-6 * max(1.0, abs(z[1])))
 
 
-def test_acc_upper_level_holds_safety_and_comfort() -> None:
-    import gymnasium as gym
+def fr(x: np.ndarray) -> np.ndarray:
+    """F_r / M_h (m/s^2) at a state (n,) or states (B, n)."""
+    return P.drag(x[..., 0]) / P.mass
 
-    env = gym.make("safe_envs/AdaptiveCruise-v0").unwrapped
 
-    def fr(x: np.ndarray) -> float:
-        return P.drag(x[0]) / P.mass
-
-    # (6.72): H = 2 diag(1, p_delta), F = -2 [F_r / M, 0]; comfort -2 <= a_h* = u - F_r / M <= 2
-    ctrl = ClfCbfQP(
+def acc_law(solver: str = "osqp") -> ClfCbfQP:
+    """(6.72): H = 2 diag(1, p_delta), F = -2 [F_r / M, 0]; comfort -2 <= a_h* = u - F_r / M <= 2."""
+    return ClfCbfQP(
         MODEL,
         (v_h - VC) ** 2,
         [headway_barrier()],
         c_v=5.0,
         gamma=1.0,
         H=2 * np.diag([1.0, 100.0]),
-        F=lambda x: -2 * np.array([fr(x), 0.0]),
+        F=lambda x: -2 * np.stack([fr(x), np.zeros_like(fr(x))], axis=-1),
         input_bounds=lambda x: (-2 + fr(x), 2 + fr(x)),
+        solver=solver,
     )
+
+
+def test_acc_upper_level_holds_safety_and_comfort() -> None:
+    import gymnasium as gym
+
+    env = gym.make("safe_envs/AdaptiveCruise-v0").unwrapped
+    ctrl = acc_law()
     env.reset(seed=0)
     worst_h, worst_acc = np.inf, 0.0
     for _ in range(6000):
@@ -109,20 +115,7 @@ def test_bad_arguments() -> None:
 )
 def test_batch_solve_gives_each_state_what_solve_gives_it(states, solver: str) -> None:
     # the comfort-bounded ACC law (6.72), with states where the headway is already broken (infeasible QPs)
-    def fr(x: np.ndarray) -> np.ndarray:
-        return P.drag(x[..., 0]) / P.mass
-
-    ctrl = ClfCbfQP(
-        MODEL,
-        (v_h - VC) ** 2,
-        [headway_barrier()],
-        c_v=5.0,
-        gamma=1.0,
-        H=2 * np.diag([1.0, 100.0]),
-        F=lambda x: -2 * np.stack([fr(x), np.zeros_like(fr(x))], axis=-1),
-        input_bounds=lambda x: (-2 + fr(x), 2 + fr(x)),
-        solver=solver,
-    )
+    ctrl = acc_law(solver)
     X = np.array(states)
     u, delta, feasible = ctrl.solve_batch(X)
     for i, x in enumerate(X):
