@@ -31,7 +31,7 @@ from sympy.printing.pycode import PythonCodePrinter
 
 from safe_envs.errors import ParameterError
 
-__all__ = ["batch_function", "rk4_function", "stage_times", "affine_map"]
+__all__ = ["batch_function", "rk4_function", "stage_times", "affine_map", "row_function", "compile_kernel"]
 
 Array = npt.NDArray[np.float64]
 
@@ -47,7 +47,7 @@ def _check_symbols(exprs: Sequence[sp.Expr], args: Sequence[sp.Symbol]) -> None:
         )
 
 
-def _row_function(exprs: Sequence[sp.Expr], args: Sequence[sp.Symbol]) -> Any:
+def row_function(exprs: Sequence[sp.Expr], args: Sequence[sp.Symbol]) -> Any:
     """A Numba scalar function ``f(*args) -> tuple`` of the expressions (CSE, the ``math`` printer)."""
     printer = PythonCodePrinter({"fully_qualified_modules": True, "standard": "python3"})
     names = [f"a{i}" for i in range(len(args))]
@@ -58,10 +58,11 @@ def _row_function(exprs: Sequence[sp.Expr], args: Sequence[sp.Symbol]) -> Any:
     lines += [f"    {s} = {printer.doprint(e)}" for s, e in subs]
     values = [printer.doprint(sp.Float(e) if e.is_number else e) for e in reduced]
     lines.append(f"    return ({', '.join(values)}{',' if len(values) == 1 else ''})")
-    return _compile("\n".join(lines), "row")
+    return compile_kernel("\n".join(lines), "row")
 
 
-def _compile(source: str, name: str, **namespace: Any) -> Any:
+def compile_kernel(source: str, name: str, **namespace: Any) -> Any:
+    """Compile the Python function ``name`` defined in ``source`` with Numba (``math`` and ``namespace`` in scope)."""
     import math
 
     ns: dict[str, Any] = {"math": math, **namespace}
@@ -71,7 +72,7 @@ def _compile(source: str, name: str, **namespace: Any) -> Any:
 
 @lru_cache(maxsize=256)
 def _batch_kernel(exprs: tuple[sp.Expr, ...], groups: tuple[tuple[sp.Symbol, ...], ...]) -> Any:
-    row = _row_function(exprs, [s for g in groups for s in g])
+    row = row_function(exprs, [s for g in groups for s in g])
     ins = [f"Z{j}" for j in range(len(groups))]
     args = [f"{z}[b, {i}]" for z, g in zip(ins, groups) for i in range(len(g))]
     outs = ", ".join(f"v{i}" for i in range(len(exprs)))
@@ -81,7 +82,7 @@ def _batch_kernel(exprs: tuple[sp.Expr, ...], groups: tuple[tuple[sp.Symbol, ...
         f"        {outs}{',' if len(exprs) == 1 else ''} = row({', '.join(args)})",
         *(f"        out[b, {i}] = v{i}" for i in range(len(exprs))),
     ]
-    return _compile("\n".join(body), "kernel", row=row)
+    return compile_kernel("\n".join(body), "kernel", row=row)
 
 
 def batch_function(exprs: Sequence[sp.Expr], *groups: Sequence[sp.Symbol]) -> Callable[..., Array]:
@@ -114,7 +115,7 @@ def _rk4_kernel(
     params: tuple[sp.Symbol, ...],
     signals: tuple[sp.Symbol, ...],
 ) -> Any:
-    f = _row_function(xdot, [*states, *inputs, *params, *signals])
+    f = row_function(xdot, [*states, *inputs, *params, *signals])
     n = len(states)
     xs = [f"x{i}" for i in range(n)]
     us = [f"U[b, {i}]" for i in range(len(inputs))]
@@ -144,7 +145,7 @@ def _rk4_kernel(
         *(f"            x{i} = x{i} + h6 * (k{i} + 2 * l{i} + 2 * m{i} + q{i})" for i in range(n)),
         *(f"        out[b, {i}] = x{i}" for i in range(n)),
     ]
-    return _compile("\n".join(body), "kernel", f=f)
+    return compile_kernel("\n".join(body), "kernel", f=f)
 
 
 def stage_times(t0: Array, h: float, steps: int) -> Array:

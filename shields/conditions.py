@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -30,8 +31,8 @@ import sympy as sp
 
 from safe_envs.barrier import Barrier
 from safe_envs.errors import ParameterError, RelativeDegreeError
-from safe_envs.kernels import affine_map
-from safe_envs.model import ControlAffineModel, compile_vector, zoh
+from safe_envs.kernels import affine_map, batch_function
+from safe_envs.model import ControlAffineModel, compile_scalar_tuple, compile_vector, zoh
 
 __all__ = [
     "Condition",
@@ -80,6 +81,30 @@ class Condition:
     def reset(self) -> None:
         """Forget any memory between episodes (none by default)."""
 
+    def row_exprs(self) -> tuple[list[list[sp.Expr]], list[sp.Expr]] | None:
+        """The rows ``A(x) u >= b(x)`` as SymPy expressions of the states, ``(A (k x m), b (k))``, for a
+        time-invariant condition (then :meth:`rows` evaluates them compiled); None otherwise."""
+        return None
+
+    def _rows_from_exprs(self, x: Array) -> tuple[Array, Array]:
+        """:meth:`rows` from :meth:`row_exprs`: one compiled function for a state, one kernel for a batch."""
+        if self._row_fns is None:
+            A_e, b_e = self.row_exprs()  # type: ignore[misc]
+            flat = [e for row in A_e for e in row] + list(b_e)
+            states = self.barrier.states
+            self._row_fns = (compile_scalar_tuple(flat, states), batch_function(flat, states), len(b_e))
+        scalar, batch, k = self._row_fns
+        m = self.model.m
+        if x.ndim == 1:
+            v = np.array(scalar(*x.tolist()), dtype=np.float64)
+            return v[: k * m].reshape(k, m), v[k * m :]
+        xs = x.reshape(-1, x.shape[-1])
+        v = batch(xs)
+        lead = x.shape[:-1]
+        return v[:, : k * m].reshape(lead + (k, m)), v[:, k * m :].reshape(lead + (k,))
+
+    _row_fns: tuple[Any, Any, int] | None = None
+
     def _viol(self, x: Array) -> tuple[Array, Array, Array]:
         """eta (…, r), L_f^r h (…,), L_g L_f^{r-1} h (…, m) of the virtual input-output linearization (3.2)-(3.4)."""
         d = self.barrier.derivatives(self.model)
@@ -109,10 +134,12 @@ class CBFCondition(Condition):
             )
         self.gamma = _positive("gamma", gamma)
 
+    def row_exprs(self) -> tuple[list[list[sp.Expr]], list[sp.Expr]]:
+        d = self.barrier.derivatives(self.model)
+        return [list(d.lg_lf)], [-d.lie_f[1] - self.gamma * d.lie_f[0]]
+
     def rows(self, x: npt.ArrayLike, t: float | Array = 0.0) -> tuple[Array, Array]:
-        x = np.asarray(x, dtype=np.float64)
-        eta, lf, lg = self._viol(x)
-        return lg[..., None, :], (-lf - self.gamma * eta[..., 0])[..., None]
+        return self._rows_from_exprs(np.asarray(x, dtype=np.float64))
 
 
 def check_hurwitz_gains(gains: Sequence[float], r: int, name: str) -> Array:
@@ -168,14 +195,17 @@ class ECBFCondition(Condition):
         super().__init__(barrier, model)
         self.gains = check_hurwitz_gains(gains, self.r, barrier.name)
 
-    def psi0(self, eta: Array) -> Array:
-        r""":math:`\psi_0 = K_b \eta_b` of (4.2)."""
-        return eta @ self.gains
+    def _psi0_expr(self) -> sp.Expr:
+        r""":math:`\psi_0 = K_b \eta_b` (4.2) as an expression of the states."""
+        d = self.barrier.derivatives(self.model)
+        return sum((float(k) * e for k, e in zip(self.gains, d.lie_f[: self.r])), sp.Integer(0))
+
+    def row_exprs(self) -> tuple[list[list[sp.Expr]], list[sp.Expr]]:
+        d = self.barrier.derivatives(self.model)
+        return [list(d.lg_lf)], [-d.lie_f[self.r] - self._psi0_expr()]
 
     def rows(self, x: npt.ArrayLike, t: float | Array = 0.0) -> tuple[Array, Array]:
-        x = np.asarray(x, dtype=np.float64)
-        eta, lf, lg = self._viol(x)
-        return lg[..., None, :], (-lf - self.psi0(eta))[..., None]
+        return self._rows_from_exprs(np.asarray(x, dtype=np.float64))
 
 
 class RECBFCondition(ECBFCondition):
@@ -212,14 +242,12 @@ class RECBFCondition(ECBFCondition):
     def n_rows(self) -> int:
         return 2
 
-    def rows(self, x: npt.ArrayLike, t: float | Array = 0.0) -> tuple[Array, Array]:
-        x = np.asarray(x, dtype=np.float64)
-        eta, lf, lg = self._viol(x)
-        base = -self.psi0(eta) + self.delta1_max
+    def row_exprs(self) -> tuple[list[list[sp.Expr]], list[sp.Expr]]:
+        # (4.6): the worst case of (4.1) over delta_2 in [-delta2_max, delta2_max], one row per sign
+        d = self.barrier.derivatives(self.model)
+        lg, lf, psi0 = list(d.lg_lf), d.lie_f[self.r], self._psi0_expr()
         scales = (1.0 + self.delta2_max, 1.0 - self.delta2_max)
-        A = np.stack([s * lg for s in scales], axis=-2)
-        b = np.stack([-s * lf + base for s in scales], axis=-1)
-        return A, b
+        return [[s * e for e in lg] for s in scales], [-s * lf - psi0 + self.delta1_max for s in scales]
 
 
 HdSpec = float | Callable[[float], Sequence[float]]
@@ -354,12 +382,26 @@ class DCBFCondition(Condition):
         _, GB = zoh(A, np.concatenate([B, f0[:, :, None]], axis=2), self.dt)  # one exponential per state
         return (xs + GB[:, :, m]).reshape(x.shape), GB[:, :, :m].reshape(x.shape[:-1] + (n, m))
 
+    def row_exprs(self) -> tuple[list[list[sp.Expr]], list[sp.Expr]] | None:
+        """For an affine model, the row as expressions: :math:`\bar x = G x + w` substituted (exact)."""
+        if not self.affine:
+            return None
+        xs, h = self.barrier.states, self.barrier.h_expr
+        G, H, w = self._G, self._H, self._w
+        n, m = H.shape
+        xbar = {xs[i]: sum((float(G[i, j]) * xs[j] for j in range(n)), sp.Float(w[i])) for i in range(n)}
+        grad = [sp.diff(h, s).xreplace(xbar) for s in xs]
+        A = [sum((grad[i] * float(H[i, k]) for i in range(n)), sp.Integer(0)) for k in range(m)]
+        return [A], [(1.0 - self.gamma_d) * h - h.xreplace(xbar)]
+
     def rows(self, x: npt.ArrayLike, t: float | Array = 0.0) -> tuple[Array, Array]:
         x = np.asarray(x, dtype=np.float64)
+        if self.affine:
+            return self._rows_from_exprs(x)
         xbar, H = self.predict(x)
         h_now = self.barrier.value(x)
         h_bar = self.barrier.value(xbar)
         grad = self._grad(xbar)  # (…, n)
-        A = affine_map(self._H.T, grad) if self.affine else np.einsum("...n,...nm->...m", grad, H)
+        A = np.einsum("...n,...nm->...m", grad, H)
         b = (1.0 - self.gamma_d) * h_now - h_bar
         return A[..., None, :], b[..., None]

@@ -698,8 +698,8 @@ def _feasible_batch(z: Array, A: Array, b: Array, lo: Array, hi: Array) -> Array
     return rows_ok & np.all(z >= lo - FEASIBILITY_TOL, axis=1) & np.all(z <= hi + FEASIBILITY_TOL, axis=1)
 
 
-#: the statuses of :func:`_interval_projection`'s codes, as the scalar shield words them
-_INTERVAL_STATUS = np.array(["solved (no active row)", "solved", "infeasible; bounded best effort"], dtype=object)
+#: the statuses of :func:`interval_projection_one`'s codes, as the scalar shield words them
+INTERVAL_STATUS = np.array(["solved (no active row)", "solved", "infeasible; bounded best effort"], dtype=object)
 
 
 class ExplicitSolver(Solver):
@@ -724,7 +724,7 @@ class ExplicitSolver(Solver):
         if A.shape[1:] != (1, 1):
             return super().project_batch(u_ref, A, b, lo, hi)
         u, feasible, code, slack = _interval_projection(u_ref[:, 0], A[:, 0, 0], b[:, 0], float(lo[0]), float(hi[0]))
-        return u[:, None], feasible, _INTERVAL_STATUS[code], slack
+        return u[:, None], feasible, INTERVAL_STATUS[code], slack
 
     def _solve_batch(
         self, need: Array, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array, out: BatchSolution
@@ -775,41 +775,44 @@ def explicit_projection(u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) 
 
 
 @numba.njit(cache=True)
-def _interval_projection(u_ref: Array, a: Array, b: Array, lo: float, hi: float) -> tuple[Array, Array, Array, Array]:
-    """The scalar-input closed form of :func:`explicit_projection`, problem by problem in one compiled loop.
+def interval_projection_one(ur: float, aa: float, bb: float, lo: float, hi: float) -> tuple[float, bool, int, float]:
+    """The scalar-input closed form of :func:`explicit_projection` for one problem (compiled).
 
-    Row ``a u >= b`` is ``u >= b/a`` (a > 0) or ``u <= b/a`` (a < 0); intersected
-    with ``[lo, hi]`` the clipped ``u_ref`` is the QP's solution; when the
+    Row ``aa u >= bb`` is ``u >= bb/aa`` (aa > 0) or ``u <= bb/aa`` (aa < 0); intersected
+    with ``[lo, hi]`` the clipped ``ur`` is the QP's solution; when the
     intersection is empty, the bound on the row's side (least violation).
-    Returns ``(u, feasible, code, slack)``: code 0 when ``u_ref`` already holds
+    Returns ``(u, feasible, code, slack)``: code 0 when ``ur`` already holds
     (kept as is), 1 solved, 2 infeasible; slack the row violation of ``u`` (units of u).
     """
+    if lo <= ur <= hi and aa * ur >= bb:
+        return ur, True, 0, 0.0
+    edge = bb / aa if aa != 0.0 else 0.0
+    if edge != edge:  # NaN (as np.nan_to_num)
+        edge = 0.0
+    low = max(lo, edge) if aa > 0.0 else lo
+    high = min(hi, edge) if aa < 0.0 else hi
+    clipped = min(max(ur, lo), hi)
+    if aa * aa <= ROW_NORM_EPS**2:  # no input in the row: it holds or not, whatever u
+        ok, v = bb <= INPUT_FREE_TOL, clipped
+    else:
+        ok, v = low <= high + FEASIBILITY_TOL * max(1.0, abs(high)), min(max(ur, low), max(high, low))
+    if not ok:
+        v = hi if aa > 0.0 else (lo if aa < 0.0 else clipped)
+    v = min(max(v, lo), hi)
+    viol = max(bb - aa * v, 0.0)
+    return v, ok, 1 if ok else 2, viol / abs(aa) if abs(aa) > ROW_NORM_EPS else viol
+
+
+@numba.njit(cache=True)
+def _interval_projection(u_ref: Array, a: Array, b: Array, lo: float, hi: float) -> tuple[Array, Array, Array, Array]:
+    """:func:`interval_projection_one` problem by problem in one compiled loop: (u, feasible, code, slack)."""
     n = u_ref.shape[0]
     u = np.empty(n)
     feasible = np.empty(n, dtype=np.bool_)
     code = np.empty(n, dtype=np.int8)
     slack = np.empty(n)
     for i in range(n):
-        aa, bb, ur = a[i], b[i], u_ref[i]
-        if lo <= ur <= hi and aa * ur >= bb:
-            u[i], feasible[i], code[i], slack[i] = ur, True, 0, 0.0
-            continue
-        edge = bb / aa if aa != 0.0 else 0.0
-        if edge != edge:  # NaN (as np.nan_to_num)
-            edge = 0.0
-        low = max(lo, edge) if aa > 0.0 else lo
-        high = min(hi, edge) if aa < 0.0 else hi
-        clipped = min(max(ur, lo), hi)
-        if aa * aa <= ROW_NORM_EPS**2:  # no input in the row: it holds or not, whatever u
-            ok, v = bb <= INPUT_FREE_TOL, clipped
-        else:
-            ok, v = low <= high + FEASIBILITY_TOL * max(1.0, abs(high)), min(max(ur, low), max(high, low))
-        if not ok:
-            v = hi if aa > 0.0 else (lo if aa < 0.0 else clipped)
-        v = min(max(v, lo), hi)
-        u[i], feasible[i], code[i] = v, ok, 1 if ok else 2
-        viol = max(bb - aa * v, 0.0)
-        slack[i] = viol / abs(aa) if abs(aa) > ROW_NORM_EPS else viol
+        u[i], feasible[i], code[i], slack[i] = interval_projection_one(u_ref[i], a[i], b[i], lo, hi)
     return u, feasible, code, slack
 
 

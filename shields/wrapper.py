@@ -55,7 +55,6 @@ import numpy.typing as npt
 
 from safe_envs.barrier import Barrier
 from safe_envs.errors import ActionError, ParameterError
-from safe_envs.integrators import rk4
 from safe_envs.model import ControlAffineModel
 from safe_envs.vector import barrier_values_batch, check_actions
 from shields.conditions import (
@@ -68,7 +67,8 @@ from shields.conditions import (
     SMCBFCondition,
 )
 from shields.errors import ShieldInfeasibleError, ShieldInfeasibleWarning
-from shields.solvers import ExplicitSolver, Solver, make_solver
+from shields.fused import FusedCertifier
+from shields.solvers import INTERVAL_STATUS, ExplicitSolver, Solver, make_solver
 
 __all__ = ["Shield", "CBFShield", "ECBFShield", "RECBFShield", "SMCBFShield", "DCBFShield", "SHIELD_INFO_KEYS"]
 
@@ -275,67 +275,46 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
         return A, (b + self.c_e if self.c_e else b)
 
     def certify(self, action: npt.ArrayLike, x: npt.ArrayLike, t: float) -> tuple[Array, dict[str, Any]]:
-        """The certified action for ``action`` at state ``x`` and time ``t``, and its report."""
+        """The certified action for ``action`` at state ``x`` and time ``t`` (s), and its report.
+
+        :meth:`certify_batch` on one env: the scalar and the batched shield are one computation.
+        """
         a = _check_action(action, self.low.size)
-        x = np.asarray(x, dtype=np.float64)
-        h = np.array([b.value_fast(x.tolist()) for b in self.barriers])
-        active = t >= self.active_after - 1e-12
-        if active:
-            A, b = self.rows(x, t)
-            sol = self.solver.project(a, A, b, self.low, self.high)
-            u, feasible, status = sol.u, sol.feasible, sol.status
-            slack = float(np.max(sol.slack, initial=0.0))
-        else:
-            u, feasible, status, slack = a.copy(), True, "inactive", 0.0
-        if not np.all(np.isfinite(u)):  # never NaN: fall back to the bounded agent action
-            u, feasible, status = np.clip(np.nan_to_num(a), self.low, self.high), False, f"{status}; non-finite"
-        h_next = self.predict_barriers(x, u)
-        if active and feasible and np.any(h_next < 0.0) and self._guards:
-            g = self._guarded(a[None], x[None], np.array([t]), np.array([status], dtype=object))
-            u, feasible, status, slack, h_next = g[0][0], bool(g[1][0]), g[2][0], float(g[3][0]), g[4][0]
-        if active and feasible and np.any(h_next < 0.0):
-            feasible, status = False, f"{status}; next sample predicted unsafe"
-        corr = u - a
-        report = {
-            "action_in": a,
-            "action_out": u,
-            "correction": corr,
-            "correction_norm": float(np.linalg.norm(corr)),
-            "intervened": bool(np.any(corr != 0.0)),
-            "active": bool(active),
-            "h": h,
-            "feasible": bool(feasible),
-            "predicted_h": h_next,
-            "slack": slack,
-            "solver_status": status,
-            "condition": self.condition_name,
-        }
-        return u, report
+        u, report = self.certify_batch(a[None], np.asarray(x, dtype=np.float64)[None], np.array([float(t)]))
+        return u[0], _one_env(report, 0)
 
     def certify_batch(self, actions: npt.ArrayLike, x: npt.ArrayLike, t: npt.ArrayLike) -> tuple[Array, dict[str, Any]]:
-        """:meth:`certify` for a batch of envs: actions (B, m), states (B, n), times (B,) in s.
+        """The certified actions of a batch of envs: actions (B, m), states (B, n), times (B,) in s.
 
-        The rows, the check of the agent's action, the closed form and the
-        next-sample prediction are vectorized; the QPs of the envs whose action
-        breaks a row are solved one by one with the same solver as :meth:`certify`
-        (so each env gets what the scalar shield gives it), as are the sampling
-        guard's second solves. The report holds arrays with a leading batch axis.
+        The rows, the check of the agent's action, the closed form and the next-sample
+        prediction are vectorized (for a one-row, one-input shield with the explicit
+        solution, all of them in one compiled loop: :mod:`shields.fused`); the QPs of
+        the envs whose action breaks a row are solved by the solver's batch method,
+        each as it would be alone, as are the sampling guard's second solves. The
+        report holds arrays with a leading batch axis.
         """
-        x = np.asarray(x, dtype=np.float64)
+        x = np.ascontiguousarray(x, dtype=np.float64)
         t = np.asarray(t, dtype=np.float64)
         t = t if t.shape == (x.shape[0],) else np.full(x.shape[0], t)
         a = check_actions(actions, x.shape[0], self.low.size)
-        h = self.barrier_values(x)
         active = t >= self.active_after - 1e-12
-        u, feasible, status, slack = self._project_active(a, x, t, active)
+        fused = self._fused_certifier() if active.all() else None
+        h_next: Array | None = None
+        if fused is not None:
+            uf, feasible, code, slack, h, h_next = fused.certify(np.ascontiguousarray(a[:, 0]), x)
+            u, status = uf[:, None], INTERVAL_STATUS[code]
+        else:
+            h = self.barrier_values(x)
+            u, feasible, status, slack = self._project_active(a, x, t, active)
         finite = np.isfinite(u).all(axis=1)  # never NaN: fall back to the bounded agent action
-        for i in () if finite.all() else np.flatnonzero(~finite):
-            u[i], feasible[i], status[i] = (
-                np.clip(np.nan_to_num(a[i]), self.low, self.high),
-                False,
-                f"{status[i]}; non-finite",
-            )
-        h_next = self.predict_barriers_batch(x, u)
+        if not finite.all():
+            bad = ~finite
+            u[bad] = np.clip(np.nan_to_num(a[bad]), self.low, self.high)
+            feasible[bad] = False
+            status[bad] = status[bad] + "; non-finite"
+            h_next = None
+        if h_next is None:
+            h_next = self.predict_barriers_batch(x, u)
         unsafe = active & feasible & (h_next < 0.0).any(axis=1)
         if self._guards and unsafe.any():
             i = np.flatnonzero(unsafe)
@@ -360,6 +339,26 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
             "condition": self.condition_name,
         }
         return u, report
+
+    def _fused_certifier(self) -> FusedCertifier | None:
+        """The compiled one-loop certification when the shield has one time-invariant row, one input and
+        the explicit solution (built once), else None."""
+        if self._fused is False:
+            return None
+        if self._fused is None:
+            c = self.conditions[0]
+            ok = isinstance(self.solver, ExplicitSolver) and self.model.m == 1 and len(self.conditions) == 1
+            rows = c.row_exprs() if ok else None
+            if rows is None or len(rows[1]) != 1:
+                self._fused = False
+                return None
+            h_step, steps = (self.dt / self.substeps, self.substeps) if self.dt is not None else (0.0, 0)
+            self._fused = FusedCertifier(
+                c, self.barriers, self.model, self.low[0], self.high[0], self.c_e, h_step, steps
+            )
+        return self._fused
+
+    _fused: FusedCertifier | None | bool = None
 
     def _project_active(self, a: Array, x: Array, t: Array, active: Array) -> tuple[Array, Array, Array, Array]:
         """The solver's (u, feasible, status, slack) for the active envs; the inactive keep their action."""
@@ -400,18 +399,9 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
 
     def predict_barriers(self, x: Array, u: Array) -> Array:
         """Barrier values at the next sample predicted with the nominal model (RK4, ``substeps`` over ``dt``)."""
-        if self.dt is None:
-            return np.array([float(b.value(x)) for b in self.barriers])
-        model = self.model
-        xs = rk4(
-            lambda _t, xx, uu: model.x_dot_fast(xx, uu),
-            0.0,
-            tuple(x.tolist()),
-            tuple(u.tolist()),
-            self.dt / self.substeps,
-            self.substeps,
-        )
-        return np.array([b.value_fast(xs) for b in self.barriers])
+        return self.predict_barriers_batch(
+            np.asarray(x, dtype=np.float64)[None], np.asarray(u, dtype=np.float64)[None]
+        )[0]
 
     # ---------------------------------------------------------------- API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
@@ -463,6 +453,19 @@ def _check_action(action: npt.ArrayLike, m: int) -> Array:
     if not np.all(np.isfinite(a)):
         raise ActionError(f"the agent's action must be finite, got {a.tolist()}")
     return a
+
+
+def _one_env(report: dict[str, Any], i: int) -> dict[str, Any]:
+    """The report of env ``i`` of a batch report, with Python scalars where the scalar shield has them."""
+    out: dict[str, Any] = {}
+    for key, v in report.items():
+        if not isinstance(v, np.ndarray):
+            out[key] = v
+        elif v.ndim > 1:
+            out[key] = v[i].copy()
+        else:
+            out[key] = v[i].item() if v.dtype != object else v[i]
+    return out
 
 
 class CBFShield(Shield):

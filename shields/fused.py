@@ -1,0 +1,114 @@
+r"""The certification of a one-row, one-input shield in one compiled loop.
+
+The thesis's single-input shields (the pendulums' ECBFs (6.15), (6.40), the
+ACC's CBF (6.72)) certify with the explicit solution (2.19): one row
+:math:`a(x)u \ge b(x)` and the action bounds make an interval. Their whole
+step — the barrier values, the row, the projection onto the interval and the
+barrier values at the next sample predicted by RK4 with the nominal model —
+is compiled here into one loop over the envs, from the same expressions the
+separate steps evaluate (:meth:`shields.conditions.Condition.row_exprs`, the
+barriers, the nominal model): one call per step instead of a dozen array
+operations, for one env (the scalar shield) and for N (the batched shield)
+alike.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import sympy as sp
+
+from safe_envs.barrier import Barrier
+from safe_envs.kernels import compile_kernel, row_function
+from safe_envs.model import ControlAffineModel
+from shields.conditions import Condition
+from shields.solvers import interval_projection_one
+
+__all__ = ["FusedCertifier"]
+
+Array = npt.NDArray[np.float64]
+
+
+class FusedCertifier:
+    """``certify(a, x) -> (u, feasible, code, slack, h, h_next)`` for B envs, compiled on first use.
+
+    ``a`` (B,) agent actions, ``x`` (B, n) states; ``u`` (B,) the certified actions
+    (:func:`shields.solvers.interval_projection_one`: ``code`` 0 kept, 1 projected,
+    2 infeasible), ``slack`` (B,) the row violation of ``u``, ``h`` and ``h_next``
+    (B, n_barriers) the barriers now and at the next sample (RK4 of the nominal
+    model over ``steps`` substeps of ``h_step`` s, the input held; ``steps`` 0: now).
+    """
+
+    def __init__(
+        self,
+        condition: Condition,
+        barriers: Sequence[Barrier],
+        model: ControlAffineModel,
+        lo: float,
+        hi: float,
+        c_e: float,
+        h_step: float,
+        steps: int,
+    ) -> None:
+        rows = condition.row_exprs()
+        if rows is None or len(rows[1]) != 1 or model.m != 1:
+            raise ValueError("a fused certifier needs one time-invariant row and one input")
+        self._rows = rows
+        self._barriers = tuple(barriers)
+        self._model = model
+        self._args = (float(lo), float(hi), float(c_e), float(h_step), int(steps))
+        self._kernel: Any = None
+
+    def _build(self) -> Any:
+        (A,), (b,) = self._rows
+        states = self._model.states
+        n, nb = len(states), len(self._barriers)
+        row = row_function([A[0], b], states)
+        bar = row_function([br.h_expr for br in self._barriers], states)
+        f = row_function(list(sp.Matrix(self._model.x_dot_expr)), [*states, *self._model.inputs])
+        xs = [f"x{i}" for i in range(n)]
+
+        def stage(k: str | None, shift: str) -> str:
+            y = [f"y{i}" for i in range(n)] if k is None else [f"y{i} + {shift} * {k}{i}" for i in range(n)]
+            return ", ".join(y + ["v"])
+
+        def unpack(k: str, count: int) -> str:
+            return ", ".join(f"{k}{i}" for i in range(count)) + ("," if count == 1 else "")
+
+        body = [
+            "def kernel(X, Ain, lo, hi, ce, h, steps, U, FEAS, CODE, SLACK, HX, HN):",
+            "    h2 = h / 2",
+            "    h6 = h / 6",
+            "    for b in range(X.shape[0]):",
+            *(f"        x{i} = X[b, {i}]" for i in range(n)),
+            f"        {unpack('g', nb)} = bar({', '.join(xs)})",
+            *(f"        HX[b, {j}] = g{j}" for j in range(nb)),
+            f"        aa, bb = row({', '.join(xs)})",
+            "        v, ok, code, slack = interval(Ain[b], aa, bb + ce, lo, hi)",
+            "        U[b], FEAS[b], CODE[b], SLACK[b] = v, ok, code, slack",
+            *(f"        y{i} = x{i}" for i in range(n)),
+            "        for s in range(steps):",  # the arithmetic of safe_envs.integrators.rk4
+            f"            {unpack('k', n)} = f({stage(None, '')})",
+            f"            {unpack('l', n)} = f({stage('k', 'h2')})",
+            f"            {unpack('m', n)} = f({stage('l', 'h2')})",
+            f"            {unpack('q', n)} = f({stage('m', 'h')})",
+            *(f"            y{i} = y{i} + h6 * (k{i} + 2 * l{i} + 2 * m{i} + q{i})" for i in range(n)),
+            f"        {unpack('p', nb)} = bar({', '.join(f'y{i}' for i in range(n))})",
+            *(f"        HN[b, {j}] = p{j}" for j in range(nb)),
+        ]
+        return compile_kernel("\n".join(body), "kernel", row=row, bar=bar, f=f, interval=interval_projection_one)
+
+    def certify(self, a: Array, x: Array) -> tuple[Array, Array, Array, Array, Array, Array]:
+        if self._kernel is None:
+            self._kernel = self._build()
+        B, nb = x.shape[0], len(self._barriers)
+        u, slack = np.empty(B), np.empty(B)
+        feasible, code = np.empty(B, dtype=bool), np.empty(B, dtype=np.int8)
+        h, h_next = np.empty((B, nb)), np.empty((B, nb))
+        lo, hi, c_e, h_step, steps = self._args
+        with np.errstate(all="ignore"):
+            self._kernel(x, a, lo, hi, c_e, h_step, steps, u, feasible, code, slack, h, h_next)
+        return u, feasible, code, slack, h, h_next

@@ -1,0 +1,57 @@
+"""The one-loop certification (shields.fused) = the separate steps it fuses, for the thesis's one-row shields."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import safe_envs  # noqa: F401
+from shields import CBFShield, DCBFShield, ECBFShield
+
+RWP, FURUTA, ACC = "safe_envs/ReactionWheelPendulum-v0", "safe_envs/FurutaPendulum-v0", "safe_envs/AdaptiveCruise-v0"
+CASES = {  # the shields of the verify configs (linear: the env's linear model), and the scale of the random states
+    "rwp_ecbf": (RWP, ECBFShield, {"barriers": "ecbf", "gains": [2000, 100]}, True, [0.1, 2.0, 300.0]),
+    "rwp_ecbf_c_e": (RWP, ECBFShield, {"gains": [2000, 100], "c_e": 40.0}, True, [0.1, 2.0, 300.0]),
+    "furuta_ecbf": (FURUTA, ECBFShield, {"gains": [1100, 50]}, True, [0.5, 0.2, 5.0, 5.0]),
+    "acc_cbf_margin": (ACC, CBFShield, {"gamma": 1.0, "margin": 0.01}, False, [30.0, 100.0, 30.0]),
+    "cruise_delay_dcbf": ("safe_envs/CruiseDelay-v0", DCBFShield, {"gamma_d": 0.1}, False, [30.0, 100.0, 30.0]),
+}
+
+
+def _shield(name: str):
+    env_id, cls, kwargs, linear, _ = CASES[name]
+    env = gym.make(env_id)
+    model = {"model": env.unwrapped.linear_model} if linear else {}
+    return cls(env, solver="explicit", **kwargs, **model)
+
+
+@pytest.fixture(scope="module", params=sorted(CASES))
+def pair(request):
+    fused, separate, scale = _shield(request.param), _shield(request.param), CASES[request.param][-1]
+    separate._fused = False  # the separate steps: rows, explicit projection, RK4 prediction, barrier values
+    assert fused._fused_certifier() is not None
+    return fused, separate, np.array(scale)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 40))
+def test_fused_certification_is_the_separate_steps(pair, seed: int, B: int) -> None:
+    fused, separate, scale = pair
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-1.0, 1.0, size=(B, scale.size)) * scale
+    if fused.model.states[0].name == "v_h":  # the cars: speeds and gaps are positive
+        x = np.abs(x)
+    a = rng.uniform(fused.low, fused.high, size=(B, 1)) * rng.choice([0.5, 1.0, 3.0])
+    a = np.clip(a, 2 * fused.low, 2 * fused.high)
+    t = np.zeros(B)
+    u1, r1 = fused.certify_batch(a, x, t)
+    u2, r2 = separate.certify_batch(a, x, t)
+    np.testing.assert_allclose(u1, u2, rtol=1e-12, atol=1e-12)
+    for key in ("h", "predicted_h", "slack", "correction_norm"):
+        np.testing.assert_allclose(r1[key], r2[key], rtol=1e-12, atol=1e-12, err_msg=key)
+    for key in ("feasible", "intervened", "solver_status"):
+        np.testing.assert_array_equal(r1[key], r2[key], err_msg=key)
+    assert r1["intervened"].any() or B < 5 or np.all(a[:, 0] == u1[:, 0])
