@@ -28,7 +28,7 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["STATUS", "solve_qp", "solve_qp_batch"]
+__all__ = ["STATUS", "solve_qp", "solve_qp_batch", "restore_qp_batch"]
 
 Array = npt.NDArray[np.float64]
 
@@ -239,8 +239,49 @@ def _solve_many(
     return z, status, steps
 
 
+@numba.njit(cache=True)
+def _restore_one(
+    P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array, rho: float, z: Array, max_iter: int
+) -> tuple[int, int]:
+    """The restoration QP of one problem in [z, sigma] (see :func:`restore_batch`), z into ``z``."""
+    k, m = A.shape
+    H = np.zeros((m + k, m + k))
+    H[:m, :m] = P
+    f = np.zeros(m + k)
+    f[:m] = q
+    C = np.zeros((k, m + k))
+    C[:, :m] = A
+    low = np.zeros(m + k)
+    high = np.full(m + k, np.inf)
+    low[:m], high[:m] = lo, hi
+    for j in range(k):
+        H[m + j, m + j] = 2.0 * rho
+        C[j, m + j] = 1.0
+    w = np.empty(m + k)
+    status, steps = _solve_one(H, f, C, b, low, high, w, max_iter)
+    z[:] = w[:m]
+    return status, steps
+
+
+@numba.njit(cache=True)
+def _restore_many(
+    P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array, rho: float, max_iter: int
+) -> tuple[Array, Array, Array]:
+    B, m = q.shape
+    z = np.empty((B, m))
+    status = np.empty(B, dtype=np.int64)
+    steps = np.empty(B, dtype=np.int64)
+    for i in range(B):
+        status[i], steps[i] = _restore_one(P, q[i], A[i], b[i], lo[i], hi[i], rho, z[i], max_iter)
+    return z, status, steps
+
+
 def _max_iter(n: int, k: int) -> int:
     return 10 * (n + k + 2 * n) + 50
+
+
+def _f64(v: npt.ArrayLike) -> Array:
+    return np.ascontiguousarray(v, dtype=np.float64)
 
 
 def solve_qp(
@@ -251,8 +292,12 @@ def solve_qp(
     Returns ``(z, status, steps)`` with ``status`` a code of :data:`STATUS`; when infeasible, ``z``
     is the last iterate (it satisfies the working set, not every row).
     """
-    z, status, steps = solve_qp_batch(*(np.asarray(v, dtype=np.float64)[None] for v in (P, q, A, b, lo, hi)))
-    return z[0], int(status[0]), int(steps[0])
+    q = _f64(q)
+    n = q.shape[0]
+    A = _f64(A).reshape(-1, n)
+    z = np.empty(n)
+    status, steps = _solve_one(_f64(P), q, A, _f64(b), _f64(lo), _f64(hi), z, _max_iter(n, A.shape[0]))
+    return z, int(status), int(steps)
 
 
 def solve_qp_batch(
@@ -262,15 +307,34 @@ def solve_qp_batch(
 
     Returns ``(z (B, n), status (B,), steps (B,))``, each problem as :func:`solve_qp` solves it.
     """
-    q = np.asarray(q, dtype=np.float64)
+    q = _f64(q)
     B, n = q.shape
-    A = np.asarray(A, dtype=np.float64).reshape(B, -1, n)
+    A = _f64(A).reshape(B, -1, n)
     k = A.shape[1]
 
     def per_problem(v: npt.ArrayLike, *shape: int) -> Array:
-        return np.ascontiguousarray(np.broadcast_to(np.asarray(v, dtype=np.float64), (B,) + shape))
+        return _f64(np.broadcast_to(np.asarray(v, dtype=np.float64), (B,) + shape))
 
     return _solve_many(  # type: ignore[no-any-return]
-        per_problem(P, n, n), np.ascontiguousarray(q), np.ascontiguousarray(A), per_problem(b, k),
-        per_problem(lo, n), per_problem(hi, n), _max_iter(n, k),
-    )  # fmt: skip
+        per_problem(P, n, n), q, A, per_problem(b, k), per_problem(lo, n), per_problem(hi, n), _max_iter(n, k)
+    )
+
+
+def restore_qp_batch(
+    P: npt.ArrayLike, q: npt.ArrayLike, A: npt.ArrayLike, b: npt.ArrayLike, lo: npt.ArrayLike, hi: npt.ArrayLike,
+    rho: float,
+) -> tuple[Array, Array, Array]:  # fmt: skip
+    r"""B restoration QPs in one compiled loop, shared ``P`` (m, m), bounds (m,) or (B, m):
+
+    :math:`\min_{z,\sigma} \tfrac12 z^TPz + q^Tz + \rho\|\sigma\|^2` s.t.
+    :math:`Az + \sigma \ge b`, :math:`\sigma \ge 0`, :math:`lo \le z \le hi` (always feasible when the
+    bounds are). Returns ``(z (B, m), status (B,), steps (B,))``.
+    """
+    q = _f64(q)
+    B, m = q.shape
+    A = _f64(A).reshape(B, -1, m)
+    k = A.shape[1]
+    lo_b, hi_b = (_f64(np.broadcast_to(np.asarray(v, dtype=np.float64), (B, m))) for v in (lo, hi))
+    return _restore_many(  # type: ignore[no-any-return]
+        _f64(P), q, A, _f64(np.broadcast_to(b, (B, k))), lo_b, hi_b, float(rho), _max_iter(m + k, k)
+    )

@@ -15,6 +15,7 @@ alike.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -30,6 +31,53 @@ from shields.solvers import interval_projection_one
 __all__ = ["FusedCertifier"]
 
 Array = npt.NDArray[np.float64]
+
+
+@lru_cache(maxsize=64)
+def _fused_kernel(
+    a: sp.Expr,
+    b: sp.Expr,
+    barriers: tuple[sp.Expr, ...],
+    xdot: tuple[sp.Expr, ...],
+    states: tuple[sp.Symbol, ...],
+    inputs: tuple[sp.Symbol, ...],
+) -> Any:
+    """The compiled loop of :class:`FusedCertifier` for row ``a u >= b`` (cached per expressions)."""
+    n, nb = len(states), len(barriers)
+    row = row_function([a, b], states)
+    bar = row_function(list(barriers), states)
+    f = row_function(list(xdot), [*states, *inputs])
+    xs = [f"x{i}" for i in range(n)]
+
+    def stage(k: str | None, shift: str) -> str:
+        y = [f"y{i}" for i in range(n)] if k is None else [f"y{i} + {shift} * {k}{i}" for i in range(n)]
+        return ", ".join(y + ["v"])
+
+    def unpack(k: str, count: int) -> str:
+        return ", ".join(f"{k}{i}" for i in range(count)) + ("," if count == 1 else "")
+
+    body = [
+        "def kernel(X, Ain, lo, hi, ce, h, steps, U, FEAS, CODE, SLACK, HX, HN):",
+        "    h2 = h / 2",
+        "    h6 = h / 6",
+        "    for b in range(X.shape[0]):",
+        *(f"        x{i} = X[b, {i}]" for i in range(n)),
+        f"        {unpack('g', nb)} = bar({', '.join(xs)})",
+        *(f"        HX[b, {j}] = g{j}" for j in range(nb)),
+        f"        aa, bb = row({', '.join(xs)})",
+        "        v, ok, code, slack = interval(Ain[b], aa, bb + ce, lo, hi)",
+        "        U[b], FEAS[b], CODE[b], SLACK[b] = v, ok, code, slack",
+        *(f"        y{i} = x{i}" for i in range(n)),
+        "        for s in range(steps):",  # the arithmetic of safe_envs.integrators.rk4
+        f"            {unpack('k', n)} = f({stage(None, '')})",
+        f"            {unpack('l', n)} = f({stage('k', 'h2')})",
+        f"            {unpack('m', n)} = f({stage('l', 'h2')})",
+        f"            {unpack('q', n)} = f({stage('m', 'h')})",
+        *(f"            y{i} = y{i} + h6 * (k{i} + 2 * l{i} + 2 * m{i} + q{i})" for i in range(n)),
+        f"        {unpack('p', nb)} = bar({', '.join(f'y{i}' for i in range(n))})",
+        *(f"        HN[b, {j}] = p{j}" for j in range(nb)),
+    ]
+    return compile_kernel("\n".join(body), "kernel", row=row, bar=bar, f=f, interval=interval_projection_one)
 
 
 class FusedCertifier:
@@ -64,42 +112,9 @@ class FusedCertifier:
 
     def _build(self) -> Any:
         (A,), (b,) = self._rows
-        states = self._model.states
-        n, nb = len(states), len(self._barriers)
-        row = row_function([A[0], b], states)
-        bar = row_function([br.h_expr for br in self._barriers], states)
-        f = row_function(list(sp.Matrix(self._model.x_dot_expr)), [*states, *self._model.inputs])
-        xs = [f"x{i}" for i in range(n)]
-
-        def stage(k: str | None, shift: str) -> str:
-            y = [f"y{i}" for i in range(n)] if k is None else [f"y{i} + {shift} * {k}{i}" for i in range(n)]
-            return ", ".join(y + ["v"])
-
-        def unpack(k: str, count: int) -> str:
-            return ", ".join(f"{k}{i}" for i in range(count)) + ("," if count == 1 else "")
-
-        body = [
-            "def kernel(X, Ain, lo, hi, ce, h, steps, U, FEAS, CODE, SLACK, HX, HN):",
-            "    h2 = h / 2",
-            "    h6 = h / 6",
-            "    for b in range(X.shape[0]):",
-            *(f"        x{i} = X[b, {i}]" for i in range(n)),
-            f"        {unpack('g', nb)} = bar({', '.join(xs)})",
-            *(f"        HX[b, {j}] = g{j}" for j in range(nb)),
-            f"        aa, bb = row({', '.join(xs)})",
-            "        v, ok, code, slack = interval(Ain[b], aa, bb + ce, lo, hi)",
-            "        U[b], FEAS[b], CODE[b], SLACK[b] = v, ok, code, slack",
-            *(f"        y{i} = x{i}" for i in range(n)),
-            "        for s in range(steps):",  # the arithmetic of safe_envs.integrators.rk4
-            f"            {unpack('k', n)} = f({stage(None, '')})",
-            f"            {unpack('l', n)} = f({stage('k', 'h2')})",
-            f"            {unpack('m', n)} = f({stage('l', 'h2')})",
-            f"            {unpack('q', n)} = f({stage('m', 'h')})",
-            *(f"            y{i} = y{i} + h6 * (k{i} + 2 * l{i} + 2 * m{i} + q{i})" for i in range(n)),
-            f"        {unpack('p', nb)} = bar({', '.join(f'y{i}' for i in range(n))})",
-            *(f"        HN[b, {j}] = p{j}" for j in range(nb)),
-        ]
-        return compile_kernel("\n".join(body), "kernel", row=row, bar=bar, f=f, interval=interval_projection_one)
+        xdot = tuple(sp.Matrix(self._model.x_dot_expr))
+        bars = tuple(br.h_expr for br in self._barriers)
+        return _fused_kernel(sp.sympify(A[0]), sp.sympify(b), bars, xdot, self._model.states, self._model.inputs)
 
     def certify(self, a: Array, x: Array) -> tuple[Array, Array, Array, Array, Array, Array]:
         if self._kernel is None:
@@ -109,6 +124,5 @@ class FusedCertifier:
         feasible, code = np.empty(B, dtype=bool), np.empty(B, dtype=np.int8)
         h, h_next = np.empty((B, nb)), np.empty((B, nb))
         lo, hi, c_e, h_step, steps = self._args
-        with np.errstate(all="ignore"):
-            self._kernel(x, a, lo, hi, c_e, h_step, steps, u, feasible, code, slack, h, h_next)
+        self._kernel(x, a, lo, hi, c_e, h_step, steps, u, feasible, code, slack, h, h_next)
         return u, feasible, code, slack, h, h_next

@@ -53,7 +53,7 @@ import scipy.sparse as sps
 
 from safe_envs.errors import ParameterError
 from shields.active_set import STATUS as ACTIVE_SET_STATUS
-from shields.active_set import solve_qp, solve_qp_batch
+from shields.active_set import restore_qp_batch, solve_qp, solve_qp_batch
 
 __all__ = [
     "Solution",
@@ -319,21 +319,6 @@ def _as_upper_rows(A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, Arr
     return np.concatenate([-A, eye[fh], -eye[fl]], axis=0), np.concatenate([-b, hi[fh], -lo[fl]])
 
 
-def _restoration_problem(
-    P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array
-) -> tuple[Array, Array, Array, Array, Array, Array]:
-    """The restoration QP in the variables [z, sigma] for a batch (leading axis B of q, A, b; P shared;
-    bounds shared (m,) or per problem (B, m))."""
-    B, k, m = A.shape
-    H = np.zeros((m + k, m + k))
-    H[:m, :m] = P
-    H[m:, m:] = 2.0 * SLACK_WEIGHT * np.eye(k)
-    f = np.concatenate([q, np.zeros((B, k))], axis=1)
-    C = np.concatenate([A, np.broadcast_to(np.eye(k), (B, k, k))], axis=2)
-    lo, hi = np.broadcast_to(lo, (B, m)), np.broadcast_to(hi, (B, m))
-    return H, f, C, b, np.concatenate([lo, np.zeros((B, k))], axis=1), np.concatenate([hi, np.full((B, k), np.inf)], 1)
-
-
 def restore_batch(P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, Array, Array]:
     r"""The restoration QP of B problems (shared ``P``; bounds (m,) or (B, m)), solved exactly.
 
@@ -344,9 +329,8 @@ def restore_batch(P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) 
     dual active-set method (:mod:`shields.active_set`) is exact. Returns
     ``(z (B, m), solved (B,), steps (B,))``.
     """
-    m = P.shape[0]
-    x, code, steps = solve_qp_batch(*_restoration_problem(P, q, A, b, lo, hi))
-    z = np.clip(x[:, :m], lo, hi)
+    x, code, steps = restore_qp_batch(P, q, A, b, lo, hi, SLACK_WEIGHT)
+    z = np.clip(x, lo, hi)
     return z, (code == 0) & np.isfinite(z).all(axis=1), steps
 
 
