@@ -209,7 +209,9 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
     def _obs(self) -> Array:
         tmpl = self.template
         if not tmpl.extra_observation_names:
-            return np.concatenate([self._y, self._ref], axis=1)
+            obs = np.empty((self.num_envs, self._y.shape[1] + self._ref.shape[1]))
+            obs[:, : self._y.shape[1]], obs[:, self._y.shape[1] :] = self._y, self._ref
+            return obs
         extra = tmpl._extra_obs_batch(self.t, self._x, self._u_applied, self._memory, self._deriv())
         return np.concatenate([self._y, extra, self._ref], axis=1)
 

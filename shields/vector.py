@@ -81,6 +81,8 @@ class VectorShield(VectorWrapper):
         return u, report
 
     def _infeasible(self, report: dict[str, Any], rows: Array | None) -> None:
+        if self.on_infeasible == "ignore" or (self.on_infeasible == "warn" and self._warned):
+            return  # nothing to say (the counts are kept by certify)
         j = int(np.flatnonzero(~report["feasible"])[0])
         env = j if rows is None else int(rows[j])
         msg = (
