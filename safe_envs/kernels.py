@@ -31,7 +31,16 @@ from sympy.printing.pycode import PythonCodePrinter
 
 from safe_envs.errors import ParameterError
 
-__all__ = ["batch_function", "rk4_function", "stage_times", "affine_map", "row_function", "compile_kernel"]
+__all__ = [
+    "batch_function",
+    "rk4_function",
+    "stage_times",
+    "affine_map",
+    "row_function",
+    "compile_kernel",
+    "rk4_lines",
+    "names",
+]
 
 Array = npt.NDArray[np.float64]
 
@@ -107,6 +116,25 @@ def batch_function(exprs: Sequence[sp.Expr], *groups: Sequence[sp.Symbol]) -> Ca
     return call
 
 
+def names(prefix: str, count: int) -> str:
+    """``"p0, p1, ..."`` as an assignment target (a trailing comma for one name)."""
+    return ", ".join(f"{prefix}{i}" for i in range(count)) + ("," if count == 1 else "")
+
+
+def rk4_lines(n: int, call: Callable[[str | None, str, int], str], var: str, indent: str) -> list[str]:
+    """Source lines of one RK4 step of ``h`` on the variables ``var0 .. var{n-1}`` (the arithmetic of
+    :func:`safe_envs.integrators.rk4`; ``h2 = h / 2`` and ``h6 = h / 6`` in scope). ``call(k, shift, stage)``
+    is the derivative's call at ``var + shift * k`` (``k`` None: at ``var``) at stage time 0 (t),
+    1 (t + h/2) or 2 (t + h)."""
+    return [
+        f"{indent}{names('k', n)} = {call(None, '', 0)}",
+        f"{indent}{names('l', n)} = {call('k', 'h2', 1)}",
+        f"{indent}{names('m', n)} = {call('l', 'h2', 1)}",
+        f"{indent}{names('q', n)} = {call('m', 'h', 2)}",
+        *(f"{indent}{var}{i} = {var}{i} + h6 * (k{i} + 2 * l{i} + 2 * m{i} + q{i})" for i in range(n)),
+    ]
+
+
 @lru_cache(maxsize=64)
 def _rk4_kernel(
     xdot: tuple[sp.Expr, ...],
@@ -124,12 +152,9 @@ def _rk4_kernel(
     def ws(stage: int) -> list[str]:  # the signals at stage time 0 (t), 1 (t + h/2) or 2 (t + h)
         return [f"W[b, 3 * s + {stage}, {i}]" for i in range(len(signals))]
 
-    def args(k: str | None, shift: str, stage: int) -> str:
+    def call(k: str | None, shift: str, stage: int) -> str:
         x = xs if k is None else [f"{xi} + {shift} * {k}{i}" for i, xi in enumerate(xs)]
-        return ", ".join(x + us + ps + ws(stage))
-
-    def unpack(k: str) -> str:
-        return ", ".join(f"{k}{i}" for i in range(n)) + ("," if n == 1 else "")
+        return f"f({', '.join(x + us + ps + ws(stage))})"
 
     body = [
         "def kernel(X, U, P, W, h, steps, out):",
@@ -138,11 +163,7 @@ def _rk4_kernel(
         "    for b in range(X.shape[0]):",
         *(f"        x{i} = X[b, {i}]" for i in range(n)),
         "        for s in range(steps):",
-        f"            {unpack('k')} = f({args(None, '', 0)})",
-        f"            {unpack('l')} = f({args('k', 'h2', 1)})",
-        f"            {unpack('m')} = f({args('l', 'h2', 1)})",
-        f"            {unpack('q')} = f({args('m', 'h', 2)})",
-        *(f"            x{i} = x{i} + h6 * (k{i} + 2 * l{i} + 2 * m{i} + q{i})" for i in range(n)),
+        *rk4_lines(n, call, "x", " " * 12),
         *(f"        out[b, {i}] = x{i}" for i in range(n)),
     ]
     return compile_kernel("\n".join(body), "kernel", f=f)

@@ -23,7 +23,7 @@ import numpy.typing as npt
 import sympy as sp
 
 from safe_envs.barrier import Barrier
-from safe_envs.kernels import compile_kernel, row_function
+from safe_envs.kernels import compile_kernel, names, rk4_lines, row_function
 from safe_envs.model import ControlAffineModel
 from shields.conditions import Condition
 from shields.solvers import interval_projection_one
@@ -47,14 +47,11 @@ def _fused_kernel(
     row = row_function([a, b], states)
     bar = row_function(list(barriers), states)
     f = row_function(list(xdot), [*states, *inputs])
-    xs = [f"x{i}" for i in range(n)]
+    xs, ys = ", ".join(f"x{i}" for i in range(n)), ", ".join(f"y{i}" for i in range(n))
 
-    def stage(k: str | None, shift: str) -> str:
+    def call(k: str | None, shift: str, stage: int) -> str:  # the nominal model, the input v held
         y = [f"y{i}" for i in range(n)] if k is None else [f"y{i} + {shift} * {k}{i}" for i in range(n)]
-        return ", ".join(y + ["v"])
-
-    def unpack(k: str, count: int) -> str:
-        return ", ".join(f"{k}{i}" for i in range(count)) + ("," if count == 1 else "")
+        return f"f({', '.join(y + ['v'])})"
 
     body = [
         "def kernel(X, Ain, lo, hi, ce, h, steps, U, FEAS, CODE, SLACK, HX, HN):",
@@ -62,19 +59,15 @@ def _fused_kernel(
         "    h6 = h / 6",
         "    for b in range(X.shape[0]):",
         *(f"        x{i} = X[b, {i}]" for i in range(n)),
-        f"        {unpack('g', nb)} = bar({', '.join(xs)})",
+        f"        {names('g', nb)} = bar({xs})",
         *(f"        HX[b, {j}] = g{j}" for j in range(nb)),
-        f"        aa, bb = row({', '.join(xs)})",
+        f"        aa, bb = row({xs})",
         "        v, ok, code, slack = interval(Ain[b], aa, bb + ce, lo, hi)",
         "        U[b], FEAS[b], CODE[b], SLACK[b] = v, ok, code, slack",
         *(f"        y{i} = x{i}" for i in range(n)),
-        "        for s in range(steps):",  # the arithmetic of safe_envs.integrators.rk4
-        f"            {unpack('k', n)} = f({stage(None, '')})",
-        f"            {unpack('l', n)} = f({stage('k', 'h2')})",
-        f"            {unpack('m', n)} = f({stage('l', 'h2')})",
-        f"            {unpack('q', n)} = f({stage('m', 'h')})",
-        *(f"            y{i} = y{i} + h6 * (k{i} + 2 * l{i} + 2 * m{i} + q{i})" for i in range(n)),
-        f"        {unpack('p', nb)} = bar({', '.join(f'y{i}' for i in range(n))})",
+        "        for s in range(steps):",
+        *rk4_lines(n, call, "y", " " * 12),
+        f"        {names('p', nb)} = bar({ys})",
         *(f"        HN[b, {j}] = p{j}" for j in range(nb)),
     ]
     return compile_kernel("\n".join(body), "kernel", row=row, bar=bar, f=f, interval=interval_projection_one)
