@@ -280,7 +280,7 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
         :meth:`certify_batch` on one env: the scalar and the batched shield are one computation.
         """
         a = _check_action(action, self.low.size)
-        u, report = self.certify_batch(a[None], np.asarray(x, dtype=np.float64)[None], np.array([float(t)]))
+        u, report = self._certify_checked(a[None], np.asarray(x, dtype=np.float64)[None], np.array([float(t)]))
         return u[0], _one_env(report, 0)
 
     def certify_batch(self, actions: npt.ArrayLike, x: npt.ArrayLike, t: npt.ArrayLike) -> tuple[Array, dict[str, Any]]:
@@ -296,7 +296,10 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
         x = np.ascontiguousarray(x, dtype=np.float64)
         t = np.asarray(t, dtype=np.float64)
         t = t if t.shape == (x.shape[0],) else np.full(x.shape[0], t)
-        a = check_actions(actions, x.shape[0], self.low.size)
+        return self._certify_checked(check_actions(actions, x.shape[0], self.low.size), x, t)
+
+    def _certify_checked(self, a: Array, x: Array, t: Array) -> tuple[Array, dict[str, Any]]:
+        """:meth:`certify_batch` on checked arrays: actions (B, m), states (B, n), times (B,)."""
         active = t >= self.active_after - 1e-12
         fused = self._fused_certifier() if active.all() else None
         h_next: Array | None = None
