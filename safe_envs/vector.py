@@ -137,6 +137,8 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         self._theta = np.tile(self._theta_template, (num_envs, 1))
         self.set_params(**per_env)
         self._kernels = _rk4_kernels(self.template, self.dynamics)
+        #: whether the plant acts on the state after each period (the default hook returns it unchanged)
+        self._post_integrates = type(self.template)._post_integrate_batch is not SafeControlEnv._post_integrate_batch
         self._h = barrier_values_batch(self.barriers)
         self._low = np.asarray(self.single_action_space.low, dtype=np.float64)  # type: ignore[attr-defined]
         self._high = np.asarray(self.single_action_space.high, dtype=np.float64)  # type: ignore[attr-defined]
@@ -146,6 +148,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         self._u_applied = np.zeros((num_envs, m))
         self._ref = np.zeros((num_envs, len(self.template.reference_names)))
         self._k = np.zeros(num_envs, dtype=np.int64)
+        self._every_row = np.arange(num_envs)
         self._memory = self.template._memory_batch(num_envs)
         self._rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(num_envs)]
         self._autoreset = np.zeros(num_envs, dtype=bool)
@@ -275,7 +278,20 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
             return self.template._reference_batch(k * self.dt)
         if self._ref_table is None:
             self._ref_table = self.template._reference_batch(np.arange(top + 2) * self.dt)
+            self._ref_constant = bool(np.all(self._ref_table == self._ref_table[:1]))
+        if self._ref_constant:  # the same references at every period (no table lookup)
+            return np.broadcast_to(self._ref_table[0], (k.shape[0], self._ref_table.shape[1]))
         return self._ref_table.take(k, axis=0)
+
+    _ref_constant = False
+
+    def _update_references(self, rows: Array | slice) -> None:
+        """The references of the envs ``rows`` at their current period (kept when they are the same at every
+        period of an episode, as set at reset)."""
+        k = self._k[rows]
+        if self._ref_constant and self.max_episode_steps is not None and k.max(initial=0) <= self.max_episode_steps + 1:
+            return
+        self._ref[rows] = self._reference(k)
 
     def _check_actions(self, actions: npt.ArrayLike) -> Array:
         return check_actions(actions, self.num_envs, self._low.size)
@@ -302,16 +318,17 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
             if self._kernels is None:  # no symbolic form of the plant's derivative: RK4 in NumPy
                 x = rk4_batch(self._deriv(rows), k * self.dt, self._x[rows], ua, h, self.substeps)
             else:  # one compiled loop: RK4 fused with the plant's derivative
-                w = self._signals(k * self.dt, h)
+                w = self._signals(k * self.dt, h) if self.template.derivative_signals else None
                 if self._shared:  # the template's parameters, folded into the kernel
                     x = self._kernels[0](self._x[rows], ua, _NO_PARAMS, h, self.substeps, w)
                 else:
                     x = self._kernels[1](self._x[rows], ua, self._theta[rows], h, self.substeps, w)
-            x = tmpl._post_integrate_batch(x, k * self.dt + self.dt)
+            if self._post_integrates:
+                x = tmpl._post_integrate_batch(x, k * self.dt + self.dt)
             self._x[rows], self._u_applied[rows] = x, ua
             self._k[rows] = k + 1
             self._y[rows] = tmpl._measure_batch(x)
-            self._ref[rows] = self._reference(self._k[rows])
+            self._update_references(rows)
             return tmpl._reward_batch(x, u, self._ref[rows]), tmpl._terminated_batch(x)
 
     def step(self, actions: npt.ArrayLike) -> tuple[Array, Array, Array, Array, dict[str, Any]]:
@@ -319,7 +336,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         # Every env is stepped (views, no gathers); in next-step mode the envs that ended on the
         # previous step are then reset, and their step's reward and flags are dropped.
         restart = np.flatnonzero(self._autoreset) if self.autoreset_mode == AutoresetMode.NEXT_STEP else ()
-        rewards, terminated = self.step_rows(actions, np.arange(n))
+        rewards, terminated = self.step_rows(actions, self._every_row)
         truncated = self._k >= self.max_episode_steps if self.max_episode_steps is not None else np.zeros(n, dtype=bool)
         if len(restart):
             rewards[restart], terminated[restart], truncated[restart] = 0.0, False, False

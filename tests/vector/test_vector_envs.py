@@ -262,3 +262,26 @@ def test_vector_shield_reports_infeasible_envs_by_index() -> None:
     assert np.all(np.isfinite(info["shield"]["action_out"]))
     assert info["shield"]["action_out"][1, 0] == venv.unwrapped.single_action_space.low[0]  # brakes fully
     assert vs.total_infeasible >= 2
+
+
+def test_references_constant_over_an_episode_and_beyond_it() -> None:
+    """A reference that is the same over every period of an episode is kept, not looked up; stepped past its
+    truncation (autoreset disabled) the env reads the reference of its own time, as the scalar env does."""
+    kw = {"reference": {"start": 0.05}, "initial_state": "random"}  # pulses from 50 ms: after a 40-period episode
+    venv = gym.make_vec(
+        "safe_envs/ReactionWheelPendulum-v0", num_envs=3, vectorization_mode="vector_entry_point",
+        max_episode_steps=40, autoreset_mode="disabled", **kw,
+    )  # fmt: skip
+    base = venv.unwrapped
+    env = gym.make("safe_envs/ReactionWheelPendulum-v0", **kw).unwrapped
+    obs, _ = venv.reset(seed=5)
+    env.reset(seed=5)
+    assert base._ref_constant
+    for k in range(120):
+        obs, *_ = venv.step(np.zeros((3, 1)))
+        o, *_ = env.step(np.zeros(1))
+        assert obs[0, -1] == o[-1], k  # the reference column
+    assert obs[0, -1] != 0.0  # the pulse did come, after the episode's 40 periods
+    on = gym.make_vec("safe_envs/ReactionWheelPendulum-v0", num_envs=2, vectorization_mode="vector_entry_point")
+    on.reset(seed=0)
+    assert not on.unwrapped._ref_constant  # the thesis's pulses change within an episode
