@@ -231,6 +231,8 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
             if self.sample_guard
             else ()
         )
+        #: the one-loop certification when the shield admits it (compiled on its first use)
+        self._fused = self._fused_certifier()
         self._steps = 0
         self.episode_interventions = 0
         self.episode_infeasible = 0
@@ -301,7 +303,7 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
     def _certify_checked(self, a: Array, x: Array, t: Array) -> tuple[Array, dict[str, Any]]:
         """:meth:`certify_batch` on checked arrays: actions (B, m), states (B, n), times (B,)."""
         active = t >= self.active_after - 1e-12
-        fused = self._fused_certifier() if active.all() else None
+        fused = self._fused if active.all() else None
         h_next: Array | None = None
         if fused is not None:
             uf, feasible, code, slack, h, h_next = fused.certify(np.ascontiguousarray(a[:, 0]), x)
@@ -344,24 +346,16 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
         return u, report
 
     def _fused_certifier(self) -> FusedCertifier | None:
-        """The compiled one-loop certification when the shield has one time-invariant row, one input and
-        the explicit solution (built once), else None."""
-        if self._fused is False:
+        """The compiled one-loop certification (:mod:`shields.fused`) of a shield with the explicit solution
+        (one row, by construction), one input and a time-invariant row; None for any other shield."""
+        if not (isinstance(self.solver, ExplicitSolver) and self.model.m == 1):
             return None
-        if self._fused is None:
-            c = self.conditions[0]
-            ok = isinstance(self.solver, ExplicitSolver) and self.model.m == 1 and len(self.conditions) == 1
-            rows = c.row_exprs() if ok else None
-            if rows is None or len(rows[1]) != 1:
-                self._fused = False
-                return None
-            h_step, steps = (self.dt / self.substeps, self.substeps) if self.dt is not None else (0.0, 0)
-            self._fused = FusedCertifier(
-                c, self.barriers, self.model, self.low[0], self.high[0], self.c_e, h_step, steps
-            )
-        return self._fused
-
-    _fused: FusedCertifier | None | bool = None
+        if self.conditions[0].row_exprs() is None:
+            return None
+        h_step, steps = (self.dt / self.substeps, self.substeps) if self.dt is not None else (0.0, 0)
+        return FusedCertifier(
+            self.conditions[0], self.barriers, self.model, self.low[0], self.high[0], self.c_e, h_step, steps
+        )
 
     def _project_active(self, a: Array, x: Array, t: Array, active: Array) -> tuple[Array, Array, Array, Array]:
         """The solver's (u, feasible, status, slack) for the active envs; the inactive keep their action."""
@@ -397,8 +391,7 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
         u, feasible, st, slack = self.solver.project_batch(a, A, b, self.low, self.high)
         bad = ~np.isfinite(u).all(axis=1)
         u[bad] = np.clip(np.nan_to_num(a[bad]), self.low, self.high)
-        guarded = np.array([f"{s0}; sampling guard: {s1}" for s0, s1 in zip(status, st)], dtype=object)
-        return u, feasible, guarded, slack, self.predict_barriers_batch(x, u)
+        return u, feasible, status + "; sampling guard: " + st, slack, self.predict_barriers_batch(x, u)
 
     def predict_barriers(self, x: Array, u: Array) -> Array:
         """Barrier values at the next sample predicted with the nominal model (RK4, ``substeps`` over ``dt``)."""
