@@ -383,7 +383,7 @@ class DCBFCondition(Condition):
         return (xs + GB[:, :, m]).reshape(x.shape), GB[:, :, :m].reshape(x.shape[:-1] + (n, m))
 
     def row_exprs(self) -> tuple[list[list[sp.Expr]], list[sp.Expr]] | None:
-        """For an affine model, the row as expressions: :math:`\bar x = G x + w` substituted (exact)."""
+        r"""For an affine model, the row as expressions: :math:`\bar x = G x + w` substituted (exact)."""
         if not self.affine:
             return None
         xs, h = self.barrier.states, self.barrier.h_expr

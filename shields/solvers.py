@@ -16,12 +16,12 @@ Three solvers give the same answer and are chosen by name:
     Hildreth's dual coordinate procedure (Hildreth 1957, the thesis's embedded
     solver), compiled, batched; a problem its first sweeps do not settle is
     solved exactly.
-
-The exact solves (and the restoration below) use the compiled dual active-set
-method of Goldfarb and Idnani (:mod:`shields.active_set`).
 ``"explicit"``
     the closed-form projection (2.19), (3.10), (4.21) for one row; exact with
     bounds for a scalar input.
+
+The exact solves (and the restoration below) use the compiled dual active-set
+method of Goldfarb and Idnani (:mod:`shields.active_set`).
 
 Infeasibility. When the rows and the bounds cannot all hold, the solvers solve
 the restoration problem
@@ -233,9 +233,8 @@ class Solver:
         z, status, ok, it = self.solve_qp(sc.P, sc.q, sc.A, sc.b, sc.lo, sc.hi)
         feasible = ok and not sc.impossible
         if not feasible:
-            z, status2, _, it2 = self._restore(sc)
-            status = f"{status}; restored ({status2})"
-            it += it2
+            z, solved, it2 = restore(sc.P, sc.q, sc.A, sc.b, sc.lo, sc.hi)
+            status, it = restored(status, solved), it + it2
         u = np.clip(sc.c + sc.s * z, lo, hi)
         return Solution(u=u, feasible=feasible, status=status, slack=row_violation(u, A, b), iterations=it)
 
@@ -265,8 +264,8 @@ class Solver:
         z, status, ok, it = self.solve_qp(P, q, An, bn, lo, hi)
         feasible = ok and not impossible
         if not feasible:
-            z, status2, _, it2 = restore(P, q, An, bn, lo, hi)
-            status, it = f"{status}; restored ({status2})", it + it2
+            z, solved, it2 = restore(P, q, An, bn, lo, hi)
+            status, it = restored(status, solved), it + it2
         z = np.clip(z, lo, hi)
         return Solution(u=z, feasible=feasible, status=status, slack=row_violation(z, A, b), iterations=it)
 
@@ -289,9 +288,6 @@ class Solver:
         if bad.size:
             z[bad] = restore_batch(P, q[bad], An[bad], bn[bad], lo[bad], hi[bad])[0]
         return np.clip(z, lo, hi), feasible
-
-    def _restore(self, sc: _Scaled) -> tuple[Array, str, bool, int]:
-        return restore(sc.P, sc.q, sc.A, sc.b, sc.lo, sc.hi)
 
     def solve_qp(self, P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, str, bool, int]:
         r"""Solve :math:`\min \tfrac12 z^TPz + q^Tz` s.t. :math:`Az \ge b`, :math:`lo \le z \le hi`.
@@ -334,10 +330,15 @@ def restore_batch(P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) 
     return z, (code == 0) & np.isfinite(z).all(axis=1), steps
 
 
-def restore(P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, str, bool, int]:
-    """:func:`restore_batch` for one problem; returns ``(z, status, solved, steps)``."""
+def restored(status: str, solved: bool) -> str:
+    """The status of a problem the solver could not certify, after its restoration."""
+    return f"{status}; restored (restoration ({'solved' if solved else 'failed'}))"
+
+
+def restore(P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, bool, int]:
+    """:func:`restore_batch` for one problem; returns ``(z, solved, steps)``."""
     z, ok, steps = restore_batch(P, q[None], A[None], b[None], lo, hi)
-    return z[0], f"restoration ({'solved' if ok[0] else 'failed'})", bool(ok[0]), int(steps[0])
+    return z[0], bool(ok[0]), int(steps[0])
 
 
 def solve_exact(P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, str, bool, int]:
@@ -634,7 +635,7 @@ class HildrethSolver(Solver):
         if bad.size:  # the restoration, exact, all at once
             z[bad], solved, _ = restore_batch(bs.P, q[bad], As[bad], bb[bad], bs.zlo, bs.zhi)
             for j, fine in zip(bad, solved):
-                stat[j] = f"{stat[j]}; restored (restoration ({'solved' if fine else 'failed'}))"
+                stat[j] = restored(stat[j], fine)
         uu = np.clip(bs.c + bs.s * z, lo, hi)
         out.u[idx], out.feasible[idx], out.status[idx] = uu, ok, stat
         out.slack[idx] = np.max(row_violation(uu, A[idx], b[idx]), axis=-1, initial=0.0)

@@ -101,7 +101,7 @@ def test_projection_onto_a_half_space_is_the_closed_form() -> None:
 def test_restoration_splits_two_conflicting_rows_by_their_weight() -> None:
     # u >= 1 and -u >= 1 cannot both hold: with equal slack weights the restoration sits in the middle,
     # pulled towards the agent's u_ref = 0.3 by 2 P / (2 rho) per unit of slack
-    z, status, solved, _ = restore(
+    z, solved, _ = restore(
         np.array([[2.0]]), np.array([-0.6]), np.array([[1.0], [-1.0]]), np.ones(2), np.array([-5.0]), np.array([5.0])
     )
     assert solved
