@@ -263,12 +263,13 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         self._y[rows] = tmpl._measure_batch(self._x[rows])
         self._ref[rows] = self._reference(self._k[rows])
 
-    def _signals(self, t0: Array, h: float) -> Array | None:
-        """The plant's derivative signals at the RK4 stage times of a period from ``t0`` (B,), (B, 3 steps, e)."""
+    def _signals(self, k: Array, h: float) -> Array | None:
+        """The plant's derivative signals at the RK4 stage times of period ``k`` (B,), (B, 3 steps, e); None
+        for a plant without signals."""
         e = len(self.template.derivative_signals)
         if e == 0:
             return None
-        times = stage_times(t0, h, self.substeps)
+        times = stage_times(k * self.dt, h, self.substeps)
         return self.template._signals_batch(times.reshape(-1)).reshape(times.shape + (e,))
 
     def _reference(self, k: Array) -> Array:
@@ -279,8 +280,6 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         if self._ref_table is None:
             self._ref_table = self.template._reference_batch(np.arange(top + 2) * self.dt)
             self._ref_constant = bool(np.all(self._ref_table == self._ref_table[:1]))
-        if self._ref_constant:  # the same references at every period (no table lookup)
-            return np.broadcast_to(self._ref_table[0], (k.shape[0], self._ref_table.shape[1]))
         return self._ref_table.take(k, axis=0)
 
     _ref_constant = False
@@ -318,7 +317,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
             if self._kernels is None:  # no symbolic form of the plant's derivative: RK4 in NumPy
                 x = rk4_batch(self._deriv(rows), k * self.dt, self._x[rows], ua, h, self.substeps)
             else:  # one compiled loop: RK4 fused with the plant's derivative
-                w = self._signals(k * self.dt, h) if self.template.derivative_signals else None
+                w = self._signals(k, h)
                 if self._shared:  # the template's parameters, folded into the kernel
                     x = self._kernels[0](self._x[rows], ua, _NO_PARAMS, h, self.substeps, w)
                 else:
