@@ -129,22 +129,30 @@ class ClfCbfQP:
         """The QP at state ``x`` (and time ``t`` for time-varying conditions)."""
         x = np.asarray(x, dtype=np.float64)
         m = self.model.m
-        v = self._V(x)
-        V, LfV, LgV = float(v[0]), float(v[1]), v[2:]
-        # CLF row as ">=": delta - L_g V u >= L_f V + c_V V
-        rows_A = [np.concatenate([-LgV, [1.0]])]
-        rows_b = [LfV + self.c_v * V]
-        for c in self.conditions:
-            A, b = c.rows(x, t)
-            rows_A.extend(np.concatenate([A, np.zeros((A.shape[0], 1))], axis=1))
-            rows_b.extend(b)
+        V, A, b = self._rows(x[None], t)
         F = np.zeros(m + 1) if self.F is None else np.asarray(self.F(x) if callable(self.F) else self.F, float)
         lo, hi = self._bounds(x)
-        sol = self.solver.minimize(
-            self.H, F, np.array(rows_A), np.array(rows_b), np.append(lo, -np.inf), np.append(hi, np.inf)
-        )
+        sol = self.solver.minimize(self.H, F, A[0], b[0], np.append(lo, -np.inf), np.append(hi, np.inf))
         h = np.array([float(c.barrier.value(x)) for c in self.conditions])
-        return ClfCbfResult(u=sol.u[:m], delta=float(sol.u[m]), feasible=sol.feasible, status=sol.status, V=V, h=h)
+        return ClfCbfResult(
+            u=sol.u[:m], delta=float(sol.u[m]), feasible=sol.feasible, status=sol.status, V=float(V[0]), h=h
+        )
+
+    def _rows(self, x: Array, t: float | Array) -> tuple[Array, Array, Array]:
+        """V (B,) and the QP's rows on [u, delta] at states (B, n): A (B, 1 + k, m + 1), b (B, 1 + k).
+
+        The CLF row as ">=": delta - L_g V u >= L_f V + c_V V; then the safety rows, delta-free.
+        """
+        n_b = x.shape[0]
+        v = self._V(x)
+        V, LfV, LgV = v[:, 0], v[:, 1], v[:, 2:]
+        rows_A = [np.concatenate([-LgV, np.ones((n_b, 1))], axis=1)[:, None, :]]
+        rows_b = [(LfV + self.c_v * V)[:, None]]
+        for c in self.conditions:
+            A, b = c.rows(x, t)
+            rows_A.append(np.concatenate([A, np.zeros(A.shape[:2] + (1,))], axis=2))
+            rows_b.append(b)
+        return V, np.concatenate(rows_A, axis=1), np.concatenate(rows_b, axis=1)
 
     def solve_batch(self, x: npt.ArrayLike, t: float | Array = 0.0) -> tuple[Array, Array, Array]:
         """The QP at B states (B, n) at once: ``(u (B, m), delta (B,), feasible (B,))``.
@@ -154,14 +162,7 @@ class ClfCbfQP:
         """
         x = np.asarray(x, dtype=np.float64)
         n_b, m = x.shape[0], self.model.m
-        v = self._V(x)
-        V, LfV, LgV = v[:, 0], v[:, 1], v[:, 2:]
-        rows_A = [np.concatenate([-LgV, np.ones((n_b, 1))], axis=1)[:, None, :]]
-        rows_b = [(LfV + self.c_v * V)[:, None]]
-        for c in self.conditions:
-            A, b = c.rows(x, t)
-            rows_A.append(np.concatenate([A, np.zeros(A.shape[:2] + (1,))], axis=2))
-            rows_b.append(b)
+        _, A, b = self._rows(x, t)
         if self.F is None:
             F = np.zeros((n_b, m + 1))
         else:
@@ -175,8 +176,8 @@ class ClfCbfQP:
         z, feasible = self.solver.minimize_batch(
             self.H,
             np.ascontiguousarray(F),
-            np.concatenate(rows_A, axis=1),
-            np.concatenate(rows_b, axis=1),
+            A,
+            b,
             np.concatenate([lo, np.full((n_b, 1), -np.inf)], axis=1),
             np.concatenate([hi, np.full((n_b, 1), np.inf)], axis=1),
         )
