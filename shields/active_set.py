@@ -284,6 +284,11 @@ def _f64(v: npt.ArrayLike) -> Array:
     return np.ascontiguousarray(v, dtype=np.float64)
 
 
+def _per_problem(v: npt.ArrayLike, *shape: int) -> Array:
+    """``v`` for every problem of a batch: broadcast to ``shape`` (leading axis B), contiguous."""
+    return _f64(np.broadcast_to(np.asarray(v, dtype=np.float64), shape))
+
+
 def solve_qp(
     P: npt.ArrayLike, q: npt.ArrayLike, A: npt.ArrayLike, b: npt.ArrayLike, lo: npt.ArrayLike, hi: npt.ArrayLike
 ) -> tuple[Array, int, int]:
@@ -311,13 +316,10 @@ def solve_qp_batch(
     B, n = q.shape
     A = _f64(A).reshape(B, -1, n)
     k = A.shape[1]
-
-    def per_problem(v: npt.ArrayLike, *shape: int) -> Array:
-        return _f64(np.broadcast_to(np.asarray(v, dtype=np.float64), (B,) + shape))
-
     return _solve_many(  # type: ignore[no-any-return]
-        per_problem(P, n, n), q, A, per_problem(b, k), per_problem(lo, n), per_problem(hi, n), _max_iter(n, k)
-    )
+        _per_problem(P, B, n, n), q, A, _per_problem(b, B, k), _per_problem(lo, B, n), _per_problem(hi, B, n),
+        _max_iter(n, k),
+    )  # fmt: skip
 
 
 def restore_qp_batch(
@@ -334,7 +336,7 @@ def restore_qp_batch(
     B, m = q.shape
     A = _f64(A).reshape(B, -1, m)
     k = A.shape[1]
-    lo_b, hi_b = (_f64(np.broadcast_to(np.asarray(v, dtype=np.float64), (B, m))) for v in (lo, hi))
     return _restore_many(  # type: ignore[no-any-return]
-        _f64(P), q, A, _f64(np.broadcast_to(b, (B, k))), lo_b, hi_b, float(rho), _max_iter(m + k, k)
-    )
+        _f64(P), q, A, _per_problem(b, B, k), _per_problem(lo, B, m), _per_problem(hi, B, m), float(rho),
+        _max_iter(m + k, k),
+    )  # fmt: skip
