@@ -59,11 +59,11 @@ def _check_symbols(exprs: Sequence[sp.Expr], args: Sequence[sp.Symbol]) -> None:
 def row_function(exprs: Sequence[sp.Expr], args: Sequence[sp.Symbol]) -> Any:
     """A Numba scalar function ``f(*args) -> tuple`` of the expressions (CSE, the ``math`` printer)."""
     printer = PythonCodePrinter({"fully_qualified_modules": True, "standard": "python3"})
-    names = [f"a{i}" for i in range(len(args))]
-    rename = dict(zip(args, sp.symbols(names, real=True)))
+    arg_names = [f"a{i}" for i in range(len(args))]
+    rename = dict(zip(args, sp.symbols(arg_names, real=True)))
     exprs = [sp.sympify(e).xreplace(rename) for e in exprs]
     subs, reduced = sp.cse(exprs, symbols=sp.numbered_symbols("c"))
-    lines = [f"def row({', '.join(names)}):"]
+    lines = [f"def row({', '.join(arg_names)}):"]
     lines += [f"    {s} = {printer.doprint(e)}" for s, e in subs]
     values = [printer.doprint(sp.Float(e) if e.is_number else e) for e in reduced]
     lines.append(f"    return ({', '.join(values)}{',' if len(values) == 1 else ''})")
@@ -84,11 +84,10 @@ def _batch_kernel(exprs: tuple[sp.Expr, ...], groups: tuple[tuple[sp.Symbol, ...
     row = row_function(exprs, [s for g in groups for s in g])
     ins = [f"Z{j}" for j in range(len(groups))]
     args = [f"{z}[b, {i}]" for z, g in zip(ins, groups) for i in range(len(g))]
-    outs = ", ".join(f"v{i}" for i in range(len(exprs)))
     body = [
         f"def kernel({', '.join(ins)}, out):",
         "    for b in range(out.shape[0]):",
-        f"        {outs}{',' if len(exprs) == 1 else ''} = row({', '.join(args)})",
+        f"        {names('v', len(exprs))} = row({', '.join(args)})",
         *(f"        out[b, {i}] = v{i}" for i in range(len(exprs))),
     ]
     return compile_kernel("\n".join(body), "kernel", row=row)
