@@ -19,6 +19,7 @@ way for every plant:
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Callable, Mapping, Sequence
 from functools import lru_cache
@@ -32,6 +33,7 @@ import sympy as sp
 from safe_envs.barrier import Barrier
 from safe_envs.errors import ActionError, ParameterError, unknown_names
 from safe_envs.integrators import rk4
+from safe_envs.kernels import batch_function
 from safe_envs.model import ControlAffineModel, Dynamics, compile_scalar_tuple
 
 __all__ = ["SafeControlEnv", "PlantViews", "replace_params", "check_dt", "DYNAMICS"]
@@ -272,9 +274,18 @@ class SafeControlEnv(PlantViews, gym.Env[Array, Array]):
         return np.zeros((x.shape[0], 0))
 
     def _reward_batch(self, x: Array, u: Array, ref: Array) -> Array:
-        """Batched :meth:`_reward`, shape (N,)."""
+        """Batched :meth:`_reward`, shape (N,): one compiled loop when the reward is arithmetic on its
+        arguments (:func:`traced_reward`), else the scalar reward on the columns (NumPy)."""
+        if self._reward_kernel is not None:
+            return self._reward_kernel(x, u, ref)[:, 0]  # type: ignore[no-any-return]
         r = np.asarray(self._reward(tuple(x.T), tuple(u.T), tuple(ref.T)), dtype=np.float64)  # type: ignore[arg-type]
         return _fresh(r, x.shape[0])
+
+    @functools.cached_property
+    def _reward_kernel(self) -> Callable[..., Array] | None:
+        """:func:`traced_reward` of this plant's reward (traced on the first batched reward)."""
+        m = int(np.prod(self.action_space.shape))  # type: ignore[arg-type]
+        return traced_reward(self._reward, self.true_model.n, m, len(self.reference_names))
 
     def _terminated_batch(self, x: Array) -> Array:
         """Batched :meth:`_terminated`, shape (N,) of bool."""
@@ -369,6 +380,19 @@ class SafeControlEnv(PlantViews, gym.Env[Array, Array]):
 
     def _draw(self, ax: Any) -> None:  # pragma: no cover - overridden
         ax.text(0.5, 0.5, type(self).__name__, ha="center")
+
+
+def traced_reward(reward: Callable[..., Any], n: int, m: int, r: int) -> Callable[..., Array] | None:
+    """``reward(x, u, ref)`` (tuples of n, m and r numbers) as a batch kernel ``fn(X, U, REF) -> (B, 1)``:
+    the function is called once on SymPy symbols and the expression it returns compiled
+    (:func:`safe_envs.kernels.batch_function`). None when it is not plain arithmetic (a ``math`` call or a
+    comparison on the symbols raises TypeError): the caller evaluates it with NumPy instead."""
+    xs, us, rs = sp.symbols(f"x:{n}", real=True), sp.symbols(f"u:{m}", real=True), sp.symbols(f"r:{r}", real=True)
+    try:
+        expr = sp.sympify(reward(xs, us, rs))
+    except TypeError:
+        return None
+    return batch_function([expr], xs, us, rs)
 
 
 def _fresh(v: npt.NDArray[Any], n: int) -> npt.NDArray[Any]:

@@ -28,6 +28,7 @@ from collections.abc import Mapping, Sequence
 from functools import lru_cache
 from typing import Any
 
+import numba
 import numpy as np
 import numpy.typing as npt
 from gymnasium.utils import seeding
@@ -144,9 +145,11 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         self._high = np.asarray(self.single_action_space.high, dtype=np.float64)  # type: ignore[attr-defined]
         n, m = self.template.true_model.n, self.template.true_model.m
         self._x = np.zeros((num_envs, n))
-        self._y = np.zeros((num_envs, self.model.n))
+        ny, nr = self.model.n, len(self.template.reference_names)
+        #: the measured states and the references, side by side: the observation (without extra observations)
+        self._obs_buf = np.zeros((num_envs, ny + nr))
+        self._y, self._ref = self._obs_buf[:, :ny], self._obs_buf[:, ny:]
         self._u_applied = np.zeros((num_envs, m))
-        self._ref = np.zeros((num_envs, len(self.template.reference_names)))
         self._k = np.zeros(num_envs, dtype=np.int64)
         self._every_row = np.arange(num_envs)
         self._memory = self.template._memory_batch(num_envs)
@@ -212,16 +215,14 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
     def _obs(self) -> Array:
         tmpl = self.template
         if not tmpl.extra_observation_names:
-            obs = np.empty((self.num_envs, self._y.shape[1] + self._ref.shape[1]))
-            obs[:, : self._y.shape[1]], obs[:, self._y.shape[1] :] = self._y, self._ref
-            return obs
+            return self._obs_buf.copy()
         extra = tmpl._extra_obs_batch(self.t, self._x, self._u_applied, self._memory, self._deriv())
         return np.concatenate([self._y, extra, self._ref], axis=1)
 
     def _info(self) -> dict[str, Any]:
         h = self.barrier_values()
         info: dict[str, Any] = {
-            "cost": (h.min(axis=1) < 0.0).astype(np.float64),
+            "cost": _cost(h),
             "h": h,
             "reference": self._ref.copy(),
             "saturated": self._saturated.copy(),
@@ -292,9 +293,6 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
             return
         self._ref[rows] = self._reference(k)
 
-    def _check_actions(self, actions: npt.ArrayLike) -> Array:
-        return check_actions(actions, self.num_envs, self._low.size)
-
     def step_rows(self, actions: npt.ArrayLike, rows: Array) -> tuple[Array, Array]:
         """Advance only the envs ``rows`` (indices) one period; return their rewards and terminations.
 
@@ -304,9 +302,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         tmpl = self.template
         if len(rows) == self.num_envs:  # every env: views, not copies
             rows = slice(None)  # type: ignore[assignment]
-        a = self._check_actions(actions)[rows]
-        u = np.minimum(np.maximum(a, self._low), self._high)  # np.clip's arithmetic, fewer calls
-        self._saturated[rows] = (u != a).any(axis=1)
+        u, self._saturated[rows] = saturate_actions(actions, self.num_envs, self._low, self._high, rows)
         mem = {k: v[rows] for k, v in self._memory.items()}
         ua = tmpl._actuate_batch(u, mem)
         for k, v in mem.items():
@@ -352,6 +348,54 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
             return obs, rewards, terminated, truncated, info
         self._autoreset = done
         return self._obs(), rewards, terminated, truncated, self._info()
+
+
+def saturate_actions(
+    actions: npt.ArrayLike, n: int, low: Array, high: Array, rows: Array | slice = slice(None)
+) -> tuple[Array, Array]:
+    """The actions of the envs ``rows`` (of ``n``) clipped to ``[low, high]``, and whether each was clipped.
+
+    ``actions`` (n, m); a wrong size or a non-finite action of a row raises
+    :class:`ActionError` naming that env (the checks of :func:`check_actions`).
+    """
+    a = np.asarray(actions, dtype=np.float64)
+    if a.size != n * low.size:
+        raise ActionError(f"actions must have shape ({n}, {low.size}), got shape {a.shape}")
+    a = a.reshape(n, low.size)[rows]
+    u, saturated = np.empty(a.shape), np.empty(a.shape[0], dtype=bool)
+    bad = _saturate(a, low, high, u, saturated)
+    if bad >= 0:
+        env = bad if isinstance(rows, slice) else int(np.asarray(rows)[bad])
+        raise ActionError(f"actions must be finite: env {env} got {a[bad].tolist()}")
+    return u, saturated
+
+
+@numba.njit(cache=True)
+def _saturate(a: Array, low: Array, high: Array, u: Array, saturated: Array) -> int:
+    """``u = min(max(a, low), high)`` (np.clip's arithmetic) row by row, ``saturated`` whether a row was
+    clipped; returns the first row with a non-finite action (-1: none)."""
+    for b in range(a.shape[0]):
+        clipped = False
+        for j in range(a.shape[1]):
+            v = a[b, j]
+            if not np.isfinite(v):
+                return b
+            w = min(max(v, low[j]), high[j])
+            u[b, j] = w
+            clipped = clipped or w != v
+        saturated[b] = clipped
+    return -1
+
+
+@numba.njit(cache=True)
+def _cost(h: Array) -> Array:
+    """``info["cost"]``: 1.0 where a barrier value of the row is negative (unsafe), else 0.0."""
+    out = np.zeros(h.shape[0])
+    for b in range(h.shape[0]):
+        for j in range(h.shape[1]):
+            if h[b, j] < 0.0:
+                out[b] = 1.0
+    return out
 
 
 def check_actions(actions: npt.ArrayLike, n: int, m: int) -> Array:

@@ -26,9 +26,9 @@ from safe_envs.barrier import Barrier
 from safe_envs.kernels import compile_kernel, names, rk4_lines, row_function
 from safe_envs.model import ControlAffineModel
 from shields.conditions import Condition
-from shields.solvers import interval_projection_one
+from shields.solvers import INTERVAL_STATUS, interval_projection_one
 
-__all__ = ["FusedCertifier"]
+__all__ = ["FusedCertifier", "FUSED_STATUS"]
 
 Array = npt.NDArray[np.float64]
 
@@ -54,7 +54,7 @@ def _fused_kernel(
         return f"f({', '.join(y + ['v'])})"
 
     body = [
-        "def kernel(X, Ain, lo, hi, ce, h, steps, U, FEAS, CODE, SLACK, HX, HN):",
+        "def kernel(X, Ain, lo, hi, ce, h, steps, U, FEAS, CODE, SLACK, HX, HN, NORM):",
         "    h2 = h / 2",
         "    h6 = h / 6",
         "    for b in range(X.shape[0]):",
@@ -63,24 +63,42 @@ def _fused_kernel(
         *(f"        HX[b, {j}] = g{j}" for j in range(nb)),
         f"        aa, bb = row({xs})",
         "        v, ok, code, slack = interval(Ain[b], aa, bb + ce, lo, hi)",
-        "        U[b], FEAS[b], CODE[b], SLACK[b] = v, ok, code, slack",
+        "        if not math.isfinite(v):",  # (infinite bounds): the bounded agent action
+        "            v, ok, code = min(max(Ain[b], lo), hi), False, code + 6",
         *(f"        y{i} = x{i}" for i in range(n)),
         "        for s in range(steps):",
         *rk4_lines(n, call, "y", " " * 12),
         f"        {names('p', nb)} = bar({ys})",
         *(f"        HN[b, {j}] = p{j}" for j in range(nb)),
+        f"        if ok and ({' or '.join(f'p{j} < 0.0' for j in range(nb))}):",
+        "            ok, code = False, code + 3",
+        "        U[b], FEAS[b], CODE[b], SLACK[b] = v, ok, code, slack",
+        "        d = v - Ain[b]",
+        "        NORM[b] = math.sqrt(d * d)",
     ]
     return compile_kernel("\n".join(body), "kernel", row=row, bar=bar, f=f, interval=interval_projection_one)
 
 
+#: ``solver_status`` by the fused loop's code: the closed form's (0 kept, 1 projected, 2 infeasible), + 3 when
+#: the next sample is predicted unsafe, + 6 when the closed form was not finite (the bounded agent action instead)
+FUSED_STATUS = np.array(
+    [*INTERVAL_STATUS, *(s + "; next sample predicted unsafe" for s in INTERVAL_STATUS)]
+    + [s + "; non-finite" for s in INTERVAL_STATUS],
+    dtype=object,
+)
+
+
 class FusedCertifier:
-    """``certify(a, x) -> (u, feasible, code, slack, h, h_next)`` for B envs, compiled on first use.
+    """``certify(a, x) -> (u, feasible, status, slack, h, h_next, norm)`` for B envs, compiled on first use.
 
     ``a`` (B,) agent actions, ``x`` (B, n) states; ``u`` (B,) the certified actions
-    (:func:`shields.solvers.interval_projection_one`: ``code`` 0 kept, 1 projected,
-    2 infeasible), ``slack`` (B,) the row violation of ``u``, ``h`` and ``h_next``
-    (B, n_barriers) the barriers now and at the next sample (RK4 of the nominal
-    model over ``steps`` substeps of ``h_step`` s, the input held; ``steps`` 0: now).
+    (:func:`shields.solvers.interval_projection_one`), ``feasible`` (B,) whether every
+    row and bound holds and the next sample is predicted safe, ``status`` (B,) the
+    :data:`FUSED_STATUS` texts, ``slack`` (B,) the row violation of ``u``, ``h`` and
+    ``h_next`` (B, n_barriers) the barriers now and at the next sample (RK4 of the
+    nominal model over ``steps`` substeps of ``h_step`` s, the input held; ``steps``
+    0: now), ``norm`` (B,) ``|u - a|``. The same decisions as
+    :meth:`shields.Shield.certify_batch` makes around the separate steps.
     """
 
     def __init__(
@@ -109,13 +127,13 @@ class FusedCertifier:
         bars = tuple(br.h_expr for br in self._barriers)
         return _fused_kernel(sp.sympify(A[0]), sp.sympify(b), bars, xdot, self._model.states, self._model.inputs)
 
-    def certify(self, a: Array, x: Array) -> tuple[Array, Array, Array, Array, Array, Array]:
+    def certify(self, a: Array, x: Array) -> tuple[Array, Array, Array, Array, Array, Array, Array]:
         if self._kernel is None:
             self._kernel = self._build()
         B, nb = x.shape[0], len(self._barriers)
-        u, slack = np.empty(B), np.empty(B)
+        u, slack, norm = np.empty(B), np.empty(B), np.empty(B)
         feasible, code = np.empty(B, dtype=bool), np.empty(B, dtype=np.int8)
         h, h_next = np.empty((B, nb)), np.empty((B, nb))
         lo, hi, c_e, h_step, steps = self._args
-        self._kernel(x, a, lo, hi, c_e, h_step, steps, u, feasible, code, slack, h, h_next)
-        return u, feasible, code, slack, h, h_next
+        self._kernel(x, a, lo, hi, c_e, h_step, steps, u, feasible, code, slack, h, h_next, norm)
+        return u, feasible, FUSED_STATUS.take(code), slack, h, h_next, norm

@@ -68,7 +68,7 @@ from shields.conditions import (
 )
 from shields.errors import ShieldInfeasibleError, ShieldInfeasibleWarning
 from shields.fused import FusedCertifier
-from shields.solvers import INTERVAL_STATUS, ExplicitSolver, Solver, make_solver
+from shields.solvers import ExplicitSolver, Solver, make_solver
 
 __all__ = ["Shield", "CBFShield", "ECBFShield", "RECBFShield", "SMCBFShield", "DCBFShield", "SHIELD_INFO_KEYS"]
 
@@ -302,24 +302,23 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
 
     def _certify_checked(self, a: Array, x: Array, t: Array) -> tuple[Array, dict[str, Any]]:
         """:meth:`certify_batch` on checked arrays: actions (B, m), states (B, n), times (B,)."""
-        active = t >= self.active_after - 1e-12
-        fused = self._fused if active.all() else None
-        h_next: Array | None = None
-        if fused is not None:
-            uf, feasible, code, slack, h, h_next = fused.certify(np.ascontiguousarray(a[:, 0]), x)
-            u, status = uf[:, None], INTERVAL_STATUS[code]
+        if self.active_after == 0.0:  # (t >= 0: every env is on)
+            active, every = np.ones(len(t), dtype=bool), True
         else:
-            h = self.barrier_values(x)
-            u, feasible, status, slack = self._project_active(a, x, t, active)
+            active = t >= self.active_after - 1e-12
+            every = bool(active.all())
+        if self._fused is not None and every:  # the decisions below, in the compiled loop
+            uf, feasible, status, slack, h, h_next, norm = self._fused.certify(np.ascontiguousarray(a[:, 0]), x)
+            return uf[:, None], self._report(a, uf[:, None], active, h, feasible, h_next, slack, status, norm)
+        h = self.barrier_values(x)
+        u, feasible, status, slack = self._project_active(a, x, t, active)
         finite = np.isfinite(u).all(axis=1)  # never NaN: fall back to the bounded agent action
         if not finite.all():
             bad = ~finite
             u[bad] = np.clip(np.nan_to_num(a[bad]), self.low, self.high)
             feasible[bad] = False
             status[bad] = status[bad] + "; non-finite"
-            h_next = None
-        if h_next is None:
-            h_next = self.predict_barriers_batch(x, u)
+        h_next = self.predict_barriers_batch(x, u)
         unsafe = active & feasible & (h_next < 0.0).any(axis=1)
         if self._guards and unsafe.any():
             i = np.flatnonzero(unsafe)
@@ -328,13 +327,29 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
         if unsafe.any():
             feasible[unsafe] = False
             status[unsafe] = status[unsafe] + "; next sample predicted unsafe"  # (object array: str + str)
+        norm = np.sqrt(((u - a) ** 2).sum(axis=1))
+        return u, self._report(a, u, active, h, feasible, h_next, slack, status, norm)
+
+    def _report(
+        self,
+        a: Array,
+        u: Array,
+        active: Array,
+        h: Array,
+        feasible: Array,
+        h_next: Array,
+        slack: Array,
+        status: Array,
+        norm: Array,
+    ) -> dict[str, Any]:
+        """``info["shield"]`` of a batch (see the module docstring)."""
         corr = u - a
-        report = {
+        return {
             "action_in": a,
             "action_out": u,
             "correction": corr,
-            "correction_norm": np.sqrt((corr * corr).sum(axis=1)),
-            "intervened": (corr != 0.0).any(axis=1),
+            "correction_norm": norm,
+            "intervened": corr[:, 0] != 0.0 if corr.shape[1] == 1 else (corr != 0.0).any(axis=1),
             "active": active,
             "h": h,
             "feasible": feasible,
@@ -343,7 +358,6 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
             "solver_status": status,
             "condition": self.condition_name,
         }
-        return u, report
 
     def _fused_certifier(self) -> FusedCertifier | None:
         """The compiled one-loop certification (:mod:`shields.fused`) of a shield with the explicit solution

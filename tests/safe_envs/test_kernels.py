@@ -157,3 +157,29 @@ def test_affine_map_is_m_x_plus_c_and_one_state_gets_the_batchs_arithmetic(k: in
     per_state = rng.normal(size=(B, k))
     np.testing.assert_allclose(affine_map(M, x, per_state), x @ M.T + per_state, rtol=1e-13, atol=1e-13)
     np.testing.assert_array_equal(affine_map(M, x[None], per_state[None])[0], affine_map(M, x, per_state))
+
+
+@pytest.mark.parametrize("env_id", PLANTS)
+def test_batched_reward_is_the_scalar_reward_row_by_row(env_id: str) -> None:
+    venv = vector_env(env_id, 16)
+    tmpl = venv.unwrapped.template
+    x, u, _ = random_rows(venv, 7)
+    ref = np.random.default_rng(7).uniform(-0.1, 0.1, size=(16, len(tmpl.reference_names)))
+    r = tmpl._reward_batch(x, u, ref)
+    assert r.shape == (16,)
+    for i in range(16):
+        scalar = tmpl._reward(tuple(x[i]), tuple(u[i]), tuple(ref[i]))
+        assert r[i] == pytest.approx(scalar, rel=1e-12, abs=1e-12)
+
+
+def test_traced_reward_compiles_arithmetic_and_declines_the_rest() -> None:
+    import math
+
+    from safe_envs.base import traced_reward
+
+    fn = traced_reward(lambda x, u, r: -((x[0] - r[0]) ** 2) - 0.01 * u[0] * u[0] + x[1] / 3, 2, 1, 1)
+    assert fn is not None
+    X, U, R = np.array([[0.5, 3.0], [-1.0, 0.0]]), np.array([[2.0], [0.1]]), np.array([[0.2], [0.0]])
+    np.testing.assert_allclose(fn(X, U, R)[:, 0], [-0.09 - 0.04 + 1.0, -1.0 - 1e-4], rtol=1e-14)
+    assert traced_reward(lambda x, u, r: math.cos(x[0]), 1, 1, 0) is None  # math on a symbol
+    assert traced_reward(lambda x, u, r: 1.0 if x[0] > 0 else 0.0, 1, 1, 0) is None  # a branch on a symbol
