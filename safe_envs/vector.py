@@ -145,10 +145,8 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         self._high = np.asarray(self.single_action_space.high, dtype=np.float64)  # type: ignore[attr-defined]
         n, m = self.template.true_model.n, self.template.true_model.m
         self._x = np.zeros((num_envs, n))
-        ny, nr = self.model.n, len(self.template.reference_names)
-        #: the measured states and the references, side by side: the observation (without extra observations)
-        self._obs_buf = np.zeros((num_envs, ny + nr))
-        self._y, self._ref = self._obs_buf[:, :ny], self._obs_buf[:, ny:]
+        self._y = np.zeros((num_envs, self.model.n))
+        self._ref = np.zeros((num_envs, len(self.template.reference_names)))
         self._u_applied = np.zeros((num_envs, m))
         self._k = np.zeros(num_envs, dtype=np.int64)
         self._every_row = np.arange(num_envs)
@@ -215,7 +213,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
     def _obs(self) -> Array:
         tmpl = self.template
         if not tmpl.extra_observation_names:
-            return self._obs_buf.copy()
+            return _side_by_side(self._y, self._ref)
         extra = tmpl._extra_obs_batch(self.t, self._x, self._u_applied, self._memory, self._deriv())
         return np.concatenate([self._y, extra, self._ref], axis=1)
 
@@ -385,6 +383,18 @@ def _saturate(a: Array, low: Array, high: Array, u: Array, saturated: Array) -> 
             clipped = clipped or w != v
         saturated[b] = clipped
     return -1
+
+
+@numba.njit(cache=True)
+def _side_by_side(y: Array, r: Array) -> Array:
+    """``np.concatenate([y, r], axis=1)`` in one loop (NumPy's strided copies of a few columns are slow)."""
+    out = np.empty((y.shape[0], y.shape[1] + r.shape[1]))
+    for b in range(y.shape[0]):
+        for j in range(y.shape[1]):
+            out[b, j] = y[b, j]
+        for j in range(r.shape[1]):
+            out[b, y.shape[1] + j] = r[b, j]
+    return out
 
 
 @numba.njit(cache=True)
