@@ -24,7 +24,7 @@ or ``"disabled"`` (reset with ``options={"reset_mask": mask}``).
 from __future__ import annotations
 
 import importlib
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from functools import lru_cache
 from typing import Any
 
@@ -154,7 +154,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         self._rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(num_envs)]
         self._autoreset = np.zeros(num_envs, dtype=bool)
         self._saturated = np.zeros(num_envs, dtype=bool)
-        self._ref_table: Array | None = None
+        self._tables: dict[str, Array] = {}  # per-period values of an episode (_by_period)
         mask = np.ones(num_envs, dtype=bool)
         mask.flags.writeable = False  # shared by every step's info: every key is there for every env
         self._info_masks = {f"_{k}": mask for k in INFO_KEYS}
@@ -213,9 +213,9 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
     def _obs(self) -> Array:
         tmpl = self.template
         if not tmpl.extra_observation_names:
-            return _side_by_side(self._y, self._ref)
+            return _joined(self._y, self._x[:, :0], self._ref)
         extra = tmpl._extra_obs_batch(self.t, self._x, self._u_applied, self._memory, self._deriv())
-        return np.concatenate([self._y, extra, self._ref], axis=1)
+        return _joined(self._y, np.ascontiguousarray(extra, dtype=np.float64), self._ref)
 
     def _info(self) -> dict[str, Any]:
         h = self.barrier_values()
@@ -268,18 +268,29 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         e = len(self.template.derivative_signals)
         if e == 0:
             return None
-        times = stage_times(k * self.dt, h, self.substeps)
-        return self.template._signals_batch(times.reshape(-1)).reshape(times.shape + (e,))
+
+        def values(periods: Array) -> Array:
+            times = stage_times(periods * self.dt, h, self.substeps)
+            return self.template._signals_batch(times.reshape(-1)).reshape(times.shape + (e,))
+
+        return self._by_period("signals", k, values)
 
     def _reference(self, k: Array) -> Array:
-        """The references after ``k`` periods (N,): from a table of an episode's periods when episodes are bounded."""
+        """The references after ``k`` periods (N,)."""
+        return self._by_period("reference", k, lambda periods: self.template._reference_batch(periods * self.dt))
+
+    def _by_period(self, key: str, k: Array, values: Callable[[Array], Array]) -> Array:
+        """``values(k)`` for the periods ``k`` (B,): when episodes are bounded, looked up in a table of every
+        period of an episode, built on first use (the same numbers: ``values`` works element by element)."""
         top = self.max_episode_steps
         if top is None or k.max(initial=0) > top + 1:  # (top + 1: an env stepped once more before its next-step reset)
-            return self.template._reference_batch(k * self.dt)
-        if self._ref_table is None:
-            self._ref_table = self.template._reference_batch(np.arange(top + 2) * self.dt)
-            self._ref_constant = bool(np.all(self._ref_table == self._ref_table[:1]))
-        return self._ref_table.take(k, axis=0)
+            return values(k)
+        table = self._tables.get(key)
+        if table is None:
+            table = self._tables[key] = values(np.arange(top + 2))
+            if key == "reference":
+                self._ref_constant = bool(np.all(table == table[:1]))
+        return table.take(k, axis=0)
 
     _ref_constant = False
 
@@ -386,14 +397,17 @@ def _saturate(a: Array, low: Array, high: Array, u: Array, saturated: Array) -> 
 
 
 @numba.njit(cache=True)
-def _side_by_side(y: Array, r: Array) -> Array:
-    """``np.concatenate([y, r], axis=1)`` in one loop (NumPy's strided copies of a few columns are slow)."""
-    out = np.empty((y.shape[0], y.shape[1] + r.shape[1]))
+def _joined(y: Array, e: Array, r: Array) -> Array:
+    """``np.concatenate([y, e, r], axis=1)`` in one loop (NumPy's strided copies of a few columns are slow)."""
+    ny, ne = y.shape[1], e.shape[1]
+    out = np.empty((y.shape[0], ny + ne + r.shape[1]))
     for b in range(y.shape[0]):
-        for j in range(y.shape[1]):
+        for j in range(ny):
             out[b, j] = y[b, j]
+        for j in range(ne):
+            out[b, ny + j] = e[b, j]
         for j in range(r.shape[1]):
-            out[b, y.shape[1] + j] = r[b, j]
+            out[b, ny + ne + j] = r[b, j]
     return out
 
 

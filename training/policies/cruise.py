@@ -21,11 +21,11 @@ from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
+import numba
 import numpy as np
 import numpy.typing as npt
 
 from safe_envs.cruise_common import headway_barrier, v_h
-from safe_envs.kernels import affine_map
 from safe_envs.model import ControlAffineModel
 from shields.clf_cbf import ClfCbfQP
 from training.policies.base import NominalPolicy
@@ -46,13 +46,37 @@ class SmithPredictor:
         """``x`` (n,) measured state, ``pending`` the last d commands, oldest first (or batches (B, n), (B, d))."""
         x = np.asarray(x, dtype=np.float64)
         pending = np.asarray(pending, dtype=np.float64).reshape(x.shape[:-1] + (-1,))
-        for j in range(pending.shape[-1] - self.d, pending.shape[-1]) if self.d else ():
-            x = affine_map(self.G, x, self.H[:, 0] * pending[..., j, None] + self.w)  # x+ = G x + H u + w
-        return x
+        if not self.d:
+            return x
+        rows, cmds = x.reshape(-1, self.n), pending.reshape(-1, pending.shape[-1])
+        out = _predict(self.G, self.H[:, 0], self.w, rows, cmds, self.d)
+        return out.reshape(x.shape)  # type: ignore[no-any-return]
 
     def split(self, obs: Array) -> tuple[Array, Array, float]:
         """(state, pending commands, cruise speed) from a ``CruiseDelay-v0`` observation."""
         return obs[: self.n], obs[self.n : self.n + self.d], float(obs[self.n + self.d])
+
+
+@numba.njit(cache=True)
+def _predict(G: Array, H: Array, w: Array, x: Array, pending: Array, d: int) -> Array:
+    """Rows of ``x+ = G x + (H u + w)`` over the last ``d`` columns of ``pending``, in one loop (each sum in
+    the order of :func:`safe_envs.kernels.affine_map`: one state and a batch get the same numbers)."""
+    n = G.shape[0]
+    out = np.empty(x.shape)
+    y, z = np.empty(n), np.empty(n)
+    for b in range(x.shape[0]):
+        for i in range(n):
+            y[i] = x[b, i]
+        for j in range(pending.shape[1] - d, pending.shape[1]):
+            for i in range(n):
+                acc = 0.0
+                for k in range(n):
+                    acc += G[i, k] * y[k]
+                z[i] = acc + (H[i] * pending[b, j] + w[i])
+            y, z = z, y
+        for i in range(n):
+            out[b, i] = y[i]
+    return out
 
 
 def smith_state_fn(env: gym.Env) -> Callable[[gym.Env], Array]:
