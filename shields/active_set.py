@@ -276,7 +276,9 @@ def _restore_many(
     return z, status, steps
 
 
+@numba.njit(cache=True)
 def _max_iter(n: int, k: int) -> int:
+    """The step budget of a problem with n variables and k rows (and up to 2 n bounds)."""
     return 10 * (n + k + 2 * n) + 50
 
 

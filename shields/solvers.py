@@ -54,6 +54,9 @@ import scipy.sparse as sps
 from safe_envs.errors import ParameterError
 from shields.active_set import STATUS as ACTIVE_SET_STATUS
 from shields.active_set import restore_qp_batch, solve_qp, solve_qp_batch
+from shields.hildreth import PROJECT_STATUS, hildreth
+from shields.hildreth import project_batch as hildreth_project
+from shields.hildreth import qp as hildreth_qp
 
 __all__ = [
     "Solution",
@@ -142,6 +145,7 @@ class _BoundScaling:
     P: Array
     zlo: Array
     zhi: Array
+    Pinv: Array
 
 
 def _bound_scaling(lo: Array, hi: Array) -> _BoundScaling:
@@ -152,7 +156,8 @@ def _bound_scaling(lo: Array, hi: Array) -> _BoundScaling:
     w = s**2 / np.max(s**2)
     zlo = np.where(np.isfinite(lo), (lo - c) / s, -np.inf)
     zhi = np.where(np.isfinite(hi), (hi - c) / s, np.inf)
-    return _BoundScaling(c, s, w, np.diag(2.0 * w), zlo, zhi)
+    P = np.diag(2.0 * w)
+    return _BoundScaling(c, s, w, P, zlo, zhi, np.linalg.inv(P))
 
 
 def _scale(u_ref: Array, A: Array, b: Array, bs: _BoundScaling) -> _Scaled:
@@ -307,14 +312,6 @@ class Solver:
         raise NotImplementedError
 
 
-def _as_upper_rows(A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, Array]:
-    """Rows ``A z >= b`` and finite bounds as ``M z <= g`` (Hildreth's form)."""
-    n = A.shape[1]
-    fl, fh = np.isfinite(lo), np.isfinite(hi)
-    eye = np.eye(n)
-    return np.concatenate([-A, eye[fh], -eye[fl]], axis=0), np.concatenate([-b, hi[fh], -lo[fl]])
-
-
 def restore_batch(P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, Array, Array]:
     r"""The restoration QP of B problems (shared ``P``; bounds (m,) or (B, m)), solved exactly.
 
@@ -449,103 +446,8 @@ class OSQPSolver(Solver):
         return z, status, _feasible(z, A, b, lo, hi), int(res.info.iter)
 
 
-def hildreth(
-    P: Array, q: Array, M: Array, gamma: Array, max_iter: int = 2000, tol: float = 1e-12, lam0: Array | None = None
-) -> tuple[Array, Array, Array, Any]:
-    r"""Hildreth's procedure for :math:`\min \tfrac12 z^TPz + q^Tz` s.t. :math:`Mz \le \gamma`, batched.
-
-    Dual coordinate ascent on :math:`\lambda \ge 0`: with :math:`H = MP^{-1}M^T`,
-    :math:`d = \gamma + MP^{-1}q`, each sweep sets
-    :math:`\lambda_i = \max(0, -(d_i + \sum_{j\ne i} H_{ij}\lambda_j)/H_{ii})`;
-    then :math:`z = -P^{-1}(q + M^T\lambda)`.
-
-    Shapes: ``P`` (…, n, n), ``q`` (…, n), ``M`` (…, k, n), ``gamma`` (…, k), any
-    leading batch axes; ``lam0`` warm-starts the multipliers. Each problem sweeps
-    until it has converged or made ``max_iter`` sweeps (the sweeps run compiled,
-    problem by problem, so a problem's result does not depend on the others in
-    its batch). Returns ``(z, lam, converged, sweeps)``, ``sweeps`` per problem
-    (an int for a single problem).
-    """
-    P, q, M, gamma = (np.asarray(v, dtype=np.float64) for v in (P, q, M, gamma))
-    lead = q.shape[:-1]
-    n, k = q.shape[-1], gamma.shape[-1]
-    Pinv = np.linalg.inv(P)
-    MPi = M @ Pinv
-    H = MPi @ np.swapaxes(M, -1, -2)
-    d = gamma + np.einsum("...kn,...n->...k", MPi, q)
-    lam = np.zeros(d.shape) if lam0 is None else np.array(lam0, dtype=np.float64)
-
-    def rows(v: Array, *shape: int) -> Array:
-        return np.ascontiguousarray(np.broadcast_to(v, lead + shape).reshape((-1,) + shape))
-
-    z, lam, converged, sweeps = _hildreth_sweeps(
-        rows(Pinv, n, n), rows(q, n), rows(M, k, n), rows(gamma, k), rows(H, k, k), rows(d, k), rows(lam, k),
-        int(max_iter), float(tol),
-    )  # fmt: skip
-    if not lead:
-        return z[0], lam[0], converged[0], int(sweeps[0])
-    return z.reshape(lead + (n,)), lam.reshape(lead + (k,)), converged.reshape(lead), sweeps.reshape(lead)
-
-
-@numba.njit(cache=True)
-def _primal(Pinv: Array, q: Array, M: Array, lam: Array, out: Array) -> None:
-    """z = -P^-1 (q + M^T lam) of one problem, into ``out``."""
-    n, k = q.shape[0], lam.shape[0]
-    for r in range(n):
-        acc = 0.0
-        for c in range(n):
-            mt = q[c]
-            for i in range(k):
-                mt += M[i, c] * lam[i]
-            acc += Pinv[r, c] * mt
-        out[r] = -acc
-
-
-@numba.njit(cache=True)
-def _hildreth_sweeps(
-    Pinv: Array, q: Array, M: Array, gamma: Array, H: Array, d: Array, lam0: Array, max_iter: int, tol: float
-) -> tuple[Array, Array, Array, Array]:
-    """The sweeps of :func:`hildreth`, problem by problem: (B, ...) arrays in, (z, lam, converged, sweeps) out.
-
-    A problem stops when its primal iterate is feasible (1e-10), has settled (relative ``tol``) and
-    satisfies complementary slackness (1e-12): with parallel rows (a scalar input and its bounds)
-    the dual is singular and its multipliers may keep trading weight forever.
-    """
-    B, k, n = M.shape
-    z = np.empty((B, n))
-    lam = lam0.copy()
-    converged = np.zeros(B, dtype=np.bool_)
-    sweeps = np.zeros(B, dtype=np.int64)
-    z_new = np.empty(n)
-    for b in range(B):
-        _primal(Pinv[b], q[b], M[b], lam[b], z[b])
-        while sweeps[b] < max_iter and not converged[b]:
-            sweeps[b] += 1
-            for i in range(k):
-                acc = d[b, i]
-                for j in range(k):
-                    acc += H[b, i, j] * lam[b, j]
-                w = -(acc - H[b, i, i] * lam[b, i])
-                lam[b, i] = max(0.0, w / H[b, i, i]) if H[b, i, i] > 0.0 else 0.0
-            _primal(Pinv[b], q[b], M[b], lam[b], z_new)
-            step, size = 0.0, 0.0
-            for r in range(n):
-                step = max(step, abs(z_new[r] - z[b, r]))
-                size = max(size, abs(z_new[r]))
-            worst_gap, worst_slack = -np.inf, 0.0
-            for i in range(k):
-                gap = -gamma[b, i]
-                for c in range(n):
-                    gap += M[b, i, c] * z_new[c]
-                worst_gap = max(worst_gap, gap)
-                worst_slack = max(worst_slack, abs(lam[b, i] * gap))
-            converged[b] = step <= tol * (1.0 + size) and worst_slack <= 1e-12 and worst_gap <= 1e-10
-            z[b] = z_new
-    return z, lam, converged, sweeps
-
-
 class HildrethSolver(Solver):
-    """Hildreth's QP procedure (the thesis's embedded solver).
+    """Hildreth's QP procedure (the thesis's embedded solver), compiled (:mod:`shields.hildreth`).
 
     Parameters
     ----------
@@ -570,117 +472,25 @@ class HildrethSolver(Solver):
         self.tol = float(tol)
 
     def _solve_qp(self, P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, str, bool, int]:
-        M, g = _as_upper_rows(A, b, lo, hi)
-        z, lam, conv, sweeps = hildreth(P, q, M, g, min(self.EXACT_AFTER, self.max_iter), self.tol)
-        z_ex, code = z, 0
-        if not conv:
-            z_ex, code, _ = solve_qp(P, q, A, b, lo, hi)
-        return self._after_sweeps(P, q, M, g, A, b, lo, hi, z, lam, bool(conv), int(sweeps), z_ex, code)
+        return hildreth_qp(P, q, A, b, lo, hi, self.EXACT_AFTER, self.max_iter, self.tol, FEASIBILITY_TOL)
 
-    def _after_sweeps(
-        self, P: Array, q: Array, M: Array, g: Array, A: Array, b: Array, lo: Array, hi: Array,
-        z: Array, lam: Array, conv: bool, sweeps: int, z_ex: Array, code: int,
-    ) -> tuple[Array, str, bool, int]:  # fmt: skip
-        """One problem's result from its first sweeps (z, lam, conv) and, when they did not converge, its
-        exact solution (z_ex and its :data:`shields.active_set.STATUS` code)."""
-        if conv:
-            ok = _feasible(z, A, b, lo, hi)
-            return np.clip(z, lo, hi), "solved" if ok else "infeasible", ok, sweeps
-        if code == 1:  # the multipliers of an infeasible problem diverge: certified, no more sweeps
-            return np.clip(z, lo, hi), "infeasible (certified after the first sweeps)", False, sweeps
-        if code == 0:
-            ok = _feasible(z_ex, A, b, lo, hi)
-            return np.clip(z_ex, lo, hi), "solved" if ok else "infeasible", ok, sweeps
-        more = self.max_iter - sweeps  # the exact method ran out of steps: sweep on
-        if more > 0:
-            z, lam, conv_arr, done = hildreth(P, q, M, g, more, self.tol, lam0=lam)
-            conv, sweeps = bool(conv_arr), sweeps + int(done)
-        ok = _feasible(z, A, b, lo, hi)
-        status = "solved" if (ok and conv) else ("solved (max sweeps)" if ok else "infeasible")
-        return np.clip(z, lo, hi), status, ok, sweeps
+    def _compiled(self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, ...]:
+        """The whole projection of every problem, one compiled loop (:func:`shields.hildreth.project_batch`)."""
+        return hildreth_project(
+            u_ref, A, b, lo, hi, self._scaling_of(lo, hi), self.EXACT_AFTER, self.max_iter, self.tol,
+            FEASIBILITY_TOL, ROW_NORM_EPS, INPUT_FREE_TOL, SLACK_WEIGHT,
+        )  # fmt: skip
 
-    def _solve_batch(
-        self, need: Array, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array, out: BatchSolution
-    ) -> None:
-        """Hildreth's sweeps on every problem of ``need`` at once, each as :meth:`_project` solves it.
+    def _project(self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> Solution:
+        u, feasible, code, slack, sweeps = self._compiled(u_ref[None], A[None], b[None], lo, hi)
+        return Solution(u[0], bool(feasible[0]), str(PROJECT_STATUS[code[0]]), slack[0], int(sweeps[0]))
 
-        The scaling, the unconstrained optimum, the sweeps, the stopping tests, the exact
-        solves and the restoration of infeasible problems are vectorized or compiled over the
-        batch. Problems with an input-free row take the scalar path.
-        """
-        bs = self._scaling_of(lo, hi)
-        As = A[need] * bs.s
-        bb = b[need] - np.einsum("bkm,m->bk", A[need], bs.c)
-        nrm = np.sqrt(np.einsum("bkm,bkm->bk", As, As))
-        regular = np.all(nrm >= ROW_NORM_EPS, axis=1)
-        Solver._solve_batch(self, need[~regular], u_ref, A, b, lo, hi, out)
-        if not np.any(regular):
-            return
-        idx, As, bb, nrm = need[regular], As[regular], bb[regular], nrm[regular]
-        As, bb = As / nrm[..., None], bb / nrm
-        z_ref = (u_ref[idx] - bs.c) / bs.s
-        q = -2.0 * bs.w * z_ref
-        n_b = len(idx)
-        P = np.broadcast_to(bs.P, (n_b,) + bs.P.shape)
-        z = -np.linalg.solve(P, q[..., None])[..., 0]  # the unconstrained optimum, as solve_qp computes it
-        stat = np.full(n_b, "solved (no active row)", dtype=object)
-        ok = _feasible_batch(z, As, bb, bs.zlo, bs.zhi)
-        its = np.zeros(n_b, dtype=np.int64)
-        todo = np.flatnonzero(~ok)
-        if todo.size:
-            M, g = _as_upper_rows_batch(As[todo], bb[todo], bs.zlo, bs.zhi)
-            zt, st, okt, itt = self._sweeps(P[todo], q[todo], M, g, As[todo], bb[todo], bs.zlo, bs.zhi)
-            z[todo], stat[todo], ok[todo], its[todo] = zt, st, okt, itt
-        bad = np.flatnonzero(~ok)
-        if bad.size:  # the restoration, exact, all at once
-            z[bad], solved, _ = restore_batch(bs.P, q[bad], As[bad], bb[bad], bs.zlo, bs.zhi)
-            for j, fine in zip(bad, solved):
-                stat[j] = restored(stat[j], fine)
-        uu = np.clip(bs.c + bs.s * z, lo, hi)
-        out.u[idx], out.feasible[idx], out.status[idx] = uu, ok, stat
-        out.slack[idx] = np.max(row_violation(uu, A[idx], b[idx]), axis=-1, initial=0.0)
-
-    def _sweeps(
-        self, P: Array, q: Array, M: Array, g: Array, A: Array, b: Array, lo: Array, hi: Array
+    def project_batch(
+        self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array
     ) -> tuple[Array, Array, Array, Array]:
-        """:meth:`_solve_qp` for a batch (first sweeps and exact solves vectorized); z, status, solved, sweeps."""
-        z, lam, conv, sweeps = hildreth(P, q, M, g, min(self.EXACT_AFTER, self.max_iter), self.tol)
-        z_ex, code = z.copy(), np.zeros(len(q), dtype=np.int64)
-        todo = np.flatnonzero(~conv)
-        if todo.size:
-            z_ex[todo], code[todo], _ = solve_qp_batch(P[todo], q[todo], A[todo], b[todo], lo, hi)
-        ok = np.zeros(len(q), dtype=bool)
-        stat = np.empty(len(q), dtype=object)
-        easy = code < 2  # converged (code 0), solved exactly or certified infeasible
-        zz = np.where((conv | (code == 1))[:, None], z, z_ex)
-        ok[easy] = _feasible_batch(zz[easy], A[easy], b[easy], lo, hi) & (conv[easy] | (code[easy] == 0))
-        stat[easy] = np.where(ok[easy], "solved", "infeasible")
-        stat[easy & ~conv & (code == 1)] = "infeasible (certified after the first sweeps)"
-        z = np.clip(zz, lo, hi)
-        for i in np.flatnonzero(~easy):
-            z[i], stat[i], ok[i], sweeps[i] = self._after_sweeps(
-                P[i], q[i], M[i], g[i], A[i], b[i], lo, hi, z[i], lam[i], False, int(sweeps[i]), z_ex[i], 2
-            )
-        return z, stat, ok, sweeps
-
-
-def _as_upper_rows_batch(A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, Array]:
-    """:func:`_as_upper_rows` for a batch of row sets with shared bounds."""
-    n_b, _, n = A.shape
-    fl, fh = np.isfinite(lo), np.isfinite(hi)
-    eye = np.eye(n)
-    bounds = np.concatenate([eye[fh], -eye[fl]], axis=0)
-    M = np.concatenate([-A, np.broadcast_to(bounds, (n_b,) + bounds.shape)], axis=1)
-    g = np.concatenate(
-        [-b, np.broadcast_to(np.concatenate([hi[fh], -lo[fl]]), (n_b, int(fh.sum() + fl.sum())))], axis=1
-    )
-    return M, g
-
-
-def _feasible_batch(z: Array, A: Array, b: Array, lo: Array, hi: Array) -> Array:
-    """:func:`_feasible` for a batch: z (B, n), A (B, k, n), b (B, k)."""
-    rows_ok = np.max(b - np.einsum("bkn,bn->bk", A, z), axis=1, initial=-np.inf) <= FEASIBILITY_TOL
-    return rows_ok & np.all(z >= lo - FEASIBILITY_TOL, axis=1) & np.all(z <= hi + FEASIBILITY_TOL, axis=1)
+        """:meth:`Solver.project_batch`: the check of the agent's action and the projection, compiled."""
+        u, feasible, code, slack, _ = self._compiled(u_ref, A, b, lo, hi)
+        return u, feasible, PROJECT_STATUS.take(code), slack.max(axis=1, initial=0.0)
 
 
 #: the statuses of :func:`interval_projection_one`'s codes, as the scalar shield words them
