@@ -32,6 +32,7 @@ import numpy as np
 import numpy.typing as npt
 
 from shields.active_set import _max_iter, _restore_one, _solve_one
+from shields.problem import held, row_violations, scaled
 
 __all__ = ["hildreth", "project_batch", "qp", "QP_STATUS", "PROJECT_STATUS"]
 
@@ -266,42 +267,12 @@ def _project_one(
 ) -> tuple[int, bool, int]:  # fmt: skip
     """One projection (see :func:`project_batch`) into ``u`` and ``slack``; returns (status code, feasible,
     sweeps)."""
-    k, m = A.shape
-    held = True  # the agent's action already holds: kept as is
-    for j in range(m):
-        held = held and lo[j] <= u_ref[j] <= hi[j]
-    for i in range(k):
-        acc = 0.0
-        for j in range(m):
-            acc += A[i, j] * u_ref[j]
-        held = held and acc >= b[i]
-    if held:
+    m = u_ref.shape[0]
+    if held(u_ref, A, b, lo, hi):
         u[:] = u_ref
         slack[:] = 0.0
         return 0, True, 0
-    # scaled actions z = (u - c) / s and rows of unit norm; an input-free row only decides `impossible`
-    z_ref = (u_ref - c) / s
-    q = np.empty(m)
-    for j in range(m):
-        q[j] = -P[j, j] * z_ref[j]
-    As = np.empty((k, m))
-    bb = np.empty(k)
-    kept = np.zeros(k, dtype=np.bool_)
-    impossible = False
-    for i in range(k):
-        acc, nrm = 0.0, 0.0
-        for j in range(m):
-            As[i, j] = A[i, j] * s[j]
-            acc += A[i, j] * c[j]
-            nrm += As[i, j] * As[i, j]
-        nrm = np.sqrt(nrm)
-        bb[i] = b[i] - acc
-        kept[i] = nrm >= eps
-        impossible = impossible or (not kept[i] and bb[i] > free_tol)
-        if kept[i]:
-            As[i] /= nrm
-            bb[i] /= nrm
-    An, bn = As[kept], bb[kept]
+    q, An, bn, impossible = scaled(u_ref, A, b, c, s, P, eps, free_tol)
     z = np.empty(m)
     for j in range(m):  # the unconstrained optimum -P^-1 q (P diagonal)
         z[j] = -q[j] / P[j, j]
@@ -318,14 +289,7 @@ def _project_one(
         restored = 1 if st == 0 and np.all(np.isfinite(z)) else 2
     for j in range(m):
         u[j] = min(max(c[j] + s[j] * z[j], lo[j]), hi[j])
-    for i in range(k):  # max(0, b_i - A_i u) / ||A_i|| (input-free rows: max(0, b_i))
-        acc, nrm = 0.0, 0.0
-        for j in range(m):
-            acc += A[i, j] * u[j]
-            nrm += A[i, j] * A[i, j]
-        nrm = np.sqrt(nrm)
-        v = max(b[i] - acc, 0.0)
-        slack[i] = v / nrm if nrm > eps else v
+    row_violations(u, A, b, eps, slack)
     return 3 * code + restored, feasible, sweeps
 
 

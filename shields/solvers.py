@@ -43,7 +43,7 @@ input, for which OSQP reports false infeasibility unscaled.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numba
@@ -57,6 +57,7 @@ from shields.active_set import restore_qp_batch, solve_qp, solve_qp_batch
 from shields.hildreth import PROJECT_STATUS, hildreth
 from shields.hildreth import project_batch as hildreth_project
 from shields.hildreth import qp as hildreth_qp
+from shields.problem import held_batch, row_violations, row_violations_batch, scaled
 
 __all__ = [
     "Solution",
@@ -118,23 +119,6 @@ class BatchSolution:
         return cls(u_ref.copy(), np.ones(len(u_ref), dtype=bool), status, np.zeros(len(u_ref)))
 
 
-@dataclass
-class _Scaled:
-    """The problem in scaled variables z = (u - c) / s with unit-norm rows."""
-
-    c: Array
-    s: Array
-    z_ref: Array
-    A: Array
-    b: Array
-    lo: Array
-    hi: Array
-    P: Array
-    q: Array
-    impossible: bool = False
-    kept: Array = field(default_factory=lambda: np.zeros(0, dtype=bool))
-
-
 @dataclass(frozen=True)
 class _BoundScaling:
     """z = (u - c) / s maps finite bounds to [-1, 1]; the objective weight is w = s^2 / max s^2."""
@@ -160,23 +144,15 @@ def _bound_scaling(lo: Array, hi: Array) -> _BoundScaling:
     return _BoundScaling(c, s, w, P, zlo, zhi, np.linalg.inv(P))
 
 
-def _scale(u_ref: Array, A: Array, b: Array, bs: _BoundScaling) -> _Scaled:
-    z_ref = (u_ref - bs.c) / bs.s
-    As = A * bs.s
-    bb = b - A @ bs.c
-    nrm = np.sqrt(np.einsum("km,km->k", As, As))
-    kept = nrm >= ROW_NORM_EPS
-    impossible = bool(np.any(~kept & (bb > INPUT_FREE_TOL)))
-    As = As[kept] / nrm[kept, None]
-    bb = bb[kept] / nrm[kept]
-    return _Scaled(bs.c, bs.s, z_ref, As, bb, bs.zlo, bs.zhi, bs.P, -2.0 * bs.w * z_ref, impossible, kept)
-
-
 def row_violation(u: Array, A: Array, b: Array) -> Array:
-    """max(0, b_i - A_i u) / ||A_i|| per row (units of u); input-free rows give max(0, b_i)."""
-    nrm = np.linalg.norm(A, axis=-1)
-    v = np.maximum(b - np.einsum("...km,...m->...k", A, u), 0.0)
-    return np.where(nrm > ROW_NORM_EPS, v / np.where(nrm > ROW_NORM_EPS, nrm, 1.0), v)
+    """max(0, b_i - A_i u) / ||A_i|| per row (units of u); input-free rows give max(0, b_i). Any leading
+    batch axes: u (..., m), A (..., k, m), b (..., k)."""
+    A = np.asarray(A, dtype=np.float64)
+    k, m = A.shape[-2:]
+    lead = np.broadcast_shapes(np.shape(u)[:-1], A.shape[:-2], np.shape(b)[:-1])
+    flat = [np.ascontiguousarray(np.broadcast_to(v, lead + shape)).reshape((-1,) + shape)
+            for v, shape in ((u, (m,)), (A, (k, m)), (b, (k,)))]  # fmt: skip
+    return row_violations_batch(*flat, ROW_NORM_EPS).reshape(lead + (k,))  # type: ignore[no-any-return]
 
 
 class Solver:
@@ -209,7 +185,7 @@ class Solver:
         gets exactly what :meth:`project` gives it. Returns ``(u (B, m), feasible
         (B,), status (B,) object, slack (B,) the largest row violation)``.
         """
-        ok = np.all((u_ref >= lo) & (u_ref <= hi), axis=-1) & np.all(np.einsum("bkm,bm->bk", A, u_ref) >= b, axis=-1)
+        ok = held_batch(_f64(u_ref), _f64(A), _f64(b), _f64(lo), _f64(hi))
         out = BatchSolution.unchanged(u_ref)
         need = np.flatnonzero(~ok)
         if need.size:
@@ -234,14 +210,17 @@ class Solver:
 
     def _project(self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> Solution:
         """The projection when the agent's action violates a row or a bound (arrays already checked)."""
-        sc = _scale(u_ref, A, b, self._scaling_of(lo, hi))
-        z, status, ok, it = self.solve_qp(sc.P, sc.q, sc.A, sc.b, sc.lo, sc.hi)
-        feasible = ok and not sc.impossible
+        bs = self._scaling_of(lo, hi)
+        q, An, bn, impossible = scaled(_f64(u_ref), _f64(A), _f64(b), bs.c, bs.s, bs.P, ROW_NORM_EPS, INPUT_FREE_TOL)
+        z, status, ok, it = self.solve_qp(bs.P, q, An, bn, bs.zlo, bs.zhi)
+        feasible = ok and not impossible
         if not feasible:
-            z, solved, it2 = restore(sc.P, sc.q, sc.A, sc.b, sc.lo, sc.hi)
+            z, solved, it2 = restore(bs.P, q, An, bn, bs.zlo, bs.zhi)
             status, it = restored(status, solved), it + it2
-        u = np.clip(sc.c + sc.s * z, lo, hi)
-        return Solution(u=u, feasible=feasible, status=status, slack=row_violation(u, A, b), iterations=it)
+        u = np.clip(bs.c + bs.s * z, lo, hi)
+        slack = np.empty(len(b))
+        row_violations(u, _f64(A), _f64(b), ROW_NORM_EPS, slack)
+        return Solution(u=u, feasible=feasible, status=status, slack=slack, iterations=it)
 
     def minimize(
         self,
@@ -298,11 +277,12 @@ class Solver:
         r"""Solve :math:`\min \tfrac12 z^TPz + q^Tz` s.t. :math:`Az \ge b`, :math:`lo \le z \le hi`.
 
         The unconstrained optimum is returned at once when it is feasible (no
-        row is active: the agent's action is already certified). Returns
+        row is active: the agent's action is already certified); for the projection's
+        ``P`` (the bounds' diagonal weights) it is ``-q / diag(P)``, what LAPACK's solve gives. Returns
         ``(z, status, solved, iterations)``; ``solved`` is False when the
         problem is infeasible (or the solver failed).
         """
-        z0 = -np.linalg.solve(P, q)
+        z0 = -q / np.diagonal(P) if self._bounds is not None and P is self._bounds.P else -np.linalg.solve(P, q)
         if _feasible(z0, A, b, lo, hi):
             return z0, "solved (no active row)", True, 0
         return self._solve_qp(P, q, A, b, lo, hi)
@@ -348,6 +328,10 @@ def solve_exact(P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) ->
     z = np.clip(z, lo, hi)
     ok = code == 0 and bool(np.all(np.isfinite(z)))
     return z, f"exact ({ACTIVE_SET_STATUS[code]})", ok, steps
+
+
+def _f64(v: Array) -> Array:
+    return np.ascontiguousarray(v, dtype=np.float64)
 
 
 def _feasible(z: Array, A: Array, b: Array, lo: Array, hi: Array) -> bool:

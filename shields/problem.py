@@ -1,0 +1,101 @@
+r"""The shield problem's compiled pieces, shared by the solvers of :mod:`shields.solvers`.
+
+The problem :math:`\min \|u - u_{agent}\|^2` s.t. :math:`Au \ge b`, :math:`lo \le u \le hi`
+is solved in scaled actions :math:`z = (u - c)/s` (finite bounds to [-1, 1]) with rows of
+unit norm (:func:`scaled`); its answer is judged by the row violations in the units of
+:math:`u` (:func:`row_violations`). Each is one compiled function of one problem, so
+that every solver, on one problem or a batch, does the same arithmetic.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+import numpy.typing as npt
+
+__all__ = ["held", "held_batch", "scaled", "row_violations", "row_violations_batch"]
+
+Array = npt.NDArray[np.float64]
+
+
+@numba.njit(cache=True)
+def held(u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> bool:
+    """Whether the agent's action already satisfies every bound and row (exactly: it is then kept as is)."""
+    for j in range(u_ref.shape[0]):
+        if not (lo[j] <= u_ref[j] <= hi[j]):
+            return False
+    for i in range(A.shape[0]):
+        acc = 0.0
+        for j in range(u_ref.shape[0]):
+            acc += A[i, j] * u_ref[j]
+        if not acc >= b[i]:
+            return False
+    return True
+
+
+@numba.njit(cache=True)
+def scaled(
+    u_ref: Array, A: Array, b: Array, c: Array, s: Array, P: Array, eps: float, free_tol: float
+) -> tuple[Array, Array, Array, bool]:
+    """The problem in scaled actions: ``(q, A_n, b_n, impossible)``.
+
+    The objective is :math:`\\tfrac12 z^TPz + q^Tz` with ``P`` diagonal (the bounds' weights) and
+    :math:`q = -P z_{ref}`; the rows are :math:`A_n z \\ge b_n`, each of unit norm; a row whose
+    scaled norm is below ``eps`` has no input in it and is dropped, and ``impossible`` says whether
+    such a row fails (:math:`0 \\ge b` with :math:`b` above ``free_tol``).
+    """
+    k, m = A.shape
+    q = np.empty(m)
+    for j in range(m):
+        q[j] = -P[j, j] * ((u_ref[j] - c[j]) / s[j])
+    As = np.empty((k, m))
+    bb = np.empty(k)
+    kept = np.zeros(k, dtype=np.bool_)
+    impossible = False
+    for i in range(k):
+        acc, nrm = 0.0, 0.0
+        for j in range(m):
+            As[i, j] = A[i, j] * s[j]
+            acc += A[i, j] * c[j]
+            nrm += As[i, j] * As[i, j]
+        nrm = np.sqrt(nrm)
+        bb[i] = b[i] - acc
+        kept[i] = nrm >= eps
+        impossible = impossible or (not kept[i] and bb[i] > free_tol)
+        if kept[i]:
+            for j in range(m):
+                As[i, j] /= nrm
+            bb[i] /= nrm
+    return q, As[kept], bb[kept], impossible
+
+
+@numba.njit(cache=True)
+def row_violations(u: Array, A: Array, b: Array, eps: float, out: Array) -> None:
+    """``max(0, b_i - A_i u) / ||A_i||`` per row into ``out`` (units of u); an input-free row
+    (norm below ``eps``) gives ``max(0, b_i)``."""
+    for i in range(A.shape[0]):
+        acc, nrm = 0.0, 0.0
+        for j in range(u.shape[0]):
+            acc += A[i, j] * u[j]
+            nrm += A[i, j] * A[i, j]
+        nrm = np.sqrt(nrm)
+        v = max(b[i] - acc, 0.0)
+        out[i] = v / nrm if nrm > eps else v
+
+
+@numba.njit(cache=True)
+def row_violations_batch(u: Array, A: Array, b: Array, eps: float) -> Array:
+    """:func:`row_violations` problem by problem: u (B, m), A (B, k, m), b (B, k) -> (B, k)."""
+    out = np.empty(b.shape)
+    for i in range(u.shape[0]):
+        row_violations(u[i], A[i], b[i], eps, out[i])
+    return out
+
+
+@numba.njit(cache=True)
+def held_batch(u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> Array:
+    """:func:`held` problem by problem: u_ref (B, m), A (B, k, m), b (B, k), shared bounds -> (B,)."""
+    out = np.empty(u_ref.shape[0], dtype=np.bool_)
+    for i in range(u_ref.shape[0]):
+        out[i] = held(u_ref[i], A[i], b[i], lo, hi)
+    return out
