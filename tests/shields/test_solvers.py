@@ -202,3 +202,18 @@ def test_project_batch_gives_each_problem_what_project_gives_it(name: str) -> No
         tol = 1e-9 if sol.feasible else 1e-5  # the restoration QP is ill-conditioned (slack weight 1e6)
         np.testing.assert_allclose(u[i], sol.u, atol=tol * 3, rtol=tol)
         assert slack[i] == pytest.approx(float(np.max(sol.slack, initial=0.0)), abs=1e-6)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(1, 4), st.integers(1, 3), st.integers(1, 5), st.integers(0, 2**32 - 1))
+def test_row_violation_is_the_formula_on_any_batch_shape(k: int, m: int, B: int, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    A = rng.normal(size=(B, k, m)) * rng.choice([0.0, 1e-13, 1.0, 1e3], size=(B, k, 1))  # input-free rows too
+    b, u = rng.normal(size=(B, k)), rng.normal(size=(B, m))
+    nrm = np.sqrt((A * A).sum(axis=-1))
+    gap = np.maximum(b - (A * u[:, None, :]).sum(axis=-1), 0.0)
+    want = np.where(nrm > 1e-12, gap / np.where(nrm > 1e-12, nrm, 1.0), gap)
+    np.testing.assert_allclose(row_violation(u, A, b), want, rtol=1e-12, atol=1e-15)
+    for i in range(B):  # one problem: the same numbers as its row of the batch
+        np.testing.assert_array_equal(row_violation(u[i], A[i], b[i]), row_violation(u, A, b)[i])
+    np.testing.assert_allclose(row_violation(u[0], A, b), row_violation(np.broadcast_to(u[0], u.shape), A, b))
