@@ -398,7 +398,10 @@ class DCBFCondition(Condition):
         x = np.asarray(x, dtype=np.float64)
         if self.affine:
             return self._rows_from_exprs(x)
-        xbar, H = self.predict(x)
+        return self.rows_from_prediction(x, *self.predict(x))
+
+    def rows_from_prediction(self, x: Array, xbar: Array, H: Array) -> tuple[Array, Array]:
+        """The row at ``x`` from a :meth:`predict` of ``x`` (conditions on one model and ``dt`` share it)."""
         h_now = self.barrier.value(x)
         h_bar = self.barrier.value(xbar)
         grad = self._grad(xbar)  # (…, n)

@@ -399,13 +399,22 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
         """Solve again with the sampling guard rows h(x_{k+1}) >= 0 added, for a batch (B, ...) of envs:
         (u, feasible, status, slack, predicted barriers)."""
         A, b = self.rows(x, t)
-        parts = [g.rows(x) for g in self._guards]
+        parts = self._guard_rows(x)
         A = np.concatenate([A, *(p[0] for p in parts)], axis=-2)
         b = np.concatenate([b, *(p[1] for p in parts)], axis=-1)
         u, feasible, st, slack = self.solver.project_batch(a, A, b, self.low, self.high)
         bad = ~np.isfinite(u).all(axis=1)
         u[bad] = np.clip(np.nan_to_num(a[bad]), self.low, self.high)
         return u, feasible, status + "; sampling guard: " + st, slack, self.predict_barriers_batch(x, u)
+
+    def _guard_rows(self, x: Array) -> list[tuple[Array, Array]]:
+        """The sampling guard's rows of every barrier at states ``x`` (B, n): the guards share the model and
+        ``dt``, so a non-affine model's next sample is predicted once for all of them."""
+        first = self._guards[0]
+        if first.affine:
+            return [g.rows(x) for g in self._guards]
+        prediction = first.predict(x)
+        return [g.rows_from_prediction(x, *prediction) for g in self._guards]
 
     def predict_barriers(self, x: Array, u: Array) -> Array:
         """Barrier values at the next sample predicted with the nominal model (RK4, ``substeps`` over ``dt``)."""
