@@ -385,12 +385,16 @@ class SafeControlEnv(PlantViews, gym.Env[Array, Array]):
 def traced_reward(reward: Callable[..., Any], n: int, m: int, r: int) -> Callable[..., Array] | None:
     """``reward(x, u, ref)`` (tuples of n, m and r numbers) as a batch kernel ``fn(X, U, REF) -> (B, 1)``:
     the function is called once on SymPy symbols and the expression it returns compiled
-    (:func:`safe_envs.kernels.batch_function`). None when it is not plain arithmetic (a ``math`` call or a
-    comparison on the symbols raises TypeError): the caller evaluates it with NumPy instead."""
+    (:func:`safe_envs.kernels.batch_function`). None when it is not plain arithmetic on its arguments (a
+    ``math`` call or a comparison on a symbol raises; anything that does not trace cleanly is left to the
+    caller, who evaluates it with NumPy). The vector env's hooks are functions of their arguments (one
+    template serves every env), so the expression traced once holds for every call."""
     xs, us, rs = sp.symbols(f"x:{n}", real=True), sp.symbols(f"u:{m}", real=True), sp.symbols(f"r:{r}", real=True)
     try:
         expr = sp.sympify(reward(xs, us, rs))
-    except TypeError:
+    except Exception:  # not traceable: the NumPy evaluation is always correct
+        return None
+    if not isinstance(expr, sp.Expr) or not expr.free_symbols <= {*xs, *us, *rs}:
         return None
     return batch_function([expr], xs, us, rs)
 
