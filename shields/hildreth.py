@@ -1,4 +1,5 @@
-r"""Hildreth's procedure (Hildreth 1957, the thesis's embedded solver), compiled.
+r"""Hildreth's procedure (Hildreth 1957), compiled: the solver the thesis embeds for its QPs (2.18), (3.9),
+(6.23) and those of sections 6.3.2 and 6.4 (the thesis cites the procedure without stating it).
 
 .. math::
 
@@ -11,7 +12,7 @@ then :math:`z = -P^{-1}(q + M^T\lambda)`.
 
 Three layers, each problem by problem in compiled loops:
 
-* :func:`hildreth`: the sweeps alone, on any batch (the procedure as the thesis states it);
+* :func:`hildreth`: the sweeps alone, on any batch (the procedure as Hildreth states it);
 * :func:`_qp_one`: the shield's QP in the form ``A z >= b``, ``lo <= z <= hi``: the first
   sweeps, then, for a problem they do not settle, the exact dual active-set solve
   (:mod:`shields.active_set`): the optimum, or a certificate of infeasibility (where the
