@@ -23,6 +23,7 @@ import scipy.linalg
 import sympy as sp
 
 from safe_envs.errors import ParameterError
+from safe_envs.expm import expm_batch
 from safe_envs.kernels import batch_function, rk4_function
 
 __all__ = ["ControlAffineModel", "Dynamics", "ParametricDynamics", "compile_vector", "compile_scalar_tuple"]
@@ -378,7 +379,9 @@ class ControlAffineModel:
 def zoh(A: npt.ArrayLike, B: npt.ArrayLike, dt: float) -> tuple[Array, Array]:
     """Zero-order-hold discretization of (A, B) over ``dt`` seconds via one matrix exponential.
 
-    ``A`` (..., n, n) and ``B`` (..., n, m) may have leading batch axes (one exponential per matrix).
+    ``A`` (..., n, n) and ``B`` (..., n, m) may have leading batch axes (one exponential per matrix):
+    a stack is exponentiated in one compiled loop (:func:`safe_envs.expm.expm_batch`, the scaling and
+    squaring method SciPy uses, without its per-matrix cost), a single pair by SciPy's ``expm``.
     """
     A = np.asarray(A, dtype=float)
     B = np.asarray(B, dtype=float)
@@ -386,5 +389,5 @@ def zoh(A: npt.ArrayLike, B: npt.ArrayLike, dt: float) -> tuple[Array, Array]:
     M = np.zeros(B.shape[:-2] + (n + m, n + m))
     M[..., :n, :n] = A * dt
     M[..., :n, n:] = B * dt
-    E = scipy.linalg.expm(M)
+    E = scipy.linalg.expm(M) if M.ndim == 2 else expm_batch(M)
     return E[..., :n, :n], E[..., :n, n:]
