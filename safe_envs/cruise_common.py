@@ -45,19 +45,44 @@ TIME_HEADWAY = 1.8  # s, tau_th
 
 
 @numba.njit(cache=True)
+def _leader_speed_at(ts: Array, vs: Array, ti: float) -> float:
+    """The scalar :meth:`CruiseScenario.leader_speed` at time ``ti``: linear between breakpoints."""
+    if ti <= ts[0]:
+        return vs[0]  # type: ignore[no-any-return]
+    for j in range(ts.shape[0] - 1):
+        if ts[j] <= ti < ts[j + 1]:
+            return vs[j] + (vs[j + 1] - vs[j]) * (ti - ts[j]) / (ts[j + 1] - ts[j])  # type: ignore[no-any-return]
+    return vs[-1]  # type: ignore[no-any-return]
+
+
+@numba.njit(cache=True)
 def _leader_speeds(ts: Array, vs: Array, t: Array) -> Array:
-    """The scalar :meth:`CruiseScenario.leader_speed` at every time of ``t``: linear between breakpoints."""
+    """:func:`_leader_speed_at` at every time of ``t``."""
     out = np.empty(t.shape[0])
     for i in range(t.shape[0]):
-        ti, v = t[i], vs[-1]
-        if ti <= ts[0]:
-            v = vs[0]
-        else:
-            for j in range(ts.shape[0] - 1):
-                if ts[j] <= ti < ts[j + 1]:
-                    v = vs[j] + (vs[j + 1] - vs[j]) * (ti - ts[j]) / (ts[j + 1] - ts[j])
-                    break
-        out[i] = v
+        out[i] = _leader_speed_at(ts, vs, t[i])
+    return out
+
+
+@numba.njit(cache=True)
+def _after_period(x: Array, ts: Array, vs: Array, t_next: Array) -> Array:
+    """The batched :meth:`CruiseEnv._post_integrate` in one loop: the host speed held at 0 or above (the
+    brakes do not reverse the car) and the leader's speed set from its profile at ``t_next``."""
+    out = x.copy()
+    for b in range(x.shape[0]):
+        if x[b, 0] < 0.0:
+            out[b, 0] = 0.0
+        out[b, 2] = _leader_speed_at(ts, vs, t_next[b])
+    return out
+
+
+@numba.njit(cache=True)
+def _speed_rewards(x: Array, ref: Array) -> Array:
+    """The batched :meth:`CruiseEnv._reward`: minus the squared speed error relative to the cruise speed."""
+    out = np.empty(x.shape[0])
+    for b in range(x.shape[0]):
+        e = (x[b, 0] - ref[b, 0]) / max(ref[b, 0], 1.0)
+        out[b] = -(e * e)
     return out
 
 
@@ -228,14 +253,11 @@ class CruiseEnv(SafeControlEnv):
         return self.scenario.leader_accel_batch(t)[:, None]
 
     def _post_integrate_batch(self, x: Array, t_next: Array) -> Array:
-        x = x.copy()
-        x[:, 0] = np.maximum(x[:, 0], 0.0)
-        x[:, 2] = self.scenario.leader_speed_batch(t_next)
-        return x
+        ts, vs = self.scenario._breakpoints
+        return _after_period(x, ts, vs, np.ascontiguousarray(t_next, dtype=np.float64))  # type: ignore[no-any-return]
 
     def _reward_batch(self, x: Array, u: Array, ref: Array) -> Array:
-        e = (x[:, 0] - ref[:, 0]) / np.maximum(ref[:, 0], 1.0)
-        return -(e * e)
+        return _speed_rewards(x, ref)  # type: ignore[no-any-return]
 
     def _reward(self, x: tuple[float, ...], u: tuple[float, ...], ref: tuple[float, ...]) -> float:
         e = (x[0] - ref[0]) / max(ref[0], 1.0)

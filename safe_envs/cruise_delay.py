@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
 
+import numba
 import numpy as np
 import numpy.typing as npt
 import sympy as sp
@@ -63,6 +64,20 @@ def throttle_dynamics(p: ThrottleVehicleParams) -> Dynamics:
 def throttle_model(p: ThrottleVehicleParams = ThrottleVehicleParams()) -> ControlAffineModel:
     """The compiled model of :func:`throttle_dynamics`."""
     return ControlAffineModel.from_dynamics(throttle_dynamics(p))
+
+
+@numba.njit(cache=True)
+def _push(queue: Array, u: Array) -> Array:
+    """Every row of ``queue`` (B, d), oldest first, takes the command ``u[b, 0]`` at its end, in place;
+    returns the commands that leave it (B, 1)."""
+    B, d = queue.shape
+    out = np.empty((B, 1))
+    for b in range(B):
+        out[b, 0] = queue[b, 0]
+        for j in range(d - 1):
+            queue[b, j] = queue[b, j + 1]
+        queue[b, d - 1] = u[b, 0]
+    return out
 
 
 def _delay_steps(delay: float, dt: float) -> int:
@@ -181,12 +196,10 @@ class CruiseDelayEnv(CruiseEnv):
 
     def _actuate_batch(self, u: Array, memory: dict[str, Array]) -> Array:
         if self.nominal_delay_steps:
-            memory["sent"] = np.concatenate([memory["sent"][:, 1:], u[:, :1]], axis=1)
+            _push(memory["sent"], u)
         if self.delay_steps == 0:
             return u
-        out = memory["fifo"][:, :1].copy()
-        memory["fifo"] = np.concatenate([memory["fifo"][:, 1:], u[:, :1]], axis=1)
-        return out
+        return _push(memory["fifo"], u)
 
     def _actuate(self, u: tuple[float, ...]) -> tuple[float, ...]:
         if self.nominal_delay_steps:
