@@ -206,6 +206,13 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         tmpl = self.template
         return lambda t, x, u: tmpl._derivative_batch(t, x, u, lambda xx, uu: self._x_dot(xx, uu, rows))
 
+    def memory(self, name: str) -> Array:
+        """A copy of the plant's per-env memory ``name``, shape (N, ...): what its batch hooks keep between
+        periods (the delayed car's ``"sent"`` commands, oldest first, and its ``"fifo"``)."""
+        if name not in self._memory:
+            raise unknown_names(f"memory of {type(self.template).__name__}", {name}, set(self._memory))
+        return self._memory[name].copy()
+
     def observations(self) -> Array:
         """The current observations of every env (N, obs_dim), as the last reset or step returned them."""
         return self._obs()

@@ -285,3 +285,17 @@ def test_references_constant_over_an_episode_and_beyond_it() -> None:
     on = gym.make_vec("safe_envs/ReactionWheelPendulum-v0", num_envs=2, vectorization_mode="vector_entry_point")
     on.reset(seed=0)
     assert not on.unwrapped._ref_constant  # the thesis's pulses change within an episode
+
+
+def test_memory_is_what_the_observation_shows_and_unknown_names_are_listed() -> None:
+    venv = gym.make_vec("safe_envs/CruiseDelay-v0", num_envs=4, vectorization_mode="vector_entry_point").unwrapped
+    venv.reset(seed=0)
+    for u in (30.0, 60.0, 10.0):
+        obs, *_ = venv.step(np.full((4, 1), u))
+        n, d = venv.model.n, venv.template.nominal_delay_steps
+        np.testing.assert_array_equal(venv.memory("sent"), obs[:, n : n + d])  # the commands not yet applied
+        assert np.all(venv.memory("sent")[:, -1] == u)
+    venv.memory("sent")[:] = -1.0  # a copy: the plant's queue is untouched
+    assert np.all(venv.memory("sent") == 10.0)
+    with pytest.raises(ParameterError, match=r"unknown memory .*'nope'.*valid names are \['fifo', 'sent'\]"):
+        venv.memory("nope")

@@ -90,13 +90,7 @@ def smith_state_fn_batch(venv: Any) -> Callable[[Any], Array]:
     """:func:`smith_state_fn` for the vector env of ``CruiseDelay-v0``: the predicted states (N, n)."""
     base = venv.template
     pred = SmithPredictor(base.model, base.dt, base.nominal_delay_steps)
-    n, d = base.model.n, base.nominal_delay_steps
-
-    def state(v: Any) -> Array:
-        obs = v.observations()
-        return pred(obs[:, :n], obs[:, n : n + d])
-
-    return state
+    return lambda v: pred(v.measured_state, v.memory("sent"))
 
 
 class SmithPIPolicy(NominalPolicy):
