@@ -41,8 +41,12 @@ def _fused_kernel(
     xdot: tuple[sp.Expr, ...],
     states: tuple[sp.Symbol, ...],
     inputs: tuple[sp.Symbol, ...],
+    transition: tuple[tuple[float, ...], ...] | None = None,
 ) -> Any:
-    """The compiled loop of :class:`FusedCertifier` for row ``a u >= b`` (cached per expressions)."""
+    """The compiled loop of :class:`FusedCertifier` for row ``a u >= b`` (cached per expressions).
+
+    ``transition``: for an affine model, the rows ``[Phi_i, Gamma_i, c_i]`` of the prediction
+    ``y = Phi x + Gamma v + c`` that RK4 computes (:func:`rk4_transition`), used instead of the stages."""
     n, nb = len(states), len(barriers)
     row = row_function([a, b], states)
     bar = row_function(list(barriers), states)
@@ -65,9 +69,7 @@ def _fused_kernel(
         "        v, ok, code, slack = interval(Ain[b], aa, bb + ce, lo, hi)",
         "        if not math.isfinite(v):",  # (infinite bounds): the bounded agent action
         "            v, ok, code = min(max(Ain[b], lo), hi), False, code + 6",
-        *(f"        y{i} = x{i}" for i in range(n)),
-        "        for s in range(steps):",
-        *rk4_lines(n, call, "y", " " * 12),
+        *(_prediction_lines(n, call, transition)),
         f"        {names('p', nb)} = bar({ys})",
         *(f"        HN[b, {j}] = p{j}" for j in range(nb)),
         f"        if ok and ({' or '.join(f'p{j} < 0.0' for j in range(nb))}):",
@@ -86,6 +88,36 @@ FUSED_STATUS = np.array(
     + [s + "; non-finite" for s in INTERVAL_STATUS],
     dtype=object,
 )
+
+
+def _prediction_lines(n: int, call: Any, transition: tuple[tuple[float, ...], ...] | None) -> list[str]:
+    """Source lines of the next sample ``y`` from ``x`` and the input ``v``: the RK4 stages, or the affine
+    map they amount to for an affine model (each row summed in a fixed order, constants in full)."""
+    if transition is None:
+        return [
+            *(f"        y{i} = x{i}" for i in range(n)),
+            "        for s in range(steps):",
+            *rk4_lines(n, call, "y", " " * 12),
+        ]
+    lines = []
+    for i, row in enumerate(transition):
+        terms = [f"{row[j]!r} * x{j}" for j in range(n)] + [f"{row[n]!r} * v"]
+        lines.append(f"        y{i} = ({' + '.join(terms)}) + {row[n + 1]!r}")
+    return lines
+
+
+def rk4_transition(model: ControlAffineModel, h: float, steps: int) -> tuple[tuple[float, ...], ...]:
+    """For an affine one-input model, the map ``y = Phi x + Gamma v + c`` of ``steps`` RK4 steps of ``h`` s
+    with the input ``v`` held, as rows ``[Phi_i, Gamma_i, c_i]``: RK4 of an affine field is affine, so it is
+    read off the RK4 step itself at the origin and the unit vectors."""
+    n = model.n
+    basis = np.vstack([np.zeros(n), np.eye(n), np.zeros(n)])
+    inputs = np.zeros((n + 2, 1))
+    inputs[-1, 0] = 1.0
+    y = model.rk4_batch(basis, inputs, h, steps)
+    c = y[0]
+    Phi, Gamma = (y[1 : n + 1] - c).T, y[n + 1] - c
+    return tuple(tuple(float(v) for v in (*Phi[i], Gamma[i], c[i])) for i in range(n))
 
 
 class FusedCertifier:
@@ -125,7 +157,11 @@ class FusedCertifier:
         (A,), (b,) = self._rows
         xdot = tuple(sp.Matrix(self._model.x_dot_expr))
         bars = tuple(br.h_expr for br in self._barriers)
-        return _fused_kernel(sp.sympify(A[0]), sp.sympify(b), bars, xdot, self._model.states, self._model.inputs)
+        _, _, _, h_step, steps = self._args
+        transition = rk4_transition(self._model, h_step, steps) if steps and self._model.is_affine() else None
+        return _fused_kernel(
+            sp.sympify(A[0]), sp.sympify(b), bars, xdot, self._model.states, self._model.inputs, transition
+        )
 
     def certify(self, a: Array, x: Array) -> tuple[Array, Array, Array, Array, Array, Array, Array]:
         if self._kernel is None:
