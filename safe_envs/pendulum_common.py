@@ -36,3 +36,6 @@ class AngleLimitedEnv(SafeControlEnv):
 
     def _terminated(self, x: tuple[float, ...]) -> bool:
         return abs(x[self.ANGLE_INDEX]) > self.FALLEN_ANGLE
+
+    def _terminated_batch(self, x: npt.NDArray[np.float64]) -> npt.NDArray[np.bool_]:
+        return np.abs(x[:, self.ANGLE_INDEX]) > self.FALLEN_ANGLE  # type: ignore[no-any-return]

@@ -346,7 +346,8 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         n = self.num_envs
         # Every env is stepped (views, no gathers); in next-step mode the envs that ended on the
         # previous step are then reset, and their step's reward and flags are dropped.
-        restart = np.flatnonzero(self._autoreset) if self.autoreset_mode == AutoresetMode.NEXT_STEP else ()
+        next_step = self.autoreset_mode == AutoresetMode.NEXT_STEP
+        restart = np.flatnonzero(self._autoreset) if next_step and self._autoreset.any() else ()
         rewards, terminated = self.step_rows(actions, self._every_row)
         truncated = self._k >= self.max_episode_steps if self.max_episode_steps is not None else np.zeros(n, dtype=bool)
         if len(restart):
@@ -421,11 +422,12 @@ def _joined(y: Array, e: Array, r: Array) -> Array:
 @numba.njit(cache=True)
 def _cost(h: Array) -> Array:
     """``info["cost"]``: 1.0 where a barrier value of the row is negative (unsafe), else 0.0."""
-    out = np.zeros(h.shape[0])
+    out = np.empty(h.shape[0])
     for b in range(h.shape[0]):
+        unsafe = False
         for j in range(h.shape[1]):
-            if h[b, j] < 0.0:
-                out[b] = 1.0
+            unsafe |= h[b, j] < 0.0
+        out[b] = 1.0 if unsafe else 0.0
     return out
 
 

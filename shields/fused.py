@@ -167,9 +167,9 @@ class FusedCertifier:
         if self._kernel is None:
             self._kernel = self._build()
         B, nb = x.shape[0], len(self._barriers)
-        u, slack, norm = np.empty(B), np.empty(B), np.empty(B)
+        u, slack, norm = np.empty((3, B))  # (one allocation: each a row of its own)
         feasible, code = np.empty(B, dtype=bool), np.empty(B, dtype=np.int8)
-        h, h_next = np.empty((B, nb)), np.empty((B, nb))
+        h, h_next = np.empty((2, B, nb))
         lo, hi, c_e, h_step, steps = self._args
         self._kernel(x, a, lo, hi, c_e, h_step, steps, u, feasible, code, slack, h, h_next, norm)
         return u, feasible, FUSED_STATUS.take(code), slack, h, h_next, norm

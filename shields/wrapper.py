@@ -43,6 +43,7 @@ Each step adds ``info["shield"]``:
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import warnings
@@ -303,7 +304,7 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
     def _certify_checked(self, a: Array, x: Array, t: Array) -> tuple[Array, dict[str, Any]]:
         """:meth:`certify_batch` on checked arrays: actions (B, m), states (B, n), times (B,)."""
         if self.active_after == 0.0:  # (t >= 0: every env is on)
-            active, every = np.ones(len(t), dtype=bool), True
+            active, every = _all_on(len(t)), True
         else:
             active = t >= self.active_after - 1e-12
             every = bool(active.all())
@@ -459,6 +460,14 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
             self._warned = True
             warnings.warn(msg, ShieldInfeasibleWarning, stacklevel=3)
         logger.debug(msg)
+
+
+@functools.lru_cache(maxsize=16)
+def _all_on(n: int) -> npt.NDArray[np.bool_]:
+    """``info["shield"]["active"]`` of n envs that are all on: one read-only array shared by every step."""
+    on = np.ones(n, dtype=bool)
+    on.flags.writeable = False
+    return on
 
 
 def _measured_state(env: gym.Env) -> Array:
