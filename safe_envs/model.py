@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -370,10 +371,14 @@ class ControlAffineModel:
         return G, Hc[:, : self.m], Hc[:, self.m]
 
     def is_affine(self) -> bool:
-        """True when f is affine in the state and g is constant."""
-        x = sp.Matrix(self.states)
-        jac = self.f_expr.jacobian(x)
-        return all(sp.diff(e, s) == 0 for e in list(jac) + list(self.g_expr) for s in self.states)
+        """True when f is affine in the state and g is constant (decided once per expressions)."""
+        return _is_affine(tuple(self.f_expr), tuple(self.g_expr), tuple(self.states))
+
+
+@lru_cache(maxsize=128)
+def _is_affine(f: tuple[sp.Expr, ...], g: tuple[sp.Expr, ...], states: tuple[sp.Symbol, ...]) -> bool:
+    jac = sp.Matrix(f).jacobian(sp.Matrix(states))
+    return all(sp.diff(e, s) == 0 for e in list(jac) + list(g) for s in states)
 
 
 def zoh(A: npt.ArrayLike, B: npt.ArrayLike, dt: float) -> tuple[Array, Array]:
