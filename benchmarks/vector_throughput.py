@@ -80,8 +80,8 @@ def main() -> None:
     cases = [("CartPole-v1", False)] + [
         (e, s) for e in args.envs for s in ((False, True) if e in SHIELDS else (False,))
     ]
-    print(f"{'env':<28} {'shield':<7} " + " ".join(f"{'N=' + str(n):>22}" for n in args.n))
-    print(f"{'':<28} {'':<7} " + " ".join(f"{'steps/s (ratio)':>22}" for _ in args.n))
+    print(f"{'env':<28} {'shield':<7} " + " ".join(f"{'N=' + str(n):>23}" for n in args.n))
+    print(f"{'':<28} {'':<7} " + " ".join(f"{'steps/s (ratio)':>23}" for _ in args.n))
     for env_id, shielded in cases:
         cells = []
         for n in args.n:
@@ -91,9 +91,9 @@ def main() -> None:
                 ref.append(rate(b, args.seconds, r))
                 ours.append(rate(a, args.seconds, r))
             ratio = statistics.median(o / c for o, c in zip(ours, ref))
-            cells.append(f"{statistics.median(ours):>12.3g} ({ratio:5.2f}x)")
+            cells.append(f"{statistics.median(ours):>12.3g} ({ratio:6.3f}x)")
         name = env_id.split("/")[-1]
-        print(f"{name:<28} {'yes' if shielded else 'no':<7} " + " ".join(f"{c:>22}" for c in cells), flush=True)
+        print(f"{name:<28} {'yes' if shielded else 'no':<7} " + " ".join(f"{c:>23}" for c in cells), flush=True)
 
 
 if __name__ == "__main__":
