@@ -37,7 +37,7 @@ STATUS = ("solved", "infeasible", "max iterations")
 #: a row is violated when it misses by more than this (normalized rows, y coordinates) times 1 + |b|
 VIOLATION_TOL = 1e-11
 #: a new row is dependent on the working set when its squared distance to their span is below this
-DEPENDENT_TOL = 1e-14
+DEPENDENT_TOL = 1e-24
 
 
 @numba.njit(cache=True)

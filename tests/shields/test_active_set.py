@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.optimize
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 from shields.active_set import STATUS, solve_qp, solve_qp_batch
@@ -54,6 +54,16 @@ def _margin(A: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> flo
 
 @settings(max_examples=400, deadline=None)
 @given(qps())
+@example(  # two rows 1e-7 rad from anti-parallel in the solver's coordinates: feasible only ~1e4 away, along z_2
+    (
+        np.diag([1.16720423e05, 7.29429593e04, 4.19973874e-02]),
+        np.array([-0.01803703, -1.73949561, -0.71966929]),
+        np.array([[-0.84325456, -0.71946304, -0.26137442], [0.84324916, 0.71944904, 0.26137667]]),
+        np.array([-0.01290172, 0.1154779]),
+        np.array([-np.inf, -0.61750811, -1.45394498]),
+        np.array([0.7199299, 1.23428499, np.inf]),
+    )
+)
 def test_answers_satisfy_kkt_and_infeasibility_is_certified(p) -> None:
     P, q, A, b, lo, hi = p
     margin = _margin(A, b, lo, hi)
