@@ -328,8 +328,7 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
         if unsafe.any():
             feasible[unsafe] = False
             status[unsafe] = status[unsafe] + "; next sample predicted unsafe"  # (object array: str + str)
-        norm = np.sqrt(((u - a) ** 2).sum(axis=1))
-        return u, self._report(a, u, active, h, feasible, h_next, slack, status, norm)
+        return u, self._report(a, u, active, h, feasible, h_next, slack, status)
 
     def _report(
         self,
@@ -341,10 +340,13 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
         h_next: Array,
         slack: Array,
         status: Array,
-        norm: Array,
+        norm: Array | None = None,
     ) -> dict[str, Any]:
-        """``info["shield"]`` of a batch (see the module docstring)."""
+        """``info["shield"]`` of a batch (see the module docstring); ``norm`` the correction's norms when
+        already computed (the fused loop)."""
         corr = u - a
+        if norm is None:
+            norm = np.sqrt((corr * corr).sum(axis=1))
         return {
             "action_in": a,
             "action_out": u,
