@@ -375,15 +375,10 @@ def saturate_actions(
     ``actions`` (n, m); a wrong size or a non-finite action of a row raises
     :class:`ActionError` naming that env (the checks of :func:`check_actions`).
     """
-    a = np.asarray(actions, dtype=np.float64)
-    if a.size != n * low.size:
-        raise ActionError(f"actions must have shape ({n}, {low.size}), got shape {a.shape}")
-    a = a.reshape(n, low.size)[rows]
+    a = _action_rows(actions, n, low.size)[rows]
     u, saturated = np.empty(a.shape), np.empty(a.shape[0], dtype=bool)
-    bad = _saturate(a, low, high, u, saturated)
-    if bad >= 0:
-        env = bad if isinstance(rows, slice) else int(np.asarray(rows)[bad])
-        raise ActionError(f"actions must be finite: env {env} got {a[bad].tolist()}")
+    if _saturate(a, low, high, u, saturated) >= 0:
+        raise _non_finite(a, None if isinstance(rows, slice) else np.asarray(rows))
     return u, saturated
 
 
@@ -434,17 +429,26 @@ def _cost(h: Array) -> Array:
 def check_actions(actions: npt.ArrayLike, n: int, m: int) -> Array:
     """The actions of ``n`` envs as an (n, m) float array; a wrong size or a non-finite action raises
     :class:`ActionError` naming the first bad env."""
+    a = _action_rows(actions, n, m)
+    if np.isfinite(a).all():
+        return a
+    raise _non_finite(a)
+
+
+def _action_rows(actions: npt.ArrayLike, n: int, m: int) -> Array:
+    """``actions`` as an (n, m) float array; another size raises :class:`ActionError`."""
     a = np.asarray(actions, dtype=np.float64)
     if a.size != n * m:
         raise ActionError(f"actions must have shape ({n}, {m}), got shape {a.shape}")
-    a = a.reshape(n, m)
-    if np.isfinite(a).all():
-        return a
-    bad = ~np.all(np.isfinite(a), axis=1)
-    i = int(np.flatnonzero(bad)[0])
-    raise ActionError(
-        f"actions must be finite: env {i} (of {int(bad.sum())} with non-finite actions) got {a[i].tolist()}"
-    )
+    return a.reshape(n, m)
+
+
+def _non_finite(a: Array, envs: Array | None = None) -> ActionError:
+    """The error naming the first row of ``a`` with a non-finite action (``envs``: the env of each row)."""
+    bad = np.flatnonzero(~np.all(np.isfinite(a), axis=1))
+    i = int(bad[0])
+    env = i if envs is None else int(envs[i])
+    return ActionError(f"actions must be finite: env {env} (of {bad.size} with non-finite actions) got {a[i].tolist()}")
 
 
 def make_vector_env(entry_point: str, num_envs: int = 1, **kwargs: Any) -> SafeControlVectorEnv:
