@@ -36,6 +36,7 @@ __all__ = [
     "rk4_function",
     "stage_times",
     "affine_map",
+    "affine_row",
     "row_function",
     "compile_kernel",
     "rk4_lines",
@@ -235,16 +236,20 @@ def affine_map(M: Array, x: npt.ArrayLike, c: npt.ArrayLike | None = None) -> Ar
 
 
 @numba.njit(cache=True)
+def affine_row(M: Array, x: Array, c: Array, out: Array) -> None:
+    """``out = M x + c`` for one state, compiled (the sums of :func:`affine_map`)."""
+    for i in range(M.shape[0]):
+        acc = 0.0
+        for j in range(M.shape[1]):
+            acc += M[i, j] * x[j]
+        out[i] = acc + c[i]
+
+
+@numba.njit(cache=True)
 def _affine_rows(M: Array, x: Array, c: Array) -> Array:
     """Rows of M x + c; ``c`` has one row (shared) or one per state."""
-    k, n = M.shape
     shared = c.shape[0] == 1
-    out = np.empty((x.shape[0], k))
+    out = np.empty((x.shape[0], M.shape[0]))
     for b in range(x.shape[0]):
-        cb = 0 if shared else b
-        for i in range(k):
-            acc = 0.0
-            for j in range(n):
-                acc += M[i, j] * x[b, j]
-            out[b, i] = acc + c[cb, i]
+        affine_row(M, x[b], c[0 if shared else b], out[b])
     return out

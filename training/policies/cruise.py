@@ -26,6 +26,7 @@ import numpy as np
 import numpy.typing as npt
 
 from safe_envs.cruise_common import headway_barrier, v_h
+from safe_envs.kernels import affine_row
 from safe_envs.model import ControlAffineModel
 from shields.clf_cbf import ClfCbfQP
 from training.policies.base import NominalPolicy
@@ -59,23 +60,19 @@ class SmithPredictor:
 
 @numba.njit(cache=True)
 def _predict(G: Array, H: Array, w: Array, x: Array, pending: Array, d: int) -> Array:
-    """Rows of ``x+ = G x + (H u + w)`` over the last ``d`` columns of ``pending``, in one loop (each sum in
-    the order of :func:`safe_envs.kernels.affine_map`: one state and a batch get the same numbers)."""
+    """Rows of ``x+ = G x + (H u + w)`` over the last ``d`` columns of ``pending``, in one loop
+    (:func:`safe_envs.kernels.affine_row`: one state and a batch get the same numbers)."""
     n = G.shape[0]
     out = np.empty(x.shape)
-    y, z = np.empty(n), np.empty(n)
+    y, z, c = np.empty(n), np.empty(n), np.empty(n)
     for b in range(x.shape[0]):
-        for i in range(n):
-            y[i] = x[b, i]
+        y[:] = x[b]
         for j in range(pending.shape[1] - d, pending.shape[1]):
             for i in range(n):
-                acc = 0.0
-                for k in range(n):
-                    acc += G[i, k] * y[k]
-                z[i] = acc + (H[i] * pending[b, j] + w[i])
+                c[i] = H[i] * pending[b, j] + w[i]
+            affine_row(G, y, c, z)
             y, z = z, y
-        for i in range(n):
-            out[b, i] = y[i]
+        out[b] = y
     return out
 
 
