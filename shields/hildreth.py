@@ -33,7 +33,7 @@ import numpy as np
 import numpy.typing as npt
 
 from shields.active_set import _max_iter, _restore_one, _solve_one
-from shields.problem import held, row_violations, scaled
+from shields.problem import feasible, held, row_violations, scaled
 
 __all__ = ["hildreth", "project_batch", "qp", "QP_STATUS", "PROJECT_STATUS"]
 
@@ -176,21 +176,6 @@ def _hildreth_sweeps(
 
 
 @numba.njit(cache=True)
-def _feasible(z: Array, A: Array, b: Array, lo: Array, hi: Array, tol: float) -> bool:
-    """Every row ``A z >= b`` and bound holds within ``tol``."""
-    for i in range(A.shape[0]):
-        acc = 0.0
-        for j in range(z.shape[0]):
-            acc += A[i, j] * z[j]
-        if b[i] - acc > tol:
-            return False
-    for j in range(z.shape[0]):
-        if not (z[j] >= lo[j] - tol and z[j] <= hi[j] + tol):
-            return False
-    return True
-
-
-@numba.njit(cache=True)
 def _qp_one(
     P: Array, Pinv: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array,
     first: int, max_iter: int, tol: float, feas_tol: float, z: Array,
@@ -225,7 +210,7 @@ def _qp_one(
     conv, sweeps = _sweep_one(Pinv, q, M, g, lam, z, min(first, max_iter), tol)
     code = 1
     if conv:
-        code = 1 if _feasible(z, A, b, lo, hi, feas_tol) else 2
+        code = 1 if feasible(z, A, b, lo, hi, feas_tol) else 2
     else:
         z_ex = np.empty(n)
         exact, _ = _solve_one(P, q, A, b, lo, hi, z_ex, _max_iter(n, k))
@@ -233,12 +218,12 @@ def _qp_one(
             code = 3
         elif exact == 0:
             z[:] = z_ex
-            code = 1 if _feasible(z, A, b, lo, hi, feas_tol) else 2
+            code = 1 if feasible(z, A, b, lo, hi, feas_tol) else 2
         else:  # the exact method ran out of steps: sweep on
             if max_iter - sweeps > 0:
                 conv, more = _sweep_one(Pinv, q, M, g, lam, z, max_iter - sweeps, tol)
                 sweeps += more
-            ok = _feasible(z, A, b, lo, hi, feas_tol)
+            ok = feasible(z, A, b, lo, hi, feas_tol)
             code = (1 if conv else 4) if ok else 2
     for j in range(n):
         z[j] = min(max(z[j], lo[j]), hi[j])
@@ -277,13 +262,13 @@ def _project_one(
     z = np.empty(m)
     for j in range(m):  # the unconstrained optimum -P^-1 q (P diagonal)
         z[j] = -q[j] / P[j, j]
-    if _feasible(z, An, bn, zlo, zhi, feas_tol):
+    if feasible(z, An, bn, zlo, zhi, feas_tol):
         code, sweeps = 0, 0
     else:
         code, sweeps = _qp_one(P, Pinv, q, An, bn, zlo, zhi, first, max_iter, tol, feas_tol, z)
-    feasible = (code == 1 or code == 4 or code == 0) and not impossible
+    certified = (code == 1 or code == 4 or code == 0) and not impossible
     restored = 0
-    if not feasible:
+    if not certified:
         st, _ = _restore_one(P, q, An, bn, zlo, zhi, rho, z, _max_iter(m + An.shape[0], An.shape[0]))
         for j in range(m):
             z[j] = min(max(z[j], zlo[j]), zhi[j])
@@ -291,7 +276,7 @@ def _project_one(
     for j in range(m):
         u[j] = min(max(c[j] + s[j] * z[j], lo[j]), hi[j])
     row_violations(u, A, b, eps, slack)
-    return 3 * code + restored, feasible, sweeps
+    return 3 * code + restored, certified, sweeps
 
 
 @numba.njit(cache=True)

@@ -13,7 +13,7 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["held", "held_batch", "scaled", "row_violations", "row_violations_batch"]
+__all__ = ["held", "held_batch", "scaled", "feasible", "row_violations", "row_violations_batch"]
 
 Array = npt.NDArray[np.float64]
 
@@ -67,6 +67,21 @@ def scaled(
                 As[i, j] /= nrm
             bb[i] /= nrm
     return q, As[kept], bb[kept], impossible
+
+
+@numba.njit(cache=True)
+def feasible(z: Array, A: Array, b: Array, lo: Array, hi: Array, tol: float) -> bool:
+    """Every row ``A z >= b`` and bound holds within ``tol``."""
+    for i in range(A.shape[0]):
+        acc = 0.0
+        for j in range(z.shape[0]):
+            acc += A[i, j] * z[j]
+        if b[i] - acc > tol:
+            return False
+    for j in range(z.shape[0]):
+        if not (z[j] >= lo[j] - tol and z[j] <= hi[j] + tol):
+            return False
+    return True
 
 
 @numba.njit(cache=True)

@@ -57,7 +57,7 @@ from shields.active_set import restore_qp_batch, solve_qp, solve_qp_batch
 from shields.hildreth import PROJECT_STATUS, hildreth
 from shields.hildreth import project_batch as hildreth_project
 from shields.hildreth import qp as hildreth_qp
-from shields.problem import held_batch, row_violations, row_violations_batch, scaled
+from shields.problem import feasible, held_batch, row_violations, row_violations_batch, scaled
 
 __all__ = [
     "Solution",
@@ -335,9 +335,8 @@ def _f64(v: Array) -> Array:
 
 
 def _feasible(z: Array, A: Array, b: Array, lo: Array, hi: Array) -> bool:
-    if A.shape[0] and np.max(b - A @ z) > FEASIBILITY_TOL:
-        return False
-    return bool(np.all(z >= lo - FEASIBILITY_TOL) and np.all(z <= hi + FEASIBILITY_TOL))
+    """:func:`shields.problem.feasible` within :data:`FEASIBILITY_TOL` (the check Hildreth's loop makes)."""
+    return bool(feasible(_f64(z), _f64(A), _f64(b), _f64(lo), _f64(hi), FEASIBILITY_TOL))
 
 
 class OSQPSolver(Solver):
