@@ -41,6 +41,15 @@ DEPENDENT_TOL = 1e-24
 
 
 @numba.njit(cache=True)
+def _dot(a: Array, b: Array) -> float:
+    """sum_c a[c] b[c], summed in order (as ``np.sum(a * b)``, without the temporary array)."""
+    s = 0.0
+    for c in range(a.shape[0]):
+        s += a[c] * b[c]
+    return s
+
+
+@numba.njit(cache=True)
 def _cholesky(P: Array, L: Array) -> bool:
     """Lower-triangular L with P = L L^T into ``L``; False when P is not positive definite."""
     n = P.shape[0]
@@ -159,7 +168,7 @@ def _solve_one(
     impossible = False
     for j in range(K):
         _forward(L, C[j], Ct[j])
-        nrm = np.sqrt(np.sum(Ct[j] * Ct[j]))
+        nrm = np.sqrt(_dot(Ct[j], Ct[j]))
         if nrm > 0.0:
             Ct[j] /= nrm
             e[j] /= nrm
@@ -179,7 +188,7 @@ def _solve_one(
         p, worst = -1, 0.0
         for j in range(K):  # the most violated row
             if live[j] and not inw[j]:
-                s = np.sum(Ct[j] * y) - e[j]
+                s = _dot(Ct[j], y) - e[j]
                 if s < -VIOLATION_TOL * (1.0 + abs(e[j])) and s < worst:
                     p, worst = j, s
         if p < 0:
@@ -192,7 +201,7 @@ def _solve_one(
                 break
             steps += 1
             _project_out(Ct, W, nw, Ct[p], Q, R, d, r)
-            dd = np.sum(d * d)
+            dd = _dot(d, d)
             t1 = -s_p / dd if dd > DEPENDENT_TOL else np.inf  # step to satisfy row p
             t2, drop = np.inf, -1
             for i in range(nw):  # step until a multiplier reaches zero
@@ -217,7 +226,7 @@ def _solve_one(
                 for i in range(drop, nw - 1):
                     W[i], lam[i] = W[i + 1], lam[i + 1]
                 nw -= 1
-                s_p = np.sum(Ct[p] * y) - e[p]
+                s_p = _dot(Ct[p], y) - e[p]
         if status:
             break
     _backward_t(L, y, z)

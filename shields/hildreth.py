@@ -13,7 +13,8 @@ then :math:`z = -P^{-1}(q + M^T\lambda)`.
 Three layers, each problem by problem in compiled loops:
 
 * :func:`hildreth`: the sweeps alone, on any batch (the procedure as Hildreth states it);
-* :func:`_qp_one`: the shield's QP in the form ``A z >= b``, ``lo <= z <= hi``: the first
+* :func:`_qp_one`: the shield's QP in the form ``A z >= b``, ``lo <= z <= hi``: a row that
+  no point of the bounds satisfies certifies infeasibility without a sweep; otherwise the first
   sweeps, then, for a problem they do not settle, the exact dual active-set solve
   (:mod:`shields.active_set`): the optimum, or a certificate of infeasibility (where the
   multipliers would diverge); the sweeps go on only when that solve runs out of steps;
@@ -33,7 +34,7 @@ import numpy as np
 import numpy.typing as npt
 
 from shields.active_set import _max_iter, _restore_one, _solve_one
-from shields.problem import feasible, held, row_violations, scaled
+from shields.problem import feasible, held, out_of_reach, row_violations, scaled
 
 __all__ = ["hildreth", "project_batch", "qp", "QP_STATUS", "PROJECT_STATUS"]
 
@@ -46,6 +47,7 @@ QP_STATUS = (
     "infeasible",
     "infeasible (certified after the first sweeps)",
     "solved (max sweeps)",
+    "infeasible (a row cannot hold within the bounds)",
 )
 _RESTORED = ("", "; restored (restoration (solved))", "; restored (restoration (failed))")
 #: the statuses of :func:`project_batch`'s codes: ``3 * qp code + restoration`` (0 none, 1 solved, 2 failed)
@@ -83,13 +85,16 @@ def hildreth(
 def _primal(Pinv: Array, q: Array, M: Array, lam: Array, out: Array) -> None:
     """z = -P^-1 (q + M^T lam) of one problem, into ``out``."""
     n, k = q.shape[0], lam.shape[0]
+    mt = np.empty(n)  # q + M^T lam
+    for c in range(n):
+        acc = q[c]
+        for i in range(k):
+            acc += M[i, c] * lam[i]
+        mt[c] = acc
     for r in range(n):
         acc = 0.0
         for c in range(n):
-            mt = q[c]
-            for i in range(k):
-                mt += M[i, c] * lam[i]
-            acc += Pinv[r, c] * mt
+            acc += Pinv[r, c] * mt[c]
         out[r] = -acc
 
 
@@ -181,13 +186,22 @@ def _qp_one(
     first: int, max_iter: int, tol: float, feas_tol: float, z: Array,
 ) -> tuple[int, int]:  # fmt: skip
     r""":math:`\min \tfrac12 z^TPz + q^Tz` s.t. :math:`Az \ge b`, :math:`lo \le z \le hi` (module docstring),
-    clipped to the bounds into ``z``; returns (code of :data:`QP_STATUS` (1 to 4), sweeps).
+    clipped to the bounds into ``z``; returns (code of :data:`QP_STATUS` (1 to 5), sweeps).
 
-    The rows and the finite bounds as ``M z <= g``; ``first`` sweeps, then the exact solve of a
+    A row that cannot hold anywhere within the bounds (:func:`shields.problem.out_of_reach`) certifies
+    infeasibility at once (code 5, the unconstrained optimum clipped, no sweep). Otherwise the rows
+    and the finite bounds as ``M z <= g``; ``first`` sweeps, then the exact solve of a
     problem they do not settle; its code 1 certifies infeasibility, its code 2 (out of steps) lets
     the sweeps go on up to ``max_iter``.
     """
     k, n = A.shape
+    if out_of_reach(A, b, lo, hi, feas_tol):  # certified without a sweep
+        for r in range(n):
+            acc = 0.0
+            for c in range(n):
+                acc -= Pinv[r, c] * q[c]
+            z[r] = min(max(acc, lo[r]), hi[r])
+        return 5, 0
     n_up = 0
     for j in range(n):
         n_up += (1 if np.isfinite(hi[j]) else 0) + (1 if np.isfinite(lo[j]) else 0)

@@ -13,7 +13,7 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["held", "held_batch", "scaled", "feasible", "row_violations", "row_violations_batch"]
+__all__ = ["held", "held_batch", "scaled", "feasible", "out_of_reach", "row_violations", "row_violations_batch"]
 
 Array = npt.NDArray[np.float64]
 
@@ -82,6 +82,28 @@ def feasible(z: Array, A: Array, b: Array, lo: Array, hi: Array, tol: float) -> 
         if not (z[j] >= lo[j] - tol and z[j] <= hi[j] + tol):
             return False
     return True
+
+
+@numba.njit(cache=True)
+def out_of_reach(A: Array, b: Array, lo: Array, hi: Array, tol: float) -> bool:
+    r"""Whether some row ``A_i z >= b_i`` fails by more than ``tol`` at its best point of the bounds
+    (:math:`\max_{lo \le z \le hi} A_i z = \sum_j \max(A_{ij} lo_j, A_{ij} hi_j)`), so that no
+    point that :func:`feasible` accepts with ``tol`` exists: a certificate of infeasibility.
+
+    The best point may sit ``tol`` outside the bounds, where the row gains up to
+    :math:`tol \sum_j |A_{ij}|`; the test allows for it. An infinite bound on an input of the row
+    makes the row reachable.
+    """
+    for i in range(A.shape[0]):
+        best, spread = 0.0, 0.0
+        for j in range(A.shape[1]):
+            a = A[i, j]
+            if a != 0.0:
+                best += a * hi[j] if a > 0.0 else a * lo[j]
+                spread += abs(a)
+        if best < b[i] - tol * (1.0 + spread):
+            return True
+    return False
 
 
 @numba.njit(cache=True)

@@ -15,7 +15,8 @@ Three solvers give the same answer and are chosen by name:
 ``"hildreth"``
     Hildreth's dual coordinate procedure (Hildreth 1957, the thesis's embedded
     solver), compiled, batched; a problem its first sweeps do not settle is
-    solved exactly.
+    solved exactly, and a problem with a row that no action within the bounds
+    satisfies is infeasible without a sweep.
 ``"explicit"``
     the closed-form projection (2.19), (3.10), (4.21) for one row; exact with
     bounds for a scalar input.

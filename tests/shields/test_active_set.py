@@ -8,6 +8,7 @@ from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 from shields.active_set import STATUS, solve_qp, solve_qp_batch
+from shields.problem import out_of_reach
 from shields.solvers import SLACK_WEIGHT, restore
 
 
@@ -117,3 +118,23 @@ def test_restoration_splits_two_conflicting_rows_by_their_weight() -> None:
     assert solved
     # stationarity: 2 z - 0.6 = 2 rho (s1 - s2) with s1 = 1 - z, s2 = 1 + z  ->  z = 0.6 / (2 + 4 rho)
     np.testing.assert_allclose(z, [0.6 / (2.0 + 4.0 * SLACK_WEIGHT)], rtol=0, atol=1e-15)
+
+
+@settings(max_examples=300, deadline=None)
+@given(qps(), st.sampled_from([0.0, 1e-7]), st.sampled_from([0.1, 0.3, 1.0]))
+def test_a_row_out_of_reach_of_the_bounds_certifies_infeasibility(p, tol: float, scale: float) -> None:
+    """shields.problem.out_of_reach against each row's best point of the bounds found by HiGHS; when it
+    says so, the exact solver certifies infeasibility too."""
+    P, q, A, b, lo, hi = p
+    A = A * scale  # short rows: b out of their reach more often
+    bounds = [(v if np.isfinite(v) else None, w if np.isfinite(w) else None) for v, w in zip(lo, hi)]
+    gaps = []  # b_i - max A_i z over the bounds, per row (-inf: unbounded)
+    for a, bi in zip(A, b):
+        res = scipy.optimize.linprog(-a, bounds=bounds, method="highs")
+        gaps.append(-np.inf if res.status == 3 else bi + res.fun)
+    allowed = tol * (1.0 + np.abs(A).sum(axis=1))
+    assume(all(abs(g - t) > 1e-9 for g, t in zip(gaps, allowed)))  # away from the threshold
+    out = out_of_reach(A, b, lo, hi, tol)
+    assert out == any(g > t for g, t in zip(gaps, allowed)), (gaps, allowed)
+    if out:
+        assert STATUS[solve_qp(P, q, A, b, lo, hi)[1]] == "infeasible"
