@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
@@ -145,11 +145,20 @@ def maglev_outputs(x: npt.ArrayLike, p: MaglevParams = MaglevParams()) -> Array:
 
 
 def state_from_outputs(r: npt.ArrayLike, p: MaglevParams = MaglevParams()) -> Array:
-    """The state at rest whose plate positions are ``r`` (m): the inverse of (6.44)-(6.46)."""
-    r1, r2, r3 = (float(v) for v in np.asarray(r, dtype=float))
+    """The state at rest whose plate positions are ``r`` (m), shape (3,) or (B, 3): the inverse of
+    (6.44)-(6.46)."""
+    r = np.asarray(r, dtype=np.float64)
+    r1, r2, r3 = r[..., 0], r[..., 1], r[..., 2]
     tr = (r3 - r2) / (2 * p.l3)
     tp = ((r2 + r3) / 2 - r1) / (p.l1 + p.l2)
-    return np.array([r1 + p.l1 * tp, math.atan(tp), math.atan(tr), 0.0, 0.0, 0.0])
+    zero = np.zeros_like(tp)
+    return np.stack([r1 + p.l1 * tp, _atan(tp), _atan(tr), zero, zero, zero], axis=-1)
+
+
+def _atan(v: Array) -> Array:
+    """arctan element by element with the C library's atan (math.atan; NumPy's vectorized arctan can
+    differ in the last bit), so that a state does not depend on its batch."""
+    return np.array([math.atan(e) for e in v.reshape(-1)]).reshape(v.shape)
 
 
 def maglev_barriers(p: MaglevParams) -> tuple[Barrier, ...]:
@@ -300,14 +309,14 @@ class MaglevEnv(SafeControlEnv):
         signs = np.array(self._signs, dtype=float) * self.reference_amplitude
         return r, signs * w * math.cos(ph), -signs * w * w * math.sin(ph)
 
-    def _initial_state(self, options: Mapping[str, Any]) -> Array:
+    def _initial_state_batch(self, rngs: Sequence[np.random.Generator], options: Mapping[str, Any]) -> Array:
         p = self.nominal_params
-        default = state_from_outputs([-0.05, -0.05, -0.05], p)
         mode = options.get("initial_state", self.initial_state_mode)
-        if "state" not in options and mode == "random":
-            r = np.array(p.r_rs) + self.np_random.uniform(-0.5, 0.5, 3) * p.r_b
-            return state_from_outputs(r, p)
-        return initial_states_option(options, default, default, default, [self.np_random], mode)[0]  # type: ignore[no-any-return]
+        if "state" not in options and mode == "random":  # each r_j uniform in its band's middle half
+            draws = np.array([rng.uniform(-0.5, 0.5, 3) for rng in rngs]).reshape(len(rngs), 3)
+            return state_from_outputs(np.array(p.r_rs) + draws * p.r_b, p)
+        default = state_from_outputs([-0.05, -0.05, -0.05], p)
+        return initial_states_option(options, default, default, default, rngs, mode)
 
     def _reward(self, x: tuple[float, ...], u: tuple[float, ...], ref: tuple[float, ...]) -> float:
         rb = self.nominal_params.r_b
