@@ -92,11 +92,14 @@ def _backward_t(L: Array, v: Array, out: Array) -> None:
 
 
 @numba.njit(cache=True)
-def _project_out(C: Array, W: Array, nw: int, a: Array, Q: Array, R: Array, d: Array, r: Array) -> None:
+def _project_out(C: Array, W: Array, nw: int, start: int, a: Array, Q: Array, R: Array, d: Array, r: Array) -> None:
     """Split ``a`` against the rows ``C[W[:nw]]``: ``d`` its part orthogonal to their span, ``r`` its
-    coefficients on them (a = d + sum r_i C[W[i]]). Gram-Schmidt basis Q (nw, n), R upper triangular."""
+    coefficients on them (a = d + sum r_i C[W[i]]). Gram-Schmidt basis Q (nw, n), R upper triangular.
+
+    Row ``i`` of Q and column ``i`` of R depend on ``W[:i + 1]`` alone: those of the rows before
+    ``start`` are kept from the last call (their working set is the same), the others computed."""
     n = a.shape[0]
-    for i in range(nw):
+    for i in range(start, nw):
         for c in range(n):
             Q[i, c] = C[W[i], c]
         for j in range(i):
@@ -183,7 +186,7 @@ def _solve_one(
     inw = np.zeros(K, dtype=np.bool_)
     Q, R = np.zeros((n, n)), np.zeros((n, n))
     d, r = np.zeros(n), np.zeros(n)
-    nw, steps, status = 0, 0, 0
+    nw, nq, steps, status = 0, 0, 0, 0  # nq: the rows of Q, R still those of W[:nq]
     while True:
         p, worst = -1, 0.0
         for j in range(K):  # the most violated row
@@ -200,7 +203,8 @@ def _solve_one(
                 status = 2
                 break
             steps += 1
-            _project_out(Ct, W, nw, Ct[p], Q, R, d, r)
+            _project_out(Ct, W, nw, nq, Ct[p], Q, R, d, r)
+            nq = nw
             dd = _dot(d, d)
             t1 = -s_p / dd if dd > DEPENDENT_TOL else np.inf  # step to satisfy row p
             t2, drop = np.inf, -1
@@ -223,6 +227,7 @@ def _solve_one(
                 added = True
             else:
                 inw[W[drop]] = False
+                nq = min(nq, drop)
                 for i in range(drop, nw - 1):
                     W[i], lam[i] = W[i + 1], lam[i + 1]
                 nw -= 1
