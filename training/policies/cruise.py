@@ -40,7 +40,9 @@ class SmithPredictor:
     """Predict the state ``d`` periods ahead with the nominal affine model and the pending commands."""
 
     def __init__(self, model: ControlAffineModel, dt: float, delay_steps: int) -> None:
-        self.G, self.H, self.w = model.discretize_affine(dt)
+        G, H, w = model.discretize_affine(dt)  # (views into one exponential: made contiguous for the loop)
+        self.G, self.H, self.w = (np.ascontiguousarray(v) for v in (G, H, w))
+        self._h = np.ascontiguousarray(self.H[:, 0])
         self.n, self.d = model.n, int(delay_steps)
 
     def __call__(self, x: Array, pending: Array) -> Array:
@@ -50,7 +52,7 @@ class SmithPredictor:
         if not self.d:
             return x
         rows, cmds = x.reshape(-1, self.n), pending.reshape(-1, pending.shape[-1])
-        out = _predict(self.G, self.H[:, 0], self.w, rows, cmds, self.d)
+        out = _predict(self.G, self._h, self.w, rows, cmds, self.d)
         return out.reshape(x.shape)  # type: ignore[no-any-return]
 
     def split(self, obs: Array) -> tuple[Array, Array, float]:
@@ -65,14 +67,17 @@ def _predict(G: Array, H: Array, w: Array, x: Array, pending: Array, d: int) -> 
     n = G.shape[0]
     out = np.empty(x.shape)
     y, z, c = np.empty(n), np.empty(n), np.empty(n)
-    for b in range(x.shape[0]):
-        y[:] = x[b]
+    for b in range(x.shape[0]):  # element loops, no views or swaps of arrays (each costs a reference count)
+        for i in range(n):
+            y[i] = x[b, i]
         for j in range(pending.shape[1] - d, pending.shape[1]):
             for i in range(n):
                 c[i] = H[i] * pending[b, j] + w[i]
             affine_row(G, y, c, z)
-            y, z = z, y
-        out[b] = y
+            for i in range(n):
+                y[i] = z[i]
+        for i in range(n):
+            out[b, i] = y[i]
     return out
 
 
