@@ -116,23 +116,35 @@ def batch_function(exprs: Sequence[sp.Expr], *groups: Sequence[sp.Symbol]) -> Ca
     return call
 
 
-def names(prefix: str, count: int) -> str:
-    """``"p0, p1, ..."`` as an assignment target (a trailing comma for one name)."""
-    return ", ".join(f"{prefix}{i}" for i in range(count)) + ("," if count == 1 else "")
+#: envs a batch kernel advances side by side: their RK4 stages interleaved line by line give the CPU
+#: independent chains to overlap (the Furuta pendulum's step of 1024 envs: 67 -> 56 us); each env's
+#: arithmetic is unchanged
+LANES = 2
 
 
-def rk4_lines(n: int, call: Callable[[str | None, str, int], str], var: str, indent: str) -> list[str]:
+def names(prefix: str, count: int, lane: str = "") -> str:
+    """``"p0, p1, ..."`` (each name suffixed ``lane``) as an assignment target (a trailing comma for one name)."""
+    return ", ".join(f"{prefix}{i}{lane}" for i in range(count)) + ("," if count == 1 else "")
+
+
+def rk4_lines(n: int, call: Callable[[str | None, str, int], str], var: str, indent: str, lane: str = "") -> list[str]:
     """Source lines of one RK4 step of ``h`` on the variables ``var0 .. var{n-1}`` (the arithmetic of
     :func:`safe_envs.integrators.rk4`; ``h2 = h / 2`` and ``h6 = h / 6`` in scope). ``call(k, shift, stage)``
     is the derivative's call at ``var + shift * k`` (``k`` None: at ``var``) at stage time 0 (t),
-    1 (t + h/2) or 2 (t + h)."""
+    1 (t + h/2) or 2 (t + h). Every name is suffixed ``lane`` (the envs of an interleaved loop)."""
+    v, z = var, lane
     return [
-        f"{indent}{names('k', n)} = {call(None, '', 0)}",
-        f"{indent}{names('l', n)} = {call('k', 'h2', 1)}",
-        f"{indent}{names('m', n)} = {call('l', 'h2', 1)}",
-        f"{indent}{names('q', n)} = {call('m', 'h', 2)}",
-        *(f"{indent}{var}{i} = {var}{i} + h6 * (k{i} + 2 * l{i} + 2 * m{i} + q{i})" for i in range(n)),
+        f"{indent}{names('k', n, z)} = {call(None, '', 0)}",
+        f"{indent}{names('l', n, z)} = {call('k', 'h2', 1)}",
+        f"{indent}{names('m', n, z)} = {call('l', 'h2', 1)}",
+        f"{indent}{names('q', n, z)} = {call('m', 'h', 2)}",
+        *(f"{indent}{v}{i}{z} = {v}{i}{z} + h6 * (k{i}{z} + 2 * l{i}{z} + 2 * m{i}{z} + q{i}{z})" for i in range(n)),
     ]
+
+
+def interleaved(*lanes: Sequence[str]) -> list[str]:
+    """The lines of several lanes, line by line (lane 0's first line, lane 1's first line, ...)."""
+    return [line for group in zip(*lanes, strict=True) for line in group]
 
 
 @lru_cache(maxsize=64)
@@ -145,26 +157,39 @@ def _rk4_kernel(
 ) -> Any:
     f = row_function(xdot, [*states, *inputs, *params, *signals])
     n = len(states)
-    xs = [f"x{i}" for i in range(n)]
-    us = [f"U[b, {i}]" for i in range(len(inputs))]
-    ps = [f"P[b, {i}]" for i in range(len(params))]
 
-    def ws(stage: int) -> list[str]:  # the signals at stage time 0 (t), 1 (t + h/2) or 2 (t + h)
-        return [f"W[b, 3 * s + {stage}, {i}]" for i in range(len(signals))]
+    def lane(j: int) -> tuple[list[str], list[str], list[str]]:
+        """(loads, one RK4 step, stores) of env ``b + j``, its names suffixed ``_j``."""
+        row, z = f"b + {j}", f"_{j}"
+        xs = [f"x{i}{z}" for i in range(n)]
+        args = [f"U[{row}, {i}]" for i in range(len(inputs))] + [f"P[{row}, {i}]" for i in range(len(params))]
 
-    def call(k: str | None, shift: str, stage: int) -> str:
-        x = xs if k is None else [f"{xi} + {shift} * {k}{i}" for i, xi in enumerate(xs)]
-        return f"f({', '.join(x + us + ps + ws(stage))})"
+        def call(k: str | None, shift: str, stage: int) -> str:  # signals at stage time t, t + h/2 or t + h
+            x = xs if k is None else [f"{xi} + {shift} * {k}{i}{z}" for i, xi in enumerate(xs)]
+            ws = [f"W[{row}, 3 * s + {stage}, {i}]" for i in range(len(signals))]
+            return f"f({', '.join(x + args + ws)})"
+
+        loads = [f"{x} = X[{row}, {i}]" for i, x in enumerate(xs)]
+        return loads, rk4_lines(n, call, "x", "", z), [f"out[{row}, {i}] = {x}" for i, x in enumerate(xs)]
+
+    def loop(lanes: list[tuple[list[str], list[str], list[str]]]) -> list[str]:
+        loads, steps, stores = (interleaved(*(ln[part] for ln in lanes)) for part in range(3))
+        return [
+            f"    while b + {len(lanes)} <= X.shape[0]:",
+            *(" " * 8 + line for line in loads),
+            "        for s in range(steps):",
+            *(" " * 12 + line for line in steps),
+            *(" " * 8 + line for line in stores),
+            f"        b += {len(lanes)}",
+        ]
 
     body = [
         "def kernel(X, U, P, W, h, steps, out):",
         "    h2 = h / 2",
         "    h6 = h / 6",
-        "    for b in range(X.shape[0]):",
-        *(f"        x{i} = X[b, {i}]" for i in range(n)),
-        "        for s in range(steps):",
-        *rk4_lines(n, call, "x", " " * 12),
-        *(f"        out[b, {i}] = x{i}" for i in range(n)),
+        "    b = 0",
+        *loop([lane(j) for j in range(LANES)]),  # LANES envs side by side
+        *loop([lane(0)]),  # the rest, one by one
     ]
     return compile_kernel("\n".join(body), "kernel", f=f)
 
