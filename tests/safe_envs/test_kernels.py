@@ -35,10 +35,11 @@ def random_rows(venv: gym.vector.VectorEnv, seed: int) -> tuple[np.ndarray, np.n
 
 @pytest.mark.parametrize("env_id", PLANTS)
 @settings(max_examples=5, deadline=None)
-@given(seed=st.integers(0, 2**31 - 1))
-def test_rk4_kernel_is_the_scalar_rk4_row_by_row(env_id: str, seed: int) -> None:
-    """Per-env parameters: env i integrates the scalar model built with env i's parameters (to 1e-12)."""
-    venv = vector_env(env_id, 8)
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 9))
+def test_rk4_kernel_is_the_scalar_rk4_row_by_row(env_id: str, seed: int, n: int) -> None:
+    """Per-env parameters: env i integrates the scalar model built with env i's parameters (to 1e-12), and
+    gets the same numbers alone as in any batch (odd or even: the kernel's paired loop and its tail)."""
+    venv = vector_env(env_id, n)
     base = venv.unwrapped
     x, u, scale = random_rows(venv, seed)
     name = base.param_names[0]
@@ -47,14 +48,16 @@ def test_rk4_kernel_is_the_scalar_rk4_row_by_row(env_id: str, seed: int) -> None
     d = base.dynamics
     theta = np.stack(
         [
-            base.params(n) if n in base.param_names else np.full(8, v)
-            for n, v in zip(d.names, d.values(base.template.params))
+            base.params(p) if p in base.param_names else np.full(n, v)
+            for p, v in zip(d.names, d.values(base.template.params))
         ],
         axis=1,
     )
-    got = rk4_function(d.x_dot_expr, d.states, d.inputs, d.symbols)(x, u, theta, h, base.substeps)
+    step = rk4_function(d.x_dot_expr, d.states, d.inputs, d.symbols)
+    got = step(x, u, theta, h, base.substeps)
     cls = type(base.template)
     for i in range(venv.num_envs):
+        np.testing.assert_array_equal(got[i], step(x[i : i + 1], u[i : i + 1], theta[i : i + 1], h, base.substeps)[0])
         env = cls(params={name: float(base.params(name)[i])}, initial_state="random")
         model = env.true_model
         want = rk4(lambda _t, xx, uu, m=model: m.x_dot_fast(xx, uu), 0.0, tuple(x[i]), tuple(u[i]), h, base.substeps)
