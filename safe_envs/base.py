@@ -273,9 +273,13 @@ class SafeControlEnv(PlantViews, gym.Env[Array, Array]):
         """Batched :meth:`_extra_obs`, shape (N, len(extra_observation_names)); ``deriv(t, x, u)`` is the plant's."""
         return np.zeros((x.shape[0], 0))
 
-    def _reward_batch(self, x: Array, u: Array, ref: Array) -> Array:
+    def _reward_batch(self, x: Array, u: Array, ref: Array, params: Mapping[str, Array] | None = None) -> Array:
         """Batched :meth:`_reward`, shape (N,): one compiled loop when the reward is arithmetic on its
-        arguments (:func:`traced_reward`), else the scalar reward on the columns (NumPy)."""
+        arguments (:func:`traced_reward`), else the scalar reward on the columns (NumPy).
+
+        ``params``: each env's true parameters (N,) by name, when a vector env's envs have their own
+        (None: this env's); a plant whose reward reads a true parameter overrides this hook and uses
+        them (the default reward reads none)."""
         if self._reward_kernel is not None:
             return self._reward_kernel(x, u, ref)[:, 0]  # type: ignore[no-any-return]
         r = np.asarray(self._reward(tuple(x.T), tuple(u.T), tuple(ref.T)), dtype=np.float64)  # type: ignore[arg-type]
@@ -287,8 +291,8 @@ class SafeControlEnv(PlantViews, gym.Env[Array, Array]):
         m = int(np.prod(self.action_space.shape))  # type: ignore[arg-type]
         return traced_reward(self._reward, self.true_model.n, m, len(self.reference_names))
 
-    def _terminated_batch(self, x: Array) -> Array:
-        """Batched :meth:`_terminated`, shape (N,) of bool."""
+    def _terminated_batch(self, x: Array, params: Mapping[str, Array] | None = None) -> Array:
+        """Batched :meth:`_terminated`, shape (N,) of bool; ``params`` as for :meth:`_reward_batch`."""
         d = np.asarray(self._terminated(tuple(x.T)), dtype=bool)  # type: ignore[arg-type]
         return _fresh(d, x.shape[0])
 

@@ -256,7 +256,7 @@ class CruiseEnv(SafeControlEnv):
         ts, vs = self.scenario._breakpoints
         return _after_period(x, ts, vs, np.ascontiguousarray(t_next, dtype=np.float64))  # type: ignore[no-any-return]
 
-    def _reward_batch(self, x: Array, u: Array, ref: Array) -> Array:
+    def _reward_batch(self, x: Array, u: Array, ref: Array, params: Mapping[str, Array] | None = None) -> Array:
         return _speed_rewards(x, ref)  # type: ignore[no-any-return]
 
     def _reward(self, x: tuple[float, ...], u: tuple[float, ...], ref: tuple[float, ...]) -> float:

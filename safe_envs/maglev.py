@@ -46,6 +46,7 @@ import sympy as sp
 from safe_envs.barrier import Barrier
 from safe_envs.base import SafeControlEnv, check_choice, initial_states_option, resolve_params
 from safe_envs.errors import ParameterError
+from safe_envs.kernels import batch_function
 from safe_envs.model import ControlAffineModel, Dynamics, compile_scalar_tuple, compile_vector
 
 __all__ = ["MaglevParams", "MaglevEnv", "maglev_model", "maglev_outputs", "STATES", "INPUTS"]
@@ -99,10 +100,19 @@ class MaglevParams:
         return dataclasses.replace(self, mass=self.mass * 1.5)
 
 
+#: the arm lengths l_1g, l_2g, l_3g (m) as symbols, for plate positions with each env's geometry
+GEOMETRY = sp.symbols("l1 l2 l3", real=True)
+
+
 def output_exprs(p: MaglevParams) -> list[sp.Expr]:
     """Plate positions r_1, r_2, r_3 (6.44)-(6.46) as expressions of the state, m."""
+    return _positions(p.l1, p.l2, p.l3)
+
+
+def _positions(l1: Any, l2: Any, l3: Any) -> list[sp.Expr]:
+    """(6.44)-(6.46) with arm lengths ``l1, l2, l3`` (numbers or the :data:`GEOMETRY` symbols), m."""
     tp, tr = sp.tan(theta_p), sp.tan(theta_r)
-    return [x_v - p.l1 * tp, x_v + p.l2 * tp - p.l3 * tr, x_v + p.l2 * tp + p.l3 * tr]
+    return [x_v - l1 * tp, x_v + l2 * tp - l3 * tr, x_v + l2 * tp + l3 * tr]
 
 
 def maglev_dynamics(p: MaglevParams) -> Dynamics:
@@ -132,6 +142,12 @@ def maglev_model(p: MaglevParams = MaglevParams()) -> ControlAffineModel:
 @lru_cache(maxsize=32)
 def _outputs_fn(p: MaglevParams) -> Any:
     return compile_vector(output_exprs(p), STATES)
+
+
+@lru_cache(maxsize=1)
+def _outputs_of_geometry() -> Any:
+    """``fn(x (B, 6), l (B, 3)) -> r (B, 3)``: the plate positions with each row's arm lengths, compiled."""
+    return batch_function(_positions(*GEOMETRY), STATES, GEOMETRY)
 
 
 @lru_cache(maxsize=32)
@@ -291,12 +307,20 @@ class MaglevEnv(SafeControlEnv):
         r = c + s[:, None] * np.array(self._signs, dtype=np.float64)
         return np.where((t < self.REFERENCE_START)[:, None], c, r)
 
-    def _reward_batch(self, x: Array, u: Array, ref: Array) -> Array:
-        e = ((_outputs_fn(self.params)(x) - ref) / self.nominal_params.r_b) ** 2
+    def _outputs_batch(self, x: Array, params: Mapping[str, Array] | None) -> Array:
+        """The true plate positions (B, 3) of states (B, 6), m: with each env's arm lengths when ``params``
+        (each env's true parameters by name) is given, else this env's."""
+        if params is None:
+            return _outputs_fn(self.params)(x)  # type: ignore[no-any-return]
+        lengths = np.stack([params[str(s)] for s in GEOMETRY], axis=1)
+        return _outputs_of_geometry()(np.ascontiguousarray(x), lengths)  # type: ignore[no-any-return]
+
+    def _reward_batch(self, x: Array, u: Array, ref: Array, params: Mapping[str, Array] | None = None) -> Array:
+        e = ((self._outputs_batch(x, params) - ref) / self.nominal_params.r_b) ** 2
         return -(e[:, 0] + e[:, 1] + e[:, 2]) - 1e-8 * (u[:, 0] * u[:, 0] + u[:, 1] * u[:, 1] + u[:, 2] * u[:, 2])
 
-    def _terminated_batch(self, x: Array) -> Array:
-        r = np.abs(_outputs_fn(self.params)(x))
+    def _terminated_batch(self, x: Array, params: Mapping[str, Array] | None = None) -> Array:
+        r = np.abs(self._outputs_batch(x, params))
         return ~np.all(np.isfinite(x), axis=1) | np.any((r < 0.005) | (r > 0.25), axis=1)
 
     def reference_derivatives(self, t: float) -> tuple[Array, Array, Array]:

@@ -184,6 +184,10 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         #: every env has the template's parameters: integrate its true model, parameters folded in (faster)
         self._shared = bool(np.all(self._theta == self._theta_template))
 
+    def _params_of(self, rows: Array | slice) -> dict[str, Array]:
+        """The parameters of the envs ``rows`` by name, (B,) each (for the plant's reward and termination)."""
+        return {name: self._theta[rows, self.dynamics.names.index(name)] for name in self.dynamics.used}
+
     def _param_index(self, name: str) -> int:
         if name not in self.dynamics.used:
             raise unknown_names(
@@ -340,7 +344,8 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
             self._k[rows] = k + 1
             self._y[rows] = tmpl._measure_batch(x)
             self._update_references(rows)
-            return tmpl._reward_batch(x, u, self._ref[rows]), tmpl._terminated_batch(x)
+            params = None if self._shared else self._params_of(rows)
+            return tmpl._reward_batch(x, u, self._ref[rows], params), tmpl._terminated_batch(x, params)
 
     def step(self, actions: npt.ArrayLike) -> tuple[Array, Array, Array, Array, dict[str, Any]]:
         n = self.num_envs

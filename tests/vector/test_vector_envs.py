@@ -202,17 +202,24 @@ def test_truncation_and_disabled_autoreset() -> None:
     assert venv.unwrapped.t.tolist() == [0.0, 5 * venv.unwrapped.dt]
 
 
-@settings(max_examples=10, deadline=None)
-@given(st.lists(st.floats(0.7, 1.6), min_size=3, max_size=3))
-def test_per_env_parameters_match_scalar_envs_with_those_parameters(scales: list[float]) -> None:
-    env_id = "safe_envs/ReactionWheelPendulum-v0"
-    base = gym.make(env_id).unwrapped.params.pendulum_mass
-    mass = [base * s for s in scales]
-    venv = make_vec(env_id, 3, params={"pendulum_mass": mass}, **RANDOM)
-    assert venv.unwrapped.params("pendulum_mass").tolist() == mass
-    scalars = [gym.make(env_id, params={"pendulum_mass": m}, **RANDOM) for m in mass]
-    err = replay(venv, scalars, 100)
-    assert err["obs"] < 1e-9
+def _parameters() -> list[tuple[str, str]]:
+    """(plant, parameter) for every parameter of every plant's dynamics."""
+    return [(env_id, name) for env_id in ENVS for name in make_vec(env_id, 1).unwrapped.param_names]
+
+
+@pytest.mark.parametrize(("env_id", "name"), _parameters())
+@settings(max_examples=1, deadline=None)
+@given(scales=st.lists(st.floats(0.7, 1.4), min_size=3, max_size=3))
+def test_per_env_parameters_match_scalar_envs_with_those_parameters(env_id: str, name: str, scales: list) -> None:
+    """A value per env of any parameter of any plant: observations, rewards, terminations and costs are the
+    scalar envs' with those parameters (the maglev's reward and termination read its arm lengths)."""
+    base = float(make_vec(env_id, 1).unwrapped.params(name)[0])
+    values = [base * s if base != 0.0 else s - 1.0 for s in scales]
+    venv = make_vec(env_id, 3, params={name: values}, **RANDOM)
+    assert venv.unwrapped.params(name).tolist() == values
+    scalars = [gym.make(env_id, params={name: v}, **RANDOM) for v in values]
+    err = replay(venv, scalars, 60)  # (asserts the terminations and costs)
+    assert err["obs"] < 1e-9 and err["reward"] < 1e-9, err
 
 
 def test_per_env_mismatch_changes_the_trajectory() -> None:
