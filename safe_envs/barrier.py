@@ -18,6 +18,7 @@ from __future__ import annotations
 import weakref
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -27,11 +28,19 @@ from safe_envs.errors import ParameterError, RelativeDegreeError
 from safe_envs.kernels import batch_function
 from safe_envs.model import ControlAffineModel, compile_scalar_tuple, compile_vector
 
-__all__ = ["Barrier", "BarrierDerivatives"]
+__all__ = ["Barrier", "BarrierDerivatives", "margin"]
 
 Array = npt.NDArray[np.float64]
 
 _ZERO_PROBES = 8
+
+
+def margin(h: npt.ArrayLike) -> Any:
+    """The smallest barrier value of each row of ``h`` (..., k): negative when a safety limit is violated.
+
+    A value that is not a number (a diverged state) counts as -inf: such a state is unsafe, not
+    safe by default (``nan < 0`` is false)."""
+    return np.nan_to_num(np.min(np.asarray(h, dtype=np.float64), axis=-1), nan=-np.inf, posinf=np.inf, neginf=-np.inf)
 
 
 def _is_identically_zero(expr: sp.Expr, states: Sequence[sp.Symbol], rng: np.random.Generator) -> bool:

@@ -338,7 +338,7 @@ class SafeControlEnv(PlantViews, gym.Env[Array, Array]):
     def _info(self, saturated: bool) -> dict[str, Any]:
         h = self._barrier_tuple(self._xs)
         return {
-            "cost": 1.0 if min(h) < 0.0 else 0.0,
+            "cost": 0.0 if all(v >= 0.0 for v in h) else 1.0,  # (a NaN value: unsafe)
             "h": np.array(h),
             "reference": np.array(self._ref_now),
             "saturated": saturated,

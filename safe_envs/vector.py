@@ -421,12 +421,12 @@ def _joined(y: Array, e: Array, r: Array) -> Array:
 
 @numba.njit(cache=True)
 def _cost(h: Array) -> Array:
-    """``info["cost"]``: 1.0 where a barrier value of the row is negative (unsafe), else 0.0."""
+    """``info["cost"]``: 1.0 where a barrier value of the row is negative or NaN (unsafe), else 0.0."""
     out = np.empty(h.shape[0])
     for b in range(h.shape[0]):
         unsafe = False
         for j in range(h.shape[1]):
-            unsafe |= h[b, j] < 0.0
+            unsafe |= not h[b, j] >= 0.0
         out[b] = 1.0 if unsafe else 0.0
     return out
 

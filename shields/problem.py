@@ -20,7 +20,8 @@ Array = npt.NDArray[np.float64]
 
 @numba.njit(cache=True)
 def held(u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> bool:
-    """Whether the agent's action already satisfies every bound and row (exactly: it is then kept as is)."""
+    """Whether the agent's action already satisfies every bound and row (exactly: it is then kept as is); a row
+    that is not finite (a diverged state) does not hold."""
     for j in range(u_ref.shape[0]):
         if not (lo[j] <= u_ref[j] <= hi[j]):
             return False
@@ -28,7 +29,7 @@ def held(u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> bool:
         acc = 0.0
         for j in range(u_ref.shape[0]):
             acc += A[i, j] * u_ref[j]
-        if not acc >= b[i]:
+        if not (acc >= b[i] and np.isfinite(acc) and np.isfinite(b[i])):
             return False
     return True
 
@@ -42,7 +43,8 @@ def scaled(
     The objective is :math:`\\tfrac12 z^TPz + q^Tz` with ``P`` diagonal (the bounds' weights) and
     :math:`q = -P z_{ref}`; the rows are :math:`A_n z \\ge b_n`, each of unit norm; a row whose
     scaled norm is below ``eps`` has no input in it and is dropped, and ``impossible`` says whether
-    such a row fails (:math:`0 \\ge b` with :math:`b` above ``free_tol``).
+    such a row fails (:math:`0 \\ge b` with :math:`b` above ``free_tol``). A row that is not finite
+    (a diverged state) is dropped too and makes the problem impossible: it cannot be certified.
     """
     k, m = A.shape
     q = np.empty(m)
@@ -60,8 +62,9 @@ def scaled(
             nrm += As[i, j] * As[i, j]
         nrm = np.sqrt(nrm)
         bb[i] = b[i] - acc
-        kept[i] = nrm >= eps
-        impossible = impossible or (not kept[i] and bb[i] > free_tol)
+        finite = np.isfinite(nrm) and np.isfinite(bb[i])
+        kept[i] = finite and nrm >= eps
+        impossible = impossible or not finite or (not kept[i] and bb[i] > free_tol)
         if kept[i]:
             for j in range(m):
                 As[i, j] /= nrm
@@ -71,12 +74,12 @@ def scaled(
 
 @numba.njit(cache=True)
 def feasible(z: Array, A: Array, b: Array, lo: Array, hi: Array, tol: float) -> bool:
-    """Every row ``A z >= b`` and bound holds within ``tol``."""
+    """Every row ``A z >= b`` and bound holds within ``tol`` (a NaN row does not)."""
     for i in range(A.shape[0]):
         acc = 0.0
         for j in range(z.shape[0]):
             acc += A[i, j] * z[j]
-        if b[i] - acc > tol:
+        if not b[i] - acc <= tol:
             return False
     for j in range(z.shape[0]):
         if not (z[j] >= lo[j] - tol and z[j] <= hi[j] + tol):

@@ -44,6 +44,7 @@ input, for which OSQP reports false infeasibility unscaled.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -172,7 +173,8 @@ class Solver:
         b = np.asarray(b, dtype=np.float64).reshape(-1)
         lo = np.asarray(lo, dtype=np.float64)
         hi = np.asarray(hi, dtype=np.float64)
-        if np.all(u_ref >= lo) and np.all(u_ref <= hi) and np.all(A @ u_ref >= b):
+        rows_finite = np.isfinite(A).all() and np.isfinite(b).all()  # (a diverged state is not certified)
+        if rows_finite and np.all(u_ref >= lo) and np.all(u_ref <= hi) and np.all(A @ u_ref >= b):
             return Solution(u=u_ref.copy(), feasible=True, status="solved (no active row)", slack=np.zeros(b.size))
         return self._project(u_ref, A, b, lo, hi)
 
@@ -243,8 +245,9 @@ class Solver:
         lo = np.asarray(lo, dtype=np.float64).reshape(-1)
         hi = np.asarray(hi, dtype=np.float64).reshape(-1)
         nrm = np.linalg.norm(A, axis=1)
-        kept = nrm >= ROW_NORM_EPS
-        impossible = bool(np.any(~kept & (b > INPUT_FREE_TOL)))
+        finite = np.isfinite(nrm) & np.isfinite(b)  # (a row that is not finite cannot be certified)
+        kept = finite & (nrm >= ROW_NORM_EPS)
+        impossible = bool(np.any(~finite | (~kept & (b > INPUT_FREE_TOL))))
         An, bn = A[kept] / nrm[kept, None], b[kept] / nrm[kept]
         z, status, ok, it = self.solve_qp(P, q, An, bn, lo, hi)
         feasible = ok and not impossible
@@ -262,11 +265,12 @@ class Solver:
         infeasible ones restored. Returns ``(z (B, n), feasible (B,))``.
         """
         nrm = np.linalg.norm(A, axis=-1)
-        kept = nrm >= ROW_NORM_EPS
-        impossible = np.any(~kept & (b > INPUT_FREE_TOL), axis=-1)
+        finite = np.isfinite(nrm) & np.isfinite(b)  # (a row that is not finite cannot be certified)
+        kept = finite & (nrm >= ROW_NORM_EPS)
+        impossible = np.any(~finite | (~kept & (b > INPUT_FREE_TOL)), axis=-1)
         scale = np.where(kept, nrm, 1.0)
         An = np.where(kept[..., None], A / scale[..., None], 0.0)
-        bn = np.where(kept, b / scale, np.minimum(b, 0.0))  # an input-free row only decides `impossible`
+        bn = np.where(kept, b / scale, np.minimum(np.nan_to_num(b), 0.0))  # an input-free row only decides `impossible`
         z, code, _ = solve_qp_batch(P, q, An, bn, lo, hi)
         feasible = (code == 0) & ~impossible
         bad = np.flatnonzero(~feasible)
@@ -340,6 +344,21 @@ def _feasible(z: Array, A: Array, b: Array, lo: Array, hi: Array) -> bool:
     return bool(feasible(_f64(z), _f64(A), _f64(b), _f64(lo), _f64(hi), FEASIBILITY_TOL))
 
 
+#: OSQP's infinity: a bound beyond it is infinite, and a lower bound beyond it is refused
+OSQP_INFINITY = 1e30
+#: the status of a problem whose data OSQP does not accept (non-finite, or a row beyond OSQP's infinity)
+OSQP_REFUSED = "not solved (data non-finite or beyond 1e30, which OSQP refuses)"
+
+
+def _osqp_accepts(P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> bool:
+    """Whether OSQP takes the problem: finite P, q and A, bounds not NaN, no lower bound at or beyond
+    :data:`OSQP_INFINITY` and no upper bound at or below its negative. (OSQP raises at set-up on such
+    data, and an update it refuses leaves the last problem's data in place.)"""
+    finite = np.isfinite(P).all() and np.isfinite(q).all() and np.isfinite(A).all()
+    lower, upper = np.concatenate([b, lo]), hi
+    return bool(finite and np.all(lower < OSQP_INFINITY) and np.all(upper > -OSQP_INFINITY))
+
+
 class OSQPSolver(Solver):
     """OSQP with one workspace per problem shape, set up once and updated every step.
 
@@ -395,6 +414,8 @@ class OSQPSolver(Solver):
     def _solve_qp(self, P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, str, bool, int]:
         n = q.size
         k = A.shape[0]
+        if not _osqp_accepts(P, q, A, b, lo, hi):  # (a diverged state): OSQP would raise, or keep the last data
+            return np.clip(np.zeros(n), lo, hi), OSQP_REFUSED, False, 0
         C = np.concatenate([A, np.eye(n)], axis=0)
         lower = np.concatenate([b, lo])
         upper = np.concatenate([np.full(k, np.inf), hi])
@@ -563,6 +584,8 @@ def interval_projection_one(ur: float, aa: float, bb: float, lo: float, hi: floa
     Returns ``(u, feasible, code, slack)``: code 0 when ``ur`` already holds
     (kept as is), 1 solved, 2 infeasible; slack the row violation of ``u`` (units of u).
     """
+    if not (math.isfinite(aa) and math.isfinite(bb)):  # a diverged state: nothing to certify against
+        return min(max(ur, lo), hi), False, 2, math.inf
     if lo <= ur <= hi and aa * ur >= bb:
         return ur, True, 0, 0.0
     edge = bb / aa if aa != 0.0 else 0.0

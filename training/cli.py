@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from safe_envs.barrier import margin
 from safe_envs.errors import ParameterError
 
 __all__ = ["main", "build_parser"]
@@ -73,7 +74,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         min_h, violations, n, terminated, truncated = np.inf, 0, 0, False, False
         while n < steps and not (terminated or truncated):
             _, _, terminated, truncated, info = env.step(env.action_space.sample())
-            min_h = min(min_h, float(np.min(info["h"])))
+            min_h = min(min_h, float(margin(info["h"])))
             violations += int(info["cost"] > 0)
             n += 1
         rows.append([env_id, str(n), f"{n * env.unwrapped.dt:.2f}", str(violations), f"{min_h:.4g}", str(terminated)])

@@ -26,6 +26,7 @@ import gymnasium as gym
 import numpy as np
 import yaml
 
+from safe_envs.barrier import margin
 from safe_envs.errors import ParameterError
 from shields.errors import ShieldInfeasibleWarning
 
@@ -72,7 +73,7 @@ def _rollouts(env: gym.Env, actor: Actor, episodes: int, seed: int) -> dict[str,
                     interventions += int(shield["intervened"])
                 if shield is not None and shield["intervened"]:
                     corrections += shield["correction_norm"]
-                worst = min(worst, float(np.min(info["h"])))
+                worst = min(worst, float(margin(info["h"])))
                 sq_err.append(base.tracking_error() ** 2)
                 if ep == 0:
                     trace.append(base.limit_ratio())

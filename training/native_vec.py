@@ -29,6 +29,7 @@ import numpy.typing as npt
 from gymnasium.wrappers.utils import rescale_box
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvObs, VecEnvStepReturn
 
+from safe_envs.barrier import margin
 from safe_envs.errors import ParameterError
 from safe_envs.vector import SafeControlVectorEnv
 from shields import VectorShield
@@ -98,7 +99,7 @@ class NativeVecEnv(VecEnv):
                 certified[rows] = rep["action_out"]
             else:
                 r, term = self.base.step_rows(u, rows)
-            cost = (np.min(self.base.barrier_values()[rows], axis=1) < 0.0).astype(np.float64)
+            cost = (margin(self.base.barrier_values()[rows]) < 0.0).astype(np.float64)
             reward[rows] += r
             cost_max[rows] = np.maximum(cost_max[rows], cost)
             cost_sum[rows] += cost

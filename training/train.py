@@ -31,6 +31,7 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecNormalize
 
 import safe_envs  # noqa: F401  (registers the envs)
+from safe_envs.barrier import margin
 from safe_envs.errors import ParameterError
 from shields.errors import ShieldInfeasibleWarning
 from training.configs import config_fields
@@ -201,7 +202,7 @@ class SafetyCallback(BaseCallback):
             if shield is not None and shield["intervened"]:
                 self.correction_sum += shield["correction_norm"]
             if "h" in info:
-                self.min_margin = min(self.min_margin, float(np.min(info["h"])))
+                self.min_margin = min(self.min_margin, float(margin(info["h"])))
             if "episode" in info:
                 self.episodes += 1
                 self.episodes_with_violation += int(info.get("episode_cost", 0.0) > 0)

@@ -34,6 +34,7 @@ import numpy as np
 import numpy.typing as npt
 import yaml
 
+from safe_envs.barrier import margin
 from safe_envs.errors import ParameterError
 from safe_envs.vector import SafeControlVectorEnv, make_vector_env
 from shields import VectorShield
@@ -224,7 +225,7 @@ def run_batch(cfg: VerifyConfig, episodes: Array) -> dict[str, Array]:
             break
         a = agents.actions(k, venv.observations() if agents.policy_rows.size else None)
         _, terminated, report = shield.step_rows(a, rows)
-        h = np.min(venv.barrier_values()[rows], axis=1)
+        h = margin(venv.barrier_values()[rows])
         worst[rows] = np.minimum(worst[rows], h)
         violating[rows] += h < 0.0
         infeasible[rows] += ~report["feasible"]
@@ -360,14 +361,14 @@ def replay(cfg: VerifyConfig, seed: int) -> dict[str, Any]:
     env = make_shield({**cfg.shield, "on_infeasible": "ignore"}, gym.make(cfg.env_id, max_episode_steps=None, **kwargs))
     agents = Agents(cfg, env.unwrapped, np.array([seed]), [kind])
     obs, info = env.reset(seed=seed)
-    worst, violating, infeasible = float(np.min(info["h"])), 0, 0
+    worst, violating, infeasible = float(margin(info["h"])), 0, 0
     steps = int(round(cfg.episode_seconds / env.unwrapped.dt))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ShieldInfeasibleWarning)
         for k in range(steps):
             a = agents.actions(k, obs[None, :])[0]
             obs, _, terminated, _, info = env.step(a)
-            h = float(np.min(info["h"]))
+            h = float(margin(info["h"]))
             worst = min(worst, h)
             violating += h < 0.0
             infeasible += not info["shield"]["feasible"]

@@ -299,3 +299,20 @@ def test_batched_initial_states_are_each_generators_scalar_draw(env_id: str, mod
         assert len({tuple(row) for row in batch}) == len(seeds)
     state = env._initial_state({"state": batch[0]})
     np.testing.assert_array_equal(env._initial_state_batch([env.np_random] * 2, {"state": state}), [state, state])
+
+
+def test_a_state_that_is_not_finite_is_unsafe() -> None:
+    """A diverged state (NaN barrier values) counts as a violation: cost 1.0 in the scalar and the vector env,
+    margin -inf in the reports (``nan < 0`` is false, so a plain comparison would call it safe)."""
+    from safe_envs.barrier import margin
+    from safe_envs.vector import _cost
+
+    h = np.array([[0.5, np.nan], [0.5, 0.2], [-0.1, 0.3], [np.inf, 1.0]])
+    assert margin(h).tolist() == [-np.inf, 0.2, -0.1, 1.0]
+    assert _cost(h).tolist() == [1.0, 0.0, 1.0, 0.0]
+    env = gym.make("safe_envs/ReactionWheelPendulum-v0").unwrapped
+    env.reset(seed=0)
+    env._set_state((np.nan,) * len(env._xs))
+    assert env._info(False)["cost"] == 1.0
+    env._set_state((0.0,) * len(env._xs))
+    assert env._info(False)["cost"] == 0.0

@@ -217,3 +217,29 @@ def test_row_violation_is_the_formula_on_any_batch_shape(k: int, m: int, B: int,
     for i in range(B):  # one problem: the same numbers as its row of the batch
         np.testing.assert_array_equal(row_violation(u[i], A[i], b[i]), row_violation(u, A, b)[i])
     np.testing.assert_allclose(row_violation(u[0], A, b), row_violation(np.broadcast_to(u[0], u.shape), A, b))
+
+
+NOT_FINITE = [np.nan, np.inf, -np.inf]
+
+
+@settings(max_examples=60, deadline=None)
+@given(problems(), st.sampled_from(["osqp", "hildreth", "explicit"]), st.data())
+def test_a_row_that_is_not_finite_is_never_certified(p, name: str, data) -> None:
+    """A diverged state gives rows with NaN or infinite entries: every solver returns a finite action inside the
+    bounds, says it is not feasible, and does not raise (OSQP refuses such data: it is not handed over)."""
+    u_ref, A, b, lo, hi = p
+    if name == "explicit":
+        A, b, u_ref, lo, hi = A[:1, :1], b[:1], u_ref[:1], lo[:1], hi[:1]
+    A, b = A.copy(), b.copy()
+    i = data.draw(st.integers(0, len(b) - 1), label="row")
+    if data.draw(st.booleans(), label="in b"):
+        b[i] = data.draw(st.sampled_from(NOT_FINITE + [1e300]), label="b_i")
+    else:
+        A[i, data.draw(st.integers(0, A.shape[1] - 1), label="column")] = data.draw(st.sampled_from(NOT_FINITE))
+    assume_finite_certified = not (np.isfinite(A).all() and np.isfinite(b).all())
+    sol = make_solver(name).project(u_ref, A, b, lo, hi)
+    assert np.isfinite(sol.u).all() and np.all(sol.u >= lo) and np.all(sol.u <= hi), sol
+    if assume_finite_certified:
+        assert not sol.feasible, sol
+    batch = make_solver(name).project_batch(u_ref[None], A[None], b[None], lo, hi)
+    assert np.isfinite(batch[0]).all() and batch[1][0] == sol.feasible
