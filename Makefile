@@ -16,10 +16,19 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -e ".[dev]"
 	touch $(STAMP)
 
-test: venv
+# Numba keys the cache of a compiled function on its own source file only: a change to a compiled
+# function it calls from another module would leave it stale. Drop the caches when a source changed.
+NUMBA_STAMP := $(VENV)/.numba-sources
+SOURCES := $(shell find safe_envs shields training -name '*.py')
+
+$(NUMBA_STAMP): $(SOURCES) | $(STAMP)
+	find safe_envs shields training \( -name '*.nbi' -o -name '*.nbc' \) -delete
+	touch $(NUMBA_STAMP)
+
+test: venv $(NUMBA_STAMP)
 	$(BIN)/python -m pytest -q
 
-demo: venv
+demo: venv $(NUMBA_STAMP)
 	$(BIN)/shieldgym reproduce
 
 lint: venv
