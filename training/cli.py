@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from safe_envs.barrier import margin
-from safe_envs.errors import ParameterError
+from safe_envs.errors import ParameterError, ShieldgymError
 
 __all__ = ["main", "build_parser"]
 
@@ -211,8 +211,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run a command; a bad value, config or file is reported in one line (exit status 2), as argparse
+    reports a bad option, and any other error with its traceback."""
+    import yaml
+
     args = build_parser().parse_args(argv)
-    return int(args.func(args))
+    try:
+        return int(args.func(args))
+    except (ShieldgymError, OSError, yaml.YAMLError) as err:
+        print(f"shieldgym {args.command}: error: {err}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

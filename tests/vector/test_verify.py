@@ -71,6 +71,13 @@ def test_cli_and_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
         == 0
     )
     assert "violation rate" in capsys.readouterr().out
+    # a bad value or file: one line naming it, exit status 2, no traceback
+    assert main(["verify", str(CONFIGS / "acc_cbf.yaml"), "--episodes", "0", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("shieldgym verify: error:") and "episodes must be a positive integer, got 0" in err
+    assert "Traceback" not in err
+    assert main(["verify", str(tmp_path / "missing.yaml")]) == 2
+    assert "missing.yaml" in capsys.readouterr().err
     base = {"env": {"id": "safe_envs/AdaptiveCruise-v0"}, "shield": {"type": "cbf"}}
     with pytest.raises(ParameterError, match="agents"):
         VerifyConfig.from_dict({**base, "agents": ["uniformm"]})
