@@ -394,6 +394,20 @@ class OSQPSolver(Solver):
         self._P: dict[tuple[int, int], Array] = {}
         self.setups = 0
 
+    def __getstate__(self) -> dict[str, Any]:
+        """For copies and pickles: the settings, without the module and the workspaces (C objects that do not
+        copy); a copy sets up its own on its first problems."""
+        state = dict(self.__dict__)
+        state.pop("_osqp")
+        state["_work"], state["_P"] = {}, {}
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        import osqp
+
+        self.__dict__.update(state)
+        self._osqp = osqp
+
     @staticmethod
     def _dense_csc(M: Array) -> sps.csc_matrix:
         """CSC with every entry stored (zeros included), so the pattern never changes."""

@@ -285,3 +285,20 @@ def test_nan_agent_action_raises() -> None:
     env.reset(seed=0)
     with pytest.raises(ActionError, match="must be finite"):
         env.step(np.array([np.nan]))
+
+
+@pytest.mark.parametrize("solver", ["osqp", "hildreth", "explicit"])
+def test_a_deep_copy_of_a_shielded_env_goes_on_as_the_original(solver: str) -> None:
+    """copy.deepcopy (evaluation and planning code copies envs): the OSQP workspaces are not copied but set
+    up again; the copy then steps as the original does."""
+    import copy
+
+    env = ECBFShield(gym.make(RWP, initial_state="random"), gains=[2000, 100], solver=solver)
+    env.reset(seed=3)
+    for _ in range(20):
+        env.step(np.array([1.0]))
+    twin = copy.deepcopy(env)
+    for _ in range(30):
+        a, b = env.step(np.array([1.0])), twin.step(np.array([1.0]))
+        np.testing.assert_allclose(b[0], a[0], rtol=1e-9, atol=1e-12)
+        assert a[4]["shield"]["feasible"] == b[4]["shield"]["feasible"]
