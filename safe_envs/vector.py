@@ -186,7 +186,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
 
     def _params_of(self, rows: Array | slice) -> dict[str, Array]:
         """The parameters of the envs ``rows`` by name, (B,) each (for the plant's reward and termination)."""
-        return {name: self._theta[rows, self.dynamics.names.index(name)] for name in self.dynamics.used}
+        return {name: self._theta[rows, self._param_index(name)] for name in self.dynamics.used}
 
     def _param_index(self, name: str) -> int:
         if name not in self.dynamics.used:

@@ -350,12 +350,11 @@ OSQP_INFINITY = 1e30
 OSQP_REFUSED = "not solved (data non-finite or beyond 1e30, which OSQP refuses)"
 
 
-def _osqp_accepts(P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> bool:
-    """Whether OSQP takes the problem: finite P, q and A, bounds not NaN, no lower bound at or beyond
-    :data:`OSQP_INFINITY` and no upper bound at or below its negative. (OSQP raises at set-up on such
-    data, and an update it refuses leaves the last problem's data in place.)"""
-    finite = np.isfinite(P).all() and np.isfinite(q).all() and np.isfinite(A).all()
-    lower, upper = np.concatenate([b, lo]), hi
+def _osqp_accepts(P: Array, q: Array, C: Array, lower: Array, upper: Array) -> bool:
+    """Whether OSQP takes the problem ``lower <= C z <= upper``: finite P, q and C, bounds not NaN, no lower
+    bound at or beyond :data:`OSQP_INFINITY` and no upper bound at or below its negative. (OSQP raises at
+    set-up on such data, and an update it refuses leaves the last problem's data in place.)"""
+    finite = np.isfinite(P).all() and np.isfinite(q).all() and np.isfinite(C).all()
     return bool(finite and np.all(lower < OSQP_INFINITY) and np.all(upper > -OSQP_INFINITY))
 
 
@@ -428,11 +427,11 @@ class OSQPSolver(Solver):
     def _solve_qp(self, P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, str, bool, int]:
         n = q.size
         k = A.shape[0]
-        if not _osqp_accepts(P, q, A, b, lo, hi):  # (a diverged state): OSQP would raise, or keep the last data
-            return np.clip(np.zeros(n), lo, hi), OSQP_REFUSED, False, 0
         C = np.concatenate([A, np.eye(n)], axis=0)
         lower = np.concatenate([b, lo])
         upper = np.concatenate([np.full(k, np.inf), hi])
+        if not _osqp_accepts(P, q, C, lower, upper):  # (a diverged state): OSQP would raise, or keep the last data
+            return np.clip(np.zeros(n), lo, hi), OSQP_REFUSED, False, 0
         key = (n, k)
         work = None if self.setup_every_step else self._work.get(key)
         if work is None:
@@ -602,9 +601,7 @@ def interval_projection_one(ur: float, aa: float, bb: float, lo: float, hi: floa
         return min(max(ur, lo), hi), False, 2, math.inf
     if lo <= ur <= hi and aa * ur >= bb:
         return ur, True, 0, 0.0
-    edge = bb / aa if aa != 0.0 else 0.0
-    if edge != edge:  # NaN (as np.nan_to_num)
-        edge = 0.0
+    edge = bb / aa if aa != 0.0 else 0.0  # (aa, bb finite: never NaN)
     low = max(lo, edge) if aa > 0.0 else lo
     high = min(hi, edge) if aa < 0.0 else hi
     clipped = min(max(ur, lo), hi)
