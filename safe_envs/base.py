@@ -31,7 +31,7 @@ import numpy.typing as npt
 import sympy as sp
 
 from safe_envs.barrier import Barrier
-from safe_envs.errors import ActionError, ParameterError, unknown_names
+from safe_envs.errors import ActionError, ParameterError, action_array, unknown_names
 from safe_envs.integrators import rk4
 from safe_envs.kernels import batch_function
 from safe_envs.model import ControlAffineModel, Dynamics, compile_scalar_tuple
@@ -323,7 +323,7 @@ class SafeControlEnv(PlantViews, gym.Env[Array, Array]):
 
     def _check_action(self, action: npt.ArrayLike) -> list[float]:
         """The action as floats; NaN, infinite or wrongly shaped actions raise :class:`ActionError`."""
-        a = np.asarray(action, dtype=np.float64)
+        a = action_array(action)
         if a.size != len(self._low) or (a.ndim > 1 and a.shape != self.action_space.shape):
             raise ActionError(f"action must have shape {self.action_space.shape}, got shape {a.shape}: {a!r}")
         vals = a.reshape(-1).tolist()

@@ -7,11 +7,15 @@ specific class or the builtin (``except ValueError`` catches a
 
 from __future__ import annotations
 
+import numpy as np
+import numpy.typing as npt
+
 __all__ = [
     "ShieldgymError",
     "ParameterError",
     "ActionError",
     "RelativeDegreeError",
+    "action_array",
 ]
 
 
@@ -39,3 +43,12 @@ def unknown_names(kind: str, given: object, allowed: object) -> ParameterError:
     given_s = sorted(given)  # type: ignore[call-overload]
     allowed_s = sorted(allowed)  # type: ignore[call-overload]
     return ParameterError(f"unknown {kind} {given_s}; valid names are {allowed_s}")
+
+
+def action_array(action: npt.ArrayLike, what: str = "action") -> npt.NDArray[np.float64]:
+    """``action`` as a float array; a value that is not numbers (a string, None, a ragged list) raises
+    :class:`ActionError` naming it."""
+    try:
+        return np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise ActionError(f"{what} must be numbers, got {action!r} ({type(action).__name__})") from e

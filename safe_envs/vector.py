@@ -36,7 +36,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from safe_envs.base import PlantViews, SafeControlEnv
-from safe_envs.errors import ActionError, ParameterError, unknown_names
+from safe_envs.errors import ActionError, ParameterError, action_array, unknown_names
 from safe_envs.integrators import rk4_batch
 from safe_envs.kernels import batch_function, rk4_function, stage_times
 from safe_envs.model import ParametricDynamics
@@ -442,7 +442,7 @@ def check_actions(actions: npt.ArrayLike, n: int, m: int) -> Array:
 
 def _action_rows(actions: npt.ArrayLike, n: int, m: int) -> Array:
     """``actions`` as an (n, m) float array; another size raises :class:`ActionError`."""
-    a = np.asarray(actions, dtype=np.float64)
+    a = action_array(actions, "actions")
     if a.size != n * m:
         raise ActionError(f"actions must have shape ({n}, {m}), got shape {a.shape}")
     return a.reshape(n, m)

@@ -148,10 +148,13 @@ def check_hurwitz_gains(gains: Sequence[float], r: int, name: str) -> Array:
     Raises :class:`ParameterError` naming the gains and, when they are not
     Hurwitz, the closed-loop poles.
     """
-    k = np.asarray(gains, dtype=np.float64).reshape(-1)
+    try:
+        k = np.asarray(gains, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError) as e:
+        raise ParameterError(f"gains must be {r} numbers K_b = [k_0, ..., k_{r - 1}], got {gains!r}") from e
     if k.size != r:
         raise ParameterError(
-            f"gains {list(np.asarray(gains).reshape(-1))} have length {k.size}, but barrier {name!r} has "
+            f"gains {k.tolist()} have length {k.size}, but barrier {name!r} has "
             f"relative degree {r}: give {r} gains K_b = [k_0, ..., k_{r - 1}]"
         )
     if not np.all(np.isfinite(k)):

@@ -55,7 +55,7 @@ import numpy as np
 import numpy.typing as npt
 
 from safe_envs.barrier import Barrier
-from safe_envs.errors import ActionError, ParameterError
+from safe_envs.errors import ActionError, ParameterError, action_array
 from safe_envs.model import ControlAffineModel
 from safe_envs.vector import barrier_values_batch, check_actions
 from shields.conditions import (
@@ -477,7 +477,7 @@ def _measured_state(env: gym.Env) -> Array:
 
 
 def _check_action(action: npt.ArrayLike, m: int) -> Array:
-    a = np.asarray(action, dtype=np.float64).reshape(-1)
+    a = action_array(action).reshape(-1)
     if a.size != m:
         raise ActionError(f"action must have {m} entries, got {a.size}: {a.tolist()}")
     if not np.all(np.isfinite(a)):

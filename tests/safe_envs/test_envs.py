@@ -187,6 +187,8 @@ def test_nan_and_infinite_actions_raise(env_id: str) -> None:
     bad[0] = np.inf
     with pytest.raises(ValueError, match="inf"):
         env.step(bad)
+    with pytest.raises(ActionError, match="must be numbers, got 'up'"):  # not NumPy's "could not convert"
+        env.step("up")
 
 
 @pytest.mark.parametrize("env_id", IDS)

@@ -285,6 +285,8 @@ def test_nan_agent_action_raises() -> None:
     env.reset(seed=0)
     with pytest.raises(ActionError, match="must be finite"):
         env.step(np.array([np.nan]))
+    with pytest.raises(ActionError, match=r"must be numbers, got \[\[1\], \[2, 3\]\]"):
+        env.step([[1], [2, 3]])
 
 
 @pytest.mark.parametrize("solver", ["osqp", "hildreth", "explicit"])

@@ -238,6 +238,8 @@ def test_bad_inputs_are_named() -> None:
         venv.step(np.array([[0.0], [np.nan]]))
     with pytest.raises(ActionError, match="shape"):
         venv.step(np.zeros((3, 1)))
+    with pytest.raises(ActionError, match="actions must be numbers, got 'x'"):
+        venv.step("x")
     with pytest.raises(ParameterError, match="pendulum_mas"):
         venv.unwrapped.set_params(pendulum_mas=1.0)
     with pytest.raises(ParameterError, match="alpha_max"):  # not in the dynamics: one value for all, via params=
