@@ -15,7 +15,7 @@ from safe_envs.errors import ParameterError
 __all__ = ["ActionRepeat"]
 
 
-class ActionRepeat(gym.Wrapper[Any, Any, Any, Any]):
+class ActionRepeat(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs):
     """Repeat each action ``k`` times (stopping at the end of an episode).
 
     Returns the sum of the rewards, the last observation and the last step's
@@ -28,7 +28,8 @@ class ActionRepeat(gym.Wrapper[Any, Any, Any, Any]):
     def __init__(self, env: gym.Env, k: int) -> None:
         if isinstance(k, bool) or not isinstance(k, int) or k < 1:
             raise ParameterError(f"k must be an integer >= 1 (steps per agent action), got {k!r}")
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(self, k=k)  # env.spec names the wrapper with k
+        gym.Wrapper.__init__(self, env)
         self.k = k
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:

@@ -120,8 +120,12 @@ def resolve_barriers(spec: BarrierSpec, env: gym.Env) -> tuple[Barrier, ...]:
     return tuple(out)
 
 
-class Shield(gym.Wrapper[Any, Array, Any, Array]):
+class Shield(gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordConstructorArgs):
     """Base of the shields; subclasses build one :class:`Condition` per barrier.
+
+    A shield records its arguments (Gymnasium's ``RecordConstructorArgs``), so
+    that ``env.spec`` names it with them and ``gym.make(env.spec)`` builds the
+    same shielded env; each subclass records its own first.
 
     Parameters
     ----------
@@ -175,7 +179,12 @@ class Shield(gym.Wrapper[Any, Array, Any, Array]):
         on_infeasible: str = "warn",
         sample_guard: bool = True,
     ) -> None:
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(  # (a subclass that recorded its own arguments keeps them)
+            self, barriers=barriers, solver=solver, solver_options=solver_options, active_after=active_after,
+            model=model, state_fn=state_fn, dt=dt, c_e=c_e, margin=margin, on_infeasible=on_infeasible,
+            sample_guard=sample_guard,
+        )  # fmt: skip
+        gym.Wrapper.__init__(self, env)
         base = env.unwrapped
         if not isinstance(env.action_space, gym.spaces.Box):
             raise ParameterError(f"a shield needs a Box action space, got {env.action_space!r}")
@@ -508,6 +517,7 @@ class CBFShield(Shield):
     condition_name = "CBF"
 
     def __init__(self, env: gym.Env, *, gamma: float = 1.0, **kwargs: Any) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self, gamma=gamma, **kwargs)
         self.gamma = gamma
         super().__init__(env, **kwargs)
 
@@ -525,6 +535,7 @@ class ECBFShield(Shield):
     condition_name = "ECBF"
 
     def __init__(self, env: gym.Env, *, gains: Sequence[float] | Sequence[Sequence[float]], **kwargs: Any) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self, gains=gains, **kwargs)
         self.gains = gains
         super().__init__(env, **kwargs)
 
@@ -554,6 +565,9 @@ class RECBFShield(ECBFShield):
         delta2_max: float,
         **kwargs: Any,
     ) -> None:
+        gym.utils.RecordConstructorArgs.__init__(
+            self, gains=gains, delta1_max=delta1_max, delta2_max=delta2_max, **kwargs
+        )
         self.delta1_max = delta1_max
         self.delta2_max = delta2_max
         super().__init__(env, gains=gains, **kwargs)
@@ -579,6 +593,9 @@ class SMCBFShield(Shield):
         k_smc: float | None = None,
         **kwargs: Any,
     ) -> None:
+        gym.utils.RecordConstructorArgs.__init__(
+            self, lam=lam, eta=eta, phi=phi, delta_max=delta_max, h_d=h_d, k_smc=k_smc, **kwargs
+        )
         self.lam, self.eta, self.phi, self.delta_max, self.h_d, self.k_smc = lam, eta, phi, delta_max, h_d, k_smc
         super().__init__(env, **kwargs)
 
@@ -592,6 +609,7 @@ class DCBFShield(Shield):
     condition_name = "DCBF"
 
     def __init__(self, env: gym.Env, *, gamma_d: float, **kwargs: Any) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self, gamma_d=gamma_d, **kwargs)
         self.gamma_d = gamma_d
         super().__init__(env, **kwargs)
 

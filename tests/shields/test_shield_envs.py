@@ -304,3 +304,42 @@ def test_a_deep_copy_of_a_shielded_env_goes_on_as_the_original(solver: str) -> N
         a, b = env.step(np.array([1.0])), twin.step(np.array([1.0]))
         np.testing.assert_allclose(b[0], a[0], rtol=1e-9, atol=1e-12)
         assert a[4]["shield"]["feasible"] == b[4]["shield"]["feasible"]
+
+
+SPEC_CASES: list[Callable[[], gym.Env]] = [
+    lambda: CBFShield(gym.make(ACC), gamma=2.0, margin=0.5),
+    lambda: ECBFShield(gym.make(FURUTA, initial_state="random"), gains=[1100, 50], solver="explicit"),
+    lambda: RECBFShield(gym.make(FURUTA), gains=[1100, 50], delta1_max=0.1, delta2_max=0.1, solver="hildreth"),
+    lambda: SMCBFShield(gym.make(FURUTA), lam=50.0, eta=5.0, phi=0.1, delta_max=1.0),
+    lambda: ActionRepeat(DCBFShield(gym.make(RWP), barriers="dcbf", gamma_d=0.5), 3),
+]
+
+
+@pytest.mark.parametrize("make", SPEC_CASES)
+def test_a_shielded_env_passes_gymnasiums_checker_and_its_spec_makes_it_again(make: Callable[[], gym.Env]) -> None:
+    """Gymnasium's ``check_env`` rebuilds the env from ``env.spec``; so do users and tools. Each shield records
+    its arguments; ``gym.make(env.spec)`` is the same shielded env (same trajectory, same shield reports)."""
+    from gymnasium.utils.env_checker import check_env
+
+    env = make()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the checker's advice on unbounded observation boxes
+        check_env(env, skip_render_check=True)
+    names = [w.name for w in env.spec.additional_wrappers]
+    assert names[-1] == type(env).__name__
+    twin = gym.make(env.spec)
+    assert type(twin) is type(env) and [w.name for w in twin.spec.additional_wrappers] == names
+    rng = np.random.default_rng(0)
+    env.reset(seed=5)
+    twin.reset(seed=5)
+    for _ in range(40):
+        a = rng.uniform(env.action_space.low, env.action_space.high)
+        obs, r, term, trunc, info = env.step(a)
+        obs2, r2, term2, trunc2, info2 = twin.step(a)
+        assert np.array_equal(obs, obs2) and r == r2 and (term, trunc) == (term2, trunc2)
+        key = "action_repeat" if "action_repeat" in info else "shield"
+        assert info[key].keys() == info2[key].keys()
+        if key == "shield":
+            assert np.array_equal(info["shield"]["action_out"], info2["shield"]["action_out"])
+        if term or trunc:
+            break
