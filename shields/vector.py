@@ -6,11 +6,14 @@ checks of the parameters and the error messages are those of the scalar
 shield) and certifies the N agents' actions at once with
 :meth:`shields.Shield.certify_batch`: env ``i`` gets the action the scalar
 shield would give it. ``info["shield"]`` holds the scalar report's keys as
-arrays with a leading batch axis.
+arrays with a leading batch axis, each with its ``_key`` mask, and
+``info["_shield"]`` marks every env: the layout of Gymnasium's
+``SyncVectorEnv`` of scalar shields.
 """
 
 from __future__ import annotations
 
+import functools
 import warnings
 from typing import Any
 
@@ -21,7 +24,7 @@ from gymnasium.vector import VectorEnv, VectorWrapper
 from safe_envs.errors import ParameterError
 from safe_envs.vector import SafeControlVectorEnv
 from shields.errors import ShieldInfeasibleError, ShieldInfeasibleWarning
-from shields.wrapper import ON_INFEASIBLE, SHIELDS, Shield
+from shields.wrapper import ON_INFEASIBLE, SHIELDS, Shield, _all_on
 
 __all__ = ["VectorShield"]
 
@@ -100,7 +103,7 @@ class VectorShield(VectorWrapper):
         u, report = self.certify(actions)
         obs, reward, terminated, truncated, info = self.env.step(u)
         info = dict(info)
-        info["shield"] = report
+        info["shield"], info["_shield"] = _vector_info(report, self.num_envs)
         return obs, reward, terminated, truncated, info
 
     def step_rows(self, actions: npt.ArrayLike, rows: Array) -> tuple[Array, Array, dict[str, Any]]:
@@ -110,3 +113,23 @@ class VectorShield(VectorWrapper):
         full[rows] = u
         reward, terminated = self.base.step_rows(full, rows)
         return reward, terminated, report
+
+
+def _vector_info(report: dict[str, Any], n: int) -> tuple[dict[str, Any], npt.NDArray[np.bool_]]:
+    """``info["shield"]`` and its mask as Gymnasium's vector envs nest a sub-dict of the envs' infos: every
+    value an array over the ``n`` envs (a value common to all, such as the condition's name, repeated),
+    each key with its ``_key`` mask (all True: every env reports at every step)."""
+    mask = _all_on(n)
+    out: dict[str, Any] = {}
+    for key, v in report.items():
+        out[key] = v if isinstance(v, np.ndarray) else _repeated(v, n)
+        out[f"_{key}"] = mask
+    return out, mask
+
+
+@functools.lru_cache(maxsize=16)
+def _repeated(value: str, n: int) -> npt.NDArray[np.object_]:
+    """``value`` for each of n envs: one read-only array shared by every step (it costs 20 us to build)."""
+    out = np.full(n, value, dtype=object)
+    out.flags.writeable = False
+    return out

@@ -18,6 +18,7 @@ from shields import VectorShield
 from training.reproduce import make_shield, make_vector_shield
 
 RANDOM = {"initial_state": "random"}
+FURUTA = "safe_envs/FurutaPendulum-v0"
 
 
 def make_vec(env_id: str, n: int, **kw: object) -> SafeControlVectorEnv:
@@ -147,6 +148,32 @@ def test_spaces_and_info_follow_gymnasium(env_id: str) -> None:
         for key in ("cost", "h", "reference", "saturated", "t", "state"):
             assert info[key].shape[0] == 4 and info[f"_{key}"].all()
     venv.close()
+
+
+def _layout(info: dict, n: int) -> dict:
+    """The keys of a vector info, nested, with each value's kind: an array over the n envs, or not."""
+    return {
+        k: _layout(v, n) if isinstance(v, dict) else isinstance(v, np.ndarray) and v.shape[:1] == (n,)
+        for k, v in info.items()
+    }
+
+
+def test_shielded_info_is_laid_out_as_gymnasiums_sync_vector_env_lays_it_out() -> None:
+    """Code written for SyncVectorEnv of shielded envs (the masks, the nested ``shield`` dict, arrays over the
+    envs) reads the native vector env with VectorShield the same way."""
+    from shields import ECBFShield
+
+    gains = {"gains": [1100, 50]}
+    sync = gym.make_vec(FURUTA, num_envs=3, vectorization_mode="sync", wrappers=[lambda e: ECBFShield(e, **gains)])
+    native = VectorShield(make_vec(FURUTA, 3), "ecbf", **gains)
+    layouts = []
+    for venv in (sync, native):
+        venv.reset(seed=0)
+        *_, info = venv.step(np.zeros((3, 1)))
+        layouts.append(_layout(info, 3))
+    assert layouts[1] == layouts[0]
+    assert all(layouts[1]["shield"].values()) and layouts[1]["_shield"]
+    assert info["shield"]["condition"].tolist() == ["ECBF"] * 3
 
 
 def test_seeds_reproduce_and_differ() -> None:
