@@ -36,7 +36,7 @@ from safe_envs.integrators import rk4
 from safe_envs.kernels import batch_function
 from safe_envs.model import ControlAffineModel, Dynamics, compile_scalar_tuple
 
-__all__ = ["SafeControlEnv", "PlantViews", "replace_params", "check_dt", "DYNAMICS"]
+__all__ = ["SafeControlEnv", "PlantViews", "replace_params", "check_dt", "check_reset_options", "DYNAMICS"]
 
 Array = npt.NDArray[np.float64]
 P = TypeVar("P")
@@ -356,6 +356,7 @@ class SafeControlEnv(PlantViews, gym.Env[Array, Array]):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Array, dict[str, Any]]:
         super().reset(seed=seed)
         options = dict(options or {})
+        check_reset_options(options)
         self._k = 0
         self._reset_extra()
         x0 = np.asarray(self._initial_state(options), dtype=np.float64)
@@ -413,6 +414,18 @@ def _fresh(v: npt.NDArray[Any], n: int) -> npt.NDArray[Any]:
 def _fused_values(barriers: tuple[Barrier, ...]) -> Any:
     """One compiled scalar function for the values of several barriers (shared subexpressions once)."""
     return compile_scalar_tuple([b.h_expr for b in barriers], barriers[0].states)
+
+
+#: the keys ``reset(options=...)`` reads: ``state`` (an initial state, wins) and ``initial_state`` (a mode)
+RESET_OPTIONS = ("state", "initial_state")
+
+
+def check_reset_options(options: Mapping[str, Any], allowed: Sequence[str] = RESET_OPTIONS) -> None:
+    """Raise :class:`ParameterError` naming the keys of ``options`` that are not ``allowed`` (a misspelt
+    ``"stat"`` would otherwise be ignored, and the episode start where the user did not ask)."""
+    unknown = set(options) - set(allowed)
+    if unknown:
+        raise unknown_names("reset option(s)", unknown, allowed)
 
 
 def initial_states_option(

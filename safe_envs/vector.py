@@ -35,7 +35,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from safe_envs.base import PlantViews, SafeControlEnv
+from safe_envs.base import RESET_OPTIONS, PlantViews, SafeControlEnv, check_reset_options
 from safe_envs.errors import ActionError, ParameterError, action_array, unknown_names
 from safe_envs.integrators import rk4_batch
 from safe_envs.kernels import batch_function, rk4_function, stage_times
@@ -247,6 +247,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
     ) -> tuple[Array, dict[str, Any]]:
         """Reset every env (or those of ``options["reset_mask"]``); ``seed`` an int (env i gets seed + i) or N seeds."""
         options = dict(options or {})
+        check_reset_options(options, (*RESET_OPTIONS, "reset_mask"))
         mask = np.asarray(options.pop("reset_mask", np.ones(self.num_envs, dtype=bool)), dtype=bool)
         if mask.shape != (self.num_envs,):
             raise ParameterError(f"options['reset_mask'] must be {self.num_envs} booleans, got shape {mask.shape}")

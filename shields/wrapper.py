@@ -44,6 +44,7 @@ Each step adds ``info["shield"]``:
 from __future__ import annotations
 
 import functools
+import inspect
 import logging
 import math
 import warnings
@@ -55,7 +56,7 @@ import numpy as np
 import numpy.typing as npt
 
 from safe_envs.barrier import Barrier
-from safe_envs.errors import ActionError, ParameterError, action_array
+from safe_envs.errors import ActionError, ParameterError, action_array, unknown_names
 from safe_envs.model import ControlAffineModel
 from safe_envs.vector import barrier_values_batch, check_actions
 from shields.conditions import (
@@ -178,7 +179,10 @@ class Shield(gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordConstructorArg
         margin: float = 0.0,
         on_infeasible: str = "warn",
         sample_guard: bool = True,
+        **unknown: Any,
     ) -> None:
+        if unknown:
+            raise unknown_names(f"{type(self).__name__} argument(s)", unknown, _arguments(type(self)))
         gym.utils.RecordConstructorArgs.__init__(  # (a subclass that recorded its own arguments keeps them)
             self, barriers=barriers, solver=solver, solver_options=solver_options, active_after=active_after,
             model=model, state_fn=state_fn, dt=dt, c_e=c_e, margin=margin, on_infeasible=on_infeasible,
@@ -471,6 +475,19 @@ class Shield(gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordConstructorArg
             self._warned = True
             warnings.warn(msg, ShieldInfeasibleWarning, stacklevel=3)
         logger.debug(msg)
+
+
+def _arguments(cls: type) -> list[str]:
+    """The keyword arguments a shield class takes: its own and those of the classes it extends."""
+    names: list[str] = []
+    for c in cls.__mro__:
+        if c is gym.Wrapper:
+            break
+        if "__init__" in vars(c):
+            for p in inspect.signature(vars(c)["__init__"]).parameters.values():
+                if p.kind is p.KEYWORD_ONLY and p.name not in names:
+                    names.append(p.name)
+    return names
 
 
 @functools.lru_cache(maxsize=16)

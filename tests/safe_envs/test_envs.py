@@ -192,6 +192,14 @@ def test_nan_and_infinite_actions_raise(env_id: str) -> None:
 
 
 @pytest.mark.parametrize("env_id", IDS)
+def test_a_misspelt_reset_option_raises(env_id: str) -> None:
+    """Ignored, options={"stat": x0} would start the episode where the user did not ask."""
+    env = _make(env_id)
+    with pytest.raises(ParameterError, match=r"unknown reset option\(s\) \['stat'\]; valid names are"):
+        env.reset(options={"stat": np.zeros(env.observation_space.shape)})
+
+
+@pytest.mark.parametrize("env_id", IDS)
 def test_out_of_bounds_action_saturates(env_id: str) -> None:
     env = _make(env_id)
     env.reset(seed=0)

@@ -273,6 +273,11 @@ class _NoModel(gym.Env):
         (lambda: CBFShield(gym.make(ACC), on_infeasible="shrug"), ParameterError, "on_infeasible must be one of"),
         (lambda: CBFShield(gym.make(ACC), active_after=-1.0), ParameterError, "active_after"),
         (lambda: CBFShield(gym.make(ACC), solver="cplex"), ParameterError, "solver must be one of"),
+        (
+            lambda: RECBFShield(gym.make(RWP), gains=[2000, 100], delta1_max=0.1, delta2_max=0.1, delta_3max=1.0),
+            ParameterError,
+            r"unknown RECBFShield argument\(s\) \['delta_3max'\]; valid names are \['active_after', .*'delta1_max'",
+        ),
     ],
 )
 def test_bad_configuration_raises(make, error: type[Exception], match: str) -> None:

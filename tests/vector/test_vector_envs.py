@@ -267,6 +267,8 @@ def test_bad_inputs_are_named() -> None:
         venv.step(np.zeros((3, 1)))
     with pytest.raises(ActionError, match="actions must be numbers, got 'x'"):
         venv.step("x")
+    with pytest.raises(ParameterError, match=r"\['reset_masks'\]; valid names are \['initial_state', 'reset_mask'"):
+        venv.reset(options={"reset_masks": [True, False]})
     with pytest.raises(ParameterError, match="pendulum_mas"):
         venv.unwrapped.set_params(pendulum_mas=1.0)
     with pytest.raises(ParameterError, match="alpha_max"):  # not in the dynamics: one value for all, via params=
