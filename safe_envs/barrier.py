@@ -26,7 +26,7 @@ import sympy as sp
 
 from safe_envs.errors import ParameterError, RelativeDegreeError
 from safe_envs.kernels import batch_function
-from safe_envs.model import ControlAffineModel, compile_scalar_tuple, compile_vector
+from safe_envs.model import ControlAffineModel, compile_scalar_tuple, compile_vector, state_array
 
 __all__ = ["Barrier", "BarrierDerivatives", "margin"]
 
@@ -141,10 +141,12 @@ class Barrier:
         return Barrier(self.h_expr - margin, self.states, name=f"{self.name} - {margin:g}")
 
     # ---------------------------------------------------------------- value
+    def _state_array(self, x: npt.ArrayLike) -> Array:
+        return state_array(x, self.states, f"barrier {self.name!r}")
+
     def value(self, x: npt.ArrayLike) -> Array:
         """h(x): a float array of shape () for one state or (B,) for a batch."""
-        x = np.asarray(x, dtype=np.float64)
-        return self._value(x)[..., 0]
+        return self._value(self._state_array(x))[..., 0]
 
     def value_fast(self, x: Sequence[float]) -> float:
         """h(x) of one state as a float (hot path, no validation)."""
@@ -211,15 +213,15 @@ class Barrier:
 
     def eta(self, model: ControlAffineModel, x: npt.ArrayLike) -> Array:
         r""":math:`\eta_b(x) = [h, L_f h, \dots, L_f^{r-1} h]` (3.4), shape (r,) or (B, r)."""
-        return self.derivatives(model).eta(np.asarray(x, dtype=np.float64))
+        return self.derivatives(model).eta(self._state_array(x))
 
     def lf_r(self, model: ControlAffineModel, x: npt.ArrayLike) -> Array:
         r""":math:`L_f^r h(x)` of (3.2), shape () or (B,)."""
-        return self.derivatives(model).lf_r(np.asarray(x, dtype=np.float64))[..., 0]
+        return self.derivatives(model).lf_r(self._state_array(x))[..., 0]
 
     def lg_lf_r1(self, model: ControlAffineModel, x: npt.ArrayLike) -> Array:
         r""":math:`L_g L_f^{r-1} h(x)` of (3.2), shape (m,) or (B, m)."""
-        return self.derivatives(model).lg_lf_r1(np.asarray(x, dtype=np.float64))
+        return self.derivatives(model).lg_lf_r1(self._state_array(x))
 
 
 def symmetric_limit(

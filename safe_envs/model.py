@@ -27,21 +27,52 @@ from safe_envs.errors import ParameterError
 from safe_envs.expm import expm_batch
 from safe_envs.kernels import batch_function, rk4_function
 
-__all__ = ["ControlAffineModel", "Dynamics", "ParametricDynamics", "compile_vector", "compile_scalar_tuple"]
+__all__ = [
+    "ControlAffineModel",
+    "Dynamics",
+    "ParametricDynamics",
+    "compile_vector",
+    "compile_scalar_tuple",
+    "state_array",
+]
 
 Array = npt.NDArray[np.float64]
 
 
-def _as_float_exprs(exprs: Sequence[sp.Expr], symbols: Sequence[sp.Symbol], what: str) -> None:
-    allowed = set(symbols)
+def _states_only(exprs: Sequence[sp.Expr], states: Sequence[sp.Symbol], inputs: Sequence[sp.Symbol], what: str) -> None:
+    """Raise :class:`ParameterError` when ``exprs`` (f or g of x' = f(x) + g(x) u) hold a symbol that is not a
+    state: an input (the model would not be control-affine) or a parameter left symbolic."""
+    allowed = set(states)
     for e in exprs:
         extra = sp.sympify(e).free_symbols - allowed
         if extra:
-            raise ParameterError(
-                f"{what} contains symbols {sorted(map(str, extra))} that are neither states "
-                f"nor inputs; substitute numeric parameters first (allowed: "
-                f"{[str(s) for s in symbols]})"
+            names = sorted(map(str, extra))
+            found = [str(s) for s in inputs if s in extra]
+            why = (
+                f"inputs {found} in {what} make the model not control-affine (x' = f(x) + g(x) u: f and g are "
+                "functions of the states alone)"
+                if found
+                else "substitute numeric parameters first"
             )
+            raise ParameterError(
+                f"{what} contains symbols {names} that are not states ({[str(s) for s in states]}): {why}"
+            )
+
+
+def state_array(x: npt.ArrayLike, states: Sequence[sp.Symbol], owner: str) -> Array:
+    """``x`` as floats whose last axis holds ``states`` (one state, or a batch (B, n)); anything else raises
+    :class:`ParameterError` naming the states of ``owner`` (a model or a barrier)."""
+    n = len(states)
+    try:
+        a = np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise ParameterError(f"a state of {owner} must be numbers, got {x!r}") from e
+    if a.shape[-1:] != (n,):
+        raise ParameterError(
+            f"a state of {owner} has {n} entries {[str(s) for s in states]} (a batch: shape (B, {n})), "
+            f"got shape {a.shape}"
+        )
+    return a
 
 
 def compile_vector(exprs: Sequence[sp.Expr], args: Sequence[sp.Symbol]) -> Callable[..., Array]:
@@ -164,8 +195,8 @@ class ControlAffineModel:
         self.g_expr: sp.Matrix = sp.Matrix(g).reshape(len(self.states), len(self.inputs))
         self.name: str = name or "model"
         syms = self.states + self.inputs
-        _as_float_exprs(list(self.f_expr), self.states, "f")
-        _as_float_exprs(list(self.g_expr), self.states, "g")
+        _states_only(list(self.f_expr), self.states, self.inputs, "f")
+        _states_only(list(self.g_expr), self.states, self.inputs, "g")
         xdot = self.f_expr + self.g_expr * sp.Matrix(self.inputs)
         jx = xdot.jacobian(sp.Matrix(self.states))
         ju = xdot.jacobian(sp.Matrix(self.inputs))
@@ -206,9 +237,11 @@ class ControlAffineModel:
             raise ParameterError(
                 f"a model needs at least one state and one input, got {len(states)} states and {len(inputs)} inputs"
             )
-        fm = sp.Matrix(f)
-        gm = sp.Matrix(g)
         n, m = len(states), len(inputs)
+        try:
+            fm, gm = sp.Matrix(f), sp.Matrix(g)
+        except ValueError as e:  # SymPy's "mismatched dimensions" for ragged rows
+            raise ParameterError(f"f must be {n} expressions and g a matrix of {n} rows of {m} entries: {e}") from e
         if fm.shape not in ((n, 1), (1, n)):
             raise ParameterError(f"f must have {n} entries (one per state), got shape {fm.shape}")
         if gm.shape != (n, m):
@@ -264,11 +297,10 @@ class ControlAffineModel:
         return f"ControlAffineModel(name={self.name!r}, states={self.state_names}, inputs={self.input_names})"
 
     # ------------------------------------------------------------- numerics
-    def _check_x(self, x: npt.ArrayLike) -> Array:
-        x = np.asarray(x, dtype=np.float64)
-        if x.shape[-1:] != (self.n,):
-            raise ParameterError(f"state must have last axis {self.n}, got shape {x.shape}")
-        return x
+    def as_states(self, x: npt.ArrayLike) -> Array:
+        """``x`` as one state (n,) or a batch (B, n) of this model, floats; another shape raises
+        :class:`ParameterError` naming the states."""
+        return state_array(x, self.states, f"model {self.name!r}")
 
     def _check_u(self, u: npt.ArrayLike) -> Array:
         u = np.asarray(u, dtype=np.float64)
@@ -280,16 +312,16 @@ class ControlAffineModel:
 
     def f(self, x: npt.ArrayLike) -> Array:
         """Drift f(x), shape (n,) or (B, n)."""
-        return self._c.f(self._check_x(x))
+        return self._c.f(self.as_states(x))
 
     def g(self, x: npt.ArrayLike) -> Array:
         """Input matrix g(x), shape (n, m) or (B, n, m)."""
-        x = self._check_x(x)
+        x = self.as_states(x)
         return self._c.g_flat(x).reshape(x.shape[:-1] + (self.n, self.m))
 
     def x_dot(self, x: npt.ArrayLike, u: npt.ArrayLike) -> Array:
         """State derivative f(x) + g(x) u, shape (n,) or (B, n)."""
-        x = self._check_x(x)
+        x = self.as_states(x)
         u = self._check_u(u)
         batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
         x = np.broadcast_to(x, batch + (self.n,))
@@ -319,7 +351,7 @@ class ControlAffineModel:
         A : ndarray, shape (n, n), or (B, n, n) for states (B, n)
         B : ndarray, shape (n, m), or (B, n, m)
         """
-        x0 = self._check_x(x0)
+        x0 = self.as_states(x0)
         u0 = np.zeros(self.m) if u0 is None else self._check_u(u0)
         batch = np.broadcast_shapes(x0.shape[:-1], u0.shape[:-1])
         z = np.concatenate([np.broadcast_to(x0, batch + (self.n,)), np.broadcast_to(u0, batch + (self.m,))], axis=-1)
@@ -331,7 +363,7 @@ class ControlAffineModel:
         self, x0: npt.ArrayLike | None = None, u0: npt.ArrayLike | None = None, name: str | None = None
     ) -> ControlAffineModel:
         r"""The affine model :math:`\dot x \approx \dot x(x_0,u_0) + A (x-x_0) + B (u-u_0)` as a model."""
-        x0 = np.zeros(self.n) if x0 is None else self._check_x(x0)
+        x0 = np.zeros(self.n) if x0 is None else self.as_states(x0)
         u0 = np.zeros(self.m) if u0 is None else self._check_u(u0)
         A, B = self.linearize(x0, u0)
         c = self.x_dot(x0, u0) - A @ x0 - B @ u0

@@ -127,7 +127,7 @@ class ClfCbfQP:
 
     def solve(self, x: npt.ArrayLike, t: float = 0.0) -> ClfCbfResult:
         """The QP at state ``x`` (and time ``t`` for time-varying conditions)."""
-        x = np.asarray(x, dtype=np.float64)
+        x = self.model.as_states(x)
         m = self.model.m
         V, A, b = self._rows(x[None], t)
         F = np.zeros(m + 1) if self.F is None else np.asarray(self.F(x) if callable(self.F) else self.F, float)
@@ -160,7 +160,7 @@ class ClfCbfQP:
         Each problem is solved exactly (:meth:`shields.solvers.Solver.minimize_batch`); ``F`` and
         ``input_bounds``, when callables, get the (B, n) states and return (B, m + 1) and (B, m) arrays.
         """
-        x = np.asarray(x, dtype=np.float64)
+        x = self.model.as_states(x)
         n_b, m = x.shape[0], self.model.m
         _, A, b = self._rows(x, t)
         if self.F is None:

@@ -129,8 +129,8 @@ class CBFCondition(Condition):
         super().__init__(barrier, model)
         if self.r != 1:
             raise RelativeDegreeError(
-                f"CBFShield needs a barrier of relative degree 1, but {barrier.name!r} has relative degree "
-                f"{self.r}: use ECBFShield with {self.r} gains"
+                f"a CBF condition (CBFShield, ClfCbfQP) needs a barrier of relative degree 1, but "
+                f"{barrier.name!r} has relative degree {self.r}: use ECBFShield with {self.r} gains"
             )
         self.gamma = _positive("gamma", gamma)
 
@@ -179,9 +179,14 @@ def hocbf_gains(class_k: Sequence[float]) -> Array:
     :math:`\psi_r = \prod_i (d/dt + k_i)\, h`, so the ECBF gains are the
     coefficients of :math:`\prod_i (s + k_i)` (remark D.1): :math:`K_b = [c_0, \dots, c_{r-1}]`.
     """
-    k = np.asarray(class_k, dtype=np.float64)
-    if np.any(k <= 0) or not np.all(np.isfinite(k)):
-        raise ParameterError(f"HOCBF class-K gains must be positive and finite, got {k.tolist()}")
+    try:
+        k = np.asarray(class_k, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError) as e:
+        raise ParameterError(f"HOCBF class-K gains must be numbers [k_1, ..., k_r], got {class_k!r}") from e
+    if k.size == 0 or np.any(k <= 0) or not np.all(np.isfinite(k)):
+        raise ParameterError(
+            f"HOCBF class-K gains must be one or more positive finite numbers [k_1, ..., k_r], got {k.tolist()}"
+        )
     poly = np.poly(-k)  # highest power first, leading 1
     return poly[1:][::-1].copy()
 

@@ -158,3 +158,13 @@ def test_bad_models_and_barriers_raise_clear_errors() -> None:
         other.relative_degree(model)
     with pytest.raises(ParameterError, match="dt must be"):
         model.discretize(-0.1)
+    with pytest.raises(ParameterError, match=r"inputs \['u'\] in f make the model not control-affine"):
+        ControlAffineModel.from_sympy([x, v], [u], [v, u**2], [[0], [1]])
+    with pytest.raises(ParameterError, match="g a matrix of 2 rows of 1 entries"):  # ragged: SymPy's bare message
+        ControlAffineModel.from_sympy([x, v], [u], [v, 0], [[0, 1], [1]])
+    wall = Barrier(1 - x, [x, v], name="wall")
+    for evaluate in (wall.value, lambda s: wall.eta(model, s), model.f, lambda s: model.linearize(s)):
+        with pytest.raises(ParameterError, match=r"has 2 entries \['x', 'v'\] .*got shape \(1,\)"):
+            evaluate([0.5])  # a TypeError from the compiled function before
+    with pytest.raises(ParameterError, match="must be numbers"):
+        wall.value("up")

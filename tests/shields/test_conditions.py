@@ -175,6 +175,8 @@ def test_dcbf_on_a_nonlinear_model_has_second_order_local_error() -> None:
         (lambda: DCBFCondition(WALL, DI, gamma_d=0.0, dt=0.1), r"gamma_d must be in \(0, 1\]"),
         (lambda: DCBFCondition(WALL, DI, gamma_d=1.5, dt=0.1), r"gamma_d must be in \(0, 1\]"),
         (lambda: hocbf_gains([1.0, -2.0]), "positive"),
+        (lambda: hocbf_gains([]), r"one or more positive finite numbers .*got \[\]"),
+        (lambda: hocbf_gains(["a"]), r"must be numbers \[k_1, ..., k_r\], got \['a'\]"),
     ],
 )
 def test_bad_parameters_raise_naming_the_value(make, match: str) -> None:
@@ -185,6 +187,8 @@ def test_bad_parameters_raise_naming_the_value(make, match: str) -> None:
 def test_cbf_on_a_relative_degree_two_barrier_suggests_ecbf() -> None:
     with pytest.raises(RelativeDegreeError, match="relative degree 2: use ECBFShield with 2 gains"):
         CBFCondition(WALL, DI, gamma=1.0)
+    with pytest.raises(RelativeDegreeError, match=r"\(CBFShield, ClfCbfQP\) needs a barrier of relative degree 1"):
+        CBFCondition(WALL, DI, gamma=1.0)  # the message names both users of the condition, not CBFShield alone
 
 
 def _plant_conditions():
