@@ -142,7 +142,7 @@ class Barrier:
 
     # ---------------------------------------------------------------- value
     def _state_array(self, x: npt.ArrayLike) -> Array:
-        return state_array(x, self.states, f"barrier {self.name!r}")
+        return state_array(x, self.states, "barrier", self.name)
 
     def value(self, x: npt.ArrayLike) -> Array:
         """h(x): a float array of shape () for one state or (B,) for a batch."""

@@ -59,17 +59,17 @@ def _states_only(exprs: Sequence[sp.Expr], states: Sequence[sp.Symbol], inputs: 
             )
 
 
-def state_array(x: npt.ArrayLike, states: Sequence[sp.Symbol], owner: str) -> Array:
+def state_array(x: npt.ArrayLike, states: Sequence[sp.Symbol], owner: str, name: str) -> Array:
     """``x`` as floats whose last axis holds ``states`` (one state, or a batch (B, n)); anything else raises
-    :class:`ParameterError` naming the states of ``owner`` (a model or a barrier)."""
+    :class:`ParameterError` naming the states of the ``owner`` (``"model"``, ``"barrier"``) called ``name``."""
     n = len(states)
     try:
         a = np.asarray(x, dtype=np.float64)
     except (TypeError, ValueError) as e:
-        raise ParameterError(f"a state of {owner} must be numbers, got {x!r}") from e
+        raise ParameterError(f"a state of {owner} {name!r} must be numbers, got {x!r}") from e
     if a.shape[-1:] != (n,):
         raise ParameterError(
-            f"a state of {owner} has {n} entries {[str(s) for s in states]} (a batch: shape (B, {n})), "
+            f"a state of {owner} {name!r} has {n} entries {[str(s) for s in states]} (a batch: shape (B, {n})), "
             f"got shape {a.shape}"
         )
     return a
@@ -300,7 +300,7 @@ class ControlAffineModel:
     def as_states(self, x: npt.ArrayLike) -> Array:
         """``x`` as one state (n,) or a batch (B, n) of this model, floats; another shape raises
         :class:`ParameterError` naming the states."""
-        return state_array(x, self.states, f"model {self.name!r}")
+        return state_array(x, self.states, "model", self.name)
 
     def _check_u(self, u: npt.ArrayLike) -> Array:
         u = np.asarray(u, dtype=np.float64)

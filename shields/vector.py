@@ -68,6 +68,7 @@ class VectorShield(VectorWrapper):
         self.total_interventions = 0
         self.total_infeasible = 0
         self._warned = False
+        self._layout: dict[str, Any] | None = None
 
     def certify(self, actions: npt.ArrayLike, rows: Array | None = None) -> tuple[Array, dict[str, Any]]:
         """Certified actions for the envs ``rows`` (default all) at their current states, and the report."""
@@ -103,7 +104,9 @@ class VectorShield(VectorWrapper):
         u, report = self.certify(actions)
         obs, reward, terminated, truncated, info = self.env.step(u)
         info = dict(info)
-        info["shield"], info["_shield"] = _vector_info(report, self.num_envs)
+        if self._layout is None:  # the same keys and common values at every step: built once
+            self._layout = _vector_layout(report, self.num_envs)
+        info["shield"], info["_shield"] = {**report, **self._layout}, _all_on(self.num_envs)
         return obs, reward, terminated, truncated, info
 
     def step_rows(self, actions: npt.ArrayLike, rows: Array) -> tuple[Array, Array, dict[str, Any]]:
@@ -115,16 +118,14 @@ class VectorShield(VectorWrapper):
         return reward, terminated, report
 
 
-def _vector_info(report: dict[str, Any], n: int) -> tuple[dict[str, Any], npt.NDArray[np.bool_]]:
-    """``info["shield"]`` and its mask as Gymnasium's vector envs nest a sub-dict of the envs' infos: every
-    value an array over the ``n`` envs (a value common to all, such as the condition's name, repeated),
-    each key with its ``_key`` mask (all True: every env reports at every step)."""
+def _vector_layout(report: dict[str, Any], n: int) -> dict[str, Any]:
+    """What turns a batch report into ``info["shield"]`` as Gymnasium's vector envs nest a sub-dict of the
+    envs' infos: each key's ``_key`` mask (all True: every env reports at every step) and, for a value common
+    to all envs (the condition's name), that value repeated in an array over the ``n`` envs."""
     mask = _all_on(n)
-    out: dict[str, Any] = {}
-    for key, v in report.items():
-        out[key] = v if isinstance(v, np.ndarray) else _repeated(v, n)
-        out[f"_{key}"] = mask
-    return out, mask
+    out: dict[str, Any] = {f"_{key}": mask for key in report}
+    out.update({key: _repeated(v, n) for key, v in report.items() if not isinstance(v, np.ndarray)})
+    return out
 
 
 @functools.lru_cache(maxsize=16)
