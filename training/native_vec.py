@@ -69,11 +69,21 @@ class NativeVecEnv(VecEnv):
 
     # ----------------------------------------------------------- VecEnv API
     def reset(self) -> VecEnvObs:
+        """Reset every env with its seed and its options (SB3's ``seed`` / ``set_options``, used once), one
+        call of the vector env per distinct options."""
         seeds = [s for s in self._seeds] if any(s is not None for s in self._seeds) else None
-        obs, _ = self.base.reset(seed=seeds)  # type: ignore[arg-type]
+        groups: list[tuple[dict[str, Any], list[int]]] = []
+        for i, options in enumerate(self._options):
+            same = [g for g in groups if g[0] == options]
+            same[0][1].append(i) if same else groups.append((options, [i]))
+        for options, rows in groups:
+            mask = np.zeros(self.num_envs, dtype=bool)
+            mask[rows] = True
+            self.base.reset(seed=seeds, options={**options, "reset_mask": mask})  # type: ignore[arg-type]
         self._reset_seeds()
+        self._reset_options()
         self._episode_cost[:] = 0.0
-        return obs
+        return self.base.observations()
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = np.asarray(actions)

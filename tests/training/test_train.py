@@ -11,7 +11,7 @@ from stable_baselines3 import PPO
 
 from safe_envs import ParameterError, RelativeDegreeError
 from training.compare import compare, evaluate_policy_episodes, load_obs_rms
-from training.train import TrainConfig, load_train_config, train
+from training.train import TrainConfig, load_train_config, make_vec_env, train
 
 CONFIG = Path(__file__).resolve().parents[2] / "configs" / "train" / "rwp_ppo_ecbf.yaml"
 BUDGET = 2048  # agent steps = 20 480 plant steps: seconds
@@ -96,8 +96,6 @@ def test_errors(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("path", sorted((CONFIG.parent).glob("*.yaml")), ids=lambda p: p.stem)
 def test_shipped_training_configs_load_and_build(path: Path) -> None:
-    from training.train import make_vec_env
-
     cfg = load_train_config(path)
     venv = make_vec_env(dataclasses.replace(cfg, n_envs=1))
     obs = venv.reset()
@@ -125,3 +123,26 @@ def test_native_vector_env_trains_with_the_same_safety_counts(tmp_path: Path, sh
         assert list((tmp_path / vec_env / "monitor").glob("*.monitor.csv"))
     assert counts["native"] == counts["dummy"]
     assert (counts["dummy"][3] > 0) if shielded else (counts["dummy"][0] > 0)
+
+
+def test_native_vector_env_takes_sb3_reset_options_as_dummy_vec_env_does() -> None:
+    """SB3's ``set_options`` (one dict for all, or one per env) reaches each env's next reset, once."""
+    import numpy as np
+
+    cfg = dataclasses.replace(load_train_config(CONFIG), n_envs=3, shield=None)
+    dummy, native = make_vec_env(cfg), make_vec_env(dataclasses.replace(cfg, vec_env="native"))
+    states = [{"state": [0.01 * i, 0.0, 0.0]} for i in range(3)]
+    for options in ({"initial_state": "thesis"}, states, [states[0], {}, states[0]]):
+        obs = []
+        for venv in (dummy, native):
+            venv.seed(4)
+            venv.set_options(options)
+            obs.append(venv.reset())
+        np.testing.assert_allclose(obs[1], obs[0], rtol=0, atol=1e-12)
+        if options is states:
+            np.testing.assert_allclose(obs[1][:, 0], [0.0, 0.01, 0.02], atol=1e-12)  # observations: alpha first
+    native.set_options({"initial_state": "thesis"})
+    native.reset()
+    native.seed(5)
+    a, b = native.reset(), native.reset()  # the options were used once: random initial states again
+    assert not np.allclose(a, b) and not np.allclose(a[0], obs[1][0])
