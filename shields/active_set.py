@@ -155,7 +155,8 @@ def _solve_one(
     C = np.zeros((K, n))
     e = np.zeros(K)
     for j in range(k):
-        C[j] = A[j]
+        for c in range(n):
+            C[j, c] = A[j, c]
         e[j] = b[j]
     j = k
     for c in range(n):
@@ -169,11 +170,18 @@ def _solve_one(
     Ct = np.zeros((K, n))
     live = np.ones(K, dtype=np.bool_)
     impossible = False
-    for j in range(K):
-        _forward(L, C[j], Ct[j])
-        nrm = np.sqrt(_dot(Ct[j], Ct[j]))
+    for j in range(K):  # (element loops: row views cost more than the arithmetic here)
+        nrm = 0.0
+        for i in range(n):  # row j of C L^-T, and its squared norm summed in order
+            s = C[j, i]
+            for c in range(i):
+                s -= L[i, c] * Ct[j, c]
+            Ct[j, i] = s / L[i, i]
+            nrm += Ct[j, i] * Ct[j, i]
+        nrm = np.sqrt(nrm)
         if nrm > 0.0:
-            Ct[j] /= nrm
+            for c in range(n):
+                Ct[j, c] /= nrm
             e[j] /= nrm
         else:  # an input-free row 0 >= e
             live[j] = False
@@ -260,20 +268,23 @@ def _restore_one(
     """The restoration QP of one problem in [z, sigma] (see :func:`restore_batch`), z into ``z``."""
     k, m = A.shape
     H = np.zeros((m + k, m + k))
-    H[:m, :m] = P
     f = np.zeros(m + k)
-    f[:m] = q
     C = np.zeros((k, m + k))
-    C[:, :m] = A
     low = np.zeros(m + k)
     high = np.full(m + k, np.inf)
-    low[:m], high[:m] = lo, hi
+    for i in range(m):
+        for c in range(m):
+            H[i, c] = P[i, c]
+        f[i], low[i], high[i] = q[i], lo[i], hi[i]
     for j in range(k):
+        for c in range(m):
+            C[j, c] = A[j, c]
         H[m + j, m + j] = 2.0 * rho
         C[j, m + j] = 1.0
     w = np.empty(m + k)
     status, steps = _solve_one(H, f, C, b, low, high, w, max_iter)
-    z[:] = w[:m]
+    for i in range(m):
+        z[i] = w[i]
     return status, steps
 
 
