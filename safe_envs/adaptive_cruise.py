@@ -19,7 +19,7 @@ import dataclasses
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import numpy.typing as npt
@@ -39,6 +39,11 @@ u_acc = sp.Symbol("u", real=True)
 @dataclass(frozen=True)
 class VehicleParams:
     """Host vehicle of section 6.4.3.2 (SI units)."""
+
+    #: parameters of either sign (the others must be positive; see :func:`safe_envs.base.replace_params`)
+    ANY_SIGN: ClassVar[tuple[str, ...]] = ("wind_speed",)
+    #: parameters that may be zero (the others must be positive)
+    ZERO_ALLOWED: ClassVar[tuple[str, ...]] = ("drag_coefficient",)
 
     mass: float = 1500.0  # kg, M_h
     command_mass: float = 1500.0  # kg, mass the command u = F_w / M converts with (the nominal M_h)

@@ -36,7 +36,15 @@ from safe_envs.integrators import rk4
 from safe_envs.kernels import batch_function
 from safe_envs.model import ControlAffineModel, Dynamics, compile_scalar_tuple
 
-__all__ = ["SafeControlEnv", "PlantViews", "replace_params", "check_dt", "check_reset_options", "DYNAMICS"]
+__all__ = [
+    "SafeControlEnv",
+    "PlantViews",
+    "replace_params",
+    "check_param_sign",
+    "check_dt",
+    "check_reset_options",
+    "DYNAMICS",
+]
 
 Array = npt.NDArray[np.float64]
 P = TypeVar("P")
@@ -55,7 +63,24 @@ def replace_params(params: P, overrides: Mapping[str, float] | None) -> P:
     for k, v in overrides.items():
         if not isinstance(v, (int, float)) or not math.isfinite(float(v)):
             raise ParameterError(f"parameter {k!r} must be a finite number, got {v!r}")
+        check_param_sign(type(params), k, np.array([float(v)]))
     return dataclasses.replace(params, **{k: float(v) for k, v in overrides.items()})  # type: ignore[type-var]
+
+
+def check_param_sign(cls: type, name: str, values: Array) -> None:
+    """Raise :class:`ParameterError` unless the values of parameter ``name`` of the parameter class ``cls``
+    have its sign: positive (masses, lengths, gains, limits), >= 0 for those in ``cls.ZERO_ALLOWED``
+    (dampings, drag, a delay, gravity), any for those in ``cls.ANY_SIGN`` (offsets, signed positions)."""
+    if name in getattr(cls, "ANY_SIGN", ()):
+        return
+    zero_ok = name in getattr(cls, "ZERO_ALLOWED", ())
+    bad = values[values < 0.0] if zero_ok else values[values <= 0.0]
+    if bad.size:
+        default = getattr(cls, name, None)
+        raise ParameterError(
+            f"parameter {name!r} of {cls.__name__} must be {'>= 0' if zero_ok else '> 0'} (default {default}), "
+            f"got {float(bad[0])!r}"
+        )
 
 
 def check_dt(dt: float, substeps: int) -> None:

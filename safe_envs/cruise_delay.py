@@ -21,7 +21,7 @@ from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Any
+from typing import Any, ClassVar
 
 import numba
 import numpy as np
@@ -42,6 +42,9 @@ u_th = sp.Symbol("u_th", real=True)
 @dataclass(frozen=True)
 class ThrottleVehicleParams:
     """Identified vehicle of (6.59)."""
+
+    #: parameters that may be zero (the others must be positive)
+    ZERO_ALLOWED: ClassVar[tuple[str, ...]] = ("input_delay",)
 
     gain: float = 0.1788  # (m/s^2) per % of throttle
     pole: float = 0.2041  # 1/s

@@ -25,7 +25,7 @@ import dataclasses
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import numpy.typing as npt
@@ -46,6 +46,9 @@ u_th, u_br = sp.symbols("u_th u_br", real=True)
 @dataclass(frozen=True)
 class PedalVehicleParams:
     """Pedal-level vehicle (our stand-in for the thesis's Simulink vehicle)."""
+
+    #: parameters that may be zero (the others must be positive)
+    ZERO_ALLOWED: ClassVar[tuple[str, ...]] = ("rolling_resistance", "drag_coefficient")
 
     mass: float = 1500.0  # kg, M_h
     max_traction: float = 4.0  # m/s^2 at full throttle and low speed, A_th

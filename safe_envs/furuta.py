@@ -33,7 +33,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import numpy.typing as npt
@@ -59,6 +59,11 @@ STATE_UNITS = {"theta0": "rad", "theta1": "rad", "theta0_dot": "rad/s", "theta1_
 @dataclass(frozen=True)
 class FurutaParams:
     """Parameters of section 6.2.1 (SI units)."""
+
+    #: parameters of either sign (the others must be positive; see :func:`safe_envs.base.replace_params`)
+    ANY_SIGN: ClassVar[tuple[str, ...]] = ("arm_com",)
+    #: parameters that may be zero (the others must be positive)
+    ZERO_ALLOWED: ClassVar[tuple[str, ...]] = ("arm_damping", "pendulum_damping", "gravity")
 
     arm_mass: float = 0.393  # kg, m_0
     pendulum_mass: float = 0.068  # kg, m_1

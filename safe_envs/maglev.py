@@ -37,7 +37,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import numpy.typing as npt
@@ -72,6 +72,11 @@ STATE_UNITS = {
 @dataclass(frozen=True)
 class MaglevParams:
     """Parameters of section 6.3.1 (Tsujino et al. 1999) and the bounds of 6.3.2 (SI units)."""
+
+    #: parameters of either sign (the others must be positive; see :func:`safe_envs.base.replace_params`)
+    ANY_SIGN: ClassVar[tuple[str, ...]] = ("com_offset", "r1_rs", "r2_rs", "r3_rs")
+    #: parameters that may be zero (the others must be positive)
+    ZERO_ALLOWED: ClassVar[tuple[str, ...]] = ("gravity",)
 
     l1: float = 0.306  # m, l_1g
     l2: float = 0.203  # m, l_2g

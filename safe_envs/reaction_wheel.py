@@ -29,7 +29,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import numpy.typing as npt
@@ -57,6 +57,9 @@ STATE_UNITS = {"alpha": "rad", "alpha_dot": "rad/s", "theta_dot": "rad/s"}
 @dataclass(frozen=True)
 class ReactionWheelParams:
     """Parameters of section 6.1.1 (SI units)."""
+
+    #: parameters that may be zero (the others must be positive)
+    ZERO_ALLOWED: ClassVar[tuple[str, ...]] = ("gravity",)
 
     pendulum_mass: float = 0.117  # kg, m_p
     wheel_mass: float = 0.119  # kg, m_r

@@ -35,7 +35,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from safe_envs.base import RESET_OPTIONS, PlantViews, SafeControlEnv, check_reset_options
+from safe_envs.base import RESET_OPTIONS, PlantViews, SafeControlEnv, check_param_sign, check_reset_options
 from safe_envs.errors import ActionError, ParameterError, action_array, unknown_names
 from safe_envs.integrators import rk4_batch
 from safe_envs.kernels import batch_function, rk4_function, stage_times
@@ -180,6 +180,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
                 )
             if not np.all(np.isfinite(arr)):
                 raise ParameterError(f"parameter {name!r} must be finite, got {arr.tolist()}")
+            check_param_sign(type(self.template.params), name, arr.reshape(-1))
             self._theta[:, j] = arr
         #: every env has the template's parameters: integrate its true model, parameters folded in (faster)
         self._shared = bool(np.all(self._theta == self._theta_template))

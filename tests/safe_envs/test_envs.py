@@ -326,3 +326,29 @@ def test_a_state_that_is_not_finite_is_unsafe() -> None:
     assert env._info(False)["cost"] == 1.0
     env._set_state((0.0,) * len(env._xs))
     assert env._info(False)["cost"] == 0.0
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_a_parameter_of_the_wrong_sign_raises_naming_it(env_id: str) -> None:
+    """A negative mass or a zero length is refused with the default beside it; the parameters that may be
+    zero (dampings, drag, a delay, gravity) or of either sign (offsets, the maglev's signed positions) pass."""
+    import dataclasses
+
+    from safe_envs.base import replace_params
+
+    params = gym.make(env_id).unwrapped.params
+    cls = type(params)
+    fields = {f.name for f in dataclasses.fields(cls)}
+    any_sign, zero_ok = set(getattr(cls, "ANY_SIGN", ())), set(getattr(cls, "ZERO_ALLOWED", ()))
+    assert any_sign | zero_ok <= fields  # (a misspelt name would exempt nothing)
+    for name in sorted(fields):
+        default = getattr(params, name)
+        for value in (-abs(default) - 1.0, 0.0):
+            allowed = name in any_sign or (value == 0.0 and name in zero_ok)
+            if allowed:
+                replace_params(params, {name: value})
+            else:
+                with pytest.raises(ParameterError, match=rf"parameter '{name}' of {cls.__name__} must be"):
+                    replace_params(params, {name: value})
+    with pytest.raises(ParameterError, match="must be > 0"):  # through gym.make
+        gym.make(env_id, params={sorted(fields - any_sign - zero_ok)[0]: -1.0})

@@ -337,3 +337,10 @@ def test_memory_is_what_the_observation_shows_and_unknown_names_are_listed() -> 
     assert np.all(venv.memory("sent") == 10.0)
     with pytest.raises(ParameterError, match=r"unknown memory .*'nope'.*valid names are \['fifo', 'sent'\]"):
         venv.memory("nope")
+
+
+def test_a_per_env_parameter_of_the_wrong_sign_raises_naming_it() -> None:
+    venv = make_vec(FURUTA, 3)
+    with pytest.raises(ParameterError, match=r"'arm_mass' of FurutaParams must be > 0 \(default 0.393\), got -0.1"):
+        venv.unwrapped.set_params(arm_mass=[0.4, -0.1, 0.5])
+    venv.unwrapped.set_params(arm_damping=[0.0, 1e-4, 2e-4])  # a damping may be zero
