@@ -27,7 +27,7 @@ import numpy as np
 import yaml
 
 from safe_envs.barrier import margin
-from safe_envs.errors import ParameterError
+from safe_envs.errors import ParameterError, unknown_names
 from shields.errors import ShieldInfeasibleWarning
 
 __all__ = ["evaluate_policy_episodes", "compare", "EvalResult"]
@@ -127,8 +127,9 @@ def _with_dynamics(cfg: Any, dynamics: Any) -> Any:
         return dataclasses.replace(cfg, env_kwargs={**cfg.env_kwargs, "dynamics": dynamics})
     name, factor = dynamics
     nominal = gym.make(cfg.env_id, **cfg.env_kwargs).unwrapped.nominal_params
-    if not hasattr(nominal, name):
-        raise ParameterError(f"sweep names unknown parameter {name!r} of {type(nominal).__name__}")
+    fields = {f.name for f in dataclasses.fields(nominal)}
+    if name not in fields:
+        raise unknown_names(f"sweep parameter of {type(nominal).__name__}", {name}, fields)
     params = {**dict(cfg.env_kwargs.get("params") or {}), name: float(getattr(nominal, name)) * float(factor)}
     return dataclasses.replace(cfg, env_kwargs={**cfg.env_kwargs, "dynamics": "nominal", "params": params})
 

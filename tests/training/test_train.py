@@ -61,8 +61,10 @@ def test_compare_sweeps_a_parameter(shielded_run: tuple[Path, dict], tmp_path: P
     heavy = [r for r in rows if r[1] == "pendulum_mass x1.5" and r[0] == "learned, no shield"][0]
     light = [r for r in rows if r[1] == "pendulum_mass x0.8" and r[0] == "learned, no shield"][0]
     assert heavy[2] != light[2]  # the plant changed
-    with pytest.raises(ParameterError, match="pendulum_mas"):
+    with pytest.raises(ParameterError, match=r"\['pendulum_mas'\]; valid names are \[.*'pendulum_mass'"):
         compare(out, episodes=1, out=tmp_path, progress=False, sweep=("pendulum_mas", [1.0]))
+    with pytest.raises(ParameterError, match="'pendulum_mass' of ReactionWheelParams must be > 0"):
+        compare(out, episodes=1, out=tmp_path, progress=False, sweep=("pendulum_mass", [0.0]))
 
 
 def test_compare_writes_the_table(shielded_run: tuple[Path, dict]) -> None:
