@@ -21,7 +21,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from functools import lru_cache
 from typing import Any, ClassVar, TypeVar
 
@@ -40,6 +40,7 @@ __all__ = [
     "SafeControlEnv",
     "PlantViews",
     "replace_params",
+    "check_param_names",
     "check_param_sign",
     "check_dt",
     "check_reset_options",
@@ -56,15 +57,21 @@ def replace_params(params: P, overrides: Mapping[str, float] | None) -> P:
     """Return ``params`` with fields replaced by name; unknown names raise :class:`ParameterError`."""
     if not overrides:
         return params
-    names = {f.name for f in dataclasses.fields(params)}  # type: ignore[arg-type]
-    bad = set(overrides) - names
-    if bad:
-        raise unknown_names(f"parameter(s) of {type(params).__name__}", bad, names)
+    check_param_names(params, overrides)
     for k, v in overrides.items():
         if not isinstance(v, (int, float)) or not math.isfinite(float(v)):
             raise ParameterError(f"parameter {k!r} must be a finite number, got {v!r}")
         check_param_sign(type(params), k, np.array([float(v)]))
     return dataclasses.replace(params, **{k: float(v) for k, v in overrides.items()})  # type: ignore[type-var]
+
+
+def check_param_names(params: object, names: Iterable[str], what: str = "parameter(s)") -> None:
+    """Raise :class:`ParameterError` listing the valid names when one of ``names`` is not a field of the
+    parameter dataclass ``params`` (a derived property such as an inertia is not one)."""
+    fields = {f.name for f in dataclasses.fields(params)}  # type: ignore[arg-type]
+    bad = set(names) - fields
+    if bad:
+        raise unknown_names(f"{what} of {type(params).__name__}", bad, fields)
 
 
 def check_param_sign(cls: type, name: str, values: Array) -> None:

@@ -16,6 +16,7 @@ __all__ = [
     "ActionError",
     "RelativeDegreeError",
     "action_array",
+    "float_array",
 ]
 
 
@@ -45,10 +46,17 @@ def unknown_names(kind: str, given: object, allowed: object) -> ParameterError:
     return ParameterError(f"unknown {kind} {given_s}; valid names are {allowed_s}")
 
 
-def action_array(action: npt.ArrayLike, what: str = "action") -> npt.NDArray[np.float64]:
-    """``action`` as a float array; a value that is not numbers (a string, None, a ragged list) raises
-    :class:`ActionError` naming it."""
+def float_array(
+    value: npt.ArrayLike, what: str, must: str = "must be numbers", error: type[ShieldgymError] = ParameterError
+) -> npt.NDArray[np.float64]:
+    """``value`` as a float array; a value that is not numbers (a string, None, a ragged list) raises ``error``:
+    "``what`` ``must``, got ``value``"."""
     try:
-        return np.asarray(action, dtype=np.float64)
+        return np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as e:
-        raise ActionError(f"{what} must be numbers, got {action!r} ({type(action).__name__})") from e
+        raise error(f"{what} {must}, got {value!r} ({type(value).__name__})") from e
+
+
+def action_array(action: npt.ArrayLike, what: str = "action") -> npt.NDArray[np.float64]:
+    """``action`` as a float array; one that is not numbers raises :class:`ActionError` naming it."""
+    return float_array(action, what, error=ActionError)

@@ -23,7 +23,7 @@ import numpy.typing as npt
 import scipy.linalg
 import sympy as sp
 
-from safe_envs.errors import ParameterError
+from safe_envs.errors import ParameterError, float_array
 from safe_envs.expm import expm_batch
 from safe_envs.kernels import batch_function, rk4_function
 
@@ -63,10 +63,10 @@ def state_array(x: npt.ArrayLike, states: Sequence[sp.Symbol], owner: str, name:
     """``x`` as floats whose last axis holds ``states`` (one state, or a batch (B, n)); anything else raises
     :class:`ParameterError` naming the states of the ``owner`` (``"model"``, ``"barrier"``) called ``name``."""
     n = len(states)
-    try:
-        a = np.asarray(x, dtype=np.float64)
-    except (TypeError, ValueError) as e:
-        raise ParameterError(f"a state of {owner} {name!r} must be numbers, got {x!r}") from e
+    if type(x) is np.ndarray and x.dtype == np.float64:  # (the usual case: no message to format)
+        a = x
+    else:
+        a = float_array(x, f"a state of {owner} {name!r}")
     if a.shape[-1:] != (n,):
         raise ParameterError(
             f"a state of {owner} {name!r} has {n} entries {[str(s) for s in states]} (a batch: shape (B, {n})), "

@@ -30,7 +30,7 @@ import numpy.typing as npt
 import sympy as sp
 
 from safe_envs.barrier import Barrier
-from safe_envs.errors import ParameterError, RelativeDegreeError
+from safe_envs.errors import ParameterError, RelativeDegreeError, float_array
 from safe_envs.kernels import affine_map, batch_function
 from safe_envs.model import ControlAffineModel, compile_scalar_tuple, compile_vector, zoh
 
@@ -148,10 +148,7 @@ def check_hurwitz_gains(gains: Sequence[float], r: int, name: str) -> Array:
     Raises :class:`ParameterError` naming the gains and, when they are not
     Hurwitz, the closed-loop poles.
     """
-    try:
-        k = np.asarray(gains, dtype=np.float64).reshape(-1)
-    except (TypeError, ValueError) as e:
-        raise ParameterError(f"gains must be {r} numbers K_b = [k_0, ..., k_{r - 1}], got {gains!r}") from e
+    k = float_array(gains, "gains", f"must be {r} numbers K_b = [k_0, ..., k_{r - 1}]").reshape(-1)
     if k.size != r:
         raise ParameterError(
             f"gains {k.tolist()} have length {k.size}, but barrier {name!r} has "
@@ -179,10 +176,7 @@ def hocbf_gains(class_k: Sequence[float]) -> Array:
     :math:`\psi_r = \prod_i (d/dt + k_i)\, h`, so the ECBF gains are the
     coefficients of :math:`\prod_i (s + k_i)` (remark D.1): :math:`K_b = [c_0, \dots, c_{r-1}]`.
     """
-    try:
-        k = np.asarray(class_k, dtype=np.float64).reshape(-1)
-    except (TypeError, ValueError) as e:
-        raise ParameterError(f"HOCBF class-K gains must be numbers [k_1, ..., k_r], got {class_k!r}") from e
+    k = float_array(class_k, "HOCBF class-K gains", "must be numbers [k_1, ..., k_r]").reshape(-1)
     if k.size == 0 or np.any(k <= 0) or not np.all(np.isfinite(k)):
         raise ParameterError(
             f"HOCBF class-K gains must be one or more positive finite numbers [k_1, ..., k_r], got {k.tolist()}"

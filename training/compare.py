@@ -27,7 +27,8 @@ import numpy as np
 import yaml
 
 from safe_envs.barrier import margin
-from safe_envs.errors import ParameterError, unknown_names
+from safe_envs.base import check_param_names
+from safe_envs.errors import ParameterError
 from shields.errors import ShieldInfeasibleWarning
 
 __all__ = ["evaluate_policy_episodes", "compare", "EvalResult"]
@@ -127,9 +128,7 @@ def _with_dynamics(cfg: Any, dynamics: Any) -> Any:
         return dataclasses.replace(cfg, env_kwargs={**cfg.env_kwargs, "dynamics": dynamics})
     name, factor = dynamics
     nominal = gym.make(cfg.env_id, **cfg.env_kwargs).unwrapped.nominal_params
-    fields = {f.name for f in dataclasses.fields(nominal)}
-    if name not in fields:
-        raise unknown_names(f"sweep parameter of {type(nominal).__name__}", {name}, fields)
+    check_param_names(nominal, [name], "sweep parameter")
     params = {**dict(cfg.env_kwargs.get("params") or {}), name: float(getattr(nominal, name)) * float(factor)}
     return dataclasses.replace(cfg, env_kwargs={**cfg.env_kwargs, "dynamics": "nominal", "params": params})
 

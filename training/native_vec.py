@@ -74,8 +74,12 @@ class NativeVecEnv(VecEnv):
         seeds = [s for s in self._seeds] if any(s is not None for s in self._seeds) else None
         groups: list[tuple[dict[str, Any], list[int]]] = []
         for i, options in enumerate(self._options):
-            same = [g for g in groups if g[0] == options]
-            same[0][1].append(i) if same else groups.append((options, [i]))
+            for given, rows in groups:
+                if given == options:
+                    rows.append(i)
+                    break
+            else:
+                groups.append((options, [i]))
         for options, rows in groups:
             mask = np.zeros(self.num_envs, dtype=bool)
             mask[rows] = True
