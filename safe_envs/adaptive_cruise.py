@@ -165,3 +165,13 @@ class AdaptiveCruiseEnv(CruiseEnv):
 
     def _initial_state_batch(self, rngs: Sequence[np.random.Generator], options: Mapping[str, Any]) -> Array:
         return self._cruise_initial(rngs, options, ())
+
+    def _backup_set(self) -> tuple[sp.Expr, ...]:
+        r"""{v_h <= tau_th b, h >= 0} with b = -u_low M_cmd / M the braking deceleration at the bound (m/s^2).
+
+        Under full braking :math:`\dot h = v_l - v_h + \tau_{th} (b + F_r / M) \ge 0` while
+        :math:`v_h \le \tau_{th} b` and :math:`v_l \ge 0`, and :math:`v_h` only falls: h never decreases."""
+        p = self.nominal_params
+        b = -float(self.action_space.low[0]) * p.command_mass / p.mass
+        tau = p.time_headway
+        return (tau * b - v_h, x_r - tau * v_h)

@@ -31,6 +31,7 @@ import numpy as np
 import numpy.typing as npt
 import sympy as sp
 
+from safe_envs.backup import BackupLaw
 from safe_envs.barrier import Barrier
 from safe_envs.base import SafeControlEnv
 from safe_envs.errors import ParameterError
@@ -165,6 +166,12 @@ SCENARIOS: dict[str, CruiseScenario] = {
 }
 
 
+def worst_leader_decel(*extra: CruiseScenario) -> float:
+    """The hardest braking of the leader in the shipped scenarios (and ``extra`` ones), m/s^2 (> 0)."""
+    slopes = np.concatenate([s._slopes for s in (*SCENARIOS.values(), *extra)])
+    return float(max(-slopes.min(), 0.0))
+
+
 def headway_barrier(tau_th: float = TIME_HEADWAY, states: Sequence[sp.Symbol] = (v_h, x_r, v_l)) -> Barrier:
     """h = x_r - tau_th v_h (6.70), m."""
     return Barrier(x_r - tau_th * v_h, states, name="headway (6.70)")
@@ -194,6 +201,35 @@ class CruiseEnv(SafeControlEnv):
 
     def _reference(self, t: float) -> tuple[float, ...]:
         return (self.scenario.cruise_speed,)
+
+    #: seconds the backup law may take to bring the car into its backup set
+    BACKUP_HORIZON: ClassVar[float] = 10.0
+
+    def backup_law(self, leader_decel: float | None = None) -> BackupLaw:
+        """The backup law of :class:`shields.BackupShield`: the host brakes at its bound (the lowest action)
+        while, in the rollout, the leader brakes at ``leader_decel`` (m/s^2, default the hardest braking of
+        the shipped scenarios and this env's, :func:`worst_leader_decel`) until it stops.
+
+        The backup set is the plant's :meth:`_backup_set`, invariant under the braking law for any leader whose
+        speed stays >= 0."""
+        a = worst_leader_decel(self.scenario) if leader_decel is None else leader_decel
+        if isinstance(a, bool) or not isinstance(a, (int, float)) or not (np.isfinite(a) and a >= 0):
+            raise ParameterError(f"leader_decel must be a finite deceleration >= 0 (m/s^2), got {a!r}")
+        worst = sp.Piecewise((-float(a), v_l > 0), (0.0, True))
+
+        def rollout(x_dot: list[sp.Expr]) -> list[sp.Expr]:
+            return [e.subs(a_l, worst) for e in self._derivative_exprs(x_dot)]
+
+        low = tuple(float(v) for v in self.action_space.low)
+        n = self.model.n
+        return BackupLaw(
+            (0.0,) * n, low, None, self.BACKUP_HORIZON, self._backup_set(), rollout,
+            source=f"brake at the bound {low}, leader braking at {a} m/s^2",
+        )  # fmt: skip
+
+    def _backup_set(self) -> tuple[sp.Expr, ...]:
+        """The backup set {s_i(x) >= 0} of the braking law (plant-specific)."""
+        raise NotImplementedError
 
     def _cruise_initial(
         self, rngs: Sequence[np.random.Generator], options: Mapping[str, Any], extra: Sequence[float]

@@ -215,3 +215,16 @@ class CruiseDelayEnv(CruiseEnv):
 
     def _initial_state_batch(self, rngs: Sequence[np.random.Generator], options: Mapping[str, Any]) -> Array:
         return self._cruise_initial(rngs, options, ())
+
+    def _backup_set(self) -> tuple[sp.Expr, ...]:
+        r"""{x_r - v_h / a >= 0}, a the pole of (6.59) (1/s): the gap left after coasting to rest.
+
+        With the throttle at its lowest (:math:`u_{th} \le 0`), :math:`\tfrac{d}{dt}(x_r - v_h/a) =
+        v_l - b u_{th} / a \ge 0` for any leader with :math:`v_l \ge 0`, and
+        :math:`h = x_r - \tau_{th} v_h \ge x_r - v_h / a` because :math:`1/a \ge \tau_{th}`."""
+        p = self.nominal_params
+        if 1.0 / p.pole < p.time_headway:
+            raise ParameterError(
+                f"the delayed car's backup set needs 1 / pole >= time_headway, got 1 / {p.pole} < {p.time_headway} s"
+            )
+        return (x_r - v_h / p.pole,)

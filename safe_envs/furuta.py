@@ -179,6 +179,10 @@ class FurutaPendulumEnv(AngleLimitedEnv):
     reference_names = ("theta0_ref", "theta1_ref")
     ANGLE_INDEX = 1
     REFERENCE_INDEX = 1
+    BACKUP_GAIN = (-0.1812, -8.8716, -0.2146, -0.9226)  # (6.39)
+    BACKUP_SOURCE = "LQR (6.39), saturated"
+    BACKUP_SCALES = (3.0, 0.06, 3.0, 3.0)  # rad, rad, rad/s, rad/s
+    BACKUP_HORIZON = 2.0  # s: the LQR brings the arm back slowly
 
     true_dynamics = staticmethod(furuta_dynamics)
 

@@ -43,11 +43,12 @@ import numpy as np
 import numpy.typing as npt
 import sympy as sp
 
+from safe_envs.backup import BackupLaw, dlqr_gain
 from safe_envs.barrier import Barrier
 from safe_envs.base import SafeControlEnv, check_choice, initial_states_option, resolve_params
 from safe_envs.errors import ParameterError
 from safe_envs.kernels import batch_function
-from safe_envs.model import ControlAffineModel, Dynamics, compile_scalar_tuple, compile_vector
+from safe_envs.model import ControlAffineModel, Dynamics, compile_scalar_tuple, compile_vector, zoh
 
 __all__ = ["MaglevParams", "MaglevEnv", "maglev_model", "maglev_outputs", "STATES", "INPUTS"]
 
@@ -337,6 +338,36 @@ class MaglevEnv(SafeControlEnv):
         ph = w * (t - self.REFERENCE_START)
         signs = np.array(self._signs, dtype=float) * self.reference_amplitude
         return r, signs * w * math.cos(ph), -signs * w * w * math.sin(ph)
+
+    #: seconds the backup law may take to bring the plate into its backup set
+    BACKUP_HORIZON: ClassVar[float] = 0.2
+
+    def backup_law(self) -> BackupLaw:
+        r"""The backup law of :class:`shields.BackupShield`: the plate held at the centres of its bands.
+
+        The equilibrium :math:`x_{eq}` at rest with :math:`r_j = r_{j,rs}`; :math:`w_{eq}` solves
+        :math:`f(x_{eq}) + g(x_{eq}) w_{eq} = 0` (6.48)-(6.51); the gain is the discrete LQR (E.6)-(E.10) of the
+        ZOH linearization at ``dt`` with Bryson's weights (our choice: 1 / r_b^2 on x_v, 1 / (r_b / l_1)^2 on
+        the angles, 1 / (0.1 m/s)^2 and 1 / (1 rad/s)^2 on the rates, 1 / w_max^2 on each input), clipped to
+        0 <= w <= w_max (the magnets only pull).
+        """
+        p = self.nominal_params
+        x_eq = state_from_outputs(np.array(p.r_rs), p)
+        f, g = self.model.f(x_eq), self.model.g(x_eq)
+        w_eq = np.linalg.solve(g[3:], -f[3:])
+        A, B = self.model.linearize(x_eq, w_eq)
+        G, H = zoh(A, B, self.dt)
+        angle = p.r_b / p.l1
+        Q = np.diag(np.array([p.r_b, angle, angle, 0.1, 1.0, 1.0]) ** -2.0)
+        K = dlqr_gain(G, H, Q, np.eye(3) / p.w_max**2)
+        return BackupLaw(
+            tuple(x_eq.tolist()),
+            tuple(w_eq.tolist()),
+            tuple(map(tuple, K.tolist())),
+            self.BACKUP_HORIZON,
+            source="discrete LQR at the bands' centres, clipped to [0, w_max]",
+            weights=tuple(np.diag(Q).tolist()),
+        )
 
     def _initial_state_batch(self, rngs: Sequence[np.random.Generator], options: Mapping[str, Any]) -> Array:
         p = self.nominal_params

@@ -9,6 +9,7 @@ from typing import ClassVar
 import numpy as np
 import numpy.typing as npt
 
+from safe_envs.backup import BackupLaw
 from safe_envs.base import SafeControlEnv
 
 __all__ = ["AngleLimitedEnv"]
@@ -20,6 +21,24 @@ class AngleLimitedEnv(SafeControlEnv):
     ANGLE_INDEX: ClassVar[int] = 0
     REFERENCE_INDEX: ClassVar[int] = 0
     FALLEN_ANGLE: ClassVar[float] = math.pi / 4  # rad: beyond this the pendulum is lost
+    #: the thesis's LQR gains on the full state (u = -K x), the backup law of the backup-set shields
+    BACKUP_GAIN: ClassVar[tuple[float, ...]]
+    #: where BACKUP_GAIN is printed in the thesis
+    BACKUP_SOURCE: ClassVar[str] = ""
+    #: seconds the saturated LQR may take to bring the pendulum into its backup set
+    BACKUP_HORIZON: ClassVar[float] = 1.0
+    #: Bryson scales of the state (model units) for the backup set's Lyapunov weights 1 / scale^2: how far
+    #: each state may stray inside the backup set (our choice, measured: larger sets, shorter rollouts)
+    BACKUP_SCALES: ClassVar[tuple[float, ...]]
+
+    def backup_law(self) -> BackupLaw:
+        """The backup law of :class:`shields.BackupShield`: the thesis's LQR on the full state, saturated at the
+        bounds, ``u = clip(-K x)``; with the wheel speed (the arm angle) in the state it also brings it back."""
+        n, m = self.model.n, self.model.m
+        weights = tuple(1.0 / s**2 for s in self.BACKUP_SCALES)
+        return BackupLaw(
+            (0.0,) * n, (0.0,) * m, (self.BACKUP_GAIN,), self.BACKUP_HORIZON, source=self.BACKUP_SOURCE, weights=weights
+        )
 
     @property
     def angle_max(self) -> float:

@@ -188,6 +188,9 @@ class ReactionWheelPendulumEnv(AngleLimitedEnv):
     ENCODER_RESOLUTION = (2 * math.pi / 2048, 2 * math.pi / 230.7)  # rad: pendulum, wheel
     ANGLE_INDEX = 0
     REFERENCE_INDEX = 0
+    BACKUP_GAIN = (-3.906, -0.599, -0.0569)  # (6.12)
+    BACKUP_SOURCE = "LQR (6.12), saturated"
+    BACKUP_SCALES = (0.087, 1.0, 50.0)  # rad, rad/s, rad/s
 
     true_dynamics = staticmethod(reaction_wheel_dynamics)
 

@@ -30,9 +30,14 @@ __all__ = [
     "make_solver",
 ]
 
-from shields.wrapper import SHIELDS, CBFShield, DCBFShield, ECBFShield, RECBFShield, Shield, SMCBFShield  # noqa: E402
+from shields.wrapper import CBFShield, DCBFShield, ECBFShield, RECBFShield, Shield, SMCBFShield  # noqa: E402
 
 __all__ += ["SHIELDS", "CBFShield", "DCBFShield", "ECBFShield", "RECBFShield", "SMCBFShield", "Shield"]
+
+from shields.backup import BackupShield, lqr_level_set  # noqa: E402
+from shields.registry import SHIELDS  # noqa: E402
+
+__all__ += ["BackupShield", "lqr_level_set"]
 
 from shields.vector import VectorShield  # noqa: E402
 

@@ -24,7 +24,8 @@ from gymnasium.vector import VectorEnv, VectorWrapper
 from safe_envs.errors import ParameterError
 from safe_envs.vector import SafeControlVectorEnv
 from shields.errors import ShieldInfeasibleError, ShieldInfeasibleWarning
-from shields.wrapper import ON_INFEASIBLE, SHIELDS, Shield, _all_on
+from shields.registry import SHIELDS
+from shields.wrapper import ON_INFEASIBLE, _all_on
 
 __all__ = ["VectorShield"]
 
@@ -38,13 +39,13 @@ class VectorShield(VectorWrapper):
     ----------
     env : the vector env (possibly wrapped).
     shield : a name of :data:`shields.SHIELDS` (``"cbf"``, ``"ecbf"``, ``"recbf"``,
-        ``"smcbf"``, ``"dcbf"``) or a :class:`Shield` subclass.
+        ``"smcbf"``, ``"dcbf"``, ``"backup"``) or a shield class (:class:`Shield`, :class:`BackupShield`).
     **kwargs : the scalar shield's keyword arguments (``barriers``, ``gains``,
         ``solver``, ``margin``, ...); ``state_fn``, when given, maps the vector env
         to the states (N, n) to certify for (default its ``measured_state``).
     """
 
-    def __init__(self, env: VectorEnv, shield: str | type[Shield] = "ecbf", **kwargs: Any) -> None:
+    def __init__(self, env: VectorEnv, shield: str | type[Any] = "ecbf", **kwargs: Any) -> None:
         super().__init__(env)
         base = env.unwrapped
         if not isinstance(base, SafeControlVectorEnv):
@@ -61,7 +62,7 @@ class VectorShield(VectorWrapper):
         if on_infeasible not in ON_INFEASIBLE:
             raise ParameterError(f"on_infeasible must be one of {list(ON_INFEASIBLE)}, got {on_infeasible!r}")
         self.on_infeasible = on_infeasible
-        self.shield: Shield = shield(base.template, on_infeasible="ignore", **kwargs)
+        self.shield: Any = shield(base.template, on_infeasible="ignore", **kwargs)
         self.base: SafeControlVectorEnv = base
         #: ``state_fn(vector_env) -> (N, n)``: the states the shield certifies for (default the measured states)
         self.state_fn = state_fn if state_fn is not None else (lambda v: v.measured_state)
@@ -76,7 +77,11 @@ class VectorShield(VectorWrapper):
         if rows is not None:
             x, t = x[rows], t[rows]
             actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)[rows]
-        u, report = self.shield.certify_batch(actions, x, t)
+        kw = {}
+        if getattr(self.shield, "pending_fn", None) is not None:  # a backup shield on a plant with an input delay
+            pending = self.shield.pending_batch(self.base)
+            kw["pending"] = pending if rows is None else pending[rows]
+        u, report = self.shield.certify_batch(actions, x, t, **kw)
         self.total_interventions += int(np.count_nonzero(report["intervened"]))
         n_bad = len(u) - int(np.count_nonzero(report["feasible"]))
         if n_bad:

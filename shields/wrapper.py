@@ -72,7 +72,19 @@ from shields.errors import ShieldInfeasibleError, ShieldInfeasibleWarning
 from shields.fused import FusedCertifier
 from shields.solvers import ExplicitSolver, Solver, make_solver
 
-__all__ = ["Shield", "CBFShield", "ECBFShield", "RECBFShield", "SMCBFShield", "DCBFShield", "SHIELD_INFO_KEYS"]
+__all__ = [
+    "Shield",
+    "CBFShield",
+    "ECBFShield",
+    "RECBFShield",
+    "SMCBFShield",
+    "DCBFShield",
+    "SHIELD_INFO_KEYS",
+    "ON_INFEASIBLE",
+    "env_report",
+    "measured_state",
+    "resolve_model",
+]
 
 logger = logging.getLogger("shields")
 Array = npt.NDArray[np.float64]
@@ -192,13 +204,13 @@ class Shield(gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordConstructorArg
         base = env.unwrapped
         if not isinstance(env.action_space, gym.spaces.Box):
             raise ParameterError(f"a shield needs a Box action space, got {env.action_space!r}")
-        self.model: ControlAffineModel = self._resolve_model(model, base)
+        self.model: ControlAffineModel = resolve_model(model, base)
         if state_fn is None:
             if not hasattr(base, "measured_state"):
                 raise ParameterError(
                     f"{type(base).__name__} has no `measured_state`: pass state_fn=lambda env: <state of the model>"
                 )
-            state_fn = _measured_state
+            state_fn = measured_state
         self.state_fn: StateFn = state_fn
         period = dt if dt is not None else getattr(base, "dt", None)
         if period is not None and (not isinstance(period, (int, float)) or not math.isfinite(period) or period <= 0):
@@ -259,19 +271,6 @@ class Shield(gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordConstructorArg
         """The condition of barrier number ``k``."""
         raise NotImplementedError
 
-    @staticmethod
-    def _resolve_model(model: ControlAffineModel | None, base: gym.Env) -> ControlAffineModel:
-        if model is not None:
-            if not isinstance(model, ControlAffineModel):
-                raise ParameterError(f"model must be a safe_envs.ControlAffineModel, got {type(model).__name__}")
-            return model
-        m = getattr(base, "model", None)
-        if not isinstance(m, ControlAffineModel):
-            raise ParameterError(
-                f"{type(base).__name__} exposes no `model`: pass model= (a safe_envs.ControlAffineModel) and state_fn="
-            )
-        return m
-
     # ----------------------------------------------------------- numerics
     @property
     def time(self) -> float:
@@ -297,7 +296,7 @@ class Shield(gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordConstructorArg
         """
         a = _check_action(action, self.low.size)
         u, report = self._certify_checked(a[None], np.asarray(x, dtype=np.float64)[None], np.array([float(t)]))
-        return u[0], _one_env(report, 0)
+        return u[0], env_report(report, 0)
 
     def certify_batch(self, actions: npt.ArrayLike, x: npt.ArrayLike, t: npt.ArrayLike) -> tuple[Array, dict[str, Any]]:
         """The certified actions of a batch of envs: actions (B, m), states (B, n), times (B,) in s.
@@ -498,8 +497,23 @@ def _all_on(n: int) -> npt.NDArray[np.bool_]:
     return on
 
 
-def _measured_state(env: gym.Env) -> Array:
+def measured_state(env: gym.Env) -> Array:
+    """The default ``state_fn`` of the shields: the env's ``measured_state``."""
     return env.unwrapped.measured_state  # type: ignore[no-any-return, attr-defined]
+
+
+def resolve_model(model: ControlAffineModel | None, base: gym.Env) -> ControlAffineModel:
+    """The nominal model a shield uses: ``model`` (checked) or the env's ``model``."""
+    if model is not None:
+        if not isinstance(model, ControlAffineModel):
+            raise ParameterError(f"model must be a safe_envs.ControlAffineModel, got {type(model).__name__}")
+        return model
+    m = getattr(base, "model", None)
+    if not isinstance(m, ControlAffineModel):
+        raise ParameterError(
+            f"{type(base).__name__} exposes no `model`: pass model= (a safe_envs.ControlAffineModel) and state_fn="
+        )
+    return m
 
 
 def _check_action(action: npt.ArrayLike, m: int) -> Array:
@@ -511,7 +525,7 @@ def _check_action(action: npt.ArrayLike, m: int) -> Array:
     return a
 
 
-def _one_env(report: dict[str, Any], i: int) -> dict[str, Any]:
+def env_report(report: dict[str, Any], i: int) -> dict[str, Any]:
     """The report of env ``i`` of a batch report, with Python scalars where the scalar shield has them."""
     out: dict[str, Any] = {}
     for key, v in report.items():
@@ -634,13 +648,3 @@ class DCBFShield(Shield):
         if self.dt is None:
             raise ParameterError("DCBFShield needs the control period: the env has no `dt`; pass dt=")
         return DCBFCondition(barrier, self.model, self.gamma_d, self.dt)
-
-
-#: the shields by the name the configs use
-SHIELDS: dict[str, type[Shield]] = {
-    "cbf": CBFShield,
-    "ecbf": ECBFShield,
-    "recbf": RECBFShield,
-    "smcbf": SMCBFShield,
-    "dcbf": DCBFShield,
-}

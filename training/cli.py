@@ -146,7 +146,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
         print(json.dumps(replay(cfg, args.replay), indent=2))
         return 0
     out = args.out or Path("results/verify") / args.config.stem
-    report = verify(cfg, episodes=args.episodes, out=out, progress=not args.no_progress)
+    report = verify(cfg, episodes=args.episodes, out=out, progress=not args.no_progress, workers=args.workers)
     print(format_report(report))
     agents = f" --agents {' '.join(args.agents)}" if args.agents else ""
     print(
@@ -199,7 +199,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=None, help="output folder (default results/verify/<config name>)")
     p.add_argument("--replay", type=int, default=None, metavar="SEED", help="replay one episode in the scalar env")
     p.add_argument(
-        "--agents", nargs="+", default=None, help="override the config's agents (uniform, bang_bang, policy)"
+        "--agents", nargs="+", default=None, help="override the config's agents (uniform, bang_bang, greedy, policy)"
+    )
+    p.add_argument(
+        "--workers", type=int, default=1, help="processes that run the batches (default 1; the report is the same)"
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_verify)

@@ -35,7 +35,7 @@ from safe_envs.cruise_common import headway_barrier, v_h
 from safe_envs.errors import ParameterError
 from shields import ClfCbfQP
 from shields.errors import ShieldInfeasibleWarning
-from shields.wrapper import SHIELDS
+from shields.registry import SHIELDS
 from training.configs import config_fields
 from training.policies.base import NominalPolicy
 from training.policies.cruise import ClfCbfPolicy, SmithPIPolicy, smith_state_fn, smith_state_fn_batch

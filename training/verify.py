@@ -12,6 +12,9 @@ Agents (assigned to episodes in turn):
 
 * ``uniform``: a new uniformly random action at every plant step;
 * ``bang_bang``: one of the two action bounds per input, redrawn every ``hold`` seconds;
+* ``greedy``: the adversary: at each plant step the vertex of the action box that makes the smallest
+  barrier value of the nominal model's next sample smallest (``greedy_lookahead`` seconds held, default
+  one control period): the hardest cheap agent;
 * ``policy``: the config's nominal law (``policy:``, as in the thesis configs).
 
 The report: episodes with a violation (``h < 0`` at any plant step), the
@@ -23,6 +26,8 @@ shield reported infeasible, and a histogram of the episodes' worst margins.
 
 from __future__ import annotations
 
+import functools
+import itertools
 import json
 import warnings
 from dataclasses import dataclass, field
@@ -36,7 +41,7 @@ import yaml
 
 from safe_envs.barrier import margin
 from safe_envs.errors import ParameterError
-from safe_envs.vector import SafeControlVectorEnv, make_vector_env
+from safe_envs.vector import SafeControlVectorEnv, barrier_values_batch, make_vector_env
 from shields import VectorShield
 from shields.errors import ShieldInfeasibleWarning
 from training.configs import config_fields
@@ -51,10 +56,11 @@ __all__ = [
     "episode_uniform",
     "episode_params",
     "Agents",
+    "GreedyAdversary",
 ]
 
 Array = npt.NDArray[np.float64]
-AGENTS = ("uniform", "bang_bang", "policy")
+AGENTS = ("uniform", "bang_bang", "greedy", "policy")
 _MASK = np.uint64(0xFFFFFFFFFFFFFFFF)
 
 
@@ -72,6 +78,7 @@ class VerifyConfig:
     batch: int = 2048
     episode_seconds: float = 2.0
     hold: float = 0.1
+    greedy_lookahead: float | None = None
     seed: int = 0
     notes: str = ""
 
@@ -97,8 +104,8 @@ class VerifyConfig:
         for key in ("episodes", "batch"):
             if key in raw and (not isinstance(raw[key], int) or raw[key] < 1):
                 raise ParameterError(f"{source}: {key} must be a positive integer, got {raw[key]!r}")
-        for key in ("episode_seconds", "hold"):
-            if key in raw and not (isinstance(raw[key], (int, float)) and raw[key] > 0):
+        for key in ("episode_seconds", "hold", "greedy_lookahead"):
+            if key in raw and raw[key] is not None and not (isinstance(raw[key], (int, float)) and raw[key] > 0):
                 raise ParameterError(f"{source}: {key} must be a positive number of seconds, got {raw[key]!r}")
         return cls(**raw)
 
@@ -143,6 +150,8 @@ class Agents:
         self.shared: Any = None  # one memoryless law for every policy episode, vectorized
         self.clocked: Any = None  # one law whose memory is its clock, vectorized (the episodes start together)
         self.policy_rows = np.flatnonzero(self.kinds == "policy")
+        self.greedy_rows = np.flatnonzero(self.kinds == "greedy")
+        self.greedy = GreedyAdversary(template.unwrapped, cfg.greedy_lookahead) if self.greedy_rows.size else None
         if cfg.policy is not None and self.policy_rows.size:
             from training.reproduce import _make_policy
 
@@ -155,8 +164,9 @@ class Agents:
                 for i in self.policy_rows:
                     self.policies[int(i)] = _make_policy(cfg.policy, template)[0]
 
-    def actions(self, k: int, obs: Array | None) -> Array:
-        """The actions at plant step ``k``; ``obs`` (N, obs_dim) is read only for the policy episodes."""
+    def actions(self, k: int, obs: Array | None, state: Array | None = None) -> Array:
+        """The actions at plant step ``k``; ``obs`` (N, obs_dim) is read only for the policy episodes,
+        ``state`` (N, n), the measured states, only for the greedy ones."""
         m = self.low.size
         j = np.arange(m, dtype=np.uint64)
         u01 = episode_uniform(self.seeds[:, None], 1, np.uint64(k * m) + j[None, :])
@@ -170,7 +180,34 @@ class Agents:
             a[self.policy_rows] = np.clip(np.nan_to_num(u), self.low, self.high)
         for i, pol in self.policies.items():
             a[i] = np.clip(np.nan_to_num(pol.act(obs[i])), self.low, self.high)
+        if self.greedy is not None:
+            a[self.greedy_rows] = self.greedy(state[self.greedy_rows])
         return a
+
+
+class GreedyAdversary:
+    """Each step, the vertex of the action box whose nominal-model prediction (the action held for
+    ``lookahead`` seconds, default one control period) has the smallest barrier value."""
+
+    def __init__(self, env: Any, lookahead: float | None = None) -> None:
+        low = np.asarray(env.action_space.low, dtype=np.float64)
+        high = np.asarray(env.action_space.high, dtype=np.float64)
+        self.vertices = np.array(list(itertools.product(*zip(low, high))), dtype=np.float64)
+        self.model = env.model
+        self.h = barrier_values_batch(tuple(env.barriers))
+        periods = 1 if lookahead is None else max(1, int(round(lookahead / env.dt)))
+        self.substeps = int(env.substeps)
+        self.steps = periods * self.substeps
+        self.step_size = env.dt / self.substeps
+
+    def __call__(self, x: Array) -> Array:
+        """The adversary's actions (B, m) at the measured states ``x`` (B, n)."""
+        V = self.vertices.shape[0]
+        X = np.ascontiguousarray(np.repeat(x[:, : self.model.n], V, axis=0))
+        U = np.ascontiguousarray(np.tile(self.vertices, (x.shape[0], 1)))
+        with np.errstate(all="ignore"):
+            h = margin(self.h(self.model.rk4_batch(X, U, self.step_size, self.steps))).reshape(x.shape[0], V)
+        return self.vertices[np.argmin(h, axis=1)]
 
 
 def episode_params(cfg: VerifyConfig, nominal: Any, seeds: Array) -> dict[str, Array]:
@@ -223,7 +260,11 @@ def run_batch(cfg: VerifyConfig, episodes: Array) -> dict[str, Array]:
         rows = np.flatnonzero(alive)
         if rows.size == 0:
             break
-        a = agents.actions(k, venv.observations() if agents.policy_rows.size else None)
+        a = agents.actions(
+            k,
+            venv.observations() if agents.policy_rows.size else None,
+            venv.measured_state if agents.greedy_rows.size else None,
+        )
         _, terminated, report = shield.step_rows(a, rows)
         h = margin(venv.barrier_values()[rows])
         worst[rows] = np.minimum(worst[rows], h)
@@ -234,25 +275,43 @@ def run_batch(cfg: VerifyConfig, episodes: Array) -> dict[str, Array]:
 
 
 def verify(
-    cfg: VerifyConfig, episodes: int | None = None, out: Path | None = None, progress: bool = True
+    cfg: VerifyConfig, episodes: int | None = None, out: Path | None = None, progress: bool = True, workers: int = 1
 ) -> dict[str, Any]:
-    """Run the config's episodes and write ``report.json``, ``report.md`` and ``worst_margins.png`` to ``out``."""
+    """Run the config's episodes and write ``report.json``, ``report.md`` and ``worst_margins.png`` to ``out``.
+
+    ``workers`` > 1 runs the batches in that many processes; every episode is a function of its seed, so
+    the report is the same."""
     from tqdm import tqdm
 
     total = int(episodes if episodes is not None else cfg.episodes)
     if total < 1:
         raise ParameterError(f"episodes must be a positive integer, got {episodes!r}")
-    parts: list[dict[str, Array]] = []
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ParameterError(f"workers must be a positive integer, got {workers!r}")
     idx = np.arange(total, dtype=np.int64)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ShieldInfeasibleWarning)
-        for start in tqdm(range(0, total, cfg.batch), desc="batches", disable=not progress):
-            parts.append(run_batch(cfg, idx[start : start + cfg.batch]))
+    batches = [idx[start : start + cfg.batch] for start in range(0, total, cfg.batch)]
+    bar = functools.partial(tqdm, total=len(batches), desc="batches", disable=not progress)
+    if workers == 1:
+        parts = [_quiet_batch(cfg, b) for b in bar(batches)]
+    else:
+        import concurrent.futures
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("spawn")
+        with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            parts = list(bar(pool.map(_quiet_batch, [cfg] * len(batches), batches)))
     res = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     report = _report(cfg, res, total)
     if out is not None:
         _write(report, res, Path(out))
     return report
+
+
+def _quiet_batch(cfg: VerifyConfig, episodes: Array) -> dict[str, Array]:
+    """:func:`run_batch` without the shields' infeasibility warnings (the report counts those steps)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ShieldInfeasibleWarning)
+        return run_batch(cfg, episodes)
 
 
 def _report(cfg: VerifyConfig, res: dict[str, Array], total: int) -> dict[str, Any]:
@@ -366,7 +425,7 @@ def replay(cfg: VerifyConfig, seed: int) -> dict[str, Any]:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ShieldInfeasibleWarning)
         for k in range(steps):
-            a = agents.actions(k, obs[None, :])[0]
+            a = agents.actions(k, obs[None, :], env.unwrapped.measured_state[None, :])[0]
             obs, _, terminated, _, info = env.step(a)
             h = float(margin(info["h"]))
             worst = min(worst, h)

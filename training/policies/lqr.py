@@ -13,28 +13,14 @@ from collections.abc import Sequence
 
 import numpy as np
 import numpy.typing as npt
-import scipy.linalg
 
+from safe_envs.backup import dlqr_gain, lqr_gain
 from safe_envs.errors import ParameterError
 from training.policies.base import NominalPolicy
 
 __all__ = ["lqr_gain", "dlqr_gain", "LQRPolicy"]
 
 Array = npt.NDArray[np.float64]
-
-
-def lqr_gain(A: npt.ArrayLike, B: npt.ArrayLike, Q: npt.ArrayLike, R: npt.ArrayLike) -> Array:
-    """Continuous-time LQR gain K (E.5) from the algebraic Riccati equation (E.4), shape (m, n)."""
-    A, B, Q, R = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (A, B, Q, R))
-    P = scipy.linalg.solve_continuous_are(A, B, Q, R)
-    return np.linalg.solve(R, B.T @ P)
-
-
-def dlqr_gain(G: npt.ArrayLike, H: npt.ArrayLike, Q: npt.ArrayLike, R: npt.ArrayLike) -> Array:
-    """Discrete-time LQR gain K (E.10) from the discrete Riccati equation (E.9), shape (m, n)."""
-    G, H, Q, R = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (G, H, Q, R))
-    P = scipy.linalg.solve_discrete_are(G, H, Q, R)
-    return np.linalg.solve(R + H.T @ P @ H, H.T @ P @ G)
 
 
 class LQRPolicy(NominalPolicy):

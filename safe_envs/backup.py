@@ -1,0 +1,114 @@
+r"""What a plant tells the backup-set shields (:mod:`shields.backup`): its backup law.
+
+A backup law :math:`\pi_B` is a feedback that respects the action bounds,
+
+.. math:: \pi_B(x) = \mathrm{clip}\big(u_{eq} - K (x - x_{eq}),\ u_{low},\ u_{high}\big)
+
+(``gain`` None: the constant :math:`u_{eq}`, the cars braking at their bound),
+together with what the shield needs to roll it out: how long it may take to
+reach its backup set (``horizon``), the backup set itself when the plant
+knows one in closed form (``terminal``; otherwise the shield computes a level
+set of the law's Lyapunov function, :func:`shields.backup.lqr_level_set`), and
+the rollout's dynamics when they differ from the nominal model's (the cars:
+the leader braking at its worst-case deceleration).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+import scipy.linalg
+import sympy as sp
+
+from safe_envs.errors import ParameterError
+
+__all__ = ["BackupLaw", "lqr_gain", "dlqr_gain"]
+
+Array = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class BackupLaw:
+    """A plant's backup law (see the module docstring).
+
+    Attributes
+    ----------
+    x_eq : tuple of n floats
+        The equilibrium the law regulates to (model units).
+    u_eq : tuple of m floats
+        The input at the equilibrium (inside the action bounds); the law's constant value when ``gain`` is None.
+    gain : tuple of m tuples of n floats, or None
+        K of :math:`u = u_{eq} - K (x - x_{eq})`, clipped to the bounds.
+    horizon : float
+        Seconds the shield's rollout may take to bring the plant into the backup set (> 0).
+    terminal : tuple of SymPy expressions of the model's states
+        A backup set :math:`\\{x : s_i(x) \\ge 0\\ \forall i\\}`, invariant under the law and inside the safe set,
+        when the plant knows one; empty: the shield computes a level set.
+    rollout_dynamics : callable, optional
+        ``rollout_dynamics(x_dot) -> x_dot'``: the rollout's derivative from the model's (SymPy, same
+        symbols); None: the model's.
+    source : str
+        Where the law comes from (a thesis equation, a design rule).
+    weights : tuple of n floats, optional
+        Q of the Lyapunov equation :math:`A_{cl}^T P A_{cl} - P = -Q` whose level set is the backup set
+        (:func:`shields.backup.lqr_level_set`), as its diagonal; None: the identity.
+    """
+
+    x_eq: tuple[float, ...]
+    u_eq: tuple[float, ...]
+    gain: tuple[tuple[float, ...], ...] | None
+    horizon: float
+    terminal: tuple[sp.Expr, ...] = ()
+    rollout_dynamics: Callable[[list[sp.Expr]], list[sp.Expr]] | None = None
+    source: str = ""
+    #: the diagonal of Q in the Lyapunov equation of the backup set, one weight per state
+    #: (1 / scale^2: Bryson's rule; None: the identity)
+    weights: tuple[float, ...] | None = None
+
+    def __post_init__(self) -> None:
+        n, m = len(self.x_eq), len(self.u_eq)
+        if not (isinstance(self.horizon, (int, float)) and np.isfinite(self.horizon) and self.horizon > 0):
+            raise ParameterError(f"the backup horizon must be a positive number of seconds, got {self.horizon!r}")
+        if self.gain is not None:
+            K = np.asarray(self.gain, dtype=np.float64)
+            if K.shape != (m, n) or not np.all(np.isfinite(K)):
+                raise ParameterError(f"the backup gain must be finite with shape ({m}, {n}), got {self.gain!r}")
+
+    @property
+    def K(self) -> Array:
+        """The gain as an (m, n) array (zeros for a constant law)."""
+        if self.gain is None:
+            return np.zeros((len(self.u_eq), len(self.x_eq)))
+        return np.asarray(self.gain, dtype=np.float64)
+
+    def law_exprs(self, states: Sequence[sp.Symbol], low: Array, high: Array) -> list[sp.Expr]:
+        """:math:`\\pi_B(x)` as SymPy expressions of ``states``, clipped to [low, high]."""
+        K = self.K
+        z = [s - x0 for s, x0 in zip(states, self.x_eq)]
+        out = []
+        for i, u0 in enumerate(self.u_eq):
+            v = sp.Float(u0) - sum((sp.Float(K[i, j]) * z[j] for j in range(len(z)) if K[i, j] != 0.0), sp.S.Zero)
+            lo, hi = float(low[i]), float(high[i])
+            if np.isfinite(lo):
+                v = sp.Max(v, sp.Float(lo))
+            if np.isfinite(hi):
+                v = sp.Min(v, sp.Float(hi))
+            out.append(v)
+        return out
+
+
+def lqr_gain(A: npt.ArrayLike, B: npt.ArrayLike, Q: npt.ArrayLike, R: npt.ArrayLike) -> Array:
+    """Continuous-time LQR gain K (E.5) from the algebraic Riccati equation (E.4), shape (m, n)."""
+    A, B, Q, R = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (A, B, Q, R))
+    P = scipy.linalg.solve_continuous_are(A, B, Q, R)
+    return np.linalg.solve(R, B.T @ P)
+
+
+def dlqr_gain(G: npt.ArrayLike, H: npt.ArrayLike, Q: npt.ArrayLike, R: npt.ArrayLike) -> Array:
+    """Discrete-time LQR gain K (E.10) from the discrete Riccati equation (E.9), shape (m, n)."""
+    G, H, Q, R = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (G, H, Q, R))
+    P = scipy.linalg.solve_discrete_are(G, H, Q, R)
+    return np.linalg.solve(R + H.T @ P @ H, H.T @ P @ G)

@@ -1,0 +1,576 @@
+r"""Backup-set shields: a certified set that is control-invariant under the action bounds.
+
+The thesis's barriers are not control-invariant under the action bounds: an
+agent that pushes (bang-bang, a learner exploring) drives the plant where no
+bounded action keeps :math:`h \ge 0`. :class:`BackupShield` certifies an action
+only if the plant, after it, can still be brought back by a backup law that
+respects the bounds (the gatekeeper / model-predictive shield of Bastani & Li
+and of Agrawal, Chen & Panagou, T-RO 2024):
+
+1. the agent's action :math:`u_a`, clipped to the bounds, is rolled out with
+   the nominal model for one control period, then the backup law
+   :math:`\pi_B` (:class:`safe_envs.backup.BackupLaw`) until the state enters
+   the backup set :math:`S_B` (a set invariant under :math:`\pi_B`, inside
+   the safe set), at most ``horizon`` seconds (:mod:`shields.rollout`);
+2. if every sample keeps every barrier :math:`h_i \ge` ``margin`` and the
+   rollout ends in :math:`S_B`, :math:`u_a` is sent;
+3. otherwise the shield blends toward the backup action,
+   :math:`u = (1 - \lambda) u_a + \lambda \pi_B(x)` (a convex mix of two
+   admissible inputs stays in the bounds), with the smallest :math:`\lambda`
+   a bisection finds that passes the same check; :math:`\lambda = 1` is the
+   backup action.
+
+Why it never runs out of safe actions. If the action sent at step :math:`k`
+passed the check, then at step :math:`k+1` the candidate :math:`\pi_B(x_{k+1})`
+rolls out the tail of the trajectory just checked, which ends in :math:`S_B`
+one period earlier: under the nominal model the check of :math:`\lambda = 1`
+passes again, by induction, for ever. Round-off: accepted candidates must pass
+with ``tolerance`` to spare (every barrier :math:`\ge` margin + tolerance, the
+backup set entered with tolerance), while :math:`\lambda = 1` needs only
+:math:`\ge` margin, so the round-off between the rollout and the plant
+(~1e-15) never fails the induction. The **certified set** is the set of
+states where the check of :math:`\lambda = 1` passes (:meth:`BackupShield.certified`);
+from it the shield's action keeps the next state in it (nominal model).
+``feasible`` is False only outside it (an initial state the backup law cannot
+recover, or a plant that left the nominal model).
+
+Backup sets. A plant whose backup law is a linear feedback gets, by
+:func:`lqr_level_set`, the level set :math:`\{(x-x_{eq})^T P (x-x_{eq}) \le c\}`
+of the discrete closed loop's Lyapunov function, with :math:`c` below the
+values where the bounds bite and inside the safe set, shrunk until the
+nonlinear model decreases :math:`V` on samples of its boundary. The cars
+give theirs in closed form (stopped, or the leader stopped).
+
+Robust form. ``robust={"arm_mass": [1.3, 1.6514]}`` (factors of the nominal
+parameters) checks the rollout at every vertex of the parameter box and
+accepts only what passes at all of them. Guaranteed: what the nominal form
+guarantees, for each vertex model; between the vertices, as far as the
+trajectories are monotone in the parameters (checked by ``shieldgym verify``,
+not proved).
+
+``info["shield"]`` has the keys of the other shields
+(:data:`shields.wrapper.SHIELD_INFO_KEYS`) and ``blend`` (:math:`\lambda`,
+0: the agent's action, 1: the backup action), ``backup_active``
+(:math:`\lambda > 0`) and ``certified_margin`` (the smallest barrier value
+along the accepted rollout, minus ``margin``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import itertools
+import logging
+import math
+import warnings
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import numpy.typing as npt
+import scipy.linalg
+import sympy as sp
+
+from safe_envs.backup import BackupLaw
+from safe_envs.barrier import Barrier
+from safe_envs.errors import ParameterError, unknown_names
+from safe_envs.kernels import batch_function
+from safe_envs.model import ControlAffineModel, ParametricDynamics, zoh
+from safe_envs.vector import barrier_values_batch, check_actions
+from shields.errors import ShieldInfeasibleError, ShieldInfeasibleWarning
+from shields.rollout import rollout_check
+from shields.wrapper import ON_INFEASIBLE, env_report, measured_state, resolve_model
+
+__all__ = ["BackupShield", "BackupSet", "lqr_level_set", "BACKUP_INFO_KEYS"]
+
+logger = logging.getLogger("shields")
+Array = npt.NDArray[np.float64]
+
+#: the keys ``info["shield"]`` of a backup shield adds to the other shields' keys
+BACKUP_INFO_KEYS = ("blend", "backup_active", "certified_margin")
+
+
+@dataclasses.dataclass(frozen=True)
+class BackupSet:
+    """The backup set :math:`\\{x : s_i(x) \\ge 0\\}` and how it was obtained.
+
+    ``terminal``: the SymPy expressions :math:`s_i` of the model's states; ``P``, ``c``: the level set
+    :math:`(x - x_{eq})^T P (x - x_{eq}) \\le c` when computed by :func:`lqr_level_set` (else None).
+    """
+
+    terminal: tuple[sp.Expr, ...]
+    P: Array | None = None
+    c: float | None = None
+    source: str = ""
+
+
+def lqr_level_set(
+    model: ControlAffineModel,
+    law: BackupLaw,
+    barriers: Sequence[Barrier],
+    low: Array,
+    high: Array,
+    dt: float,
+    substeps: int = 1,
+    samples: int = 4000,
+    seed: int = 0,
+) -> BackupSet:
+    """The backup set of a linear backup law: a level set of the discrete closed loop's Lyapunov function.
+
+    1. ZOH of the linearization at the law's equilibrium over ``dt`` (s), :math:`G, H` (6.16)-(6.17);
+       :math:`A_{cl} = G - H K` must be Schur stable; :math:`P` solves
+       :math:`A_{cl}^T P A_{cl} - P = -Q`.
+    2. :math:`c` the largest value (to 1 %) at which every barrier is at least half its equilibrium value
+       on ``samples`` points of the boundary (``weights``: the law's Q, default the identity).
+    3. :math:`c` shrunk by 0.8 until the nonlinear model (RK4, ``substeps`` over ``dt``) under the clipped
+       law decreases :math:`V` on the boundary samples and on the half-size level: the set is invariant
+       under the law on the samples (the bounds may bite inside it).
+
+    Raises :class:`ParameterError` when the law does not stabilize the linearization or no level set passes.
+    """
+    x_eq, u_eq, K = np.asarray(law.x_eq, dtype=float), np.asarray(law.u_eq, dtype=float), law.K
+    if law.gain is None:
+        raise ParameterError("lqr_level_set needs a linear backup law (a gain); this one is constant")
+    A, B = model.linearize(x_eq, u_eq)
+    G, H = zoh(A, B, dt)
+    Acl = G - H @ K
+    rho = float(np.max(np.abs(np.linalg.eigvals(Acl))))
+    if not rho < 1.0:
+        raise ParameterError(
+            f"the backup law does not stabilize the linearization at its equilibrium (spectral radius {rho:.6g} "
+            f">= 1 at dt = {dt} s): give a stabilizing gain"
+        )
+    Q = np.eye(model.n) if law.weights is None else np.diag(np.asarray(law.weights, dtype=float))
+    P = scipy.linalg.solve_discrete_lyapunov(Acl.T, Q)
+    P = 0.5 * (P + P.T)
+    if np.any(np.asarray(u_eq) < low) or np.any(np.asarray(u_eq) > high):
+        raise ParameterError(f"the backup law's u_eq {u_eq.tolist()} lies outside the action bounds")
+    rng = np.random.default_rng(seed)
+    z = rng.standard_normal((samples, model.n))
+    z /= np.sqrt(np.einsum("bi,ij,bj->b", z, P, z))[:, None]  # on {z' P z = 1}
+    h_fn = barrier_values_batch(tuple(barriers))
+    h_eq = h_fn(x_eq[None])[0]
+    if np.any(h_eq <= 0):
+        raise ParameterError(f"the backup law's equilibrium {x_eq.tolist()} is not inside the safe set (h = {h_eq})")
+    law_fn = batch_function(law.law_exprs(model.states, low, high), model.states)
+    c = _largest_level(lambda c: bool(np.all(h_fn(x_eq + math.sqrt(c) * z) >= 0.5 * h_eq)), P)
+    for _ in range(80):
+        rims = [x_eq + math.sqrt(f * c) * z for f in (1.0, 0.25)]
+        if all(_decreases(model, law_fn, P, x_eq, rim, dt, substeps) for rim in rims):
+            zs = [s - v for s, v in zip(model.states, x_eq)]
+            V = sum(sp.Float(P[i, j]) * zs[i] * zs[j] for i in range(model.n) for j in range(model.n))
+            return BackupSet((1 - V / sp.Float(c),), P, c, "level set of the backup law's Lyapunov function")
+        c *= 0.8
+    raise ParameterError("no level set of the backup law is invariant on the nonlinear model: the backup set is empty")
+
+
+def _largest_level(inside: Callable[[float], bool], P: Array) -> float:
+    """The largest c (to 1 %, by bisection on log c) for which ``inside(c)`` holds; ``inside`` must hold for
+    small c."""
+    lo = 1e-30
+    hi = 1e30
+    if not inside(lo):
+        raise ParameterError("the backup set is empty: no level set lies inside the safe set")
+    while hi / lo > 1.01:
+        mid = math.sqrt(lo * hi)
+        lo, hi = (mid, hi) if inside(mid) else (lo, mid)
+    return lo
+
+
+def _decreases(
+    model: ControlAffineModel, law_fn: Callable[..., Array], P: Array, x_eq: Array, x: Array, dt: float, substeps: int
+) -> bool:
+    """Whether V = (x - x_eq)' P (x - x_eq) decreases over one period of the clipped law at every state ``x``."""
+    x_next = model.rk4_batch(np.ascontiguousarray(x), law_fn(np.ascontiguousarray(x)), dt / substeps, substeps)
+    v0 = np.einsum("bi,ij,bj->b", x - x_eq, P, x - x_eq)
+    v1 = np.einsum("bi,ij,bj->b", x_next - x_eq, P, x_next - x_eq)
+    return bool(np.all(v1 < v0))
+
+
+class BackupShield(gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordConstructorArgs):
+    """Certify any agent's action with a backup law (see the module docstring).
+
+    Parameters
+    ----------
+    env : a safe_envs plant (or any Gymnasium env with a Box action space, given ``backup``, ``model`` and
+        ``barriers``).
+    backup : BackupLaw, optional
+        Default ``env.unwrapped.backup_law(**backup_options)``.
+    backup_options : dict, optional
+        Keyword arguments of the plant's ``backup_law`` (e.g. ``leader_decel`` of the cars, m/s^2).
+    horizon : float, optional
+        Seconds the rollout may take to reach the backup set (default the law's).
+    blend_iterations : int
+        Bisection steps on the blend factor (default 4: lambda to 1/16); 0 switches between the agent's
+        action and the backup action.
+    margin : float
+        Certify ``h >= margin`` along the rollout (units of h, default 0).
+    tolerance : float
+        What accepted candidates keep to spare beyond ``margin`` (units of h and of the backup set's s,
+        default 1e-9; see "Round-off" above).
+    robust : mapping, optional
+        ``{parameter: [low, high]}`` factors of the nominal parameters: check every vertex of the box.
+    active_after : float
+        Seconds after reset before the shield acts; before, the agent's action passes.
+    model : ControlAffineModel, optional
+        The nominal model when the env has none (then ``robust`` is not available).
+    barriers : sequence of Barrier, optional
+        Default the env's safety barriers.
+    state_fn : callable, optional
+        ``state_fn(env) -> state`` (default ``env.unwrapped.measured_state``).
+    on_infeasible : ``"warn"`` (default), ``"raise"`` or ``"ignore"``: what a state outside the certified set does.
+    """
+
+    condition_name = "BACKUP"
+
+    def __init__(
+        self,
+        env: gym.Env,
+        *,
+        backup: BackupLaw | None = None,
+        backup_options: Mapping[str, Any] | None = None,
+        horizon: float | None = None,
+        blend_iterations: int = 4,
+        margin: float = 0.0,
+        tolerance: float = 1e-9,
+        robust: Mapping[str, Sequence[float]] | None = None,
+        active_after: float = 0.0,
+        model: ControlAffineModel | None = None,
+        barriers: Sequence[Barrier] | None = None,
+        state_fn: Callable[[gym.Env], npt.ArrayLike] | None = None,
+        on_infeasible: str = "warn",
+        **unknown: Any,
+    ) -> None:
+        if unknown:
+            raise unknown_names("BackupShield argument(s)", unknown, _ARGUMENTS)
+        gym.utils.RecordConstructorArgs.__init__(
+            self, backup=backup, backup_options=backup_options, horizon=horizon, blend_iterations=blend_iterations,
+            margin=margin, tolerance=tolerance, robust=robust, active_after=active_after, model=model,
+            barriers=barriers, state_fn=state_fn, on_infeasible=on_infeasible,
+        )  # fmt: skip
+        gym.Wrapper.__init__(self, env)
+        base = env.unwrapped
+        if not isinstance(env.action_space, gym.spaces.Box):
+            raise ParameterError(f"a shield needs a Box action space, got {env.action_space!r}")
+        self.low = np.asarray(env.action_space.low, dtype=np.float64).reshape(-1)
+        self.high = np.asarray(env.action_space.high, dtype=np.float64).reshape(-1)
+        if not (np.all(np.isfinite(self.low)) and np.all(np.isfinite(self.high))):
+            raise ParameterError("a backup shield needs finite action bounds (a convex mix of two admissible inputs)")
+        self.dt = _positive(getattr(base, "dt", None), "the env's dt (s)")
+        self.substeps = int(getattr(base, "substeps", 1) or 1)
+        self.margin = _finite(margin, "margin", nonnegative=False)
+        self.tolerance = _finite(tolerance, "tolerance", nonnegative=True)
+        if isinstance(blend_iterations, bool) or not isinstance(blend_iterations, int) or blend_iterations < 0:
+            raise ParameterError(f"blend_iterations must be an integer >= 0, got {blend_iterations!r}")
+        self.blend_iterations = blend_iterations
+        self.active_after = _finite(active_after, "active_after", nonnegative=True)
+        if on_infeasible not in ON_INFEASIBLE:
+            raise ParameterError(f"on_infeasible must be one of {list(ON_INFEASIBLE)}, got {on_infeasible!r}")
+        self.on_infeasible = on_infeasible
+        self.model = resolve_model(model, base)
+        if backup is None:
+            if not hasattr(base, "backup_law"):
+                raise ParameterError(f"{type(base).__name__} has no backup_law(): pass backup= (a BackupLaw)")
+            backup = base.backup_law(**dict(backup_options or {}))
+        elif backup_options:
+            raise ParameterError("backup_options configures the plant's backup_law(); give it or backup=, not both")
+        if not isinstance(backup, BackupLaw):
+            raise ParameterError(f"backup must be a safe_envs.backup.BackupLaw, got {type(backup).__name__}")
+        self.backup = backup
+        if len(backup.x_eq) != self.model.n or len(backup.u_eq) != self.model.m:
+            raise ParameterError(
+                f"the backup law has {len(backup.x_eq)} states and {len(backup.u_eq)} inputs; the model "
+                f"{self.model.name!r} has {self.model.n} and {self.model.m}"
+            )
+        u_eq = np.asarray(backup.u_eq)
+        if np.any(u_eq < self.low) or np.any(u_eq > self.high):
+            raise ParameterError(
+                f"the backup law leaves the action bounds: u_eq = {u_eq.tolist()} outside "
+                f"[{self.low.tolist()}, {self.high.tolist()}]"
+            )
+        self.horizon_s = _positive(backup.horizon if horizon is None else horizon, "horizon (s)")
+        self.horizon_steps = max(1, int(math.ceil(self.horizon_s / self.dt - 1e-9)))
+        self.barriers: tuple[Barrier, ...] = tuple(barriers if barriers is not None else getattr(base, "barriers", ()))
+        if not self.barriers:
+            raise ParameterError(f"{type(base).__name__} has no `barriers`: pass barriers= (safe_envs.Barrier objects)")
+        self.backup_set = self._backup_set()
+        self.state_fn = state_fn if state_fn is not None else measured_state
+        self.pending_fn = _pending_inputs if hasattr(base, "pending_inputs") else None
+        if self.pending_fn is not None and backup.gain is not None:
+            raise ParameterError("with an input delay the backup law must be constant (gain None)")
+        self._theta = self._vertices(base, robust)
+        xdot, params = self._rollout_dynamics(base)
+        law = self.backup.law_exprs(self.model.states, self.low, self.high)
+        self._law = batch_function(law, self.model.states)
+        self._check = rollout_check(
+            xdot, self.model.states, self.model.inputs, params, law, [b.h_expr for b in self.barriers],
+            self.backup_set.terminal,
+        )  # fmt: skip
+        self._h = barrier_values_batch(self.barriers)
+        self._steps = 0
+        self.episode_interventions = self.episode_infeasible = 0
+        self.total_interventions = self.total_infeasible = 0
+        self._warned = False
+
+    # ----------------------------------------------------------- set-up
+    def _backup_set(self) -> BackupSet:
+        if self.backup.terminal:
+            return BackupSet(tuple(self.backup.terminal), source=self.backup.source or "given by the plant")
+        return _cached_level_set(self.model, self.backup, self.barriers, self.low, self.high, self.dt, self.substeps)
+
+    def _vertices(self, base: gym.Env, robust: Mapping[str, Sequence[float]] | None) -> Array:
+        """The parameter rows (V, p) the rollout checks: the nominal parameters, or every vertex of the box."""
+        self.robust = {k: tuple(float(f) for f in v) for k, v in dict(robust or {}).items()}
+        self._dynamics: ParametricDynamics | None = None
+        nominal = getattr(base, "nominal_params", None)
+        if not hasattr(type(base), "true_dynamics") or nominal is None or self._model_given:
+            if self.robust:
+                raise ParameterError("robust= needs a safe_envs plant (true_dynamics and nominal_params)")
+            return np.zeros((1, 0))
+        self._dynamics = _parametric(type(base), nominal)
+        names = self._dynamics.names
+        bad = set(self.robust) - set(names)
+        if bad:
+            raise unknown_names(f"robust parameter(s) of {type(nominal).__name__}", bad, names)
+        for k, (lo, hi) in self.robust.items():
+            if not (0 < lo <= hi and math.isfinite(hi)):
+                raise ParameterError(f"robust {k!r} must be factors [low, high] with 0 < low <= high, got {[lo, hi]}")
+        theta0 = np.array(self._dynamics.values(nominal))
+        rows = []
+        for corner in itertools.product(*(self.robust[k] for k in self.robust)):
+            th = theta0.copy()
+            for k, f in zip(self.robust, corner):
+                th[names.index(k)] *= f
+            rows.append(th)
+        return np.array(rows) if rows else theta0[None]
+
+    def _rollout_dynamics(self, base: gym.Env) -> tuple[list[sp.Expr], tuple[sp.Symbol, ...]]:
+        if self._dynamics is None:
+            xdot, params = list(self.model.x_dot_expr), ()
+        else:
+            xdot, params = list(self._dynamics.x_dot_expr), self._dynamics.symbols
+        if self.backup.rollout_dynamics is not None:
+            xdot = list(self.backup.rollout_dynamics(xdot))
+        return xdot, params
+
+    @property
+    def _model_given(self) -> bool:
+        return self.model is not getattr(self.env.unwrapped, "model", None)
+
+    # --------------------------------------------------------- numerics
+    @property
+    def time(self) -> float:
+        t = getattr(self.env.unwrapped, "t", None)
+        return float(t) if isinstance(t, (int, float)) else self._steps * self.dt
+
+    def backup_action(self, x: npt.ArrayLike) -> Array:
+        """:math:`\\pi_B(x)` at states (B, n) or one state (n,)."""
+        x = np.asarray(x, dtype=np.float64)
+        return self._law(np.ascontiguousarray(np.atleast_2d(x))).reshape(x.shape[:-1] + (self.model.m,))
+
+    def pending_batch(self, venv: Any) -> Array:
+        """The commands already sent and not yet applied in each env of a native vector env, (N, d, m)."""
+        sent = venv.memory("sent")
+        return np.ascontiguousarray(sent.reshape(sent.shape[0], -1, self.model.m))
+
+    def check(self, x: Array, u: Array, pending: Array | None = None, strict: bool = True) -> tuple[Array, Array]:
+        """Whether the candidates ``u`` (B, m) at states ``x`` (B, n) pass the rollout at every parameter
+        vertex, and the smallest barrier value met (B,); ``strict``: with ``tolerance`` to spare."""
+        B, V = x.shape[0], self._theta.shape[0]
+        pre = np.zeros((B, 0, self.model.m)) if pending is None else pending
+        tol = self.tolerance if strict else 0.0
+        X, U, PRE = (np.ascontiguousarray(np.concatenate([z] * V) if V > 1 else z) for z in (x, u, pre))
+        P = np.ascontiguousarray(np.repeat(self._theta, B, axis=0))
+        with np.errstate(all="ignore"):
+            ok, worst = self._check(
+                X, U, P, PRE, self.dt / self.substeps, self.substeps, self.horizon_steps, self.margin + tol, tol
+            )
+        if V > 1:
+            ok, worst = ok.reshape(V, B).all(axis=0), worst.reshape(V, B).min(axis=0)
+        return ok, worst - self.margin
+
+    def certified(self, x: npt.ArrayLike, pending: npt.ArrayLike | None = None) -> npt.NDArray[np.bool_]:
+        """Whether states (B, n) (or one state) lie in the certified set: the backup action's rollout passes."""
+        xs = np.ascontiguousarray(np.atleast_2d(np.asarray(x, dtype=np.float64)))
+        pre = None if pending is None else np.asarray(pending, dtype=np.float64).reshape(xs.shape[0], -1, self.model.m)
+        ok, _ = self.check(xs, self.backup_action(xs), pre, strict=False)
+        return ok if np.ndim(x) > 1 else ok[:1]
+
+    def certify(self, action: npt.ArrayLike, x: npt.ArrayLike, t: float, pending: npt.ArrayLike | None = None):  # type: ignore[no-untyped-def]
+        """The certified action for ``action`` at state ``x``, time ``t`` (s), and its report."""
+        a = check_actions(np.asarray(action, dtype=np.float64).reshape(1, -1), 1, self.model.m)
+        pre = None if pending is None else np.asarray(pending, dtype=np.float64).reshape(1, -1, self.model.m)
+        u, report = self.certify_batch(a, np.asarray(x, dtype=np.float64)[None], np.array([float(t)]), pre)
+        return u[0], env_report(report, 0)
+
+    def certify_batch(
+        self, actions: npt.ArrayLike, x: npt.ArrayLike, t: npt.ArrayLike, pending: Array | None = None
+    ) -> tuple[Array, dict[str, Any]]:
+        """Certified actions (B, m) for a batch: actions (B, m), states (B, n), times (B,), pending (B, d, m)."""
+        x = np.ascontiguousarray(x, dtype=np.float64)
+        B = x.shape[0]
+        a = check_actions(actions, B, self.model.m)
+        t = np.broadcast_to(np.asarray(t, dtype=np.float64), (B,))
+        active = t >= self.active_after - 1e-12
+        a_in = np.clip(a, self.low, self.high)
+        u = a_in.copy()
+        lam = np.zeros(B)
+        feasible = np.ones(B, dtype=bool)
+        worst = np.full(B, np.inf)
+        status = np.full(B, "inactive", dtype=object)
+        on = np.flatnonzero(active)
+        if on.size:
+            pre = None if pending is None else pending[on]
+            ok, w = self.check(x[on], a_in[on], pre)
+            worst[on], status[on] = w, "agent's action certified"
+            bad = on[~ok]
+            if bad.size:
+                self._blend(a_in, x, pending, bad, u, lam, feasible, worst, status)
+        corr = u - a
+        with np.errstate(over="ignore"):
+            norm = np.sqrt((corr * corr).sum(axis=1))
+        h = self._h(x)
+        x_next = self._predict(x, u)
+        return u, {
+            "action_in": a,
+            "action_out": u,
+            "correction": corr,
+            "correction_norm": norm,
+            "intervened": (corr != 0.0).any(axis=1),
+            "active": active,
+            "h": h,
+            "feasible": feasible,
+            "predicted_h": self._h(x_next),
+            "slack": np.where(feasible, 0.0, np.maximum(-worst, 0.0)),
+            "solver_status": status,
+            "condition": self.condition_name,
+            "blend": lam,
+            "backup_active": lam > 0.0,
+            "certified_margin": worst,
+        }
+
+    def _blend(
+        self,
+        a: Array,
+        x: Array,
+        pending: Array | None,
+        rows: Array,
+        u: Array,
+        lam: Array,
+        feasible: Array,
+        worst: Array,
+        status: Array,
+    ) -> None:
+        """For the envs ``rows`` whose agent action failed: the smallest blend toward the backup that passes."""
+        xb = x[rows]
+        pre = None if pending is None else pending[rows]
+        ub = self.backup_action(xb)
+        ok_b, w_b = self.check(xb, ub, pre, strict=False)
+        u[rows], lam[rows], feasible[rows], worst[rows] = ub, 1.0, ok_b, w_b
+        status[rows] = np.where(ok_b, "backup action", "not certified: outside the certified set; backup action")
+        live = np.flatnonzero(ok_b)
+        if not live.size or not self.blend_iterations:
+            return
+        lo, hi = np.zeros(live.size), np.ones(live.size)
+        best_w = w_b[live].copy()
+        ai, bi = a[rows[live]], ub[live]
+        pre_live = None if pre is None else pre[live]
+        for _ in range(self.blend_iterations):
+            mid = 0.5 * (lo + hi)
+            cand = (1.0 - mid)[:, None] * ai + mid[:, None] * bi
+            ok, w = self.check(xb[live], np.clip(cand, self.low, self.high), pre_live)
+            hi, lo = np.where(ok, mid, hi), np.where(ok, lo, mid)
+            best_w = np.where(ok, w, best_w)
+        blended = hi < 1.0
+        idx = rows[live[blended]]
+        h_ = hi[blended][:, None]
+        u[idx] = np.clip((1.0 - h_) * ai[blended] + h_ * bi[blended], self.low, self.high)
+        lam[idx], worst[idx] = hi[blended], best_w[blended]
+        status[idx] = "blended toward the backup action"
+
+    def _predict(self, x: Array, u: Array) -> Array:
+        """The nominal model's next sample (RK4, ``substeps`` over ``dt``)."""
+        with np.errstate(all="ignore"):
+            return self.model.rk4_batch(x, u, self.dt / self.substeps, self.substeps)
+
+    # -------------------------------------------------------------- API
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        self._steps = 0
+        self.episode_interventions = self.episode_infeasible = 0
+        self._warned = False
+        return self.env.reset(seed=seed, options=options)
+
+    def step(self, action: npt.ArrayLike) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        x = self.state_fn(self.env)
+        pending = None if self.pending_fn is None else self.pending_fn(self.env)
+        u, report = self.certify(action, x, self.time, pending)
+        if not report["feasible"]:
+            self._infeasible(report)
+        self.episode_interventions += int(report["intervened"])
+        self.total_interventions += int(report["intervened"])
+        obs, reward, terminated, truncated, info = self.env.step(u.reshape(self.env.action_space.shape))
+        self._steps += 1
+        info = dict(info)
+        info["shield"] = report
+        return obs, reward, terminated, truncated, info
+
+    def _infeasible(self, report: dict[str, Any]) -> None:
+        self.episode_infeasible += 1
+        self.total_infeasible += 1
+        msg = (
+            f"BackupShield: the state at t = {self.time:.6g} s is outside the certified set (the backup law's "
+            f"rollout fails; smallest barrier value {report['certified_margin']:.3g}); sending the backup action"
+        )
+        if self.on_infeasible == "raise":
+            raise ShieldInfeasibleError(msg)
+        if self.on_infeasible == "warn" and not self._warned:
+            self._warned = True
+            warnings.warn(msg, ShieldInfeasibleWarning, stacklevel=3)
+        logger.debug(msg)
+
+
+_ARGUMENTS = (
+    "backup", "backup_options", "horizon", "blend_iterations", "margin", "tolerance", "robust", "active_after",
+    "model", "barriers", "state_fn", "on_infeasible",
+)  # fmt: skip
+
+
+@functools.lru_cache(maxsize=32)
+def _parametric(cls: type, params: Any) -> ParametricDynamics:
+    return ParametricDynamics(cls.true_dynamics, params)  # type: ignore[attr-defined]
+
+
+_level_sets: dict[Any, BackupSet] = {}
+
+
+def _cached_level_set(
+    model: ControlAffineModel,
+    law: BackupLaw,
+    barriers: tuple[Barrier, ...],
+    low: Array,
+    high: Array,
+    dt: float,
+    substeps: int,
+) -> BackupSet:
+    """:func:`lqr_level_set`, computed once per process for each (model, law, barriers, bounds, dt)."""
+    key = (id(model), law.x_eq, law.u_eq, law.gain, barriers, tuple(low), tuple(high), dt, substeps)
+    if key not in _level_sets:
+        _level_sets[key] = lqr_level_set(model, law, barriers, low, high, dt, substeps)
+    return _level_sets[key]
+
+
+def _positive(v: Any, what: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+        raise ParameterError(f"{what} must be a positive number, got {v!r}")
+    return float(v)
+
+
+def _finite(v: Any, what: str, nonnegative: bool) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or (nonnegative and v < 0):
+        raise ParameterError(f"{what} must be a finite{' non-negative' if nonnegative else ''} number, got {v!r}")
+    return float(v)
+
+
+def _pending_inputs(env: gym.Env) -> Array:
+    return np.asarray(env.unwrapped.pending_inputs, dtype=np.float64)  # type: ignore[attr-defined]
