@@ -113,7 +113,7 @@ def lqr_level_set(
     high: Array,
     dt: float,
     substeps: int = 1,
-    samples: int = 4000,
+    samples: int = 50_000,
     seed: int = 0,
 ) -> BackupSet:
     """The backup set of a linear backup law: a level set of the discrete closed loop's Lyapunov function.
@@ -124,8 +124,8 @@ def lqr_level_set(
     2. :math:`c` the largest value (to 1 %) at which every barrier is at least half its equilibrium value
        on ``samples`` points of the boundary (``weights``: the law's Q, default the identity).
     3. :math:`c` shrunk by 0.8 until the nonlinear model (RK4, ``substeps`` over ``dt``) under the clipped
-       law decreases :math:`V` on the boundary samples and on the half-size level: the set is invariant
-       under the law on the samples (the bounds may bite inside it).
+       law decreases :math:`V` on the ``samples`` points of the boundary and of five smaller levels
+       (:data:`LEVELS`): the set is invariant under the law on the samples (the bounds may bite inside it).
 
     Raises :class:`ParameterError` when the law does not stabilize the linearization or no level set passes.
     """
@@ -156,13 +156,17 @@ def lqr_level_set(
     law_fn = batch_function(law.law_exprs(model.states, low, high), model.states)
     c = _largest_level(lambda c: bool(np.all(h_fn(x_eq + math.sqrt(c) * z) >= 0.5 * h_eq)), P)
     for _ in range(80):
-        rims = [x_eq + math.sqrt(f * c) * z for f in (1.0, 0.25)]
+        rims = [x_eq + math.sqrt(f * c) * z for f in LEVELS]
         if all(_decreases(model, law_fn, P, x_eq, rim, dt, substeps) for rim in rims):
             zs = [s - v for s, v in zip(model.states, x_eq)]
             V = sum(sp.Float(P[i, j]) * zs[i] * zs[j] for i in range(model.n) for j in range(model.n))
             return BackupSet((1 - V / sp.Float(c),), P, c, "level set of the backup law's Lyapunov function")
         c *= 0.8
     raise ParameterError("no level set of the backup law is invariant on the nonlinear model: the backup set is empty")
+
+
+#: the levels (fractions of c) on whose samples V must decrease
+LEVELS = (1.0, 0.9, 0.75, 0.5, 0.25, 0.1)
 
 
 def _largest_level(inside: Callable[[float], bool], P: Array) -> float:
@@ -308,6 +312,7 @@ class BackupShield(gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordConstruc
             self.backup_set.terminal,
         )  # fmt: skip
         self._h = barrier_values_batch(self.barriers)
+        self._s = batch_function(self.backup_set.terminal, self.model.states)
         self._steps = 0
         self.episode_interventions = self.episode_infeasible = 0
         self.total_interventions = self.total_infeasible = 0
@@ -368,6 +373,14 @@ class BackupShield(gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordConstruc
         """:math:`\\pi_B(x)` at states (B, n) or one state (n,)."""
         x = np.asarray(x, dtype=np.float64)
         return self._law(np.ascontiguousarray(np.atleast_2d(x))).reshape(x.shape[:-1] + (self.model.m,))
+
+    def barrier_values(self, x: Array) -> Array:
+        """The certified barriers at states (B, n), shape (B, n_barriers)."""
+        return self._h(np.ascontiguousarray(x, dtype=np.float64))  # type: ignore[no-any-return]
+
+    def backup_set_values(self, x: Array) -> Array:
+        """The backup set's :math:`s_i` at states (B, n), shape (B, k): the set is where all are >= 0."""
+        return self._s(np.ascontiguousarray(x, dtype=np.float64))  # type: ignore[no-any-return]
 
     def pending_batch(self, venv: Any) -> Array:
         """The commands already sent and not yet applied in each env of a native vector env, (N, d, m)."""

@@ -108,6 +108,10 @@ SHIELD_CASES = [
     ("safe_envs/AdaptiveCruise-v0", {}, {"type": "cbf", "gamma": 1.0}),
     ("safe_envs/CruiseDelay-v0", {}, {"type": "dcbf", "gamma_d": 0.1}),
     ("safe_envs/CruiseDelay-v0", {}, {"type": "dcbf", "gamma_d": 0.1, "state": "smith"}),
+    # the backup-set shield (shields.BackupShield) on every plant it has a backup law for
+    # (the delayed car's: test_vector_backup_shield_replays_the_scalar_one_with_a_delay)
+    *((env_id, {}, {"type": "backup"}) for env_id in ENVS if not env_id.endswith(("Pedals-v0", "Delay-v0"))),
+    ("safe_envs/FurutaPendulum-v0", {}, {"type": "backup", "robust": {"arm_mass": [1.3, 1.6514]}}),
 ]
 
 
@@ -128,6 +132,17 @@ def test_vector_shield_replays_the_scalar_shield(env_id: str, kw: dict, spec: di
     # the restoration QP of an infeasible step is ill-conditioned (slack weight 1e6): its best effort agrees less
     assert err["action_infeasible"] < 1e-4
     assert vs.total_interventions > 0 or env_id.endswith("AdaptiveCruise-v0")
+
+
+def test_vector_backup_shield_replays_the_scalar_one_with_a_delay() -> None:
+    """The delayed car's backup rollout starts with the commands already sent: the vector shield reads them from
+    the vector env's memory, the scalar one from ``pending_inputs``; 120 periods (60 s, a stable loop)."""
+    env_id, spec = "safe_envs/CruiseDelay-v0", {"type": "backup", "on_infeasible": "ignore"}
+    venv = make_vec(env_id, 3, **RANDOM)
+    vs = make_vector_shield({"type": "backup"}, venv, on_infeasible="ignore")
+    err = replay(vs, [make_shield(spec, gym.make(env_id, **RANDOM)) for _ in range(3)], 120)
+    assert err["obs"] < 1e-9 and err["action"] < 1e-9 and err["reward"] < 1e-9
+    assert vs.total_interventions > 0 and vs.total_infeasible == 0
 
 
 @pytest.mark.parametrize("env_id", list(ENVS))
