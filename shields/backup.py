@@ -389,18 +389,25 @@ class BackupShield(gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordConstruc
 
     def check(self, x: Array, u: Array, pending: Array | None = None, strict: bool = True) -> tuple[Array, Array]:
         """Whether the candidates ``u`` (B, m) at states ``x`` (B, n) pass the rollout at every parameter
-        vertex, and the smallest barrier value met (B,); ``strict``: with ``tolerance`` to spare."""
-        B, V = x.shape[0], self._theta.shape[0]
+        vertex, and the smallest barrier value met (B,; over the vertices checked: a candidate that fails one
+        is not rolled out at the next); ``strict``: with ``tolerance`` to spare."""
+        B = x.shape[0]
         pre = np.zeros((B, 0, self.model.m)) if pending is None else pending
         tol = self.tolerance if strict else 0.0
-        X, U, PRE = (np.ascontiguousarray(np.concatenate([z] * V) if V > 1 else z) for z in (x, u, pre))
-        P = np.ascontiguousarray(np.repeat(self._theta, B, axis=0))
-        with np.errstate(all="ignore"):
-            ok, worst = self._check(
-                X, U, P, PRE, self.dt / self.substeps, self.substeps, self.horizon_steps, self.margin + tol, tol
-            )
-        if V > 1:
-            ok, worst = ok.reshape(V, B).all(axis=0), worst.reshape(V, B).min(axis=0)
+        ok, worst = np.ones(B, dtype=bool), np.full(B, np.inf)
+        rows = np.arange(B)
+        for theta in self._theta:  # vertex after vertex, each on the candidates that passed the ones before
+            X, U, PRE = (np.ascontiguousarray(z[rows]) for z in (x, u, pre))
+            P = np.ascontiguousarray(np.broadcast_to(theta, (rows.size, theta.size)))
+            with np.errstate(all="ignore"):
+                ok_v, worst_v = self._check(
+                    X, U, P, PRE, self.dt / self.substeps, self.substeps, self.horizon_steps, self.margin + tol, tol
+                )
+            ok[rows] = ok_v
+            worst[rows] = np.minimum(worst[rows], worst_v)
+            rows = rows[ok_v]
+            if not rows.size:
+                break
         return ok, worst - self.margin
 
     def certified(self, x: npt.ArrayLike, pending: npt.ArrayLike | None = None) -> npt.NDArray[np.bool_]:

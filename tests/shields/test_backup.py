@@ -27,7 +27,7 @@ ACC, DELAY = "safe_envs/AdaptiveCruise-v0", "safe_envs/CruiseDelay-v0"
 PLANTS = [RWP, FURUTA, MAGLEV, ACC, DELAY]
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def shield_of(env_id: str) -> BackupShield:
     return BackupShield(gym.make(env_id, initial_state="random"), on_infeasible="ignore")
 
@@ -74,7 +74,7 @@ def test_the_certified_action_keeps_the_next_state_in_the_certified_set(env_id: 
     interventions = 0
     for k in range(steps):
         a = sh.low + (sh.high - sh.low) * rng.random((len(x), sh.model.m))
-        side = (np.random.default_rng([seed, k // hold]).random((len(x), 1)) < 0.5)
+        side = np.random.default_rng([seed, k // hold]).random((len(x), 1)) < 0.5
         a[bang] = np.where(side, sh.low, sh.high)[bang]
         u, report = sh.certify_batch(a, x, np.zeros(len(x)), pending)
         assert report["feasible"].all(), k
