@@ -20,7 +20,7 @@ import gymnasium as gym
 import numpy as np
 
 import safe_envs  # noqa: F401
-from shields import CBFShield, DCBFShield, ECBFShield, OSQPSolver, RECBFShield, SMCBFShield
+from shields import BackupShield, CBFShield, DCBFShield, ECBFShield, OSQPSolver, RECBFShield, SMCBFShield
 
 RWP, FUR, MAG, ACC = (
     "safe_envs/ReactionWheelPendulum-v0",
@@ -68,6 +68,8 @@ def configs() -> dict[str, Callable[[], gym.Env]]:
         c[f"Maglev RECBF x3 {solver}"] = lambda s=solver: RECBFShield(
             gym.make(MAG, initial_state="random"), gains=MAG_GAINS, delta1_max=0.05, delta2_max=0.9, solver=s
         )
+    for name, env_id in (("RWP", RWP), ("Furuta", FUR), ("Maglev", MAG), ("ACC", ACC)):
+        c[f"{name} backup-set shield"] = lambda e=env_id: BackupShield(gym.make(e, initial_state="random"))
     return c
 
 

@@ -1,7 +1,8 @@
 """Env-steps per second of the native vector envs, with and without the shield, beside CartPoleVectorEnv.
 
-For every plant and N in {1, 64, 1024, 8192}: the vector env alone and with
-the shield of its verify config (``configs/verify``), stepped with uniformly
+For every plant and N in {1, 64, 1024, 8192}: the vector env alone, with the
+thesis shield of its verify config (``configs/verify``, "thesis") and with the
+backup-set shield (``shields.BackupShield``, "backup"), stepped with uniformly
 random actions (autoreset on), and gymnasium's ``CartPoleVectorEnv`` (a plain
 Euler step, no shield) measured in the same run. Each measurement is the median
 of ``--rounds`` interleaved rounds of ``--seconds`` each; the ratio is to
@@ -36,17 +37,17 @@ SHIELDS = {  # env id -> verify config whose shield is measured
 }
 
 
-def make(env_id: str, n: int, shielded: bool) -> gym.vector.VectorEnv:
+def make(env_id: str, n: int, shielded: str) -> gym.vector.VectorEnv:
     import yaml
 
     if env_id == "CartPole-v1":
         return gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point")
     kwargs = {"initial_state": "random"}
     venv = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", **kwargs)
-    if not shielded:
+    if shielded == "no":
         return venv
-    spec = yaml.safe_load((VERIFY / SHIELDS[env_id]).read_text())["shield"]
-    return make_vector_shield(spec, venv, on_infeasible="ignore")
+    spec = yaml.safe_load((VERIFY / SHIELDS[env_id]).read_text())["shield"] if shielded == "thesis" else {}
+    return make_vector_shield(spec or {"type": "backup"}, venv, on_infeasible="ignore")
 
 
 def rate(venv: gym.vector.VectorEnv, seconds: float, seed: int) -> float:
@@ -77,8 +78,8 @@ def main() -> None:
     ap.add_argument("--envs", nargs="+", default=list(ENVS))
     args = ap.parse_args()
     warnings.simplefilter("ignore")
-    cases = [("CartPole-v1", False)] + [
-        (e, s) for e in args.envs for s in ((False, True) if e in SHIELDS else (False,))
+    cases = [("CartPole-v1", "no")] + [
+        (e, s) for e in args.envs for s in (("no", "thesis", "backup") if e in SHIELDS else ("no",))
     ]
     print(f"{'env':<28} {'shield':<7} " + " ".join(f"{'N=' + str(n):>23}" for n in args.n))
     print(f"{'':<28} {'':<7} " + " ".join(f"{'steps/s (ratio)':>23}" for _ in args.n))
@@ -86,14 +87,14 @@ def main() -> None:
         cells = []
         for n in args.n:
             ours, ref = [], []
-            a, b = make(env_id, n, shielded), make("CartPole-v1", n, False)
+            a, b = make(env_id, n, shielded), make("CartPole-v1", n, "no")
             for r in range(args.rounds):  # interleaved: both in the same round, so load hits both
                 ref.append(rate(b, args.seconds, r))
                 ours.append(rate(a, args.seconds, r))
             ratio = statistics.median(o / c for o, c in zip(ours, ref))
             cells.append(f"{statistics.median(ours):>12.3g} ({ratio:6.3f}x)")
         name = env_id.split("/")[-1]
-        print(f"{name:<28} {'yes' if shielded else 'no':<7} " + " ".join(f"{c:>23}" for c in cells), flush=True)
+        print(f"{name:<28} {shielded:<7} " + " ".join(f"{c:>23}" for c in cells), flush=True)
 
 
 if __name__ == "__main__":

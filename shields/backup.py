@@ -62,7 +62,6 @@ import functools
 import itertools
 import logging
 import math
-import warnings
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -78,9 +77,8 @@ from safe_envs.errors import ParameterError, unknown_names
 from safe_envs.kernels import batch_function
 from safe_envs.model import ControlAffineModel, ParametricDynamics, zoh
 from safe_envs.vector import barrier_values_batch, check_actions
-from shields.errors import ShieldInfeasibleError, ShieldInfeasibleWarning
 from shields.rollout import rollout_check
-from shields.wrapper import ON_INFEASIBLE, env_report, measured_state, resolve_model
+from shields.wrapper import ON_INFEASIBLE, ShieldSteps, env_report, measured_state, resolve_model
 
 __all__ = ["BackupShield", "BackupSet", "lqr_level_set", "BACKUP_INFO_KEYS"]
 
@@ -115,13 +113,15 @@ def lqr_level_set(
     substeps: int = 1,
     samples: int = 50_000,
     seed: int = 0,
+    barrier_fraction: float = 0.5,
 ) -> BackupSet:
     """The backup set of a linear backup law: a level set of the discrete closed loop's Lyapunov function.
 
     1. ZOH of the linearization at the law's equilibrium over ``dt`` (s), :math:`G, H` (6.16)-(6.17);
        :math:`A_{cl} = G - H K` must be Schur stable; :math:`P` solves
        :math:`A_{cl}^T P A_{cl} - P = -Q`.
-    2. :math:`c` the largest value (to 1 %) at which every barrier is at least half its equilibrium value
+    2. :math:`c` the largest value (to 1 %) at which every barrier is at least ``barrier_fraction`` (0.5) of
+       its equilibrium value
        on ``samples`` points of the boundary (``weights``: the law's Q, default the identity).
     3. :math:`c` shrunk by 0.8 until the nonlinear model (RK4, ``substeps`` over ``dt``) under the clipped
        law decreases :math:`V` on the ``samples`` points of the boundary and of five smaller levels
@@ -154,7 +154,7 @@ def lqr_level_set(
     if np.any(h_eq <= 0):
         raise ParameterError(f"the backup law's equilibrium {x_eq.tolist()} is not inside the safe set (h = {h_eq})")
     law_fn = batch_function(law.law_exprs(model.states, low, high), model.states)
-    c = _largest_level(lambda c: bool(np.all(h_fn(x_eq + math.sqrt(c) * z) >= 0.5 * h_eq)), P)
+    c = _largest_level(lambda c: bool(np.all(h_fn(x_eq + math.sqrt(c) * z) >= barrier_fraction * h_eq)), P)
     for _ in range(80):
         rims = [x_eq + math.sqrt(f * c) * z for f in LEVELS]
         if all(_decreases(model, law_fn, P, x_eq, rim, dt, substeps) for rim in rims):
@@ -192,7 +192,7 @@ def _decreases(
     return bool(np.all(v1 < v0))
 
 
-class BackupShield(gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordConstructorArgs):
+class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordConstructorArgs):
     """Certify any agent's action with a backup law (see the module docstring).
 
     Parameters
@@ -521,33 +521,16 @@ class BackupShield(gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordConstruc
         self._warned = False
         return self.env.reset(seed=seed, options=options)
 
-    def step(self, action: npt.ArrayLike) -> tuple[Any, float, bool, bool, dict[str, Any]]:
-        x = self.state_fn(self.env)
+    def certify_now(self, action: npt.ArrayLike) -> tuple[Array, dict[str, Any]]:
+        """The certified action for ``action`` at the env's current state, time and pending commands."""
         pending = None if self.pending_fn is None else self.pending_fn(self.env)
-        u, report = self.certify(action, x, self.time, pending)
-        if not report["feasible"]:
-            self._infeasible(report)
-        self.episode_interventions += int(report["intervened"])
-        self.total_interventions += int(report["intervened"])
-        obs, reward, terminated, truncated, info = self.env.step(u.reshape(self.env.action_space.shape))
-        self._steps += 1
-        info = dict(info)
-        info["shield"] = report
-        return obs, reward, terminated, truncated, info
+        return self.certify(action, self.state_fn(self.env), self.time, pending)
 
-    def _infeasible(self, report: dict[str, Any]) -> None:
-        self.episode_infeasible += 1
-        self.total_infeasible += 1
-        msg = (
+    def infeasible_message(self, report: dict[str, Any]) -> str:
+        return (
             f"BackupShield: the state at t = {self.time:.6g} s is outside the certified set (the backup law's "
             f"rollout fails; smallest barrier value {report['certified_margin']:.3g}); sending the backup action"
         )
-        if self.on_infeasible == "raise":
-            raise ShieldInfeasibleError(msg)
-        if self.on_infeasible == "warn" and not self._warned:
-            self._warned = True
-            warnings.warn(msg, ShieldInfeasibleWarning, stacklevel=3)
-        logger.debug(msg)
 
 
 _ARGUMENTS = (

@@ -81,6 +81,7 @@ __all__ = [
     "DCBFShield",
     "SHIELD_INFO_KEYS",
     "ON_INFEASIBLE",
+    "ShieldSteps",
     "env_report",
     "measured_state",
     "resolve_model",
@@ -133,7 +134,52 @@ def resolve_barriers(spec: BarrierSpec, env: gym.Env) -> tuple[Barrier, ...]:
     return tuple(out)
 
 
-class Shield(gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordConstructorArgs):
+class ShieldSteps:
+    """What a shield wrapper does at each step, whatever its condition: certify the agent's action
+    (:meth:`certify_now`), count interventions and infeasible steps, warn once per episode or raise
+    (``on_infeasible``), step the env with the certified action and report in ``info["shield"]``."""
+
+    env: gym.Env
+    on_infeasible: str
+    time: float
+    _steps: int
+    _warned: bool
+    episode_interventions: int
+    episode_infeasible: int
+    total_interventions: int
+    total_infeasible: int
+
+    def certify_now(self, action: npt.ArrayLike) -> tuple[Array, dict[str, Any]]:
+        raise NotImplementedError
+
+    def infeasible_message(self, report: dict[str, Any]) -> str:
+        raise NotImplementedError
+
+    def step(self, action: npt.ArrayLike) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        u, report = self.certify_now(action)
+        if not report["feasible"]:
+            self._infeasible(report)
+        self.episode_interventions += int(report["intervened"])
+        self.total_interventions += int(report["intervened"])
+        obs, reward, terminated, truncated, info = self.env.step(u.reshape(self.env.action_space.shape))
+        self._steps += 1
+        info = dict(info)
+        info["shield"] = report
+        return obs, reward, terminated, truncated, info
+
+    def _infeasible(self, report: dict[str, Any]) -> None:
+        self.episode_infeasible += 1
+        self.total_infeasible += 1
+        msg = self.infeasible_message(report)
+        if self.on_infeasible == "raise":
+            raise ShieldInfeasibleError(msg)
+        if self.on_infeasible == "warn" and not self._warned:
+            self._warned = True
+            warnings.warn(msg, ShieldInfeasibleWarning, stacklevel=3)
+        logger.debug(msg)
+
+
+class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordConstructorArgs):
     """Base of the shields; subclasses build one :class:`Condition` per barrier.
 
     A shield records its arguments (Gymnasium's ``RecordConstructorArgs``), so
@@ -447,33 +493,16 @@ class Shield(gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordConstructorArg
             c.reset()
         return self.env.reset(seed=seed, options=options)
 
-    def step(self, action: npt.ArrayLike) -> tuple[Any, float, bool, bool, dict[str, Any]]:
-        x = self.state_fn(self.env)
-        u, report = self.certify(action, x, self.time)
-        if not report["feasible"]:
-            self._infeasible(report)
-        self.episode_interventions += int(report["intervened"])
-        self.total_interventions += int(report["intervened"])
-        obs, reward, terminated, truncated, info = self.env.step(u.reshape(self.env.action_space.shape))
-        self._steps += 1
-        info = dict(info)
-        info["shield"] = report
-        return obs, reward, terminated, truncated, info
+    def certify_now(self, action: npt.ArrayLike) -> tuple[Array, dict[str, Any]]:
+        """The certified action for ``action`` at the env's current state and time."""
+        return self.certify(action, self.state_fn(self.env), self.time)
 
-    def _infeasible(self, report: dict[str, Any]) -> None:
-        self.episode_infeasible += 1
-        self.total_infeasible += 1
-        msg = (
+    def infeasible_message(self, report: dict[str, Any]) -> str:
+        return (
             f"{type(self).__name__} could not certify the action at t = {self.time:.6g} s "
             f"({report['solver_status']}; largest row violation {report['slack']:.3g}, predicted next h "
             f"{np.round(report['predicted_h'], 9).tolist()}); sending the bounded action that violates the rows least"
         )
-        if self.on_infeasible == "raise":
-            raise ShieldInfeasibleError(msg)
-        if self.on_infeasible == "warn" and not self._warned:
-            self._warned = True
-            warnings.warn(msg, ShieldInfeasibleWarning, stacklevel=3)
-        logger.debug(msg)
 
 
 def _arguments(cls: type) -> list[str]:

@@ -14,7 +14,8 @@ def test_vector_throughput_prints_a_ratio_to_cartpole_for_each_case() -> None:
     args = ["--n", "1", "3", "--rounds", "1", "--seconds", "0.01", "--envs", "safe_envs/AdaptiveCruise-v0"]
     out = subprocess.run([sys.executable, str(BENCH), *args], capture_output=True, text=True, timeout=300, check=True)
     rows = [line for line in out.stdout.splitlines() if line.startswith(("CartPole", "AdaptiveCruise"))]
-    cases = [["CartPole-v1", "no"], ["AdaptiveCruise-v0", "no"], ["AdaptiveCruise-v0", "yes"]]
+    cases = [["CartPole-v1", "no"], ["AdaptiveCruise-v0", "no"], ["AdaptiveCruise-v0", "thesis"]]
+    cases.append(["AdaptiveCruise-v0", "backup"])
     assert [r.split()[:2] for r in rows] == cases
     for row in rows:
         ratios = [float(r) for r in re.findall(r"\(\s*([0-9.]+)x\)", row)]

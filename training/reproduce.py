@@ -242,6 +242,9 @@ class Result:
     worst_margin: float
     checks: dict[str, bool]
     infeasible_steps: int
+    tracking_rmse: float = math.nan  # root mean square of the env's tracking error after evaluate_after
+    intervention_rate: float = math.nan  # fraction of the steps after evaluate_after the shield changed
+    mean_correction: float = math.nan  # mean correction norm over those interventions (action units)
 
     @property
     def agrees(self) -> bool:
@@ -271,7 +274,7 @@ def run_experiment(exp: Experiment, quick: bool = False) -> Result:
     policy.reset()
     if lower is not None:
         lower.reset()
-    ts, ratios, us, hs, accel, speeds = [], [], [], [], [], []
+    ts, ratios, us, hs, accel, speeds, errors, corrections = [], [], [], [], [], [], [], []
     infeasible = 0
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ShieldInfeasibleWarning)
@@ -288,7 +291,9 @@ def run_experiment(exp: Experiment, quick: bool = False) -> Result:
             if shield is not None:
                 u = shield["action_out"]
                 infeasible += int(not shield["feasible"])
+                corrections.append(float(shield["correction_norm"]) if shield["intervened"] else 0.0)
             ts.append(base.t)
+            errors.append(base.tracking_error())
             ratios.append(base.limit_ratio())
             us.append(np.clip(np.asarray(u, dtype=float).reshape(-1), base.action_space.low, base.action_space.high))
             hs.append(info["h"])
@@ -305,7 +310,15 @@ def run_experiment(exp: Experiment, quick: bool = False) -> Result:
         checks["comfort"] = bool(np.max(np.abs(accel)) <= 2.0 + 1e-9)
     if "tracks_cruise" in exp.checks:
         checks["tracks_cruise"] = bool(max(speeds) >= 0.95 * base.scenario.cruise_speed)
-    return Result(exp, t, ratio, np.array(us), h, outcome, peak, worst, checks, infeasible)
+    err = np.array(errors)[after]
+    corr = np.array(corrections)[after] if corrections else np.zeros(0)
+    touched = corr[corr > 0.0]
+    return Result(
+        exp, t, ratio, np.array(us), h, outcome, peak, worst, checks, infeasible,
+        tracking_rmse=float(np.sqrt(np.mean(err**2))) if err.size else math.nan,
+        intervention_rate=float(touched.size / corr.size) if corr.size else math.nan,
+        mean_correction=float(touched.mean()) if touched.size else 0.0,
+    )  # fmt: skip
 
 
 # ---------------------------------------------------------------- reporting

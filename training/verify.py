@@ -17,6 +17,11 @@ Agents (assigned to episodes in turn):
   one control period): the hardest cheap agent;
 * ``policy``: the config's nominal law (``policy:``, as in the thesis configs).
 
+With a backup-set shield (``shield: {type: backup}``), an initial state
+outside the shield's certified set is redrawn from the episode's own generator
+(at most :data:`MAX_REDRAWS` times), so the episodes start inside it as its
+guarantee requires; the report counts the redraws.
+
 The report: episodes with a violation (``h < 0`` at any plant step), the
 empirical violation rate with its one-sided 95 % Clopper-Pearson upper bound
 (zero violations in N episodes give ``1 - 0.05^(1/N)``), the worst margin and
@@ -251,6 +256,7 @@ def run_batch(cfg: VerifyConfig, episodes: Array) -> dict[str, Array]:
     venv.set_params(**episode_params(cfg, venv.template.params, seeds))  # type: ignore[attr-defined]
     agents = Agents(cfg, venv.template, seeds, _agent_kinds(cfg, episodes))
     shield.reset(seed=[int(s) for s in seeds])
+    redraws = _redraw_uncertified(shield, venv)
     worst = np.min(venv.barrier_values(), axis=1)
     violating = np.zeros(n, dtype=np.int64)
     infeasible = np.zeros(n, dtype=np.int64)
@@ -271,7 +277,48 @@ def run_batch(cfg: VerifyConfig, episodes: Array) -> dict[str, Array]:
         violating[rows] += h < 0.0
         infeasible[rows] += ~report["feasible"]
         alive[rows[terminated]] = False
-    return {"worst": worst, "violating": violating, "infeasible": infeasible, "terminated": ~alive}
+    return {
+        "worst": worst,
+        "violating": violating,
+        "infeasible": infeasible,
+        "terminated": ~alive,
+        "redraws": redraws,
+    }
+
+
+#: at most this many redraws of an initial state outside a backup shield's certified set
+MAX_REDRAWS = 100
+
+
+def _redraw_uncertified(shield: VectorShield, venv: SafeControlVectorEnv) -> Array:
+    """Redraw, from each env's own generator, the initial states that lie outside the certified set of a
+    shield that has one (:class:`shields.BackupShield`); the redraws per env (a function of its seed)."""
+    inner = shield.shield
+    redraws = np.zeros(venv.num_envs, dtype=np.int64)
+    if not hasattr(inner, "certified"):
+        return redraws
+    for _ in range(MAX_REDRAWS):
+        pending = inner.pending_batch(venv) if inner.pending_fn is not None else None
+        bad = ~inner.certified(shield.state_fn(venv), pending)
+        if not bad.any():
+            break
+        redraws += bad
+        shield.reset(options={"reset_mask": bad})
+    return redraws
+
+
+def _redraw_uncertified_scalar(env: gym.Env, obs: Any, info: dict[str, Any]) -> tuple[Any, dict[str, Any], int]:
+    """:func:`_redraw_uncertified` in the scalar env after ``env.reset(seed=...)`` gave ``obs, info``: reset
+    again (the same generator) while the state is outside the certified set."""
+    n = 0
+    inner = env
+    while n < MAX_REDRAWS and hasattr(inner, "certified"):
+        pending = None if inner.pending_fn is None else inner.pending_fn(inner.env)
+        if inner.certified(inner.state_fn(inner.env), pending)[0]:
+            break
+        obs, info = env.reset()
+        n += 1
+    return obs, info, n
 
 
 def verify(
@@ -347,6 +394,7 @@ def _report(cfg: VerifyConfig, res: dict[str, Array], total: int) -> dict[str, A
         "infeasible_steps": int(np.sum(res["infeasible"])),
         "episodes_with_infeasible_steps": int(np.sum(res["infeasible"] > 0)),
         "terminated_episodes": int(np.sum(res["terminated"])),
+        "initial_state_redraws": int(np.sum(res["redraws"])),
         "worst_margin": float(res["worst"][j]),
         "worst_episode": {"seed": seed, "agent": str(kinds[j]), "params": params},
     }
@@ -392,6 +440,7 @@ def format_report(r: dict[str, Any]) -> str:
         f"| violation rate | {r['violation_rate']:.3g} (95 % upper bound {r['violation_rate_upper_95']:.3g}) |",
         f"| violating plant steps | {r['violating_steps']} |",
         f"| infeasible steps (episodes) | {r['infeasible_steps']} ({r['episodes_with_infeasible_steps']}) |",
+        f"| initial states redrawn (outside the certified set) | {r.get('initial_state_redraws', 0)} |",
         f"| worst margin | {r['worst_margin']:.4g} |",
         f"| worst episode | seed {w['seed']}, agent {w['agent']}, params {w['params'] or 'nominal'} |",
         "",
@@ -419,7 +468,7 @@ def replay(cfg: VerifyConfig, seed: int) -> dict[str, Any]:
     kwargs["params"] = {**dict(kwargs.get("params") or {}), **params}
     env = make_shield({**cfg.shield, "on_infeasible": "ignore"}, gym.make(cfg.env_id, max_episode_steps=None, **kwargs))
     agents = Agents(cfg, env.unwrapped, np.array([seed]), [kind])
-    obs, info = env.reset(seed=seed)
+    obs, info, redraws = _redraw_uncertified_scalar(env, *env.reset(seed=seed))
     worst, violating, infeasible = float(margin(info["h"])), 0, 0
     steps = int(round(cfg.episode_seconds / env.unwrapped.dt))
     with warnings.catch_warnings():
@@ -440,4 +489,5 @@ def replay(cfg: VerifyConfig, seed: int) -> dict[str, Any]:
         "worst_margin": worst,
         "violating_steps": violating,
         "infeasible_steps": infeasible,
+        "initial_state_redraws": redraws,
     }

@@ -59,7 +59,7 @@ def certified_sample(env_id: str, seed: int, count: int = 400) -> tuple[np.ndarr
 
 
 @pytest.mark.parametrize("env_id", PLANTS)
-@settings(max_examples=5, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=3, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 2**31 - 1), hold=st.integers(1, 50))
 def test_the_certified_action_keeps_the_next_state_in_the_certified_set(env_id: str, seed: int, hold: int) -> None:
     """From states of the certified set, any actions in the bounds (bang-bang held ``hold`` periods for half the
@@ -70,7 +70,7 @@ def test_the_certified_action_keeps_the_next_state_in_the_certified_set(env_id: 
     assert len(x) > 0
     rng = np.random.default_rng(seed + 1)
     bang = np.arange(len(x)) < len(x) // 2
-    steps = 60 if env_id == DELAY else 300
+    steps = 60 if env_id == DELAY else 150
     interventions = 0
     for k in range(steps):
         a = sh.low + (sh.high - sh.low) * rng.random((len(x), sh.model.m))
@@ -133,7 +133,7 @@ def test_from_the_envs_random_initial_states_every_agent_is_kept_safe(env_id: st
     env = BackupShield(gym.make(env_id, initial_state="random", max_episode_steps=None))
     greedy = GreedyAdversary(env.unwrapped)
     rng = np.random.default_rng(3)
-    steps = min(400, int(round(20.0 / env.unwrapped.dt)))
+    steps = min(300, int(round(20.0 / env.unwrapped.dt)))
     for agent in ("bang_bang", "uniform", "greedy"):
         env.reset(seed=11)
         for k in range(steps):

@@ -1,0 +1,106 @@
+"""How much the backup-set shield allows, beside the thesis shields.
+
+1. Certified fraction: of ``--samples`` states drawn uniformly from each plant's
+   safe set (the limited quantity over its whole safe range, the other states
+   over the ranges of the env's random initial states), the fraction that lies
+   in the backup shield's certified set.
+2. The thesis experiments of ``configs/thesis`` that have a shield, under
+   nominal dynamics, run with the thesis's shield and again with the backup
+   shield in its place (same law, same activation time): peak of the limited
+   quantity over its bound, tracking RMSE (and its ratio to the thesis
+   shield's), the intervention rate and the mean correction of the shield.
+
+    python benchmarks/backup_permissiveness.py [--samples 20000] [--only NAME ...] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+import warnings
+
+import gymnasium as gym
+import numpy as np
+
+import safe_envs  # noqa: F401
+from safe_envs.maglev import state_from_outputs
+from shields import BackupShield
+from training.reproduce import load_experiments, run_experiment
+
+PLANTS = (
+    "safe_envs/ReactionWheelPendulum-v0",
+    "safe_envs/FurutaPendulum-v0",
+    "safe_envs/Maglev-v0",
+    "safe_envs/AdaptiveCruise-v0",
+    "safe_envs/CruiseDelay-v0",
+)
+
+
+def safe_states(env_id: str, count: int, rng: np.random.Generator) -> np.ndarray:
+    """States uniform in the safe set: the limited quantity over its safe range, the others over the env's
+    random initial ranges."""
+    base = gym.make(env_id).unwrapped
+    if env_id.endswith("Maglev-v0"):
+        p = base.nominal_params
+        return state_from_outputs(np.array(p.r_rs) + rng.uniform(-p.r_b, p.r_b, size=(count, 3)), p)
+    if hasattr(base, "angle_max"):
+        _, low, high = base._initial_box()
+        x = rng.uniform(low, high, size=(count, low.size))
+        x[:, base.ANGLE_INDEX] = rng.uniform(-base.angle_max, base.angle_max, size=count)
+        return x
+    v_c = base.scenario.cruise_speed
+    v = rng.uniform(0.0, v_c, size=count)
+    return np.stack([v, 1.8 * v + rng.uniform(0.0, 60.0, size=count), np.full(count, base.scenario.leader_speed(0))], 1)
+
+
+def certified_fractions(samples: int) -> None:
+    print(f"{'plant':<28} {'certified fraction':>19} {'check us/state':>15}")
+    for env_id in PLANTS:
+        sh = BackupShield(gym.make(env_id))
+        x = safe_states(env_id, samples, np.random.default_rng(0))
+        pending = None if sh.pending_fn is None else np.zeros((samples, len(sh.pending_fn(sh.env)), 1))
+        sh.certified(x[:2], None if pending is None else pending[:2])  # compile
+        t0 = time.perf_counter()
+        ok = sh.certified(x, pending)
+        us = (time.perf_counter() - t0) / samples * 1e6
+        print(f"{env_id.split('/')[1]:<28} {ok.mean():>19.3f} {us:>15.1f}", flush=True)
+
+
+def thesis_rows(only: list[str] | None, quick: bool) -> None:
+    exps = [
+        e
+        for e in load_experiments(only=only)
+        if e.shield and e.env_kwargs.get("dynamics", "nominal") == "nominal" and "Pedals" not in e.env_id
+    ]
+    head = ("experiment", "shield", "peak / bound", "tracking RMSE", "x thesis", "intervention rate", "mean corr.")
+    print("| " + " | ".join(head) + " |")
+    print("|" + "---|" * len(head))
+    for e in exps:
+        backup = {"type": "backup", "active_after": float(e.shield.get("active_after", 0.0))}
+        thesis, ours = (run_experiment(x, quick=quick) for x in (e, dataclasses.replace(e, shield=backup)))
+        for label, r in (("thesis " + e.shield["type"].upper(), thesis), ("backup", ours)):
+            ratio = r.tracking_rmse / thesis.tracking_rmse
+            print(
+                f"| {e.name} | {label} | {r.peak_ratio:.4f} | {r.tracking_rmse:.4g} | {ratio:.3f} | "
+                f"{r.intervention_rate:.3f} | {r.mean_correction:.3g} |",
+                flush=True,
+            )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--samples", type=int, default=20000)
+    ap.add_argument("--only", nargs="+", default=None, help="thesis experiments to run (default: every one)")
+    ap.add_argument("--quick", action="store_true", help="the experiments' quick horizons")
+    ap.add_argument("--no-fractions", action="store_true", help="skip the certified fractions")
+    args = ap.parse_args()
+    warnings.simplefilter("ignore")
+    if not args.no_fractions:
+        certified_fractions(args.samples)
+        print()
+    thesis_rows(args.only, args.quick)
+
+
+if __name__ == "__main__":
+    main()
