@@ -3,7 +3,8 @@
 1. Certified fraction: of ``--samples`` states drawn uniformly from each plant's
    safe set (the limited quantity over its whole safe range, the other states
    over the ranges of the env's random initial states), the fraction that lies
-   in the backup shield's certified set.
+   in the backup shield's certified set, and the fraction inside the backup set
+   itself (what a shield of one-step rows into that set would allow).
 2. The thesis experiments of ``configs/thesis`` that have a shield, under
    nominal dynamics, run with the thesis's shield and again with the backup
    shield in its place (same law, same activation time): peak of the limited
@@ -55,7 +56,7 @@ def safe_states(env_id: str, count: int, rng: np.random.Generator) -> np.ndarray
 
 
 def certified_fractions(samples: int) -> None:
-    print(f"{'plant':<28} {'certified fraction':>19} {'check us/state':>15}")
+    print(f"{'plant':<28} {'certified fraction':>19} {'in the backup set':>18} {'check us/state':>15}")
     for env_id in PLANTS:
         sh = BackupShield(gym.make(env_id))
         x = safe_states(env_id, samples, np.random.default_rng(0))
@@ -64,7 +65,8 @@ def certified_fractions(samples: int) -> None:
         t0 = time.perf_counter()
         ok = sh.certified(x, pending)
         us = (time.perf_counter() - t0) / samples * 1e6
-        print(f"{env_id.split('/')[1]:<28} {ok.mean():>19.3f} {us:>15.1f}", flush=True)
+        in_set = np.all(sh.backup_set_values(x) >= 0.0, axis=1).mean()  # what one-step rows into it would allow
+        print(f"{env_id.split('/')[1]:<28} {ok.mean():>19.3f} {in_set:>18.3f} {us:>15.1f}", flush=True)
 
 
 def thesis_rows(only: list[str] | None, quick: bool) -> None:

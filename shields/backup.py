@@ -273,27 +273,8 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
             raise ParameterError(f"on_infeasible must be one of {list(ON_INFEASIBLE)}, got {on_infeasible!r}")
         self.on_infeasible = on_infeasible
         self.model = resolve_model(model, base)
-        if backup is None:
-            if not hasattr(base, "backup_law"):
-                raise ParameterError(f"{type(base).__name__} has no backup_law(): pass backup= (a BackupLaw)")
-            backup = base.backup_law(**dict(backup_options or {}))
-        elif backup_options:
-            raise ParameterError("backup_options configures the plant's backup_law(); give it or backup=, not both")
-        if not isinstance(backup, BackupLaw):
-            raise ParameterError(f"backup must be a safe_envs.backup.BackupLaw, got {type(backup).__name__}")
-        self.backup = backup
-        if len(backup.x_eq) != self.model.n or len(backup.u_eq) != self.model.m:
-            raise ParameterError(
-                f"the backup law has {len(backup.x_eq)} states and {len(backup.u_eq)} inputs; the model "
-                f"{self.model.name!r} has {self.model.n} and {self.model.m}"
-            )
-        u_eq = np.asarray(backup.u_eq)
-        if np.any(u_eq < self.low) or np.any(u_eq > self.high):
-            raise ParameterError(
-                f"the backup law leaves the action bounds: u_eq = {u_eq.tolist()} outside "
-                f"[{self.low.tolist()}, {self.high.tolist()}]"
-            )
-        self.horizon_s = _positive(backup.horizon if horizon is None else horizon, "horizon (s)")
+        self.backup = _resolve_backup(base, backup, backup_options, self.model, self.low, self.high)
+        self.horizon_s = _positive(self.backup.horizon if horizon is None else horizon, "horizon (s)")
         self.horizon_steps = max(1, int(math.ceil(self.horizon_s / self.dt - 1e-9)))
         self.barriers: tuple[Barrier, ...] = tuple(barriers if barriers is not None else getattr(base, "barriers", ()))
         if not self.barriers:
@@ -301,7 +282,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         self.backup_set = self._backup_set()
         self.state_fn = state_fn if state_fn is not None else measured_state
         self.pending_fn = _pending_inputs if hasattr(base, "pending_inputs") else None
-        if self.pending_fn is not None and backup.gain is not None:
+        if self.pending_fn is not None and self.backup.gain is not None:
             raise ParameterError("with an input delay the backup law must be constant (gain None)")
         self._theta = self._vertices(base, robust)
         xdot, params = self._rollout_dynamics(base)
@@ -417,7 +398,9 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         ok, _ = self.check(xs, self.backup_action(xs), pre, strict=False)
         return ok if np.ndim(x) > 1 else ok[:1]
 
-    def certify(self, action: npt.ArrayLike, x: npt.ArrayLike, t: float, pending: npt.ArrayLike | None = None):  # type: ignore[no-untyped-def]
+    def certify(
+        self, action: npt.ArrayLike, x: npt.ArrayLike, t: float, pending: npt.ArrayLike | None = None
+    ) -> tuple[Array, dict[str, Any]]:
         """The certified action for ``action`` at state ``x``, time ``t`` (s), and its report."""
         a = check_actions(np.asarray(action, dtype=np.float64).reshape(1, -1), 1, self.model.m)
         pre = None if pending is None else np.asarray(pending, dtype=np.float64).reshape(1, -1, self.model.m)
@@ -537,6 +520,37 @@ _ARGUMENTS = (
     "backup", "backup_options", "horizon", "blend_iterations", "margin", "tolerance", "robust", "active_after",
     "model", "barriers", "state_fn", "on_infeasible",
 )  # fmt: skip
+
+
+def _resolve_backup(
+    base: gym.Env,
+    backup: BackupLaw | None,
+    options: Mapping[str, Any] | None,
+    model: ControlAffineModel,
+    low: Array,
+    high: Array,
+) -> BackupLaw:
+    """The backup law: ``backup``, or the plant's ``backup_law(**options)``; checked against the model and
+    the action bounds."""
+    if backup is None:
+        if not hasattr(base, "backup_law"):
+            raise ParameterError(f"{type(base).__name__} has no backup_law(): pass backup= (a BackupLaw)")
+        backup = base.backup_law(**dict(options or {}))
+    elif options:
+        raise ParameterError("backup_options configures the plant's backup_law(); give it or backup=, not both")
+    if not isinstance(backup, BackupLaw):
+        raise ParameterError(f"backup must be a safe_envs.backup.BackupLaw, got {type(backup).__name__}")
+    if len(backup.x_eq) != model.n or len(backup.u_eq) != model.m:
+        raise ParameterError(
+            f"the backup law has {len(backup.x_eq)} states and {len(backup.u_eq)} inputs; the model "
+            f"{model.name!r} has {model.n} and {model.m}"
+        )
+    u_eq = np.asarray(backup.u_eq)
+    if np.any(u_eq < low) or np.any(u_eq > high):
+        raise ParameterError(
+            f"the backup law leaves the action bounds: u_eq = {u_eq.tolist()} outside [{low.tolist()}, {high.tolist()}]"
+        )
+    return backup
 
 
 @functools.lru_cache(maxsize=32)

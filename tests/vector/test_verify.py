@@ -65,6 +65,26 @@ def test_a_safe_agent_and_shield_report_zero_with_the_bound(tmp_path: Path) -> N
     assert report["violation_rate_upper_95"] == pytest.approx(1 - 0.05 ** (1 / 200))
 
 
+def test_the_backup_shield_holds_against_every_agent_and_the_workers_give_the_same_report() -> None:
+    """Zero violations and zero infeasible steps with the pushing agents; initial states outside the certified
+    set are redrawn (here: a horizon too short for some of the maglev's random starts), replayably."""
+    cfg = dataclasses.replace(
+        VerifyConfig.load(CONFIGS / "maglev_backup.yaml"),
+        shield={"type": "backup", "horizon": 0.05},
+        agents=("uniform", "bang_bang", "greedy"),
+        batch=24,
+        episode_seconds=0.05,
+    )
+    report = verify(cfg, episodes=48, progress=False)
+    assert report["episodes_with_violation"] == 0 and report["infeasible_steps"] == 0
+    assert report["initial_state_redraws"] > 0 and report["worst_margin"] > 0
+    assert verify(cfg, episodes=48, progress=False, workers=2) == report
+    seed = report["worst_episode"]["seed"]
+    again = replay(cfg, seed)
+    assert again["worst_margin"] == pytest.approx(report["worst_margin"], rel=1e-6, abs=1e-12)
+    assert again["infeasible_steps"] == 0
+
+
 def test_cli_and_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert (
         main(["verify", str(CONFIGS / "acc_cbf.yaml"), "--episodes", "20", "--out", str(tmp_path), "--no-progress"])
