@@ -73,7 +73,7 @@ import sympy as sp
 
 from safe_envs.backup import BackupLaw
 from safe_envs.barrier import Barrier
-from safe_envs.errors import ParameterError, unknown_names
+from safe_envs.errors import ParameterError, float_array, unknown_names
 from safe_envs.kernels import batch_function
 from safe_envs.model import ControlAffineModel, ParametricDynamics, zoh
 from safe_envs.vector import barrier_values_batch, check_actions
@@ -391,9 +391,19 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
                 break
         return ok, worst - self.margin
 
+    def _states(self, x: Array) -> Array:
+        """``x`` as a contiguous (B, n) array; any other shape raises :class:`ParameterError` (the compiled
+        rollout reads exactly n entries per row)."""
+        if x.ndim != 2 or x.shape[1] != self.model.n:
+            raise ParameterError(
+                f"states must have shape (B, {self.model.n}) for the model {self.model.name!r} "
+                f"{list(self.model.state_names)}, got shape {x.shape}"
+            )
+        return np.ascontiguousarray(x)
+
     def certified(self, x: npt.ArrayLike, pending: npt.ArrayLike | None = None) -> npt.NDArray[np.bool_]:
         """Whether states (B, n) (or one state) lie in the certified set: the backup action's rollout passes."""
-        xs = np.ascontiguousarray(np.atleast_2d(np.asarray(x, dtype=np.float64)))
+        xs = self._states(np.atleast_2d(float_array(x, "states")))
         pre = None if pending is None else np.asarray(pending, dtype=np.float64).reshape(xs.shape[0], -1, self.model.m)
         ok, _ = self.check(xs, self.backup_action(xs), pre, strict=False)
         return ok if np.ndim(x) > 1 else ok[:1]
@@ -411,8 +421,12 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         self, actions: npt.ArrayLike, x: npt.ArrayLike, t: npt.ArrayLike, pending: Array | None = None
     ) -> tuple[Array, dict[str, Any]]:
         """Certified actions (B, m) for a batch: actions (B, m), states (B, n), times (B,), pending (B, d, m)."""
-        x = np.ascontiguousarray(x, dtype=np.float64)
+        x = self._states(float_array(x, "states"))
         B = x.shape[0]
+        if pending is not None:
+            pending = np.ascontiguousarray(float_array(pending, "pending inputs"))
+            if pending.ndim != 3 or pending.shape[0] != B or pending.shape[2] != self.model.m:
+                raise ParameterError(f"pending inputs must have shape ({B}, d, {self.model.m}), got {pending.shape}")
         a = check_actions(actions, B, self.model.m)
         t = np.broadcast_to(np.asarray(t, dtype=np.float64), (B,))
         active = t >= self.active_after - 1e-12

@@ -230,3 +230,14 @@ def test_an_input_delay_needs_a_constant_law() -> None:
     law = env.unwrapped.backup_law()
     with pytest.raises(ParameterError, match="constant"):
         BackupShield(env, backup=BackupLaw(law.x_eq, law.u_eq, ((0.0, 0.0, 0.0),), 10.0, law.terminal))
+
+
+def test_states_of_the_wrong_shape_raise_before_the_compiled_rollout() -> None:
+    sh = shield_of(MAGLEV)
+    for bad in ([5e3] * 3, np.zeros((2, 5)), np.zeros((1, 7)), [[0.0] * 6] * 2 + [[0.0] * 5]):
+        with pytest.raises(ParameterError, match="shape|numbers"):
+            sh.certify_batch(np.zeros((1, 3)), bad, [0.0])
+        with pytest.raises(ParameterError, match="shape|numbers"):
+            sh.certified(bad)
+    with pytest.raises(ParameterError, match="pending"):
+        shield_of(DELAY).certify_batch(np.zeros((2, 1)), np.zeros((2, 3)), [0.0, 0.0], np.zeros((2, 1)))
