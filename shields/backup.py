@@ -77,7 +77,7 @@ from safe_envs.errors import ParameterError, float_array, unknown_names
 from safe_envs.kernels import batch_function
 from safe_envs.model import ControlAffineModel, ParametricDynamics, zoh
 from safe_envs.vector import barrier_values_batch, check_actions
-from shields.rollout import rollout_check
+from shields.rollout import RolloutCheck
 from shields.wrapper import ON_INFEASIBLE, ShieldSteps, env_report, measured_state, resolve_model
 
 __all__ = ["BackupShield", "BackupSet", "lqr_level_set", "BACKUP_INFO_KEYS"]
@@ -288,7 +288,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         xdot, params = self._rollout_dynamics(base)
         law = self.backup.law_exprs(self.model.states, self.low, self.high)
         self._law = batch_function(law, self.model.states)
-        self._check = rollout_check(
+        self._rollout = RolloutCheck(
             xdot, self.model.states, self.model.inputs, params, law, [b.h_expr for b in self.barriers],
             self.backup_set.terminal,
         )  # fmt: skip
@@ -329,7 +329,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
             for k, f in zip(self.robust, corner):
                 th[names.index(k)] *= f
             rows.append(th)
-        return np.array(rows) if rows else theta0[None]
+        return np.ascontiguousarray(np.array(rows) if rows else theta0[None])
 
     def _rollout_dynamics(self, base: gym.Env) -> tuple[list[sp.Expr], tuple[sp.Symbol, ...]]:
         if self._dynamics is None:
@@ -372,23 +372,14 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         """Whether the candidates ``u`` (B, m) at states ``x`` (B, n) pass the rollout at every parameter
         vertex, and the smallest barrier value met (B,; over the vertices checked: a candidate that fails one
         is not rolled out at the next); ``strict``: with ``tolerance`` to spare."""
-        B = x.shape[0]
-        pre = np.zeros((B, 0, self.model.m)) if pending is None else pending
         tol = self.tolerance if strict else 0.0
-        ok, worst = np.ones(B, dtype=bool), np.full(B, np.inf)
-        rows = np.arange(B)
-        for theta in self._theta:  # vertex after vertex, each on the candidates that passed the ones before
-            X, U, PRE = (np.ascontiguousarray(z[rows]) for z in (x, u, pre))
-            P = np.ascontiguousarray(np.broadcast_to(theta, (rows.size, theta.size)))
-            with np.errstate(all="ignore"):
-                ok_v, worst_v = self._check(
-                    X, U, P, PRE, self.dt / self.substeps, self.substeps, self.horizon_steps, self.margin + tol, tol
-                )
-            ok[rows] = ok_v
-            worst[rows] = np.minimum(worst[rows], worst_v)
-            rows = rows[ok_v]
-            if not rows.size:
-                break
+        ok, worst = self._rollout.check(
+            x,
+            np.ascontiguousarray(u),
+            self._theta,
+            self._pending_or_none(pending, x.shape[0]),
+            *self._rollout_args(tol),
+        )
         return ok, worst - self.margin
 
     def _states(self, x: Array) -> Array:
@@ -489,22 +480,22 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         live = np.flatnonzero(ok_b)
         if not live.size or not self.blend_iterations:
             return
-        lo, hi = np.zeros(live.size), np.ones(live.size)
-        best_w = w_b[live].copy()
-        ai, bi = a[rows[live]], ub[live]
-        pre_live = None if pre is None else pre[live]
-        for _ in range(self.blend_iterations):
-            mid = 0.5 * (lo + hi)
-            cand = (1.0 - mid)[:, None] * ai + mid[:, None] * bi
-            ok, w = self.check(xb[live], np.clip(cand, self.low, self.high), pre_live)
-            hi, lo = np.where(ok, mid, hi), np.where(ok, lo, mid)
-            best_w = np.where(ok, w, best_w)
-        blended = hi < 1.0
-        idx = rows[live[blended]]
-        h_ = hi[blended][:, None]
-        u[idx] = np.clip((1.0 - h_) * ai[blended] + h_ * bi[blended], self.low, self.high)
-        lam[idx], worst[idx] = hi[blended], best_w[blended]
-        status[idx] = "blended toward the backup action"
+        idx = rows[live]
+        best_w = w_b[live] + self.margin  # (the kernel's values are barrier values; check's are margins)
+        lam_l, u_l = self._rollout.blend(
+            np.ascontiguousarray(xb[live]), np.ascontiguousarray(a[idx]), np.ascontiguousarray(ub[live]), self._theta,
+            self._pending_or_none(None if pre is None else pre[live], live.size), *self._rollout_args(self.tolerance),
+            self.blend_iterations, self.low, self.high, best_w,
+        )  # fmt: skip
+        u[idx], lam[idx], worst[idx] = u_l, lam_l, best_w - self.margin
+        status[idx[lam_l < 1.0]] = "blended toward the backup action"
+
+    def _rollout_args(self, tol: float) -> tuple[float, int, int, float, float]:
+        """(RK4 step, substeps, horizon periods, barrier threshold, backup-set threshold) of a rollout."""
+        return self.dt / self.substeps, self.substeps, self.horizon_steps, self.margin + tol, tol
+
+    def _pending_or_none(self, pending: Array | None, B: int) -> Array:
+        return np.zeros((B, 0, self.model.m)) if pending is None else np.ascontiguousarray(pending)
 
     def _predict(self, x: Array, u: Array) -> Array:
         """The nominal model's next sample (RK4, ``substeps`` over ``dt``)."""

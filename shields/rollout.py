@@ -12,14 +12,16 @@ state ``X[b]``:
    ``horizon`` periods.
 
 The candidate passes when every sample after each period has every barrier
-:math:`h_i \\ge \\text{thr}_h` and the rollout ends in the backup set (NaN fails).
-``worst[b]`` is the smallest barrier value met. The parameters ``P[b]`` are
-arguments of the dynamics, so one kernel checks every vertex of a parameter box.
+:math:`h_i \\ge \\text{thr}_h` and the rollout ends in the backup set (NaN fails),
+at every vertex ``P[v]`` of a parameter box (the parameters are arguments of
+the dynamics; a failure at one vertex ends the check). ``worst[b]`` is the
+smallest barrier value met. The bisection of the blend factor runs in the same
+compiled code (:meth:`RolloutCheck.blend`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from functools import lru_cache
 from typing import Any
 
@@ -29,13 +31,13 @@ import sympy as sp
 
 from safe_envs.kernels import compile_kernel, names, rk4_lines, row_function
 
-__all__ = ["rollout_check"]
+__all__ = ["RolloutCheck"]
 
 Array = npt.NDArray[np.float64]
 
 
 @lru_cache(maxsize=32)
-def _kernel(
+def _kernels(
     xdot: tuple[sp.Expr, ...],
     states: tuple[sp.Symbol, ...],
     inputs: tuple[sp.Symbol, ...],
@@ -43,7 +45,8 @@ def _kernel(
     law: tuple[sp.Expr, ...],
     barriers: tuple[sp.Expr, ...],
     terminal: tuple[sp.Expr, ...],
-) -> Any:
+) -> tuple[Any, Any]:
+    """The compiled ``(check, blend)`` batch kernels (see :func:`rollout_check`)."""
     n, m, p = len(states), len(inputs), len(params)
     f = row_function(xdot, [*states, *inputs, *params])
     pi = row_function(law, states)
@@ -78,23 +81,23 @@ def _kernel(
     def block(lines: Sequence[str], indent: int) -> list[str]:
         return [" " * indent + line for line in lines]
 
-    body = [
-        "def kernel(X, U, P, PRE, h, substeps, horizon, thr_h, thr_s, ok, worst):",
+    one = [  # one candidate at one state, vertex after vertex (a failure at one ends the check)
+        "def one(x, u, P, pre, h, substeps, horizon, thr_h, thr_s):",
         "    h2 = h / 2",
         "    h6 = h / 6",
-        "    for b in range(X.shape[0]):",
-        *(f"        x{i} = X[b, {i}]" for i in range(n)),
-        *(f"        p{i} = P[b, {i}]" for i in range(p)),
-        "        w = np.inf",
+        "    w = np.inf",
+        "    for vertex in range(P.shape[0]):",
+        *(f"        x{i} = x[{i}]" for i in range(n)),
+        *(f"        p{i} = P[vertex, {i}]" for i in range(p)),
         "        good = True",
-        "        for j in range(PRE.shape[1]):",
-        *(f"            u{i} = PRE[b, j, {i}]" for i in range(m)),
+        "        for j in range(pre.shape[0]):",
+        *(f"            u{i} = pre[j, {i}]" for i in range(m)),
         *block(step, 8),
         *block(check, 12),
         "            if not good:",
         "                break",
         "        if good:",
-        *(f"            u{i} = U[b, {i}]" for i in range(m)),
+        *(f"            u{i} = u[{i}]" for i in range(m)),
         *block(step, 8),
         *block(check, 12),
         "        inside = False",
@@ -108,45 +111,119 @@ def _kernel(
         *block(check, 16),
         "                if not good:",
         "                    break",
-        "        ok[b] = good and inside",
-        "        worst[b] = w",
+        "        if not (good and inside):",
+        "            return False, w",
+        "    return True, w",
     ]
-    return compile_kernel("\n".join(body), "kernel", f=f, pi=pi, hb=hb, sb=sb, np=np)
-
-
-def rollout_check(
-    xdot: Sequence[sp.Expr],
-    states: Sequence[sp.Symbol],
-    inputs: Sequence[sp.Symbol],
-    params: Sequence[sp.Symbol],
-    law: Sequence[sp.Expr],
-    barriers: Sequence[sp.Expr],
-    terminal: Sequence[sp.Expr],
-) -> Callable[..., tuple[npt.NDArray[np.bool_], Array]]:
-    """``check(X, U, P, PRE, h, substeps, horizon, thr_h, thr_s) -> (ok, worst)`` (see the module docstring).
-
-    ``X`` (B, n) states, ``U`` (B, m) candidates, ``P`` (B, p) parameters, ``PRE`` (B, d, m) pending inputs,
-    ``h`` the RK4 step (s), ``horizon`` the backup periods at most. Compiled on the first call.
-    """
-    key = (
-        tuple(sp.sympify(e) for e in xdot),
-        tuple(states),
-        tuple(inputs),
-        tuple(params),
-        tuple(sp.sympify(e) for e in law),
-        tuple(sp.sympify(e) for e in barriers),
-        tuple(sp.sympify(e) for e in terminal),
+    check_kernel = [
+        "def check(X, U, P, PRE, h, substeps, horizon, thr_h, thr_s, ok, worst):",
+        "    for b in range(X.shape[0]):",
+        "        ok[b], worst[b] = one(X[b], U[b], P, PRE[b], h, substeps, horizon, thr_h, thr_s)",
+    ]
+    blend_kernel = [  # the bisection on lambda of BackupShield, one row after another
+        "def blend(X, UA, UB, P, PRE, h, substeps, horizon, thr_h, thr_s, iterations, low, high, lam, U, worst):",
+        "    cand = np.empty(UA.shape[1])",
+        "    for b in range(X.shape[0]):",
+        "        lo = 0.0",
+        "        hi = 1.0",
+        "        for it in range(iterations):",
+        "            mid = 0.5 * (lo + hi)",
+        "            for i in range(cand.shape[0]):",
+        "                cand[i] = min(max((1.0 - mid) * UA[b, i] + mid * UB[b, i], low[i]), high[i])",
+        "            good, w = one(X[b], cand, P, PRE[b], h, substeps, horizon, thr_h, thr_s)",
+        "            if good:",
+        "                hi = mid",
+        "                worst[b] = w",
+        "            else:",
+        "                lo = mid",
+        "        lam[b] = hi",
+        "        if hi < 1.0:",
+        "            for i in range(cand.shape[0]):",
+        "                U[b, i] = min(max((1.0 - hi) * UA[b, i] + hi * UB[b, i], low[i]), high[i])",
+    ]
+    one_fn = compile_kernel("\n".join(one), "one", f=f, pi=pi, hb=hb, sb=sb, np=np)
+    return (
+        compile_kernel("\n".join(check_kernel), "check", one=one_fn),
+        compile_kernel("\n".join(blend_kernel), "blend", one=one_fn, np=np),
     )
-    kernel: list[Any] = []
+
+
+class RolloutCheck:
+    """The compiled backup rollout of one shield (see the module docstring); kernels built on first use.
+
+    ``P`` (V, p) holds the parameter vertices, shared by every row; ``PRE`` (B, d, m) the pending inputs.
+    """
+
+    def __init__(
+        self,
+        xdot: Sequence[sp.Expr],
+        states: Sequence[sp.Symbol],
+        inputs: Sequence[sp.Symbol],
+        params: Sequence[sp.Symbol],
+        law: Sequence[sp.Expr],
+        barriers: Sequence[sp.Expr],
+        terminal: Sequence[sp.Expr],
+    ) -> None:
+        self._key = (
+            tuple(sp.sympify(e) for e in xdot),
+            tuple(states),
+            tuple(inputs),
+            tuple(params),
+            tuple(sp.sympify(e) for e in law),
+            tuple(sp.sympify(e) for e in barriers),
+            tuple(sp.sympify(e) for e in terminal),
+        )
+        self._compiled: tuple[Any, Any] | None = None
+
+    @property
+    def kernels(self) -> tuple[Any, Any]:
+        if self._compiled is None:
+            self._compiled = _kernels(*self._key)
+        return self._compiled
 
     def check(
-        X: Array, U: Array, P: Array, PRE: Array, h: float, substeps: int, horizon: int, thr_h: float, thr_s: float
+        self,
+        X: Array,
+        U: Array,
+        P: Array,
+        PRE: Array,
+        h: float,
+        substeps: int,
+        horizon: int,
+        thr_h: float,
+        thr_s: float,
     ) -> tuple[npt.NDArray[np.bool_], Array]:
-        if not kernel:
-            kernel.append(_kernel(*key))
+        """``(ok, worst)`` of the candidates ``U`` (B, m) at the states ``X`` (B, n): whether each passes at every
+        vertex, and the smallest barrier value met (over the vertices checked)."""
         ok = np.empty(X.shape[0], dtype=np.bool_)
         worst = np.empty(X.shape[0])
-        kernel[0](X, U, P, PRE, float(h), int(substeps), int(horizon), float(thr_h), float(thr_s), ok, worst)
+        self.kernels[0](X, U, P, PRE, float(h), int(substeps), int(horizon), float(thr_h), float(thr_s), ok, worst)
         return ok, worst
 
-    return check
+    def blend(
+        self,
+        X: Array,
+        UA: Array,
+        UB: Array,
+        P: Array,
+        PRE: Array,
+        h: float,
+        substeps: int,
+        horizon: int,
+        thr_h: float,
+        thr_s: float,
+        iterations: int,
+        low: Array,
+        high: Array,
+        worst: Array,
+    ) -> tuple[Array, Array]:
+        """Bisection on lambda for rows whose backup action ``UB`` passes: ``(lam, U)``, lambda the smallest
+        blend of ``(1 - lambda) UA + lambda UB`` found to pass (1: none), ``U`` that action (``UB`` for
+        lambda = 1); ``worst`` (B,) is updated to the accepted candidate's smallest barrier value."""
+        lam = np.empty(X.shape[0])
+        U = UB.copy()
+        self.kernels[1](
+            X, UA, UB, P, PRE, float(h), int(substeps), int(horizon), float(thr_h), float(thr_s), int(iterations),
+            low, high, lam, U, worst,
+        )  # fmt: skip
+        return lam, U
