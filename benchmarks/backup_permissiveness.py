@@ -75,7 +75,16 @@ def thesis_rows(only: list[str] | None, quick: bool) -> None:
         for e in load_experiments(only=only)
         if e.shield and e.env_kwargs.get("dynamics", "nominal") == "nominal" and "Pedals" not in e.env_id
     ]
-    head = ("experiment", "shield", "peak / bound", "tracking RMSE", "x thesis", "intervention rate", "mean corr.")
+    head = (
+        "experiment",
+        "shield",
+        "outcome",
+        "peak / bound",
+        "tracking RMSE",
+        "x thesis",
+        "intervention rate",
+        "mean corr.",
+    )
     print("| " + " | ".join(head) + " |")
     print("|" + "---|" * len(head))
     for e in exps:
@@ -84,7 +93,7 @@ def thesis_rows(only: list[str] | None, quick: bool) -> None:
         for label, r in (("thesis " + e.shield["type"].upper(), thesis), ("backup", ours)):
             ratio = r.tracking_rmse / thesis.tracking_rmse
             print(
-                f"| {e.name} | {label} | {r.peak_ratio:.4f} | {r.tracking_rmse:.4g} | {ratio:.3f} | "
+                f"| {e.name} | {label} | {r.outcome} | {r.peak_ratio:.6f} | {r.tracking_rmse:.4g} | {ratio:.3f} | "
                 f"{r.intervention_rate:.3f} | {r.mean_correction:.3g} |",
                 flush=True,
             )
