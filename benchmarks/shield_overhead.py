@@ -5,7 +5,7 @@ microseconds per step and as ratios to the unshielded env and to Pendulum-v1.
 The ``osqp-setup-every-step`` row builds a fresh OSQP workspace at every step,
 to show what the warm workspace saves.
 
-    python benchmarks/shield_overhead.py [--steps 400] [--repeats 3]
+    python benchmarks/shield_overhead.py [--steps 400] [--repeats 3] [--match backup]
 """
 
 from __future__ import annotations
@@ -90,9 +90,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=400)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--match", default=None, help="only the shields whose name contains this (and the bases)")
     args = parser.parse_args()
     warnings.simplefilter("ignore")
-    cs = configs()
+    cs = {
+        k: v
+        for k, v in configs().items()
+        if args.match is None or args.match in k or k == "Pendulum-v1" or k in BASE.values()
+    }
     samples: dict[str, list[float]] = {k: [] for k in cs}
     for _ in range(args.repeats):  # interleaved so that machine noise hits every row alike
         for name, make in cs.items():
