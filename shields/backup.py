@@ -392,10 +392,22 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
             )
         return np.ascontiguousarray(x)
 
+    def _pending(self, pending: Array, B: int) -> Array:
+        """The pending inputs as a contiguous (B, d, m) array; any other shape raises :class:`ParameterError`."""
+        if pending.ndim != 3 or pending.shape[0] != B or pending.shape[2] != self.model.m:
+            raise ParameterError(f"pending inputs must have shape ({B}, d, {self.model.m}), got {pending.shape}")
+        return np.ascontiguousarray(pending)
+
     def certified(self, x: npt.ArrayLike, pending: npt.ArrayLike | None = None) -> npt.NDArray[np.bool_]:
         """Whether states (B, n) (or one state) lie in the certified set: the backup action's rollout passes."""
         xs = self._states(np.atleast_2d(float_array(x, "states")))
-        pre = None if pending is None else np.asarray(pending, dtype=np.float64).reshape(xs.shape[0], -1, self.model.m)
+        pre = (
+            None
+            if pending is None
+            else self._pending(
+                np.reshape(float_array(pending, "pending inputs"), (xs.shape[0], -1, self.model.m)), xs.shape[0]
+            )
+        )
         ok, _ = self.check(xs, self.backup_action(xs), pre, strict=False)
         return ok if np.ndim(x) > 1 else ok[:1]
 
@@ -415,9 +427,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         x = self._states(float_array(x, "states"))
         B = x.shape[0]
         if pending is not None:
-            pending = np.ascontiguousarray(float_array(pending, "pending inputs"))
-            if pending.ndim != 3 or pending.shape[0] != B or pending.shape[2] != self.model.m:
-                raise ParameterError(f"pending inputs must have shape ({B}, d, {self.model.m}), got {pending.shape}")
+            pending = self._pending(float_array(pending, "pending inputs"), B)
         a = check_actions(actions, B, self.model.m)
         t = np.broadcast_to(np.asarray(t, dtype=np.float64), (B,))
         active = t >= self.active_after - 1e-12
