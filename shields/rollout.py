@@ -177,8 +177,14 @@ class RolloutCheck:
 
     @property
     def kernels(self) -> tuple[Any, Any]:
+        """The ``(check, blend)`` kernels, both compiled on first use (on empty batches), so that no episode
+        pauses later to compile the blend."""
         if self._compiled is None:
             self._compiled = _kernels(*self._key)
+            n, m, p = (len(k) for k in self._key[1:4])
+            X, U, P, PRE = np.empty((0, n)), np.empty((0, m)), np.zeros((1, p)), np.empty((0, 0, m))
+            self.check(X, U, P, PRE, 1.0, 1, 1, 0.0, 0.0)
+            self.blend(X, U, U, P, PRE, 1.0, 1, 1, 0.0, 0.0, 1, np.zeros(m), np.zeros(m), np.empty(0))
         return self._compiled
 
     def check(
