@@ -138,6 +138,9 @@ class SafeControlEnv(PlantViews, gym.Env[Array, Array]):
         dict, by name, of tuples of the thesis's alternative CBFs for the same limits.
     ``measured_state``
         what the sensors give (the state of ``model``).
+    ``action_model``, ``action_state``
+        the nominal model whose inputs are the env's actions, and the name of the view that is its state
+        (``model`` and ``"measured_state"`` for every plant whose ``model`` takes the actions).
     ``t``
         time in seconds since reset.
     """
@@ -151,6 +154,14 @@ class SafeControlEnv(PlantViews, gym.Env[Array, Array]):
     #: the plant's :class:`Dynamics` builder from its parameter dataclass (the vector env compiles
     #: it once with the parameters as arguments)
     true_dynamics: ClassVar[Callable[[Any], Dynamics]]
+    #: the view (``"measured_state"`` or ``"state"``) that is the state of :attr:`action_model`
+    action_state: ClassVar[str] = "measured_state"
+
+    @property
+    def action_model(self) -> ControlAffineModel:
+        """The nominal model whose inputs are the env's actions (on the view :attr:`action_state`): ``model``,
+        unless the plant's ``model`` takes another input (the pedal car's takes the acceleration command)."""
+        return self.model
 
     def __init__(
         self,

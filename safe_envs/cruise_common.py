@@ -205,8 +205,12 @@ class CruiseEnv(SafeControlEnv):
     #: seconds the backup law may take to bring the car into its backup set
     BACKUP_HORIZON: ClassVar[float] = 10.0
 
+    def braking_action(self) -> tuple[float, ...]:
+        """The action that brakes hardest: the lowest (the pedal car overrides it)."""
+        return tuple(float(v) for v in self.action_space.low)
+
     def backup_law(self, leader_decel: float | None = None) -> BackupLaw:
-        """The backup law of :class:`shields.BackupShield`: the host brakes at its bound (the lowest action)
+        """The backup law of :class:`shields.BackupShield`: the host brakes hardest (:meth:`braking_action`)
         while, in the rollout, the leader brakes at ``leader_decel`` (m/s^2, default the hardest braking of
         the shipped scenarios and this env's, :func:`worst_leader_decel`) until it stops.
 
@@ -220,11 +224,10 @@ class CruiseEnv(SafeControlEnv):
         def rollout(x_dot: list[sp.Expr]) -> list[sp.Expr]:
             return [e.subs(a_l, worst) for e in self._derivative_exprs(x_dot)]
 
-        low = tuple(float(v) for v in self.action_space.low)
-        n = self.model.n
+        brake = self.braking_action()
         return BackupLaw(
-            (0.0,) * n, low, None, self.BACKUP_HORIZON, self._backup_set(), rollout,
-            source=f"brake at the bound {low}, leader braking at {a} m/s^2",
+            (0.0,) * self.action_model.n, brake, None, self.BACKUP_HORIZON, self._backup_set(), rollout,
+            source=f"brake at {brake}, leader braking at {a} m/s^2",
         )  # fmt: skip
 
     def _backup_set(self) -> tuple[sp.Expr, ...]:

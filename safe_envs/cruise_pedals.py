@@ -139,6 +139,34 @@ class AdaptiveCruisePedalsEnv(CruiseEnv):
     extra_observation_names = ("a_h",)
 
     true_dynamics = staticmethod(pedal_dynamics)
+    action_state = "state"
+
+    #: the lag-state deceleration a_br - a_th (m/s^2) the backup set requires, as a fraction of A_br
+    BACKUP_DECEL_FRACTION: ClassVar[float] = 0.5
+
+    @property
+    def action_model(self) -> ControlAffineModel:
+        """The pedal vehicle's model at the nominal parameters (:func:`pedal_model`), on the full state
+        [v_h, x_r, v_l, a_th, a_br]: a shield on the pedals is given the lags (our choice; the thesis's
+        model-free lower level does not know them)."""
+        return pedal_model(self.nominal_params)
+
+    def braking_action(self) -> tuple[float, ...]:
+        """No throttle, full brake (%)."""
+        return (0.0, 100.0)
+
+    def _backup_set(self) -> tuple[sp.Expr, ...]:
+        r"""{v_h <= tau_th d_0, h >= 0, a_br - a_th >= d_0}, d_0 = ``BACKUP_DECEL_FRACTION`` A_br (m/s^2).
+
+        Under no throttle and full brake, :math:`\dot a_{br} = (A_{br} - a_{br})/\tau_{br} \ge 0` (a_br
+        never exceeds A_br from rest) and :math:`\dot a_{th} = -a_{th}/\tau_{th} \le 0` (a_th >= 0):
+        a_br - a_th never decreases. So the host decelerates by at least d_0 (drag and rolling resistance only
+        add), v_h only falls, and :math:`\dot h = v_l - v_h + \tau_{th}(a_{br} - a_{th} + F_r/M + c_{rr} g)
+        \ge -v_h + \tau_{th} d_0 \ge 0` for any leader with v_l >= 0: h never decreases."""
+        p = self.nominal_params
+        d0 = self.BACKUP_DECEL_FRACTION * p.max_braking
+        tau = p.vehicle().time_headway
+        return (tau * d0 - v_h, x_r - tau * v_h, a_br - a_th - d0)
 
     def __init__(
         self,

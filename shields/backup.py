@@ -78,7 +78,7 @@ from safe_envs.kernels import batch_function
 from safe_envs.model import ControlAffineModel, ParametricDynamics, zoh
 from safe_envs.vector import barrier_values_batch, check_actions
 from shields.rollout import RolloutCheck
-from shields.wrapper import ON_INFEASIBLE, ShieldSteps, env_report, measured_state, resolve_model
+from shields.wrapper import ON_INFEASIBLE, ShieldSteps, env_report, resolve_model
 
 __all__ = ["BackupShield", "BackupSet", "lqr_level_set", "BACKUP_INFO_KEYS"]
 
@@ -272,7 +272,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         if on_infeasible not in ON_INFEASIBLE:
             raise ParameterError(f"on_infeasible must be one of {list(ON_INFEASIBLE)}, got {on_infeasible!r}")
         self.on_infeasible = on_infeasible
-        self.model = resolve_model(model, base)
+        self.model = resolve_model(model if model is not None else getattr(base, "action_model", None), base)
         self.backup = _resolve_backup(base, backup, backup_options, self.model, self.low, self.high)
         self.horizon_s = _positive(self.backup.horizon if horizon is None else horizon, "horizon (s)")
         self.horizon_steps = max(1, int(math.ceil(self.horizon_s / self.dt - 1e-9)))
@@ -280,7 +280,9 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         if not self.barriers:
             raise ParameterError(f"{type(base).__name__} has no `barriers`: pass barriers= (safe_envs.Barrier objects)")
         self.backup_set = self._backup_set()
-        self.state_fn = state_fn if state_fn is not None else measured_state
+        #: the view of the plant the shield certifies for (the state of ``model``)
+        self.state_view = "measured_state" if self._model_given else getattr(base, "action_state", "measured_state")
+        self.state_fn = state_fn if state_fn is not None else functools.partial(_view, self.state_view)
         self.pending_fn = _pending_inputs if hasattr(base, "pending_inputs") else None
         if self.pending_fn is not None and self.backup.gain is not None:
             raise ParameterError("with an input delay the backup law must be constant (gain None)")
@@ -342,7 +344,8 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
 
     @property
     def _model_given(self) -> bool:
-        return self.model is not getattr(self.env.unwrapped, "model", None)
+        base = self.env.unwrapped
+        return self.model is not getattr(base, "action_model", getattr(base, "model", None))
 
     # --------------------------------------------------------- numerics
     @property
@@ -602,6 +605,11 @@ def _finite(v: Any, what: str, nonnegative: bool) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or (nonnegative and v < 0):
         raise ParameterError(f"{what} must be a finite{' non-negative' if nonnegative else ''} number, got {v!r}")
     return float(v)
+
+
+def _view(name: str, env: gym.Env) -> Array:
+    """The plant's view ``name`` (``"measured_state"`` or ``"state"``) of ``env``."""
+    return np.asarray(getattr(env.unwrapped, name), dtype=np.float64)
 
 
 def _pending_inputs(env: gym.Env) -> Array:

@@ -64,8 +64,10 @@ class VectorShield(VectorWrapper):
         self.on_infeasible = on_infeasible
         self.shield: Any = shield(base.template, on_infeasible="ignore", **kwargs)
         self.base: SafeControlVectorEnv = base
-        #: ``state_fn(vector_env) -> (N, n)``: the states the shield certifies for (default the measured states)
-        self.state_fn = state_fn if state_fn is not None else (lambda v: v.measured_state)
+        #: ``state_fn(vector_env) -> (N, n)``: the states the shield certifies for (default the scalar
+        #: shield's ``state_view``, the measured states for all but the backup shield of the pedal car)
+        view = getattr(self.shield, "state_view", "measured_state")
+        self.state_fn = state_fn if state_fn is not None else (lambda v: getattr(v, view))
         self.total_interventions = 0
         self.total_infeasible = 0
         self._warned = False

@@ -171,7 +171,7 @@ class Agents:
 
     def actions(self, k: int, obs: Array | None, state: Array | None = None) -> Array:
         """The actions at plant step ``k``; ``obs`` (N, obs_dim) is read only for the policy episodes,
-        ``state`` (N, n), the measured states, only for the greedy ones."""
+        ``state`` (N, n), the greedy adversary's view (its ``view``), only for the greedy ones."""
         m = self.low.size
         j = np.arange(m, dtype=np.uint64)
         u01 = episode_uniform(self.seeds[:, None], 1, np.uint64(k * m) + j[None, :])
@@ -198,7 +198,9 @@ class GreedyAdversary:
         low = np.asarray(env.action_space.low, dtype=np.float64)
         high = np.asarray(env.action_space.high, dtype=np.float64)
         self.vertices = np.array(list(itertools.product(*zip(low, high))), dtype=np.float64)
-        self.model = env.model
+        self.model = env.action_model
+        #: the view of the plant the adversary reads (the state of ``model``)
+        self.view = env.action_state
         self.h = barrier_values_batch(tuple(env.barriers))
         periods = 1 if lookahead is None else max(1, int(round(lookahead / env.dt)))
         self.substeps = int(env.substeps)
@@ -269,7 +271,7 @@ def run_batch(cfg: VerifyConfig, episodes: Array) -> dict[str, Array]:
         a = agents.actions(
             k,
             venv.observations() if agents.policy_rows.size else None,
-            venv.measured_state if agents.greedy_rows.size else None,
+            getattr(venv, agents.greedy.view) if agents.greedy is not None else None,
         )
         _, terminated, report = shield.step_rows(a, rows)
         h = margin(venv.barrier_values()[rows])
@@ -474,7 +476,8 @@ def replay(cfg: VerifyConfig, seed: int) -> dict[str, Any]:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ShieldInfeasibleWarning)
         for k in range(steps):
-            a = agents.actions(k, obs[None, :], env.unwrapped.measured_state[None, :])[0]
+            view = None if agents.greedy is None else getattr(env.unwrapped, agents.greedy.view)[None, :]
+            a = agents.actions(k, obs[None, :], view)[0]
             obs, _, terminated, _, info = env.step(a)
             h = float(margin(info["h"]))
             worst = min(worst, h)

@@ -23,8 +23,8 @@ from shields.errors import ShieldInfeasibleError
 from training.verify import GreedyAdversary
 
 RWP, FURUTA, MAGLEV = "safe_envs/ReactionWheelPendulum-v0", "safe_envs/FurutaPendulum-v0", "safe_envs/Maglev-v0"
-ACC, DELAY = "safe_envs/AdaptiveCruise-v0", "safe_envs/CruiseDelay-v0"
-PLANTS = [RWP, FURUTA, MAGLEV, ACC, DELAY]
+ACC, DELAY, PEDALS = "safe_envs/AdaptiveCruise-v0", "safe_envs/CruiseDelay-v0", "safe_envs/AdaptiveCruisePedals-v0"
+PLANTS = [RWP, FURUTA, MAGLEV, ACC, DELAY, PEDALS]
 
 
 @functools.cache
@@ -45,7 +45,10 @@ def wide_state(env_id: str, u: np.ndarray) -> np.ndarray:
         x[3:] = (u[3:6] - 0.5) * 2 * np.array([0.1, 0.5, 1.0])
         return x
     v_h, v_l = 30.0 * u[0], 25.0 * u[2]
-    return np.array([v_h, 1.8 * v_h + 40.0 * (u[1] - 0.2), v_l])
+    cars = [v_h, 1.8 * v_h + 40.0 * (u[1] - 0.2), v_l]
+    if env_id == PEDALS:  # the pedal lags, a_th in [0, A_th] and a_br in [0, A_br] (m/s^2)
+        return np.array([*cars, 4.0 * u[3], 8.0 * u[4]])
+    return np.array(cars)
 
 
 def certified_sample(env_id: str, seed: int, count: int = 400) -> tuple[np.ndarray, np.ndarray | None]:
@@ -106,7 +109,7 @@ def test_the_level_set_is_invariant_under_the_law_on_the_nonlinear_model(env_id:
     assert np.all(sh.barrier_values(x) > 0.0)  # inside the safe set
 
 
-@pytest.mark.parametrize("env_id", [ACC, DELAY])
+@pytest.mark.parametrize("env_id", [ACC, DELAY, PEDALS])
 def test_the_cars_backup_set_is_invariant_on_the_plant(env_id: str) -> None:
     """From states of the closed-form backup set, the true plant (the scenario's leader, not the worst case)
     under the backup action stays in it and safe."""
@@ -115,7 +118,7 @@ def test_the_cars_backup_set_is_invariant_on_the_plant(env_id: str) -> None:
     s_fn = sh.backup_set_values
     rng = np.random.default_rng(7)
     tried = 0
-    for _ in range(200):
+    for _ in range(600):
         x0 = wide_state(env_id, rng.random(6))
         if not np.all(s_fn(x0[None])[0] >= 0) or np.any(sh.barrier_values(x0[None]) < 0):
             continue
@@ -138,7 +141,7 @@ def test_from_the_envs_random_initial_states_every_agent_is_kept_safe(env_id: st
         env.reset(seed=11)
         for k in range(steps):
             if agent == "greedy":
-                a = greedy(env.unwrapped.measured_state[None])[0]
+                a = greedy(getattr(env.unwrapped, greedy.view)[None])[0]
             elif agent == "uniform":
                 a = rng.uniform(env.low, env.high)
             else:

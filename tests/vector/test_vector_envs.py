@@ -110,7 +110,7 @@ SHIELD_CASES = [
     ("safe_envs/CruiseDelay-v0", {}, {"type": "dcbf", "gamma_d": 0.1, "state": "smith"}),
     # the backup-set shield (shields.BackupShield) on every plant it has a backup law for
     # (the delayed car's: test_vector_backup_shield_replays_the_scalar_one_with_a_delay)
-    *((env_id, {}, {"type": "backup"}) for env_id in ENVS if not env_id.endswith(("Pedals-v0", "Delay-v0"))),
+    *((env_id, {}, {"type": "backup"}) for env_id in ENVS if not env_id.endswith("Delay-v0")),
     ("safe_envs/FurutaPendulum-v0", {}, {"type": "backup", "robust": {"arm_mass": [1.3, 1.6514]}}),
 ]
 
@@ -131,7 +131,8 @@ def test_vector_shield_replays_the_scalar_shield(env_id: str, kw: dict, spec: di
     assert err["obs"] < 1e-9 and err["action"] < 1e-9 and err["reward"] < 1e-9
     # the restoration QP of an infeasible step is ill-conditioned (slack weight 1e6): its best effort agrees less
     assert err["action_infeasible"] < 1e-4
-    assert vs.total_interventions > 0 or env_id.endswith("AdaptiveCruise-v0")
+    # (the cars start 5-60 m beyond the headway limit: in 2 s a random agent does not reach it)
+    assert vs.total_interventions > 0 or env_id.endswith(("AdaptiveCruise-v0", "Pedals-v0"))
 
 
 def test_vector_backup_shield_replays_the_scalar_one_with_a_delay() -> None:
