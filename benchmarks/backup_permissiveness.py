@@ -35,6 +35,7 @@ PLANTS = (
     "safe_envs/Maglev-v0",
     "safe_envs/AdaptiveCruise-v0",
     "safe_envs/CruiseDelay-v0",
+    "safe_envs/AdaptiveCruisePedals-v0",
 )
 
 
@@ -52,7 +53,9 @@ def safe_states(env_id: str, count: int, rng: np.random.Generator) -> np.ndarray
         return x
     v_c = base.scenario.cruise_speed
     v = rng.uniform(0.0, v_c, size=count)
-    return np.stack([v, 1.8 * v + rng.uniform(0.0, 60.0, size=count), np.full(count, base.scenario.leader_speed(0))], 1)
+    x = np.zeros((count, base.state.size))  # the pedal car's lags at rest
+    x[:, :3] = np.stack([v, 1.8 * v + rng.uniform(0.0, 60.0, size=count), np.full(count, base.scenario.leader_speed(0))], 1)
+    return x
 
 
 def certified_fractions(samples: int) -> None:

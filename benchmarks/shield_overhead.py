@@ -22,11 +22,12 @@ import numpy as np
 import safe_envs  # noqa: F401
 from shields import BackupShield, CBFShield, DCBFShield, ECBFShield, OSQPSolver, RECBFShield, SMCBFShield
 
-RWP, FUR, MAG, ACC = (
+RWP, FUR, MAG, ACC, PED = (
     "safe_envs/ReactionWheelPendulum-v0",
     "safe_envs/FurutaPendulum-v0",
     "safe_envs/Maglev-v0",
     "safe_envs/AdaptiveCruise-v0",
+    "safe_envs/AdaptiveCruisePedals-v0",
 )
 MAG_GAINS = [[2000, 200], [2000, 200], [2000, 500]]
 BASE = {
@@ -34,12 +35,13 @@ BASE = {
     "Furuta": "FurutaPendulum-v0 (no shield)",
     "Maglev": "Maglev-v0 (no shield)",
     "ACC": "AdaptiveCruise-v0 (no shield)",
+    "Pedals": "AdaptiveCruisePedals-v0 (no shield)",
 }
 
 
 def configs() -> dict[str, Callable[[], gym.Env]]:
     c: dict[str, Callable[[], gym.Env]] = {"Pendulum-v1": lambda: gym.make("Pendulum-v1")}
-    for env_id in (RWP, FUR, MAG, ACC):
+    for env_id in (RWP, FUR, MAG, ACC, PED):
         c[f"{env_id.split('/')[1]} (no shield)"] = lambda e=env_id: gym.make(e, initial_state="random")
     for solver in ("osqp", "hildreth", "explicit"):
         c[f"RWP CBF (6.14) {solver}"] = lambda s=solver: CBFShield(
@@ -68,7 +70,7 @@ def configs() -> dict[str, Callable[[], gym.Env]]:
         c[f"Maglev RECBF x3 {solver}"] = lambda s=solver: RECBFShield(
             gym.make(MAG, initial_state="random"), gains=MAG_GAINS, delta1_max=0.05, delta2_max=0.9, solver=s
         )
-    for name, env_id in (("RWP", RWP), ("Furuta", FUR), ("Maglev", MAG), ("ACC", ACC)):
+    for name, env_id in (("RWP", RWP), ("Furuta", FUR), ("Maglev", MAG), ("ACC", ACC), ("Pedals", PED)):
         c[f"{name} backup-set shield"] = lambda e=env_id: BackupShield(gym.make(e, initial_state="random"))
     return c
 

@@ -1,8 +1,8 @@
 """Env-steps per second of the native vector envs, with and without the shield, beside CartPoleVectorEnv.
 
 For every plant and N in {1, 64, 1024, 8192}: the vector env alone, with the
-thesis shield of its verify config (``configs/verify``, "thesis") and with the
-backup-set shield (``shields.BackupShield``, "backup"), stepped with uniformly
+thesis shield of its verify config (``configs/verify``, "thesis"; the pedal car
+has none) and with the backup-set shield (``shields.BackupShield``, "backup"), stepped with uniformly
 random actions (autoreset on), and gymnasium's ``CartPoleVectorEnv`` (a plain
 Euler step, no shield) measured in the same run. Each measurement is the median
 of ``--rounds`` interleaved rounds of ``--seconds`` each; the ratio is to
@@ -79,7 +79,7 @@ def main() -> None:
     args = ap.parse_args()
     warnings.simplefilter("ignore")
     cases = [("CartPole-v1", "no")] + [
-        (e, s) for e in args.envs for s in (("no", "thesis", "backup") if e in SHIELDS else ("no",))
+        (e, s) for e in args.envs for s in ("no", *(("thesis",) if e in SHIELDS else ()), "backup")
     ]
     print(f"{'env':<28} {'shield':<7} " + " ".join(f"{'N=' + str(n):>23}" for n in args.n))
     print(f"{'':<28} {'':<7} " + " ".join(f"{'steps/s (ratio)':>23}" for _ in args.n))
