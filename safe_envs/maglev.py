@@ -339,8 +339,9 @@ class MaglevEnv(SafeControlEnv):
         signs = np.array(self._signs, dtype=float) * self.reference_amplitude
         return r, signs * w * math.cos(ph), -signs * w * w * math.sin(ph)
 
-    #: seconds the backup law may take to bring the plate into its backup set
-    BACKUP_HORIZON: ClassVar[float] = 0.2
+    #: seconds the backup law may take to bring the plate into its backup set: 0.3 s certifies 0.998 of the
+    #: plate's rest states across the bands (0.774 at 0.2 s, no more at 0.5 s; benchmarks/backup_permissiveness.py)
+    BACKUP_HORIZON: ClassVar[float] = 0.3
 
     def backup_law(self) -> BackupLaw:
         r"""The backup law of :class:`shields.BackupShield`: the plate held at the centres of its bands.

@@ -3,7 +3,8 @@
 env:
   id: safe_envs/Maglev-v0
   kwargs: {initial_state: random}
-shield: {type: backup, robust: {mass: [1.0, 1.5]}}
+# horizon 0.2 s: the maglev's default before it became 0.3 s; the 10 000 episodes of the README were run with it
+shield: {type: backup, robust: {mass: [1.0, 1.5]}, horizon: 0.2}
 agents: [uniform, bang_bang, greedy]
 hold: 0.02
 mismatch: {mass: [1.5, 1.5]}
