@@ -54,7 +54,9 @@ def safe_states(env_id: str, count: int, rng: np.random.Generator) -> np.ndarray
     v_c = base.scenario.cruise_speed
     v = rng.uniform(0.0, v_c, size=count)
     x = np.zeros((count, base.state.size))  # the pedal car's lags at rest
-    x[:, :3] = np.stack([v, 1.8 * v + rng.uniform(0.0, 60.0, size=count), np.full(count, base.scenario.leader_speed(0))], 1)
+    x[:, :3] = np.stack(
+        [v, 1.8 * v + rng.uniform(0.0, 60.0, size=count), np.full(count, base.scenario.leader_speed(0))], 1
+    )
     return x
 
 

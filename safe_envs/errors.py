@@ -49,10 +49,15 @@ def unknown_names(kind: str, given: object, allowed: object) -> ParameterError:
 def float_array(
     value: npt.ArrayLike, what: str, must: str = "must be numbers", error: type[ShieldgymError] = ParameterError
 ) -> npt.NDArray[np.float64]:
-    """``value`` as a float array; a value that is not numbers (a string, None, a ragged list) raises ``error``:
-    "``what`` ``must``, got ``value``"."""
+    """``value`` as a float array; a value that is not real numbers (a string, a bool, a complex number, None,
+    a ragged list) raises ``error``: "``what`` ``must``, got ``value``"."""
+    if type(value) is np.ndarray and value.dtype == np.float64:
+        return value
     try:
-        return np.asarray(value, dtype=np.float64)
+        raw = np.asarray(value)
+        if raw.dtype.kind not in "iuf" and raw.dtype.kind != "O":  # bool, complex, strings, dates
+            raise TypeError(raw.dtype)
+        return np.asarray(raw, dtype=np.float64)
     except (TypeError, ValueError) as e:
         raise error(f"{what} {must}, got {value!r} ({type(value).__name__})") from e
 

@@ -104,11 +104,17 @@ def batch_function(exprs: Sequence[sp.Expr], *groups: Sequence[sp.Symbol]) -> Ca
     groups_t = tuple(tuple(g) for g in groups)
     _check_symbols(exprs_t, [s for g in groups_t for s in g])
     k = len(exprs_t)
+    widths = tuple(len(g) for g in groups_t)
     kernel: list[Any] = []  # built on the first call: scalar users never pay for it
 
     def call(*zs: Array) -> Array:
         if not kernel:
             kernel.append(_batch_kernel(exprs_t, groups_t))
+        if len(zs) != len(widths) or any(z.ndim != 2 or z.shape != (zs[0].shape[0], w) for z, w in zip(zs, widths)):
+            raise ParameterError(  # (the loop reads exactly these columns: a narrower array would be read past)
+                f"expected {len(widths)} arrays of shapes {[('B', w) for w in widths]} (columns "
+                f"{[[str(s) for s in g] for g in groups_t]}), got {[np.shape(z) for z in zs]}"
+            )
         out = np.empty((zs[0].shape[0], k))
         kernel[0](*zs, out)
         return out

@@ -75,6 +75,20 @@ def state_array(x: npt.ArrayLike, states: Sequence[sp.Symbol], owner: str, name:
     return a
 
 
+def state_rows(x: npt.ArrayLike, states: Sequence[sp.Symbol], owner: str, name: str, batch: bool) -> Array:
+    """``x`` as a C-contiguous (B, n) float array for a compiled loop: a batch (B, n) when ``batch``, else one
+    state (n,) (returned as (1, n)). Any other shape raises :class:`ParameterError` naming the states: the
+    compiled loops read exactly n entries per row, so a shorter row would be read past its end."""
+    a = state_array(x, states, owner, name)
+    if a.ndim != (2 if batch else 1):
+        n = len(states)
+        raise ParameterError(
+            f"{'a batch of states' if batch else 'one state'} of {owner} {name!r} must have shape "
+            f"{'(B, ' + str(n) + ')' if batch else '(' + str(n) + ',)'} {[str(s) for s in states]}, got shape {a.shape}"
+        )
+    return np.ascontiguousarray(a if batch else a[None])
+
+
 def compile_vector(exprs: Sequence[sp.Expr], args: Sequence[sp.Symbol]) -> Callable[..., Array]:
     """Compile expressions into a NumPy function of stacked arguments.
 
@@ -329,14 +343,32 @@ class ControlAffineModel:
         return self._c.x_dot(np.concatenate([x, u], axis=-1))
 
     def x_dot_batch(self, x: Array, u: Array) -> Array:
-        """Batch hot path: states (B, n) and inputs (B, m) as float arrays in, (B, n) out (no validation)."""
-        return self._c.x_dot(np.concatenate([x, u], axis=1))
+        """Batch hot path: states (B, n) and inputs (B, m) as float arrays in, (B, n) out (shapes checked)."""
+        z = np.concatenate([x, u], axis=1)
+        if x.shape[1] != self.n or z.shape[1] != self.n + self.m:
+            raise ParameterError(
+                f"x_dot_batch needs states (B, {self.n}) and inputs (B, {self.m}), got {x.shape}, {u.shape}"
+            )
+        return self._c.x_dot(z)
 
     def rk4_batch(self, x: Array, u: Array, h: float, steps: int) -> Array:
-        """Batch hot path: ``steps`` RK4 steps of ``h`` s from states (B, n), inputs (B, m) held (no validation).
+        """Batch hot path: ``steps`` RK4 steps of ``h`` s from states (B, n), inputs (B, m) held.
 
         The arithmetic of :func:`safe_envs.integrators.rk4` on :meth:`x_dot_fast`, per row, in one compiled loop.
+        Only the shapes are checked (a wrong one raises :class:`ParameterError`; the loop reads n and m
+        entries per row); the values are not (NaN in, NaN out).
         """
+        if not (
+            type(x) is np.ndarray and type(u) is np.ndarray and x.ndim == 2 and u.ndim == 2
+            and x.shape[1] == self.n and u.shape == (x.shape[0], self.m)
+            and x.dtype == np.float64 and u.dtype == np.float64
+        ):  # fmt: skip
+            x = state_rows(x, self.states, "model", self.name, batch=True)
+            u = float_array(u, "inputs")
+            if u.shape != (x.shape[0], self.m):
+                raise ParameterError(
+                    f"inputs must have shape ({x.shape[0]}, {self.m}) {list(self.input_names)}, got {u.shape}"
+                )
         return self._rk4(x, u, np.empty((x.shape[0], 0)), h, steps)
 
     def x_dot_fast(self, x: Sequence[float], u: Sequence[float]) -> tuple[float, ...]:

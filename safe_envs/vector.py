@@ -60,9 +60,10 @@ def _parametric(env_cls: type, params: Any) -> ParametricDynamics:
 
 
 @lru_cache(maxsize=64)
-def barrier_values_batch(barriers: tuple[Any, ...]) -> Any:
-    """One compiled batch kernel (B, n) -> (B, len(barriers)) of the barriers' values (cached per tuple)."""
-    return batch_function([b.h_expr for b in barriers], barriers[0].states)
+def barrier_values_batch(barriers: tuple[Any, ...], states: tuple[Any, ...] | None = None) -> Any:
+    """One compiled batch kernel (B, n) -> (B, len(barriers)) of the barriers' values (cached per tuple), on
+    the barriers' states or on ``states`` (symbols, a model's that holds the barriers' ones: the pedal car's)."""
+    return batch_function([b.h_expr for b in barriers], barriers[0].states if states is None else states)
 
 
 def _rk4_kernels(tmpl: SafeControlEnv, dynamics: ParametricDynamics) -> tuple[Any, Any] | None:

@@ -75,10 +75,10 @@ from safe_envs.backup import BackupLaw
 from safe_envs.barrier import Barrier
 from safe_envs.errors import ParameterError, float_array, unknown_names
 from safe_envs.kernels import batch_function
-from safe_envs.model import ControlAffineModel, ParametricDynamics, zoh
+from safe_envs.model import ControlAffineModel, ParametricDynamics, state_rows, zoh
 from safe_envs.vector import barrier_values_batch, check_actions
 from shields.rollout import RolloutCheck
-from shields.wrapper import ON_INFEASIBLE, ShieldSteps, env_report, resolve_model
+from shields.wrapper import ON_INFEASIBLE, ShieldSteps, correction_norms, env_report, resolve_model
 
 __all__ = ["BackupShield", "BackupSet", "lqr_level_set", "BACKUP_INFO_KEYS"]
 
@@ -149,7 +149,7 @@ def lqr_level_set(
     rng = np.random.default_rng(seed)
     z = rng.standard_normal((samples, model.n))
     z /= np.sqrt(np.einsum("bi,ij,bj->b", z, P, z))[:, None]  # on {z' P z = 1}
-    h_fn = barrier_values_batch(tuple(barriers))
+    h_fn = barrier_values_batch(tuple(barriers), tuple(model.states))
     h_eq = h_fn(x_eq[None])[0]
     if np.any(h_eq <= 0):
         raise ParameterError(f"the backup law's equilibrium {x_eq.tolist()} is not inside the safe set (h = {h_eq})")
@@ -294,7 +294,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
             xdot, self.model.states, self.model.inputs, params, law, [b.h_expr for b in self.barriers],
             self.backup_set.terminal,
         )  # fmt: skip
-        self._h = barrier_values_batch(self.barriers)
+        self._h = barrier_values_batch(self.barriers, tuple(self.model.states))
         self._s = batch_function(self.backup_set.terminal, self.model.states)
         self._steps = 0
         self.episode_interventions = self.episode_infeasible = 0
@@ -385,15 +385,10 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         )
         return ok, worst - self.margin
 
-    def _states(self, x: Array) -> Array:
-        """``x`` as a contiguous (B, n) array; any other shape raises :class:`ParameterError` (the compiled
-        rollout reads exactly n entries per row)."""
-        if x.ndim != 2 or x.shape[1] != self.model.n:
-            raise ParameterError(
-                f"states must have shape (B, {self.model.n}) for the model {self.model.name!r} "
-                f"{list(self.model.state_names)}, got shape {x.shape}"
-            )
-        return np.ascontiguousarray(x)
+    def _states(self, x: npt.ArrayLike, batch: bool = True) -> Array:
+        """``x`` as a contiguous (B, n) array (:func:`safe_envs.model.state_rows`: another shape raises
+        :class:`ParameterError`; the compiled rollout reads exactly n entries per row)."""
+        return state_rows(x, self.model.states, "model", self.model.name, batch)
 
     def _pending(self, pending: Array, B: int) -> Array:
         """The pending inputs as a contiguous (B, d, m) array; any other shape raises :class:`ParameterError`."""
@@ -403,7 +398,8 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
 
     def certified(self, x: npt.ArrayLike, pending: npt.ArrayLike | None = None) -> npt.NDArray[np.bool_]:
         """Whether states (B, n) (or one state) lie in the certified set: the backup action's rollout passes."""
-        xs = self._states(np.atleast_2d(float_array(x, "states")))
+        xa = float_array(x, "states")
+        xs = self._states(xa, batch=xa.ndim > 1)
         pre = (
             None
             if pending is None
@@ -412,7 +408,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
             )
         )
         ok, _ = self.check(xs, self.backup_action(xs), pre, strict=False)
-        return ok if np.ndim(x) > 1 else ok[:1]
+        return ok if xa.ndim > 1 else ok[:1]
 
     def certify(
         self, action: npt.ArrayLike, x: npt.ArrayLike, t: float, pending: npt.ArrayLike | None = None
@@ -420,14 +416,14 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         """The certified action for ``action`` at state ``x``, time ``t`` (s), and its report."""
         a = check_actions(np.asarray(action, dtype=np.float64).reshape(1, -1), 1, self.model.m)
         pre = None if pending is None else np.asarray(pending, dtype=np.float64).reshape(1, -1, self.model.m)
-        u, report = self.certify_batch(a, np.asarray(x, dtype=np.float64)[None], np.array([float(t)]), pre)
+        u, report = self.certify_batch(a, self._states(x, batch=False), np.array([float(t)]), pre)
         return u[0], env_report(report, 0)
 
     def certify_batch(
         self, actions: npt.ArrayLike, x: npt.ArrayLike, t: npt.ArrayLike, pending: Array | None = None
     ) -> tuple[Array, dict[str, Any]]:
         """Certified actions (B, m) for a batch: actions (B, m), states (B, n), times (B,), pending (B, d, m)."""
-        x = self._states(float_array(x, "states"))
+        x = self._states(x)
         B = x.shape[0]
         if pending is not None:
             pending = self._pending(float_array(pending, "pending inputs"), B)
@@ -449,8 +445,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
             if bad.size:
                 self._blend(a_in, x, pending, bad, u, lam, feasible, worst, status)
         corr = u - a
-        with np.errstate(over="ignore"):
-            norm = np.sqrt((corr * corr).sum(axis=1))
+        norm = correction_norms(corr)
         h = self._h(x)
         x_next = self._predict(x, u)
         return u, {

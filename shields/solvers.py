@@ -157,6 +157,22 @@ def row_violation(u: Array, A: Array, b: Array) -> Array:
     return row_violations_batch(*flat, ROW_NORM_EPS).reshape(lead + (k,))  # type: ignore[no-any-return]
 
 
+#: the status of a problem whose (clipped) agent action already holds
+NO_ACTIVE_ROW = "solved (no active row)"
+
+
+def in_bounds(u_ref: Array, lo: npt.ArrayLike, hi: npt.ArrayLike) -> Array:
+    """The agent's action clipped to the bounds, what every solver projects (NaN stays NaN).
+
+    An agent's action outside the bounds is legal input (a Gaussian policy's sample) and may be of any size;
+    a QP in :math:`\|u - u_{ref}\|^2` with :math:`|u_{ref}|` = 1e17 loses every digit of the answer to
+    its tolerances. The shields' rule: project the clipped action. With one input it is the exact projection
+    of :math:`u_{ref}` (the certified set is an interval inside the bounds); with several it is the
+    projection of the nearest admissible action, whatever the agent's magnitude.
+    """
+    return np.clip(np.asarray(u_ref, dtype=np.float64), lo, hi)
+
+
 class Solver:
     """Base of the QP solvers: scaling, feasibility check and restoration are shared."""
 
@@ -167,15 +183,18 @@ class Solver:
     def project(
         self, u_ref: npt.ArrayLike, A: npt.ArrayLike, b: npt.ArrayLike, lo: npt.ArrayLike, hi: npt.ArrayLike
     ) -> Solution:
-        """Certified action closest to ``u_ref`` with ``A u >= b`` and ``lo <= u <= hi``."""
-        u_ref = np.asarray(u_ref, dtype=np.float64)
+        """Certified action closest to ``u_ref`` clipped to the bounds (:func:`in_bounds`) with ``A u >= b`` and
+        ``lo <= u <= hi``."""
+        raw = np.asarray(u_ref, dtype=np.float64)
+        u_ref = in_bounds(raw, lo, hi)
         A = np.asarray(A, dtype=np.float64).reshape(-1, u_ref.size)
         b = np.asarray(b, dtype=np.float64).reshape(-1)
         lo = np.asarray(lo, dtype=np.float64)
         hi = np.asarray(hi, dtype=np.float64)
         rows_finite = np.isfinite(A).all() and np.isfinite(b).all()  # (a diverged state is not certified)
         if rows_finite and np.all(u_ref >= lo) and np.all(u_ref <= hi) and np.all(A @ u_ref >= b):
-            return Solution(u=u_ref.copy(), feasible=True, status="solved (no active row)", slack=np.zeros(b.size))
+            status = NO_ACTIVE_ROW if np.array_equal(u_ref, raw) else "solved"  # (clipped: a bound was active)
+            return Solution(u=u_ref.copy(), feasible=True, status=status, slack=np.zeros(b.size))
         return self._project(u_ref, A, b, lo, hi)
 
     def project_batch(
@@ -186,8 +205,21 @@ class Solver:
         The check that the agent's action already holds is vectorized; the problems
         that need the solver are solved one by one with :meth:`_project`, so each
         gets exactly what :meth:`project` gives it. Returns ``(u (B, m), feasible
-        (B,), status (B,) object, slack (B,) the largest row violation)``.
+        (B,), status (B,) object, slack (B,) the largest row violation)``; ``u_ref`` is clipped to the
+        bounds first (:func:`in_bounds`; a clipped action that holds is "solved": a bound was active).
         """
+        clipped = in_bounds(u_ref, lo, hi)
+        u, feasible, status, slack = self._project_batch(clipped, A, b, lo, hi)
+        moved = (clipped != u_ref).any(axis=1) & (status == NO_ACTIVE_ROW)
+        if moved.any():
+            status = status.copy()
+            status[moved] = "solved"
+        return u, feasible, status, slack
+
+    def _project_batch(
+        self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array
+    ) -> tuple[Array, Array, Array, Array]:
+        """:meth:`project_batch` of actions inside the bounds: the vectorized check, then the solver."""
         ok = held_batch(_f64(u_ref), _f64(A), _f64(b), _f64(lo), _f64(hi))
         out = BatchSolution.unchanged(u_ref)
         need = np.flatnonzero(~ok)
@@ -503,7 +535,7 @@ class HildrethSolver(Solver):
         u, feasible, code, slack, sweeps = self._compiled(u_ref[None], A[None], b[None], lo, hi)
         return Solution(u[0], bool(feasible[0]), str(PROJECT_STATUS[code[0]]), slack[0], int(sweeps[0]))
 
-    def project_batch(
+    def _project_batch(
         self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array
     ) -> tuple[Array, Array, Array, Array]:
         """:meth:`Solver.project_batch`: the check of the agent's action and the projection, compiled."""
@@ -530,12 +562,12 @@ class ExplicitSolver(Solver):
         status = "solved" if feasible else "infeasible; bounded best effort"
         return Solution(u=u, feasible=bool(feasible), status=status, slack=row_violation(u, A, b))
 
-    def project_batch(
+    def _project_batch(
         self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array
     ) -> tuple[Array, Array, Array, Array]:
         """:meth:`Solver.project_batch`; for one input and one row, check and closed form in one compiled loop."""
         if A.shape[1:] != (1, 1):
-            return super().project_batch(u_ref, A, b, lo, hi)
+            return super()._project_batch(u_ref, A, b, lo, hi)
         u, feasible, code, slack = _interval_projection(u_ref[:, 0], A[:, 0, 0], b[:, 0], float(lo[0]), float(hi[0]))
         return u[:, None], feasible, INTERVAL_STATUS[code], slack
 

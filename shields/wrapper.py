@@ -57,7 +57,7 @@ import numpy.typing as npt
 
 from safe_envs.barrier import Barrier
 from safe_envs.errors import ActionError, ParameterError, action_array, unknown_names
-from safe_envs.model import ControlAffineModel
+from safe_envs.model import ControlAffineModel, state_rows
 from safe_envs.vector import barrier_values_batch, check_actions
 from shields.conditions import (
     CBFCondition,
@@ -341,7 +341,8 @@ class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordC
         :meth:`certify_batch` on one env: the scalar and the batched shield are one computation.
         """
         a = _check_action(action, self.low.size)
-        u, report = self._certify_checked(a[None], np.asarray(x, dtype=np.float64)[None], np.array([float(t)]))
+        x1 = state_rows(x, self.model.states, "model", self.model.name, batch=False)
+        u, report = self._certify_checked(a[None], x1, np.array([float(t)]))
         return u[0], env_report(report, 0)
 
     def certify_batch(self, actions: npt.ArrayLike, x: npt.ArrayLike, t: npt.ArrayLike) -> tuple[Array, dict[str, Any]]:
@@ -354,7 +355,7 @@ class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordC
         each as it would be alone, as are the sampling guard's second solves. The
         report holds arrays with a leading batch axis.
         """
-        x = np.ascontiguousarray(x, dtype=np.float64)
+        x = state_rows(x, self.model.states, "model", self.model.name, batch=True)
         t = np.asarray(t, dtype=np.float64)
         t = t if t.shape == (x.shape[0],) else np.full(x.shape[0], t)
         return self._certify_checked(check_actions(actions, x.shape[0], self.low.size), x, t)
@@ -404,7 +405,7 @@ class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordC
         already computed (the fused loop)."""
         corr = u - a
         if norm is None:
-            norm = np.sqrt((corr * corr).sum(axis=1))
+            norm = correction_norms(corr)
         return {
             "action_in": a,
             "action_out": u,
@@ -543,6 +544,16 @@ def resolve_model(model: ControlAffineModel | None, base: gym.Env) -> ControlAff
             f"{type(base).__name__} exposes no `model`: pass model= (a safe_envs.ControlAffineModel) and state_fn="
         )
     return m
+
+
+def correction_norms(corr: Array) -> Array:
+    """The Euclidean norm of each row of ``corr`` (B, m), scaled so that it does not overflow (a correction
+    of 1e300 has norm 1e300, not inf)."""
+    if corr.shape[1] == 1:
+        return np.abs(corr[:, 0])
+    big = np.max(np.abs(corr), axis=1)
+    safe = np.where(big > 0.0, big, 1.0)
+    return big * np.sqrt(((corr / safe[:, None]) ** 2).sum(axis=1))
 
 
 def _check_action(action: npt.ArrayLike, m: int) -> Array:

@@ -201,14 +201,14 @@ class GreedyAdversary:
         self.model = env.action_model
         #: the view of the plant the adversary reads (the state of ``model``)
         self.view = env.action_state
-        self.h = barrier_values_batch(tuple(env.barriers))
+        self.h = barrier_values_batch(tuple(env.barriers), tuple(self.model.states))
         periods = 1 if lookahead is None else max(1, int(round(lookahead / env.dt)))
         self.substeps = int(env.substeps)
         self.steps = periods * self.substeps
         self.step_size = env.dt / self.substeps
 
     def __call__(self, x: Array) -> Array:
-        """The adversary's actions (B, m) at the measured states ``x`` (B, n)."""
+        """The adversary's actions (B, m) at the states ``x`` (B, n) of its view."""
         V = self.vertices.shape[0]
         X = np.ascontiguousarray(np.repeat(x[:, : self.model.n], V, axis=0))
         U = np.ascontiguousarray(np.tile(self.vertices, (x.shape[0], 1)))
