@@ -162,7 +162,7 @@ NO_ACTIVE_ROW = "solved (no active row)"
 
 
 def in_bounds(u_ref: Array, lo: npt.ArrayLike, hi: npt.ArrayLike) -> Array:
-    """The agent's action clipped to the bounds, what every solver projects (NaN stays NaN).
+    r"""The agent's action clipped to the bounds, what every solver projects (NaN stays NaN).
 
     An agent's action outside the bounds is legal input (a Gaussian policy's sample) and may be of any size;
     a QP in :math:`\|u - u_{ref}\|^2` with :math:`|u_{ref}|` = 1e17 loses every digit of the answer to
