@@ -90,19 +90,34 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    import dataclasses
     import json
 
-    from training.train import load_train_config, train
+    from training.train import load_train_config, resume, train
 
-    cfg = load_train_config(args.config)
-    if args.seed is not None:
-        cfg = dataclasses.replace(cfg, seed=args.seed)
-    if args.timesteps is not None:
-        cfg = dataclasses.replace(cfg, n_timesteps=args.timesteps)
-    out = args.out or Path("runs") / args.config.stem
-    summary = train(cfg, out, progress_bar=not args.no_progress)
+    if (args.config is None) == (args.resume is None):
+        raise ParameterError("give a config to train, or --resume RUN to continue a run (not both)")
+    if args.resume is not None:
+        if args.seed is not None or args.out is not None or args.overwrite:
+            raise ParameterError(
+                "--resume continues a run in its own folder with its own config: no --seed, --out, --overwrite"
+            )
+        out = args.resume
+        summary = resume(out, args.timesteps, progress_bar=not args.no_progress)
+    else:
+        cfg = load_train_config(args.config)
+        changes = {k: v for k, v in (("seed", args.seed), ("n_timesteps", args.timesteps)) if v is not None}
+        if changes:
+            cfg = cfg.replace("the command line", **changes)
+        out = args.out or Path("runs") / args.config.stem
+        summary = train(cfg, out, progress_bar=not args.no_progress, overwrite=args.overwrite)
     print(json.dumps(summary, indent=2, default=float))
+    if summary["interrupted"]:
+        print(
+            f"interrupted at {summary['timesteps']} of {summary['budget']} timesteps; saved in {out}; continue with "
+            f"shieldgym train --resume {out}",
+            file=sys.stderr,
+        )
+        return 130
     print(f"saved in {out}")
     return 0
 
@@ -164,6 +179,37 @@ def _config_dict(cfg: object) -> dict[str, object]:
     return d
 
 
+def _positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    return _int_at_least(text, 1)
+
+
+def _seed(text: str) -> int:
+    """argparse type: a seed, an integer >= 0."""
+    return _int_at_least(text, 0)
+
+
+def _int_at_least(text: str, low: int) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= {low}, got {text!r}") from None
+    if v < low:
+        raise argparse.ArgumentTypeError(f"must be an integer >= {low}, got {text!r}")
+    return v
+
+
+def _seconds(text: str) -> float:
+    """argparse type: a positive finite number of seconds."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text!r}") from None
+    if not 0 < v < float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text!r}")
+    return v
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="shieldgym",
@@ -179,15 +225,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_reproduce)
     p = sub.add_parser("train", help="train a Stable-Baselines3 agent with the shield active")
-    p.add_argument("config", type=Path, help="a training config (configs/train/*.yaml)")
-    p.add_argument("--seed", type=int, default=None, help="override the config's seed")
-    p.add_argument("--timesteps", type=int, default=None, help="override the config's n_timesteps")
+    p.add_argument("config", type=Path, nargs="?", help="a training config (configs/train/*.yaml)")
+    p.add_argument("--seed", type=_seed, default=None, help="override the config's seed")
+    p.add_argument(
+        "--timesteps", type=_positive_int, default=None, help="override the config's n_timesteps (the budget)"
+    )
     p.add_argument("--out", type=Path, default=None, help="output folder (default runs/<config name>)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output folder (at the end)")
+    p.add_argument("--resume", type=Path, default=None, metavar="RUN", help="continue the run in RUN to its budget")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_train)
     p = sub.add_parser("compare", help="nominal laws and learned policies, with and without the shield")
     p.add_argument("run", type=Path, help="a training run's folder (or its config.yaml)")
-    p.add_argument("--episodes", type=int, default=5, help="episodes per policy and dynamics (default 5)")
+    p.add_argument("--episodes", type=_positive_int, default=5, help="episodes per policy and dynamics (default 5)")
     p.add_argument("--out", type=Path, default=None, help="output folder (default <run>/compare)")
     p.add_argument("--unshielded", type=Path, default=None, help="a run trained without shield, for the curves")
     p.add_argument("--sweep", default=None, metavar="NAME=F1,F2", help="also a plant parameter times these factors")
@@ -195,20 +245,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_compare)
     p = sub.add_parser("verify", help="many shielded episodes at once: violation rate with a 95 %% upper bound")
     p.add_argument("config", type=Path, help="a verify config (configs/verify/*.yaml)")
-    p.add_argument("--episodes", type=int, default=None, help="override the config's number of episodes")
+    p.add_argument("--episodes", type=_positive_int, default=None, help="override the config's number of episodes")
     p.add_argument("--out", type=Path, default=None, help="output folder (default results/verify/<config name>)")
-    p.add_argument("--replay", type=int, default=None, metavar="SEED", help="replay one episode in the scalar env")
+    p.add_argument("--replay", type=_seed, default=None, metavar="SEED", help="replay one episode in the scalar env")
     p.add_argument(
         "--agents", nargs="+", default=None, help="override the config's agents (uniform, bang_bang, greedy, policy)"
     )
     p.add_argument(
-        "--workers", type=int, default=1, help="processes that run the batches (default 1; the report is the same)"
+        "--workers",
+        type=_positive_int,
+        default=1,
+        help="processes that run the batches (default 1; the report is the same)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_verify)
     p = sub.add_parser("demo", help="list the envs, one random episode each (the reproduction is `reproduce`)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--seconds", type=float, default=2.0, help="simulated seconds per episode (default 2)")
+    p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
+    p.add_argument("--seconds", type=_seconds, default=2.0, help="simulated seconds per episode (default 2)")
     p.set_defaults(func=cmd_demo)
     return parser
 

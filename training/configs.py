@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import dataclasses
+import inspect
+from collections.abc import Callable, Mapping
 from typing import Any, TypeVar
 
-from safe_envs.errors import ParameterError
+from safe_envs.errors import ParameterError, unknown_names
 
-__all__ = ["config_fields"]
+__all__ = ["config_fields", "build", "check_env_kwargs"]
 
 T = TypeVar("T")
 
@@ -27,9 +29,50 @@ def config_fields(cls: type[T], d: dict[str, Any], source: str) -> dict[str, Any
     if bad_env:
         raise ParameterError(f"{source}: unknown env keys {sorted(bad_env)}; valid keys are ['id', 'kwargs']")
     raw["env_id"], raw["env_kwargs"] = env["id"], dict(env.get("kwargs") or {})
+    check_env_kwargs(raw["env_id"], raw["env_kwargs"], source)
     names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     bad = set(raw) - names
     if bad:
         valid = sorted(names - {"env_id", "env_kwargs"} | {"env"})
         raise ParameterError(f"{source}: unknown keys {sorted(bad)}; valid keys are {valid}")
     return raw
+
+
+#: keywords of ``gym.make`` itself, which an env section's kwargs may hold beside the env's own
+MAKE_KEYWORDS = ("max_episode_steps", "disable_env_checker", "order_enforce", "autoreset")
+
+
+def check_env_kwargs(env_id: str, kwargs: Mapping[str, Any], source: str) -> None:
+    """Refuse kwargs the registered env's constructor does not take (a misspelt ``initial_stat``), naming
+    the valid ones; an env id that is not registered, or whose entry point is not a class path, is left to
+    ``gym.make``."""
+    import gymnasium as gym
+
+    spec = gym.registry.get(env_id)
+    if spec is None or not isinstance(spec.entry_point, str):
+        return
+    creator = gym.envs.registration.load_env_creator(spec.entry_point)
+    params = inspect.signature(creator).parameters.values()
+    if any(p.kind is p.VAR_KEYWORD for p in params):
+        return
+    valid = [p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)] + list(MAKE_KEYWORDS)
+    bad = set(kwargs) - set(valid)
+    if bad:
+        raise unknown_names(f"env kwargs of {env_id} in {source}:", bad, valid)
+
+
+def build(factory: Callable[..., T], spec: Mapping[str, Any], what: str, *args: Any) -> T:
+    """``factory(*args, **spec)`` from a config: keys of ``spec`` that ``factory`` does not take (after the
+    positional ``args``) raise :class:`ParameterError` listing the valid ones, and a ``TypeError`` or
+    ``ValueError`` of the factory (a value of the wrong kind) becomes a :class:`ParameterError` naming
+    ``what``."""
+    params = list(inspect.signature(factory).parameters.values())[len(args) :]
+    if not any(p.kind is p.VAR_KEYWORD for p in params):
+        valid = [p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+        bad = set(spec) - set(valid)
+        if bad:
+            raise unknown_names(f"{what} key(s)", bad, valid)
+    try:
+        return factory(*args, **spec)
+    except (TypeError, ValueError) as e:
+        raise ParameterError(f"{what}: {e}") from e

@@ -36,7 +36,7 @@ from safe_envs.errors import ParameterError
 from shields import ClfCbfQP
 from shields.errors import ShieldInfeasibleWarning
 from shields.registry import SHIELDS
-from training.configs import config_fields
+from training.configs import build, config_fields
 from training.policies.base import NominalPolicy
 from training.policies.cruise import ClfCbfPolicy, SmithPIPolicy, smith_state_fn, smith_state_fn_batch
 from training.policies.lqr import LQRPolicy
@@ -117,24 +117,32 @@ def load_experiments(directory: Path = CONFIG_DIR, only: Sequence[str] | None = 
 # ---------------------------------------------------------------- building
 def _make_policy(spec: dict[str, Any], env: gym.Env) -> tuple[NominalPolicy, Any]:
     """The nominal law of a config, and an optional extra (the ACC lower level)."""
+    if not isinstance(spec, dict) or "type" not in spec:
+        raise ParameterError(f"a policy must be a mapping with a 'type' (one of {list(POLICY_TYPES)}), got {spec!r}")
     spec = dict(spec)
     kind = spec.pop("type")
     base = env.unwrapped
+    what = f"{kind} policy"
     if kind == "lqr":
-        return LQRPolicy(spec["K"], reference_states=spec.get("reference_states", ())), None
+        return build(LQRPolicy, spec, what), None
     if kind == "maglev_smc":
-        return MaglevSMCPolicy(base.reference_derivatives, base.dt, **spec), None
+        return build(MaglevSMCPolicy, spec, what, base.reference_derivatives, base.dt), None
     if kind == "smith_pi":
-        return SmithPIPolicy(base.model, base.dt, base.nominal_delay_steps, **spec), None
+        return build(SmithPIPolicy, spec, what, base.model, base.dt, base.nominal_delay_steps), None
     if kind == "clf_cbf_delay":
-        rng = tuple(spec.pop("throttle_range", (0.0, 100.0)))
-        return ClfCbfPolicy(
-            base.model, base.dt, base.nominal_delay_steps, base.scenario.cruise_speed, throttle_range=rng, **spec
-        ), None
+        if "throttle_range" in spec:
+            spec["throttle_range"] = tuple(spec["throttle_range"])
+        args = (base.model, base.dt, base.nominal_delay_steps, base.scenario.cruise_speed)
+        return build(ClfCbfPolicy, spec, what, *args), None
     if kind in ("acc_upper", "acc_upper_lower"):
         lower_kw = spec.pop("lower", {}) if kind == "acc_upper_lower" else None
-        return _AccUpper(base, **spec), (PedalLowerLevel(base.dt, **lower_kw) if lower_kw is not None else None)
-    raise ParameterError(f"unknown policy type {kind!r}")
+        lower = None if lower_kw is None else build(PedalLowerLevel, lower_kw, "lower level", base.dt)
+        return build(_AccUpper, spec, what, base), lower
+    raise ParameterError(f"unknown policy type {kind!r}; valid types are {list(POLICY_TYPES)}")
+
+
+#: the nominal laws a config's ``policy: {type: ...}`` names
+POLICY_TYPES = ("lqr", "maglev_smc", "smith_pi", "clf_cbf_delay", "acc_upper", "acc_upper_lower")
 
 
 class _AccUpper(NominalPolicy):

@@ -8,6 +8,13 @@ evaluation frequency. Unknown keys are errors.
 The output folder holds ``config.yaml`` (the exact config used), ``model.zip``,
 ``checkpoints/``, ``vecnormalize.pkl`` (when normalizing), ``tb/`` (TensorBoard),
 ``monitor/`` (Monitor CSVs, with the episode cost) and ``summary.json``.
+
+Run folders are atomic: a run is written into a hidden ``.<name>.partial-<pid>``
+folder beside it and moved into place only once complete, so a run that fails
+leaves no folder that ``shieldgym compare`` would read. An existing folder is
+refused unless ``overwrite`` (it is then replaced at the end, not before).
+Ctrl-C saves the model and a ``summary.json`` with ``"interrupted": true``;
+:func:`resume` continues such a run (or any run) to its budget.
 """
 
 from __future__ import annotations
@@ -15,6 +22,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
+import shutil
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -37,7 +46,7 @@ from shields.errors import ShieldInfeasibleWarning
 from training.configs import config_fields
 from training.wrappers import make_training_env
 
-__all__ = ["TrainConfig", "SafetyCallback", "train", "load_train_config", "ALGOS", "make_shield_factory"]
+__all__ = ["TrainConfig", "SafetyCallback", "train", "resume", "load_train_config", "ALGOS", "make_shield_factory"]
 
 ALGOS: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC, "td3": TD3, "a2c": A2C, "ddpg": DDPG}
 try:  # optional: sb3-contrib's algorithms when installed
@@ -90,8 +99,29 @@ class TrainConfig:
             raise ParameterError(f"{source}: replay_action must be 'agent' or 'certified', got {self.replay_action!r}")
         for name in ("n_timesteps", "n_envs", "action_repeat"):
             v = getattr(self, name)
-            if not isinstance(v, int) or v < 1:
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ParameterError(f"{source}: {name} must be a positive integer, got {v!r}")
+        for name in ("seed", "eval_freq"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ParameterError(f"{source}: {name} must be an integer >= 0, got {v!r}")
+        if not isinstance(self.normalize, bool):
+            raise ParameterError(f"{source}: normalize must be true or false, got {self.normalize!r}")
+        s = self.max_episode_seconds
+        if s is not None and (isinstance(s, bool) or not isinstance(s, (int, float)) or not 0 < s < math.inf):
+            raise ParameterError(f"{source}: max_episode_seconds must be a positive number of seconds, got {s!r}")
+        p = self.intervention_penalty
+        if isinstance(p, bool) or not isinstance(p, (int, float)) or not 0 <= p < math.inf:
+            raise ParameterError(f"{source}: intervention_penalty must be a finite number >= 0, got {p!r}")
+        for name in ("hyperparams", "policy_kwargs", "env_kwargs"):
+            if not isinstance(getattr(self, name), dict):
+                raise ParameterError(f"{source}: {name} must be a mapping, got {getattr(self, name)!r}")
+
+    def replace(self, source: str = "config", **changes: Any) -> TrainConfig:
+        """A copy with ``changes`` (e.g. a command line's ``--seed``), validated again."""
+        cfg = dataclasses.replace(self, **changes)
+        cfg.validate(source)
+        return cfg
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -240,59 +270,172 @@ def _with_certified_replay(algo: type[BaseAlgorithm]) -> type[BaseAlgorithm]:
     return Certified
 
 
-def train(cfg: TrainConfig, out: Path, progress_bar: bool = True) -> dict[str, Any]:
-    """Train, save everything in ``out`` and return the summary."""
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "monitor").mkdir(exist_ok=True)
-    with open(out / "config.yaml", "w") as f:
-        yaml.safe_dump(cfg.to_dict(), f, sort_keys=False)
-    venv = make_vec_env(cfg, out / "monitor")
+def train(cfg: TrainConfig, out: Path, progress_bar: bool = True, overwrite: bool = False) -> dict[str, Any]:
+    """Train, save everything in ``out`` (atomically: see the module docstring) and return the summary."""
+    out = Path(out)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not overwrite:  # (an empty folder holds nothing)
+        raise ParameterError(
+            f"{out} exists: give another --out, --overwrite to replace it, or --resume {out} to continue it"
+        )
+    _check_baseline(cfg)
+    work = _partial(out)
+    work.mkdir(parents=True)
+    with _published(work, out):
+        with open(work / "config.yaml", "w") as f:
+            yaml.safe_dump(cfg.to_dict(), f, sort_keys=False)
+        return _learn(cfg, work, None, progress_bar)
+
+
+def resume(run: Path, n_timesteps: int | None = None, progress_bar: bool = True) -> dict[str, Any]:
+    """Continue the run in ``run`` (its ``config.yaml`` and ``model.zip``) to its budget, or to
+    ``n_timesteps`` in all; the new episodes' monitor files go to ``monitor/part<k>/``, the training
+    totals add up, and the folder is replaced atomically when done."""
+    run = Path(run)
+    for name in ("config.yaml", "model.zip"):
+        if not (run / name).is_file():
+            raise ParameterError(f"--resume {run}: no {name} there (not a run folder of shieldgym train)")
+    with open(run / "config.yaml") as f:
+        cfg = TrainConfig.from_dict(yaml.safe_load(f), source=str(run / "config.yaml"))
+    if n_timesteps is not None:
+        cfg = cfg.replace("--timesteps", n_timesteps=n_timesteps)
+    previous = json.loads((run / "summary.json").read_text()) if (run / "summary.json").is_file() else {}
+    work = _partial(run)
+    shutil.copytree(run, work)
+    with _published(work, run):
+        with open(work / "config.yaml", "w") as f:  # (the budget may have changed)
+            yaml.safe_dump(cfg.to_dict(), f, sort_keys=False)
+        return _learn(cfg, work, previous, progress_bar)
+
+
+def _check_baseline(cfg: TrainConfig) -> None:
+    """Build the config's nominal law once, so that a misspelt key fails now, not in ``shieldgym compare``."""
+    if not cfg.baseline:
+        return
+    if not isinstance(cfg.baseline, dict) or set(cfg.baseline) != {"policy"}:
+        raise ParameterError(f"baseline must be a mapping {{policy: {{type: ..., ...}}}}, got {cfg.baseline!r}")
+    from training.reproduce import _make_policy
+
+    _make_policy(cfg.baseline["policy"], gym.make(cfg.env_id, **cfg.env_kwargs))
+
+
+def _partial(out: Path) -> Path:
+    """The hidden folder a run is written into before it is moved to ``out``."""
+    work = out.parent / f".{out.name}.partial-{os.getpid()}"
+    shutil.rmtree(work, ignore_errors=True)
+    return work
+
+
+class _published:
+    """Move ``work`` to ``out`` when the block ends (an interrupted run included: it has its model and a
+    summary that says so), or delete it when the block raises."""
+
+    def __init__(self, work: Path, out: Path) -> None:
+        self.work, self.out = work, out
+
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, kind: Any, error: Any, tb: Any) -> bool:
+        if kind is not None:
+            shutil.rmtree(self.work, ignore_errors=True)
+            return False
+        if self.out.exists():
+            old = self.out.parent / f".{self.out.name}.old-{os.getpid()}"
+            self.out.rename(old)
+            self.work.rename(self.out)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            self.out.parent.mkdir(parents=True, exist_ok=True)
+            self.work.rename(self.out)
+        return False
+
+
+def _learn(cfg: TrainConfig, out: Path, previous: dict[str, Any] | None, progress_bar: bool) -> dict[str, Any]:
+    """Build (or, with ``previous``, load) the model in ``out``, learn to the budget, save; Ctrl-C stops the
+    learning and saves what there is, with ``"interrupted": true`` in the summary."""
+    part = 0 if previous is None else int(previous.get("parts", 1))
+    monitor = out / "monitor" / (f"part{part}" if part else "")
+    monitor.mkdir(parents=True, exist_ok=True)
+    venv = make_vec_env(cfg, monitor)
     if cfg.normalize:
-        venv = VecNormalize(venv, norm_obs=True, norm_reward=True)
+        stats = out / "vecnormalize.pkl"
+        venv = (
+            VecNormalize.load(str(stats), venv)
+            if previous is not None and stats.is_file()
+            else VecNormalize(venv, norm_obs=True, norm_reward=True)
+        )
     algo = ALGOS[cfg.algo]
     if cfg.replay_action == "certified":
         if not issubclass(algo, OffPolicyAlgorithm):
             raise ParameterError(f"replay_action='certified' applies to off-policy algorithms, not {cfg.algo!r}")
         algo = _with_certified_replay(algo)
     try:
-        model = algo(
-            cfg.policy,
-            venv,
-            seed=cfg.seed,
-            policy_kwargs=dict(cfg.policy_kwargs) or None,
-            tensorboard_log=str(out / "tb"),
-            verbose=0,
-            **cfg.hyperparams,
-        )
-    except TypeError as e:
+        if previous is None:
+            model = algo(
+                cfg.policy,
+                venv,
+                seed=cfg.seed,
+                policy_kwargs=dict(cfg.policy_kwargs) or None,
+                tensorboard_log=str(out / "tb"),
+                verbose=0,
+                **cfg.hyperparams,
+            )
+        else:
+            model = algo.load(out / "model.zip", env=venv, tensorboard_log=str(out / "tb"))
+    except (TypeError, ValueError, AssertionError) as e:  # (SB3 checks its hyperparameters with assert)
         raise ParameterError(f"bad hyperparams for {cfg.algo}: {e}") from e
+    remaining = cfg.n_timesteps - int(model.num_timesteps)
     active_after = float((cfg.shield or {}).get("active_after", 0.0))
     safety = SafetyCallback(active_after)
     callbacks: list[BaseCallback] = [safety]
     if cfg.eval_freq:
         callbacks.append(CheckpointCallback(max(1, cfg.eval_freq // cfg.n_envs), str(out / "checkpoints"), "model"))
     t0 = time.perf_counter()
+    interrupted = False
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ShieldInfeasibleWarning)
-        model.learn(cfg.n_timesteps, callback=CallbackList(callbacks), progress_bar=progress_bar)
-    wall = time.perf_counter() - t0
+        try:
+            if remaining > 0:
+                model.learn(
+                    remaining, callback=CallbackList(callbacks), progress_bar=progress_bar,
+                    reset_num_timesteps=previous is None,
+                )  # fmt: skip
+        except KeyboardInterrupt:
+            interrupted = True
+    wall = time.perf_counter() - t0 + float((previous or {}).get("wall_time_s", 0.0))
     model.save(out / "model.zip")
     if cfg.normalize:
         venv.save(str(out / "vecnormalize.pkl"))
     venv.close()
     summary = {
         "timesteps": int(model.num_timesteps),
+        "budget": cfg.n_timesteps,
+        "interrupted": interrupted,
+        "parts": part + 1,
         "plant_steps": int(model.num_timesteps) * cfg.action_repeat,
         "wall_time_s": wall,
         "fps": model.num_timesteps / wall if wall > 0 else math.nan,
-        "training": safety.totals(),
+        "training": _add_totals((previous or {}).get("training"), safety.totals()),
     }
-    from training.compare import evaluate_policy_episodes
+    if not interrupted:
+        from training.compare import evaluate_policy_episodes
 
-    obs_rms = venv.obs_rms if cfg.normalize else None
-    summary["evaluation"] = evaluate_policy_episodes(
-        cfg, model, episodes=3, shielded=cfg.shield is not None, obs_rms=obs_rms
-    )
+        obs_rms = venv.obs_rms if cfg.normalize else None
+        try:
+            summary["evaluation"] = evaluate_policy_episodes(
+                cfg, model, episodes=3, shielded=cfg.shield is not None, obs_rms=obs_rms
+            )
+        except KeyboardInterrupt:  # (the model is trained and saved: only its evaluation is skipped)
+            summary["evaluation"] = "interrupted"
     with open(out / "summary.json", "w") as f:
         json.dump(summary, f, indent=2, default=float)
     return summary
+
+
+def _add_totals(before: dict[str, Any] | None, now: dict[str, Any]) -> dict[str, Any]:
+    """The training totals of a resumed run: counts add up, the smallest margin is the smaller one."""
+    if not before:
+        return now
+    out = {k: before.get(k, 0) + v for k, v in now.items() if k != "min_margin"}
+    out["min_margin"] = min(float(before.get("min_margin", math.inf)), now["min_margin"])
+    return out
