@@ -78,7 +78,7 @@ from safe_envs.kernels import batch_function
 from safe_envs.model import ControlAffineModel, ParametricDynamics, state_rows, zoh
 from safe_envs.vector import barrier_values_batch, check_actions
 from shields.rollout import RolloutCheck
-from shields.wrapper import ON_INFEASIBLE, ShieldSteps, correction_norms, env_report, resolve_model
+from shields.wrapper import ON_INFEASIBLE, ShieldSteps, check_action, correction_norms, env_report, resolve_model
 
 __all__ = ["BackupShield", "BackupSet", "lqr_level_set", "BACKUP_INFO_KEYS"]
 
@@ -414,7 +414,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         self, action: npt.ArrayLike, x: npt.ArrayLike, t: float, pending: npt.ArrayLike | None = None
     ) -> tuple[Array, dict[str, Any]]:
         """The certified action for ``action`` at state ``x``, time ``t`` (s), and its report."""
-        a = check_actions(np.asarray(action, dtype=np.float64).reshape(1, -1), 1, self.model.m)
+        a = check_action(action, self.model.m)[None]
         pre = None if pending is None else np.asarray(pending, dtype=np.float64).reshape(1, -1, self.model.m)
         u, report = self.certify_batch(a, self._states(x, batch=False), np.array([float(t)]), pre)
         return u[0], env_report(report, 0)

@@ -76,7 +76,7 @@ def _fused_kernel(
         "            ok, code = False, code + 3",
         "        U[b], FEAS[b], CODE[b], SLACK[b] = v, ok, code, slack",
         "        d = v - Ain[b]",
-        "        NORM[b] = math.sqrt(d * d)",
+        "        NORM[b] = abs(d)",
     ]
     return compile_kernel("\n".join(body), "kernel", row=row, bar=bar, f=f, interval=interval_projection_one)
 

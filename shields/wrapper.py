@@ -340,7 +340,7 @@ class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordC
 
         :meth:`certify_batch` on one env: the scalar and the batched shield are one computation.
         """
-        a = _check_action(action, self.low.size)
+        a = check_action(action, self.low.size)
         x1 = state_rows(x, self.model.states, "model", self.model.name, batch=False)
         u, report = self._certify_checked(a[None], x1, np.array([float(t)]))
         return u[0], env_report(report, 0)
@@ -556,7 +556,9 @@ def correction_norms(corr: Array) -> Array:
     return big * np.sqrt(((corr / safe[:, None]) ** 2).sum(axis=1))
 
 
-def _check_action(action: npt.ArrayLike, m: int) -> Array:
+def check_action(action: npt.ArrayLike, m: int) -> Array:
+    """One agent action as a flat float array of m entries; another size, a non-number or a non-finite
+    entry raises :class:`ActionError`."""
     a = action_array(action).reshape(-1)
     if a.size != m:
         raise ActionError(f"action must have {m} entries, got {a.size}: {a.tolist()}")
