@@ -19,9 +19,8 @@ from hypothesis import strategies as st
 import safe_envs  # noqa: F401  (registers the envs)
 from safe_envs.errors import ActionError, ParameterError
 from shields import BackupShield, VectorShield
-from training.reproduce import make_shield, make_vector_shield
-
 from tests.shields.test_backup import wide_state
+from training.reproduce import make_shield, make_vector_shield
 
 VERIFY = __import__("pathlib").Path(__file__).resolve().parents[2] / "configs" / "verify"
 #: every shield of the verify configs under nominal dynamics: (config, env id, shield spec)
