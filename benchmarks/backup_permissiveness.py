@@ -11,7 +11,8 @@
    quantity over its bound, tracking RMSE (and its ratio to the thesis
    shield's), the intervention rate and the mean correction of the shield.
 
-    python benchmarks/backup_permissiveness.py [--samples 20000] [--only NAME ...] [--quick]
+    python benchmarks/backup_permissiveness.py [--samples 20000] [--plants ID ...] [--only NAME ...] [--quick]
+        [--no-fractions] [--no-experiments]
 """
 
 from __future__ import annotations
@@ -60,9 +61,9 @@ def safe_states(env_id: str, count: int, rng: np.random.Generator) -> np.ndarray
     return x
 
 
-def certified_fractions(samples: int) -> None:
+def certified_fractions(samples: int, plants: tuple[str, ...] = PLANTS) -> None:
     print(f"{'plant':<28} {'certified fraction':>19} {'in the backup set':>18} {'check us/state':>15}")
-    for env_id in PLANTS:
+    for env_id in plants:
         sh = BackupShield(gym.make(env_id))
         x = safe_states(env_id, samples, np.random.default_rng(0))
         pending = None if sh.pending_fn is None else np.zeros((samples, len(sh.pending_fn(sh.env)), 1))
@@ -110,12 +111,15 @@ def main() -> None:
     ap.add_argument("--only", nargs="+", default=None, help="thesis experiments to run (default: every one)")
     ap.add_argument("--quick", action="store_true", help="the experiments' quick horizons")
     ap.add_argument("--no-fractions", action="store_true", help="skip the certified fractions")
+    ap.add_argument("--plants", nargs="+", default=list(PLANTS), help="plants of the certified fractions")
+    ap.add_argument("--no-experiments", action="store_true", help="skip the thesis experiments")
     args = ap.parse_args()
     warnings.simplefilter("ignore")
     if not args.no_fractions:
-        certified_fractions(args.samples)
+        certified_fractions(args.samples, tuple(args.plants))
         print()
-    thesis_rows(args.only, args.quick)
+    if not args.no_experiments:
+        thesis_rows(args.only, args.quick)
 
 
 if __name__ == "__main__":
