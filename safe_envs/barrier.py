@@ -127,6 +127,10 @@ class Barrier:
     def __repr__(self) -> str:
         return f"Barrier({self.name!r}: {self.h_expr} >= 0)"
 
+    def __reduce__(self) -> tuple[Any, ...]:
+        """Pickled as its expression; the compiled functions are rebuilt on loading."""
+        return (type(self), (self.h_expr, self.states, self.name))
+
     def tightened(self, margin: float) -> Barrier:
         """The barrier ``h(x) - margin`` (same units as h): its safe set lies ``margin`` inside this one.
 

@@ -203,6 +203,17 @@ class SafeControlEnv(PlantViews, gym.Env[Array, Array]):
         self._ref_now: tuple[float, ...] = (0.0,) * len(self.reference_names)
         self._k: int = 0
 
+    def __getstate__(self) -> dict[str, Any]:
+        """Everything but the compiled barrier function, which :meth:`__setstate__` rebuilds: a pickled env
+        continues its trajectory bitwise (models and barriers pickle as their expressions)."""
+        state = dict(self.__dict__)
+        state.pop("_barrier_fn", None)
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._barrier_fn = _fused_values(self.barriers)
+
     # ------------------------------------------------------------- hooks
     # States and inputs reach the hooks as tuples of floats (the hot path).
     def _measured_dim(self) -> int:

@@ -220,10 +220,7 @@ class CruiseEnv(SafeControlEnv):
         if isinstance(a, bool) or not isinstance(a, (int, float)) or not (np.isfinite(a) and a >= 0):
             raise ParameterError(f"leader_decel must be a finite deceleration >= 0 (m/s^2), got {a!r}")
         worst = sp.Piecewise((-float(a), v_l > 0), (0.0, True))
-
-        def rollout(x_dot: list[sp.Expr]) -> list[sp.Expr]:
-            return [e.subs(a_l, worst) for e in self._derivative_exprs(x_dot)]
-
+        rollout = functools.partial(_leader_braking, self, worst)
         brake = self.braking_action()
         return BackupLaw(
             (0.0,) * self.action_model.n, brake, None, self.BACKUP_HORIZON, self._backup_set(), rollout,
@@ -327,6 +324,11 @@ class CruiseEnv(SafeControlEnv):
         ax.set_xlim(-10, max(60.0, gap + 20))
         ax.set_ylim(-5, 10)
         ax.set_title(f"t = {self.t:.1f} s, v_h = {self._x[0]:.1f} m/s, gap = {gap:.1f} m")
+
+
+def _leader_braking(env: CruiseEnv, worst: sp.Expr, x_dot: list[sp.Expr]) -> list[sp.Expr]:
+    """The backup rollout's dynamics: the plant's derivative with the leader's acceleration ``worst``."""
+    return [e.subs(a_l, worst) for e in env._derivative_exprs(x_dot)]
 
 
 def _car(x: float, color: str) -> Any:

@@ -100,26 +100,34 @@ def batch_function(exprs: Sequence[sp.Expr], *groups: Sequence[sp.Symbol]) -> Ca
     Each ``Z_j`` is a (B, len(groups[j])) array whose columns are the symbols of
     ``groups[j]`` (e.g. states, inputs, parameters); every other symbol is an error.
     """
-    exprs_t = tuple(sp.sympify(e) for e in exprs)
-    groups_t = tuple(tuple(g) for g in groups)
-    _check_symbols(exprs_t, [s for g in groups_t for s in g])
-    k = len(exprs_t)
-    widths = tuple(len(g) for g in groups_t)
-    kernel: list[Any] = []  # built on the first call: scalar users never pay for it
+    return BatchFunction(tuple(sp.sympify(e) for e in exprs), tuple(tuple(g) for g in groups))
 
-    def call(*zs: Array) -> Array:
-        if not kernel:
-            kernel.append(_batch_kernel(exprs_t, groups_t))
-        if len(zs) != len(widths) or any(z.ndim != 2 or z.shape != (zs[0].shape[0], w) for z, w in zip(zs, widths)):
+
+class BatchFunction:
+    """The callable of :func:`batch_function`; its kernel is compiled on the first call (scalar users never
+    pay for it), and it pickles as its expressions."""
+
+    def __init__(self, exprs: tuple[sp.Expr, ...], groups: tuple[tuple[sp.Symbol, ...], ...]) -> None:
+        _check_symbols(exprs, [s for g in groups for s in g])
+        self.exprs, self.groups = exprs, groups
+        self._widths = tuple(len(g) for g in groups)
+        self._kernel: Any = None
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (type(self), (self.exprs, self.groups))
+
+    def __call__(self, *zs: Array) -> Array:
+        if self._kernel is None:
+            self._kernel = _batch_kernel(self.exprs, self.groups)
+        w = self._widths
+        if len(zs) != len(w) or any(z.ndim != 2 or z.shape != (zs[0].shape[0], k) for z, k in zip(zs, w)):
             raise ParameterError(  # (the loop reads exactly these columns: a narrower array would be read past)
-                f"expected {len(widths)} arrays of shapes {[('B', w) for w in widths]} (columns "
-                f"{[[str(s) for s in g] for g in groups_t]}), got {[np.shape(z) for z in zs]}"
+                f"expected {len(w)} arrays of shapes {[('B', k) for k in w]} (columns "
+                f"{[[str(s) for s in g] for g in self.groups]}), got {[np.shape(z) for z in zs]}"
             )
-        out = np.empty((zs[0].shape[0], k))
-        kernel[0](*zs, out)
+        out = np.empty((zs[0].shape[0], len(self.exprs)))
+        self._kernel(*zs, out)
         return out
-
-    return call
 
 
 #: envs a batch kernel advances side by side: their RK4 stages interleaved line by line give the CPU
@@ -235,20 +243,31 @@ def rk4_function(
     _check_symbols(key[0], [*states, *inputs, *params, *signals])
     if len(key[0]) != len(states):
         raise ParameterError(f"rk4_function needs one derivative per state: {len(key[0])} for {len(states)} states")
-    kernel: list[Any] = []
+    return RK4Function(key)
 
-    def call(X: Array, U: Array, P: Array, h: float, steps: int, W: Array | None = None) -> Array:
-        if not kernel:
-            kernel.append(_rk4_kernel(*key))
+
+class RK4Function:
+    """The callable of :func:`rk4_function`: compiled on the first call, pickled as its expressions."""
+
+    def __init__(self, key: tuple[tuple[Any, ...], ...]) -> None:
+        self.key = key
+        self._kernel: Any = None
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (type(self), (self.key,))
+
+    def __call__(self, X: Array, U: Array, P: Array, h: float, steps: int, W: Array | None = None) -> Array:
+        if self._kernel is None:
+            self._kernel = _rk4_kernel(*self.key)
         if W is None:
-            if key[4]:
-                raise ParameterError(f"this RK4 kernel needs the values W of its signals {[str(s) for s in key[4]]}")
+            if self.key[4]:
+                raise ParameterError(
+                    f"this RK4 kernel needs the values W of its signals {[str(s) for s in self.key[4]]}"
+                )
             W = np.empty((X.shape[0], 3 * int(steps), 0))
         out = np.empty(X.shape)
-        kernel[0](X, U, P, W, float(h), int(steps), out)
+        self._kernel(X, U, P, W, float(h), int(steps), out)
         return out
-
-    return call
 
 
 def affine_map(M: Array, x: npt.ArrayLike, c: npt.ArrayLike | None = None) -> Array:

@@ -96,19 +96,26 @@ def compile_vector(exprs: Sequence[sp.Expr], args: Sequence[sp.Symbol]) -> Calla
     ``(k,)`` or ``(B, k)``) and returns an array of shape ``(len(exprs),)`` or
     ``(B, len(exprs))``. Constant entries are broadcast to the batch.
     """
-    fn = sp.lambdify(list(args), list(exprs), modules="numpy", cse=True)
-    k = len(exprs)
+    return VectorFunction(tuple(exprs), tuple(args))
 
-    def call(z: Array) -> Array:
+
+class VectorFunction:
+    """The callable of :func:`compile_vector`, pickled as its expressions (lambdified again on loading)."""
+
+    def __init__(self, exprs: tuple[sp.Expr, ...], args: tuple[sp.Symbol, ...]) -> None:
+        self.exprs, self.args = exprs, args
+        self._fn = sp.lambdify(list(args), list(exprs), modules="numpy", cse=True)
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (type(self), (self.exprs, self.args))
+
+    def __call__(self, z: Array) -> Array:
         z = np.asarray(z, dtype=np.float64)
-        values = fn(*(z.T if z.ndim == 2 else np.moveaxis(z, -1, 0)))
-        batch = z.shape[:-1]
-        out = np.empty(batch + (k,), dtype=np.float64)
+        values = self._fn(*(z.T if z.ndim == 2 else np.moveaxis(z, -1, 0)))
+        out = np.empty(z.shape[:-1] + (len(self.exprs),), dtype=np.float64)
         for i, v in enumerate(values):
             out[..., i] = v
         return out
-
-    return call
 
 
 def compile_scalar_tuple(exprs: Sequence[sp.Expr], args: Sequence[sp.Symbol]) -> Callable[..., tuple[float, ...]]:
@@ -224,6 +231,11 @@ class ControlAffineModel:
             jac_x=compile_vector(list(jx), syms),
             jac_u=compile_vector(list(ju), syms),
         )
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        """Pickled as its symbolic definition; the compiled functions are rebuilt on loading (the same code,
+        so the same numbers)."""
+        return (type(self), (self.states, self.inputs, self.f_expr, self.g_expr, self.name))
 
     # ------------------------------------------------------------------ build
     @classmethod

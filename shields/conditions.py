@@ -105,6 +105,12 @@ class Condition:
 
     _row_fns: tuple[Any, Any, int] | None = None
 
+    def __getstate__(self) -> dict[str, Any]:
+        """Without the compiled rows (a cache: rebuilt from :meth:`row_exprs` on first use after loading)."""
+        state = dict(self.__dict__)
+        state.pop("_row_fns", None)
+        return state
+
     def _viol(self, x: Array) -> tuple[Array, Array, Array]:
         """eta (…, r), L_f^r h (…,), L_g L_f^{r-1} h (…, m) of the virtual input-output linearization (3.2)-(3.4)."""
         d = self.barrier.derivatives(self.model)

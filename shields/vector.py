@@ -14,6 +14,7 @@ arrays with a leading batch axis, each with its ``_key`` mask, and
 from __future__ import annotations
 
 import functools
+import operator
 import warnings
 from typing import Any
 
@@ -67,7 +68,7 @@ class VectorShield(VectorWrapper):
         #: ``state_fn(vector_env) -> (N, n)``: the states the shield certifies for (default the scalar
         #: shield's ``state_view``, the measured states for all but the backup shield of the pedal car)
         view = getattr(self.shield, "state_view", "measured_state")
-        self.state_fn = state_fn if state_fn is not None else (lambda v: getattr(v, view))
+        self.state_fn = state_fn if state_fn is not None else operator.attrgetter(view)
         self.total_interventions = 0
         self.total_infeasible = 0
         self._warned = False

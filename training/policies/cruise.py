@@ -17,6 +17,7 @@ predicted speed"; we predict the gap too).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import Any
 
@@ -84,15 +85,21 @@ def _predict(G: Array, H: Array, w: Array, x: Array, pending: Array, d: int) -> 
 def smith_state_fn(env: gym.Env) -> Callable[[gym.Env], Array]:
     """A shield ``state_fn`` giving the Smith-predicted state of a ``CruiseDelay-v0`` env."""
     base = env.unwrapped
-    pred = SmithPredictor(base.model, base.dt, base.nominal_delay_steps)
-    return lambda e: pred(e.unwrapped.measured_state, e.unwrapped.pending_inputs)
+    return functools.partial(_smith_state, SmithPredictor(base.model, base.dt, base.nominal_delay_steps))
 
 
 def smith_state_fn_batch(venv: Any) -> Callable[[Any], Array]:
     """:func:`smith_state_fn` for the vector env of ``CruiseDelay-v0``: the predicted states (N, n)."""
     base = venv.template
-    pred = SmithPredictor(base.model, base.dt, base.nominal_delay_steps)
-    return lambda v: pred(v.measured_state, v.memory("sent"))
+    return functools.partial(_smith_states, SmithPredictor(base.model, base.dt, base.nominal_delay_steps))
+
+
+def _smith_state(pred: SmithPredictor, env: gym.Env) -> Array:
+    return pred(env.unwrapped.measured_state, env.unwrapped.pending_inputs)
+
+
+def _smith_states(pred: SmithPredictor, venv: Any) -> Array:
+    return pred(venv.measured_state, venv.memory("sent"))
 
 
 class SmithPIPolicy(NominalPolicy):
