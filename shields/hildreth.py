@@ -272,7 +272,7 @@ def _project_one(
         u[:] = u_ref
         slack[:] = 0.0
         return 0, True, 0
-    q, An, bn, impossible = scaled(u_ref, A, b, c, s, P, eps, free_tol)
+    q, An, bn, impossible = scaled(u_ref, A, b, c, s, P, eps, free_tol, zlo, zhi)
     z = np.empty(m)
     for j in range(m):  # the unconstrained optimum -P^-1 q (P diagonal)
         z[j] = -q[j] / P[j, j]

@@ -34,11 +34,22 @@ def held(u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> bool:
     return True
 
 
+#: how far beyond its reach (scaled units: the bounds' half-widths) a row's b_n is kept (see scaled)
+REACH_MARGIN = 1.0e3
+
+
 @numba.njit(cache=True)
 def scaled(
-    u_ref: Array, A: Array, b: Array, c: Array, s: Array, P: Array, eps: float, free_tol: float
+    u_ref: Array, A: Array, b: Array, c: Array, s: Array, P: Array, eps: float, free_tol: float, zlo: Array, zhi: Array
 ) -> tuple[Array, Array, Array, bool]:
     """The problem in scaled actions: ``(q, A_n, b_n, impossible)``.
+
+    Degenerate rows, one rule for every solver: a unit row whose :math:`b_n` exceeds its reach over the
+    scaled bounds :math:`[z_{lo}, z_{hi}]` by more than :data:`REACH_MARGIN` cannot hold, and its
+    :math:`b_n` is lowered to reach + :data:`REACH_MARGIN`. The least-violation action is the same (the
+    row still cannot hold, and pulls the action to its end of the box), while the restoration QP no
+    longer meets numbers like 1e12 (a row with :math:`|L_g L_f h|` = 1e-10), which cost osqp and
+    Hildreth 3e-4 of the closed form's answer.
 
     The objective is :math:`\\tfrac12 z^TPz + q^Tz` with ``P`` diagonal (the bounds' weights) and
     :math:`q = -P z_{ref}`; the rows are :math:`A_n z \\ge b_n`, each of unit norm; a row whose
@@ -66,9 +77,11 @@ def scaled(
         kept[i] = finite and nrm >= eps
         impossible = impossible or not finite or (not kept[i] and bb[i] > free_tol)
         if kept[i]:
+            reach = 0.0
             for j in range(m):
                 As[i, j] /= nrm
-            bb[i] /= nrm
+                reach += max(As[i, j] * zlo[j], As[i, j] * zhi[j])
+            bb[i] = min(bb[i] / nrm, reach + REACH_MARGIN)  # (reach is inf for an unbounded input)
     return q, As[kept], bb[kept], impossible
 
 

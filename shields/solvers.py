@@ -44,6 +44,7 @@ input, for which OSQP reports false infeasibility unscaled.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -157,6 +158,33 @@ def row_violation(u: Array, A: Array, b: Array) -> Array:
     return row_violations_batch(*flat, ROW_NORM_EPS).reshape(lead + (k,))  # type: ignore[no-any-return]
 
 
+#: a row violated by at most this (relative to the row's scale) after a solve is round-off: see snap_to_rows
+SNAP_TOL = 1e-9
+
+
+def snap_to_rows(u: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, Array]:
+    r"""Solved actions (B, m) with the round-off of the scaled coordinates removed from their active rows.
+
+    A solver works in :math:`z = (u - c)/s`; mapped back, an action on an active row can miss it by an ulp
+    (ACC at h = 0: 4.4e-16 where the row requires u <= 0), which the next-sample check then reports as
+    unsafe. The rule of every solver: a row violated by at most :data:`SNAP_TOL` of its scale
+    (:math:`|b| + \|a\| \|u\| + 1`) gets the closed form's step onto it,
+    :math:`u \leftarrow u + \max(0, b - a u)/\|a\|^2 a^T`, then the bounds. Returns ``(u, slack)``.
+    """
+    u = u.copy()
+    for i in range(A.shape[1]):
+        a, bi = A[:, i, :], b[:, i]
+        au = np.einsum("bj,bj->b", a, u)
+        nrm2 = np.einsum("bj,bj->b", a, a)
+        gap = bi - au
+        scale = np.abs(bi) + np.sqrt(nrm2) * np.sqrt(np.einsum("bj,bj->b", u, u)) + 1.0
+        near = (gap > 0.0) & (gap <= SNAP_TOL * scale) & (nrm2 > 0.0)
+        if near.any():
+            step = np.where(near, gap / np.where(nrm2 > 0.0, nrm2, 1.0), 0.0)
+            u = np.clip(u + step[:, None] * a, lo, hi)
+    return u, np.max(row_violation(u, A, b), axis=-1, initial=0.0)
+
+
 #: the status of a problem whose (clipped) agent action already holds
 NO_ACTIVE_ROW = "solved (no active row)"
 
@@ -195,7 +223,11 @@ class Solver:
         if rows_finite and np.all(u_ref >= lo) and np.all(u_ref <= hi) and np.all(A @ u_ref >= b):
             status = NO_ACTIVE_ROW if np.array_equal(u_ref, raw) else "solved"  # (clipped: a bound was active)
             return Solution(u=u_ref.copy(), feasible=True, status=status, slack=np.zeros(b.size))
-        return self._project(u_ref, A, b, lo, hi)
+        sol = self._project(u_ref, A, b, lo, hi)
+        if sol.feasible:
+            u, _ = snap_to_rows(sol.u[None], A[None], b[None], lo, hi)
+            sol = dataclasses.replace(sol, u=u[0], slack=row_violation(u[0], A, b))
+        return sol
 
     def project_batch(
         self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array
@@ -210,6 +242,9 @@ class Solver:
         """
         clipped = in_bounds(u_ref, lo, hi)
         u, feasible, status, slack = self._project_batch(clipped, A, b, lo, hi)
+        solved = np.flatnonzero(feasible & (status != NO_ACTIVE_ROW))
+        if solved.size:
+            u[solved], slack[solved] = snap_to_rows(u[solved], A[solved], b[solved], lo, hi)
         moved = (clipped != u_ref).any(axis=1) & (status == NO_ACTIVE_ROW)
         if moved.any():
             status = status.copy()
@@ -246,7 +281,9 @@ class Solver:
     def _project(self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> Solution:
         """The projection when the agent's action violates a row or a bound (arrays already checked)."""
         bs = self._scaling_of(lo, hi)
-        q, An, bn, impossible = scaled(_f64(u_ref), _f64(A), _f64(b), bs.c, bs.s, bs.P, ROW_NORM_EPS, INPUT_FREE_TOL)
+        q, An, bn, impossible = scaled(
+            _f64(u_ref), _f64(A), _f64(b), bs.c, bs.s, bs.P, ROW_NORM_EPS, INPUT_FREE_TOL, bs.zlo, bs.zhi
+        )
         z, status, ok, it = self.solve_qp(bs.P, q, An, bn, bs.zlo, bs.zhi)
         feasible = ok and not impossible
         if not feasible:

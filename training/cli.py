@@ -271,7 +271,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     reports a bad option, and any other error with its traceback."""
     import yaml
 
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as stop:  # (argparse's --help, 0, and its one-line usage errors, 2)
+        return int(stop.code or 0)
     try:
         return int(args.func(args))
     except (ShieldgymError, OSError, yaml.YAMLError) as err:
