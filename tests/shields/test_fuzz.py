@@ -171,3 +171,29 @@ def test_the_vector_shield_takes_huge_actions_as_the_scalar_one(name: str) -> No
     )
     np.testing.assert_allclose(u, again, rtol=0, atol=1e-12)  # only the clipped action matters
     assert isinstance(vs, VectorShield) and np.all(np.isfinite(report["correction_norm"]))
+
+
+@pytest.mark.parametrize("alpha", [1e-7, 1e-9, 1e-12, 0.0])
+def test_degenerate_rows_get_the_closed_forms_least_violation_action_from_every_solver(alpha: float) -> None:
+    """The quadratic barrier (6.15) near alpha = 0: L_g L_f h ~ 1e-10 and the state infeasible; osqp and
+    Hildreth stopped 3e-4 short of the bound the closed form returns."""
+    x = np.array([alpha, 8.0, 0.0])
+    outs = []
+    for solver in ("explicit", "osqp", "hildreth"):
+        spec = {"type": "ecbf", "barriers": "ecbf", "gains": [2000, 100], "solver": solver, "sample_guard": False}
+        sh = make_shield({**spec, "on_infeasible": "ignore"}, gym.make("safe_envs/ReactionWheelPendulum-v0"))
+        u, report = sh.certify([0.3], x, 10.0)
+        outs.append((float(u[0]), report["feasible"]))
+    assert not any(f for _, f in outs)
+    assert max(u for u, _ in outs) - min(u for u, _ in outs) <= 1e-9 * 2.0  # (the bounds' width)
+
+
+@pytest.mark.parametrize("solver", ["explicit", "osqp", "hildreth"])
+def test_a_row_that_requires_u_at_most_zero_at_h_zero_gets_exactly_zero(solver: str) -> None:
+    """ACC at [0, 0, 0] (h = 0, at rest): the row is u <= 0; the scaled coordinates gave 4.4e-16 and then a
+    false infeasibility."""
+    sh = make_shield({"type": "cbf", "gamma": 1.0, "solver": solver, "sample_guard": False, "on_infeasible": "ignore"},
+                     gym.make("safe_envs/AdaptiveCruise-v0"))  # fmt: skip
+    for a in (1.0, 3.0, 4.9):
+        u, report = sh.certify([a], [0.0, 0.0, 0.0], 0.0)
+        assert u[0] == 0.0 and report["feasible"], (a, u, report["solver_status"])

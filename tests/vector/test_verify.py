@@ -94,7 +94,9 @@ def test_cli_and_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     # a bad value or file: one line naming it, exit status 2, no traceback
     assert main(["verify", str(CONFIGS / "acc_cbf.yaml"), "--episodes", "0", "--no-progress"]) == 2
     err = capsys.readouterr().err
-    assert err.strip().splitlines()[-1] == "shieldgym verify: error: argument --episodes: must be an integer >= 1, got '0'"
+    assert (
+        err.strip().splitlines()[-1] == "shieldgym verify: error: argument --episodes: must be an integer >= 1, got '0'"
+    )
     assert "Traceback" not in err
     assert main(["verify", str(tmp_path / "missing.yaml")]) == 2
     assert "missing.yaml" in capsys.readouterr().err
