@@ -24,7 +24,7 @@ import numpy as np
 import numpy.typing as npt
 import sympy as sp
 
-from safe_envs.errors import ParameterError, RelativeDegreeError
+from safe_envs.errors import ParameterError, RelativeDegreeError, is_real
 from safe_envs.kernels import batch_function
 from safe_envs.model import ControlAffineModel, compile_scalar_tuple, compile_vector, state_array
 
@@ -138,7 +138,7 @@ class Barrier:
         mismatch and sampling: the plant may drift up to ``margin`` past the
         certified set before the true limit ``h >= 0`` is crossed.
         """
-        if not isinstance(margin, (int, float)) or not np.isfinite(margin) or margin < 0:
+        if not is_real(margin) or not np.isfinite(margin) or margin < 0:
             raise ParameterError(f"margin must be a finite number >= 0 (units of h), got {margin!r}")
         if margin == 0:
             return self

@@ -31,7 +31,7 @@ import numpy.typing as npt
 import sympy as sp
 
 from safe_envs.barrier import Barrier
-from safe_envs.errors import ActionError, ParameterError, action_array, unknown_names
+from safe_envs.errors import ActionError, ParameterError, action_array, is_integer, is_real, unknown_names
 from safe_envs.integrators import rk4
 from safe_envs.kernels import batch_function
 from safe_envs.model import ControlAffineModel, Dynamics, compile_scalar_tuple
@@ -59,7 +59,7 @@ def replace_params(params: P, overrides: Mapping[str, float] | None) -> P:
         return params
     check_param_names(params, overrides)
     for k, v in overrides.items():
-        if not isinstance(v, (int, float)) or not math.isfinite(float(v)):
+        if not is_real(v) or not math.isfinite(float(v)):
             raise ParameterError(f"parameter {k!r} must be a finite number, got {v!r}")
         check_param_sign(type(params), k, np.array([float(v)]))
     return dataclasses.replace(params, **{k: float(v) for k, v in overrides.items()})  # type: ignore[type-var]
@@ -92,9 +92,9 @@ def check_param_sign(cls: type, name: str, values: Array) -> None:
 
 def check_dt(dt: float, substeps: int) -> None:
     """Validate the control period (s) and the number of RK4 substeps."""
-    if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not math.isfinite(dt) or dt <= 0:
+    if isinstance(dt, bool) or not is_real(dt) or not math.isfinite(dt) or dt <= 0:
         raise ParameterError(f"dt must be a positive finite number of seconds, got {dt!r}")
-    if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+    if isinstance(substeps, bool) or not is_integer(substeps) or substeps < 1:
         raise ParameterError(f"substeps must be an integer >= 1, got {substeps!r}")
 
 

@@ -30,7 +30,7 @@ import sympy as sp
 
 from safe_envs.base import check_dt, resolve_params
 from safe_envs.cruise_common import CruiseEnv, CruiseScenario, headway_barrier, v_h, v_l, x_r
-from safe_envs.errors import ParameterError
+from safe_envs.errors import ParameterError, is_real
 from safe_envs.model import ControlAffineModel, Dynamics
 
 __all__ = ["ThrottleVehicleParams", "CruiseDelayEnv", "throttle_model"]
@@ -153,7 +153,7 @@ class CruiseDelayEnv(CruiseEnv):
         render_mode: str | None = None,
     ) -> None:
         nominal, true = resolve_params(ThrottleVehicleParams(), dynamics, params, nominal_params)
-        if not (isinstance(throttle_min, (int, float)) and -100.0 <= throttle_min <= 0.0):
+        if not (is_real(throttle_min) and -100.0 <= throttle_min <= 0.0):
             raise ParameterError(f"throttle_min must be in [-100, 0] %, got {throttle_min!r}")
         self.params = true
         self.nominal_params = nominal

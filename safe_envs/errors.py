@@ -7,6 +7,8 @@ specific class or the builtin (``except ValueError`` catches a
 
 from __future__ import annotations
 
+import numbers
+
 import numpy as np
 import numpy.typing as npt
 
@@ -37,6 +39,16 @@ class ActionError(ShieldgymError, ValueError):
 
 class RelativeDegreeError(ShieldgymError, ValueError):
     """A barrier has no (or the wrong) relative degree with respect to a model."""
+
+
+def is_real(v: object) -> bool:
+    """A real number given as a Python or NumPy scalar (``np.float32``, ``np.int64`` included), not a bool."""
+    return isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
+
+
+def is_integer(v: object) -> bool:
+    """An integer given as a Python or NumPy scalar (``np.int64`` included), not a bool."""
+    return isinstance(v, numbers.Integral) and not isinstance(v, (bool, np.bool_))
 
 
 def unknown_names(kind: str, given: object, allowed: object) -> ParameterError:

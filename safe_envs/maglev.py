@@ -46,7 +46,7 @@ import sympy as sp
 from safe_envs.backup import BackupLaw, dlqr_gain
 from safe_envs.barrier import Barrier
 from safe_envs.base import SafeControlEnv, check_choice, initial_states_option, resolve_params
-from safe_envs.errors import ParameterError
+from safe_envs.errors import ParameterError, is_real
 from safe_envs.kernels import batch_function
 from safe_envs.model import ControlAffineModel, Dynamics, compile_scalar_tuple, compile_vector, zoh
 
@@ -268,7 +268,7 @@ class MaglevEnv(SafeControlEnv):
         nominal, true = resolve_params(MaglevParams(), dynamics, params, nominal_params)
         check_choice("reference", reference, REFERENCES)
         check_choice("initial_state", initial_state, ("thesis", "random"))
-        if not (isinstance(reference_amplitude, (int, float)) and math.isfinite(reference_amplitude)):
+        if not (is_real(reference_amplitude) and math.isfinite(reference_amplitude)):
             raise ParameterError(f"reference_amplitude must be a finite number of metres, got {reference_amplitude!r}")
         self.params = true
         self.nominal_params = nominal

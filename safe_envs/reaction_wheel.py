@@ -37,7 +37,7 @@ import sympy as sp
 
 from safe_envs.barrier import Barrier, symmetric_limit
 from safe_envs.base import check_choice, resolve_params
-from safe_envs.errors import ParameterError
+from safe_envs.errors import ParameterError, is_real
 from safe_envs.model import ControlAffineModel, Dynamics
 from safe_envs.pendulum_common import AngleLimitedEnv
 from safe_envs.rendering import circle_patch
@@ -212,7 +212,7 @@ class ReactionWheelPendulumEnv(AngleLimitedEnv):
         nominal, true = resolve_params(ReactionWheelParams(), dynamics, params, nominal_params)
         check_choice("velocity_estimate", velocity_estimate, ("exact", "backward_euler"))
         check_choice("initial_state", initial_state, ("thesis", "random"))
-        if not (isinstance(deadzone, (int, float)) and 0.0 <= deadzone < 1.0):
+        if not (is_real(deadzone) and 0.0 <= deadzone < 1.0):
             raise ParameterError(f"deadzone must be a PWM duty cycle in [0, 1), got {deadzone!r}")
         self.params = true
         self.nominal_params = nominal

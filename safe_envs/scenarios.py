@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from safe_envs.errors import ParameterError
+from safe_envs.errors import ParameterError, is_real
 
 __all__ = ["PulseReference"]
 
@@ -30,7 +30,7 @@ class PulseReference:
     def __post_init__(self) -> None:
         for name in ("amplitude", "width", "period", "start"):
             v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not math.isfinite(v):
+            if not is_real(v) or not math.isfinite(v):
                 raise ParameterError(f"pulse {name} must be a finite number, got {v!r}")
         if self.width <= 0 or self.period <= self.width:
             raise ParameterError(f"pulses need 0 < width < period, got width={self.width}, period={self.period}")

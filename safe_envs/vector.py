@@ -36,7 +36,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from safe_envs.base import RESET_OPTIONS, PlantViews, SafeControlEnv, check_param_sign, check_reset_options
-from safe_envs.errors import ActionError, ParameterError, action_array, unknown_names
+from safe_envs.errors import ActionError, ParameterError, action_array, is_integer, unknown_names
 from safe_envs.integrators import rk4_batch
 from safe_envs.kernels import batch_function, rk4_function, stage_times
 from safe_envs.model import ParametricDynamics
@@ -112,11 +112,11 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         params: Mapping[str, Any] | None = None,
         **env_kwargs: Any,
     ) -> None:
-        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+        if isinstance(num_envs, bool) or not is_integer(num_envs) or num_envs < 1:
             raise ParameterError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         if autoreset_mode not in AUTORESET:
             raise ParameterError(f"autoreset_mode must be one of {list(AUTORESET)}, got {autoreset_mode!r}")
-        if max_episode_steps is not None and (not isinstance(max_episode_steps, int) or max_episode_steps < 1):
+        if max_episode_steps is not None and (not is_integer(max_episode_steps) or max_episode_steps < 1):
             raise ParameterError(f"max_episode_steps must be a positive integer or None, got {max_episode_steps!r}")
         params = dict(params or {})
         per_env = {k: v for k, v in params.items() if np.ndim(v) > 0}
@@ -254,7 +254,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         if mask.shape != (self.num_envs,):
             raise ParameterError(f"options['reset_mask'] must be {self.num_envs} booleans, got shape {mask.shape}")
         if seed is not None:
-            seeds = [seed + i for i in range(self.num_envs)] if isinstance(seed, int) else list(seed)
+            seeds = [seed + i for i in range(self.num_envs)] if is_integer(seed) else list(seed)
             if len(seeds) != self.num_envs:
                 raise ParameterError(f"seed must be an int or {self.num_envs} seeds, got {len(seeds)}")
             for i in np.flatnonzero(mask):

@@ -73,7 +73,7 @@ import sympy as sp
 
 from safe_envs.backup import BackupLaw
 from safe_envs.barrier import Barrier
-from safe_envs.errors import ParameterError, float_array, unknown_names
+from safe_envs.errors import ParameterError, float_array, is_integer, is_real, unknown_names
 from safe_envs.kernels import batch_function
 from safe_envs.model import ControlAffineModel, ParametricDynamics, state_rows, zoh
 from safe_envs.vector import barrier_values_batch, check_actions
@@ -265,7 +265,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         self.substeps = int(getattr(base, "substeps", 1) or 1)
         self.margin = _finite(margin, "margin", nonnegative=False)
         self.tolerance = _finite(tolerance, "tolerance", nonnegative=True)
-        if isinstance(blend_iterations, bool) or not isinstance(blend_iterations, int) or blend_iterations < 0:
+        if isinstance(blend_iterations, bool) or not is_integer(blend_iterations) or blend_iterations < 0:
             raise ParameterError(f"blend_iterations must be an integer >= 0, got {blend_iterations!r}")
         self.blend_iterations = blend_iterations
         self.active_after = _finite(active_after, "active_after", nonnegative=True)
@@ -351,7 +351,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
     @property
     def time(self) -> float:
         t = getattr(self.env.unwrapped, "t", None)
-        return float(t) if isinstance(t, (int, float)) else self._steps * self.dt
+        return float(t) if is_real(t) else self._steps * self.dt
 
     def backup_action(self, x: npt.ArrayLike) -> Array:
         """:math:`\\pi_B(x)` at states (B, n) or one state (n,)."""
@@ -591,13 +591,13 @@ def _cached_level_set(
 
 
 def _positive(v: Any, what: str) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+    if isinstance(v, bool) or not is_real(v) or not math.isfinite(v) or v <= 0:
         raise ParameterError(f"{what} must be a positive number, got {v!r}")
     return float(v)
 
 
 def _finite(v: Any, what: str, nonnegative: bool) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or (nonnegative and v < 0):
+    if isinstance(v, bool) or not is_real(v) or not math.isfinite(v) or (nonnegative and v < 0):
         raise ParameterError(f"{what} must be a finite{' non-negative' if nonnegative else ''} number, got {v!r}")
     return float(v)
 

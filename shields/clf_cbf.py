@@ -23,7 +23,7 @@ import numpy.typing as npt
 import sympy as sp
 
 from safe_envs.barrier import Barrier
-from safe_envs.errors import ParameterError
+from safe_envs.errors import ParameterError, is_real
 from safe_envs.model import ControlAffineModel, compile_vector
 from shields.conditions import CBFCondition, Condition
 from shields.solvers import Solver, make_solver
@@ -90,9 +90,9 @@ class ClfCbfQP:
     ) -> None:
         self.model = model
         m = model.m
-        if not (isinstance(c_v, (int, float)) and np.isfinite(c_v) and c_v > 0):
+        if not (is_real(c_v) and np.isfinite(c_v) and c_v > 0):
             raise ParameterError(f"c_v must be a positive number (1/s), got {c_v!r}")
-        if not (isinstance(p_delta, (int, float)) and np.isfinite(p_delta) and p_delta > 0):
+        if not (is_real(p_delta) and np.isfinite(p_delta) and p_delta > 0):
             raise ParameterError(f"p_delta must be a positive number, got {p_delta!r}")
         self.c_v = float(c_v)
         V = sp.sympify(clf)

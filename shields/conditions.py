@@ -30,7 +30,7 @@ import numpy.typing as npt
 import sympy as sp
 
 from safe_envs.barrier import Barrier
-from safe_envs.errors import ParameterError, RelativeDegreeError, float_array
+from safe_envs.errors import ParameterError, RelativeDegreeError, float_array, is_real
 from safe_envs.kernels import affine_map, batch_function
 from safe_envs.model import ControlAffineModel, compile_scalar_tuple, compile_vector, zoh
 
@@ -49,13 +49,13 @@ Array = npt.NDArray[np.float64]
 
 
 def _positive(name: str, value: float) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+    if isinstance(value, bool) or not is_real(value) or not math.isfinite(value) or value <= 0:
         raise ParameterError(f"{name} must be a positive finite number, got {value!r}")
     return float(value)
 
 
 def _non_negative(name: str, value: float) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+    if isinstance(value, bool) or not is_real(value) or not math.isfinite(value) or value < 0:
         raise ParameterError(f"{name} must be a non-negative finite number, got {value!r}")
     return float(value)
 
@@ -366,7 +366,7 @@ class DCBFCondition(Condition):
         self.model = model
         self.r = 1
         barrier.check_states(model)
-        g = float(gamma_d) if isinstance(gamma_d, (int, float)) and not isinstance(gamma_d, bool) else math.nan
+        g = float(gamma_d) if is_real(gamma_d) and not isinstance(gamma_d, bool) else math.nan
         if not (0.0 < g <= 1.0):
             raise ParameterError(f"gamma_d must be in (0, 1], got {gamma_d!r}")
         self.gamma_d = g

@@ -54,7 +54,7 @@ import numpy as np
 import numpy.typing as npt
 import scipy.sparse as sps
 
-from safe_envs.errors import ParameterError
+from safe_envs.errors import ParameterError, is_integer, is_real
 from shields.active_set import STATUS as ACTIVE_SET_STATUS
 from shields.active_set import restore_qp_batch, solve_qp, solve_qp_batch
 from shields.hildreth import PROJECT_STATUS, hildreth
@@ -551,9 +551,9 @@ class HildrethSolver(Solver):
     EXACT_AFTER = 20
 
     def __init__(self, max_iter: int = 1000, tol: float = 1e-12) -> None:
-        if not isinstance(max_iter, int) or max_iter < 1:
+        if not is_integer(max_iter) or max_iter < 1:
             raise ParameterError(f"max_iter must be a positive integer, got {max_iter!r}")
-        if not (isinstance(tol, (int, float)) and tol > 0):
+        if not (is_real(tol) and tol > 0):
             raise ParameterError(f"tol must be positive, got {tol!r}")
         self.max_iter = max_iter
         self.tol = float(tol)

@@ -56,7 +56,7 @@ import numpy as np
 import numpy.typing as npt
 
 from safe_envs.barrier import Barrier
-from safe_envs.errors import ActionError, ParameterError, action_array, unknown_names
+from safe_envs.errors import ActionError, ParameterError, action_array, is_real, unknown_names
 from safe_envs.model import ControlAffineModel, state_rows
 from safe_envs.vector import barrier_values_batch, check_actions
 from shields.conditions import (
@@ -118,6 +118,8 @@ def resolve_barriers(spec: BarrierSpec, env: gym.Env) -> tuple[Barrier, ...]:
         return tuple(bs)
     if isinstance(spec, (str, Barrier)):
         spec = [spec]
+    if not isinstance(spec, (list, tuple)):
+        raise ParameterError(f"barriers must be a name, a safe_envs.Barrier or a list of them, got {spec!r}")
     out: list[Barrier] = []
     cands = getattr(env, "candidate_barriers", {}) or {}
     for item in spec:
@@ -259,10 +261,10 @@ class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordC
             state_fn = measured_state
         self.state_fn: StateFn = state_fn
         period = dt if dt is not None else getattr(base, "dt", None)
-        if period is not None and (not isinstance(period, (int, float)) or not math.isfinite(period) or period <= 0):
+        if period is not None and (not is_real(period) or not math.isfinite(period) or period <= 0):
             raise ParameterError(f"dt must be a positive number of seconds, got {period!r}")
         self.dt: float | None = None if period is None else float(period)
-        if not isinstance(active_after, (int, float)) or not math.isfinite(active_after) or active_after < 0:
+        if not is_real(active_after) or not math.isfinite(active_after) or active_after < 0:
             raise ParameterError(f"active_after must be a non-negative number of seconds, got {active_after!r}")
         self.active_after = float(active_after)
         if self.active_after > 0 and not hasattr(base, "t") and self.dt is None:
@@ -270,7 +272,7 @@ class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordC
         if on_infeasible not in ON_INFEASIBLE:
             raise ParameterError(f"on_infeasible must be one of {list(ON_INFEASIBLE)}, got {on_infeasible!r}")
         self.on_infeasible = on_infeasible
-        if not isinstance(c_e, (int, float)) or not math.isfinite(c_e):
+        if not is_real(c_e) or not math.isfinite(c_e):
             raise ParameterError(f"c_e must be a finite number, got {c_e!r}")
         self.c_e = float(c_e)
         self.barriers: tuple[Barrier, ...] = tuple(b.tightened(margin) for b in resolve_barriers(barriers, base))
@@ -297,6 +299,8 @@ class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordC
                     "use solver='osqp' or 'hildreth'"
                 )
         self.substeps = int(getattr(base, "substeps", 1) or 1)
+        if not isinstance(sample_guard, (bool, np.bool_)):
+            raise ParameterError(f"sample_guard must be true or false, got {sample_guard!r}")
         self.sample_guard = bool(sample_guard) and self.dt is not None and not isinstance(self.solver, ExplicitSolver)
         self._guards: tuple[DCBFCondition, ...] = (
             tuple(DCBFCondition(b, self.model, 1.0, self.dt) for b in self.barriers)  # type: ignore[arg-type]
@@ -322,7 +326,7 @@ class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordC
     def time(self) -> float:
         """Seconds since reset: the env's ``t`` when it has one, else steps times ``dt``."""
         t = getattr(self.env.unwrapped, "t", None)
-        if isinstance(t, (int, float)):
+        if is_real(t):
             return float(t)
         return self._steps * (self.dt or 0.0)
 
@@ -614,6 +618,8 @@ class ECBFShield(Shield):
 
     def _gains_for(self, k: int) -> Sequence[float]:
         g = self.gains
+        if not isinstance(g, (list, tuple, np.ndarray)):
+            raise ParameterError(f"gains must be a list K_b = [k_0, ..., k_(r-1)] (or one per barrier), got {g!r}")
         if len(g) and isinstance(g[0], (list, tuple, np.ndarray)):
             if len(g) != len(self.barriers):
                 raise ParameterError(f"gains gives {len(g)} gain vectors for {len(self.barriers)} barriers")

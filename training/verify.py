@@ -45,7 +45,7 @@ import numpy.typing as npt
 import yaml
 
 from safe_envs.barrier import margin
-from safe_envs.errors import ParameterError
+from safe_envs.errors import ParameterError, is_integer
 from safe_envs.vector import SafeControlVectorEnv, barrier_values_batch, make_vector_env
 from shields import VectorShield
 from shields.errors import ShieldInfeasibleWarning
@@ -335,7 +335,7 @@ def verify(
     total = int(episodes if episodes is not None else cfg.episodes)
     if total < 1:
         raise ParameterError(f"episodes must be a positive integer, got {episodes!r}")
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+    if isinstance(workers, bool) or not is_integer(workers) or workers < 1:
         raise ParameterError(f"workers must be a positive integer, got {workers!r}")
     idx = np.arange(total, dtype=np.int64)
     batches = [idx[start : start + cfg.batch] for start in range(0, total, cfg.batch)]

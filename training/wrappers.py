@@ -19,7 +19,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.monitor import Monitor
 
-from safe_envs.errors import ParameterError
+from safe_envs.errors import ParameterError, is_real
 from shields import ActionRepeat
 
 __all__ = ["InterventionPenalty", "EpisodeCost", "CertifiedActionInfo", "make_training_env"]
@@ -29,7 +29,7 @@ class InterventionPenalty(gym.Wrapper[Any, Any, Any, Any]):
     """reward - coef * ||certified - agent action|| (the shield's correction norm) at every plant step."""
 
     def __init__(self, env: gym.Env, coef: float) -> None:
-        if not (isinstance(coef, (int, float)) and coef >= 0):
+        if not (is_real(coef) and coef >= 0):
             raise ParameterError(f"intervention_penalty must be a non-negative number, got {coef!r}")
         super().__init__(env)
         self.coef = float(coef)

@@ -142,7 +142,7 @@ def test_the_solvers_agree_on_any_action(name: str, u01: list[float], a: list[fl
         outs = [s.certify(np.array(a[:m]), x, 10.0) for s in shields]
     for (u, r), s in zip(outs[1:], solvers[1:]):
         assert r["feasible"] == outs[0][1]["feasible"], s
-        np.testing.assert_allclose(u / span, outs[0][0] / span, atol=1e-6, err_msg=s)
+        np.testing.assert_allclose(u / span, outs[0][0] / span, atol=1e-9, err_msg=s)  # (scaled: the bounds' width)
 
 
 @functools.cache
@@ -197,3 +197,25 @@ def test_a_row_that_requires_u_at_most_zero_at_h_zero_gets_exactly_zero(solver: 
     for a in (1.0, 3.0, 4.9):
         u, report = sh.certify([a], [0.0, 0.0, 0.0], 0.0)
         assert u[0] == 0.0 and report["feasible"], (a, u, report["solver_status"])
+
+
+def test_numpy_scalars_are_numbers_and_wrong_kinds_are_named_errors() -> None:
+    """np.float32 dt and np.int64 substeps were refused while np.float64 passed; gains=5 and barriers=42 gave
+    bare TypeErrors; sample_guard="no" became True."""
+    env = gym.make("safe_envs/ReactionWheelPendulum-v0", dt=np.float32(0.002), substeps=np.int64(2))
+    assert env.unwrapped.substeps == 2 and isinstance(env.unwrapped.dt, float)
+    from shields import DCBFShield, ECBFShield
+
+    DCBFShield(
+        gym.make("safe_envs/ReactionWheelPendulum-v0", dt=0.02, substeps=20), barriers="dcbf", gamma_d=np.float32(0.25)
+    )
+    base = gym.make("safe_envs/ReactionWheelPendulum-v0")
+    for kw, words in (
+        ({"gains": 5}, "gains must be a list"),
+        ({"gains": [2000, 100], "barriers": 42}, "barriers must be"),
+        ({"gains": [2000, 100], "sample_guard": "no"}, "sample_guard must be true or false"),
+    ):
+        with pytest.raises(ParameterError, match=words):
+            ECBFShield(base, **kw)
+    with pytest.raises(ParameterError, match="substeps"):
+        gym.make("safe_envs/ReactionWheelPendulum-v0", substeps=True)
