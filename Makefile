@@ -11,8 +11,10 @@ venv: $(STAMP)
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --upgrade pip
-	# The CPU build of torch first: an unpinned torch would pull a multi-GB CUDA build.
-	$(BIN)/python -m pip install "torch==2.13.0"
+	# The CPU build of torch first, from PyTorch's CPU wheel index (the plain index's torch is the multi-GB
+	# CUDA build); the plain index only when that one cannot be reached.
+	$(BIN)/python -m pip install --index-url https://download.pytorch.org/whl/cpu --timeout 30 --retries 1 \
+		"torch==2.13.0" || $(BIN)/python -m pip install "torch==2.13.0"
 	$(BIN)/python -m pip install -e ".[dev]"
 	touch $(STAMP)
 

@@ -8,6 +8,8 @@ Importing the package registers the environments::
     env = gym.make("safe_envs/ReactionWheelPendulum-v0")
 """
 
+from importlib.metadata import PackageNotFoundError, version
+
 from safe_envs.barrier import Barrier, BarrierDerivatives
 from safe_envs.errors import ActionError, ParameterError, RelativeDegreeError
 from safe_envs.model import ControlAffineModel
@@ -15,7 +17,13 @@ from safe_envs.registration import ENVS, register_envs
 
 register_envs()
 
+try:
+    __version__ = version("shieldgym")
+except PackageNotFoundError:  # (run from a source tree that is not installed)
+    __version__ = "0+unknown"
+
 __all__ = [
+    "__version__",
     "ENVS",
     "ActionError",
     "Barrier",

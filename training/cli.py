@@ -215,6 +215,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="shieldgym",
         description="Safe control and safe RL with control barrier function shields (Chinelato, 2022).",
     )
+    import safe_envs
+
+    parser.add_argument("--version", action="version", version=f"shieldgym {safe_envs.__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     p = sub.add_parser("envs", help="list the registered environments and their safety limits")
     p.set_defaults(func=cmd_envs)
