@@ -84,9 +84,12 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from training.reproduce import reproduce
+    from training.reproduce import CONFIG_DIR, reproduce
 
-    return reproduce(only=args.only, out=args.out, quick=args.quick, progress=not args.no_progress)
+    config_dir = CONFIG_DIR if args.config_dir is None else args.config_dir
+    return reproduce(
+        only=args.only, out=args.out, quick=args.quick, progress=not args.no_progress, config_dir=config_dir
+    )
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -104,6 +107,9 @@ def cmd_train(args: argparse.Namespace) -> int:
         out = args.resume
         summary = resume(out, args.timesteps, progress_bar=not args.no_progress)
     else:
+        from training.configs import resolve_config
+
+        args.config = resolve_config(args.config, "train")
         cfg = load_train_config(args.config)
         changes = {k: v for k, v in (("seed", args.seed), ("n_timesteps", args.timesteps)) if v is not None}
         if changes:
@@ -152,8 +158,10 @@ def cmd_compare(args: argparse.Namespace) -> int:
 def cmd_verify(args: argparse.Namespace) -> int:
     import json
 
+    from training.configs import resolve_config
     from training.verify import VerifyConfig, format_report, replay, verify
 
+    args.config = resolve_config(args.config, "verify")
     cfg = VerifyConfig.load(args.config)
     if args.agents:
         cfg = VerifyConfig.from_dict({**_config_dict(cfg), "agents": args.agents}, source=str(args.config))
@@ -225,10 +233,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--only", nargs="+", metavar="NAME", help="run only these experiments (names of configs/thesis)")
     p.add_argument("--out", type=Path, default=Path("results/reproduce"), help="output folder (results/reproduce)")
     p.add_argument("--quick", action="store_true", help="shorter horizons where the outcome is the same")
+    p.add_argument(
+        "--config-dir", type=Path, default=None, help="experiment configs (default: the shipped thesis ones)"
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_reproduce)
     p = sub.add_parser("train", help="train a Stable-Baselines3 agent with the shield active")
-    p.add_argument("config", type=Path, nargs="?", help="a training config (configs/train/*.yaml)")
+    p.add_argument(
+        "config", type=Path, nargs="?", help="a training config: a path, or a shipped one's name (rwp_ppo_ecbf)"
+    )
     p.add_argument("--seed", type=_seed, default=None, help="override the config's seed")
     p.add_argument(
         "--timesteps", type=_positive_int, default=None, help="override the config's n_timesteps (the budget)"
@@ -247,7 +260,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_compare)
     p = sub.add_parser("verify", help="many shielded episodes at once: violation rate with a 95 %% upper bound")
-    p.add_argument("config", type=Path, help="a verify config (configs/verify/*.yaml)")
+    p.add_argument("config", type=Path, help="a verify config: a path, or a shipped one's name (rwp_backup)")
     p.add_argument("--episodes", type=_positive_int, default=None, help="override the config's number of episodes")
     p.add_argument("--out", type=Path, default=None, help="output folder (default results/verify/<config name>)")
     p.add_argument("--replay", type=_seed, default=None, metavar="SEED", help="replay one episode in the scalar env")

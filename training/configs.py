@@ -5,11 +5,46 @@ from __future__ import annotations
 import dataclasses
 import inspect
 from collections.abc import Callable, Mapping
+from pathlib import Path
 from typing import Any, TypeVar
 
 from safe_envs.errors import ParameterError, unknown_names
 
-__all__ = ["config_fields", "build", "check_env_kwargs"]
+__all__ = ["config_fields", "build", "check_env_kwargs", "shipped_configs", "resolve_config"]
+
+#: the kinds of shipped configs (subfolders of configs/)
+CONFIG_KINDS = ("thesis", "train", "verify")
+
+
+def shipped_configs(kind: str) -> Path:
+    """The folder of the shipped configs of ``kind`` ("thesis", "train" or "verify"): the installed package
+    ``shieldgym_configs``, or the source tree's ``configs/`` when it is not installed."""
+    if kind not in CONFIG_KINDS:
+        raise ParameterError(f"config kind must be one of {list(CONFIG_KINDS)}, got {kind!r}")
+    try:
+        from importlib.resources import files
+
+        root = Path(str(files("shieldgym_configs")))
+    except ModuleNotFoundError:
+        root = Path(__file__).resolve().parents[1] / "configs"
+    return root / kind
+
+
+def resolve_config(arg: str | Path, kind: str) -> Path:
+    """A config file from the command line: a path, or the name of a shipped config of ``kind``
+    (``rwp_backup`` for ``configs/verify/rwp_backup.yaml``); otherwise a :class:`ParameterError` that lists
+    the shipped names."""
+    path = Path(arg)
+    if path.is_file():
+        return path
+    folder = shipped_configs(kind)
+    name = path.name[: -len(path.suffix)] if path.suffix in (".yaml", ".yml") else path.name
+    candidate = folder / f"{name}.yaml"
+    if candidate.is_file() and (path.parent == Path(".") or not path.parent.exists()):
+        return candidate
+    names = sorted(p.stem for p in folder.glob("*.yaml"))
+    raise ParameterError(f"no config file at {arg}, and no shipped {kind} config of that name; shipped: {names}")
+
 
 T = TypeVar("T")
 

@@ -36,7 +36,7 @@ from safe_envs.errors import ParameterError
 from shields import ClfCbfQP
 from shields.errors import ShieldInfeasibleWarning
 from shields.registry import SHIELDS
-from training.configs import build, config_fields
+from training.configs import build, config_fields, shipped_configs
 from training.policies.base import NominalPolicy
 from training.policies.cruise import ClfCbfPolicy, SmithPIPolicy, smith_state_fn, smith_state_fn_batch
 from training.policies.lqr import LQRPolicy
@@ -55,7 +55,7 @@ __all__ = [
 ]
 
 Array = npt.NDArray[np.float64]
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs" / "thesis"
+CONFIG_DIR = shipped_configs("thesis")
 VIOLATION_TOL = 1e-6
 OUTCOMES = ("held", "violated")
 
@@ -105,6 +105,8 @@ def load_experiments(directory: Path = CONFIG_DIR, only: Sequence[str] | None = 
     for path in sorted(Path(directory).glob("*.yaml")):
         with open(path) as f:
             exps.append(Experiment.from_dict(yaml.safe_load(f), source=path.name))
+    if not exps:
+        raise ParameterError(f"no experiment configs (*.yaml) in {directory}")
     if only:
         known = {e.name for e in exps}
         missing = set(only) - known
@@ -401,14 +403,18 @@ def plot_result(r: Result, path: Path) -> None:
 
 
 def reproduce(
-    only: Sequence[str] | None = None, out: Path = Path("results/reproduce"), quick: bool = False, progress: bool = True
+    only: Sequence[str] | None = None,
+    out: Path = Path("results/reproduce"),
+    quick: bool = False,
+    progress: bool = True,
+    config_dir: Path = CONFIG_DIR,
 ) -> int:
     """Run the experiments, print and write the table and figures; 0 when every row agrees (or is a finding)."""
     from tqdm import tqdm
 
     from training.cli import format_table
 
-    exps = load_experiments(only=only)
+    exps = load_experiments(config_dir, only=only)
     results = []
     bar = tqdm(exps, desc="experiments", unit="exp", disable=not progress)
     for exp in bar:

@@ -1,0 +1,44 @@
+"""The package as users install it: the wheel ships every config, and an installed shieldgym, run outside the
+source tree, reproduces an experiment and finds shipped train and verify configs by name."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from safe_envs.errors import ParameterError
+from training.configs import resolve_config, shipped_configs
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_shipped_configs_are_found_by_name_and_a_wrong_name_lists_them() -> None:
+    assert resolve_config("rwp_backup", "verify") == shipped_configs("verify") / "rwp_backup.yaml"
+    assert resolve_config("furuta_ppo_backup.yaml", "train").is_file()
+    with pytest.raises(ParameterError, match=r"shipped: \[.*'rwp_backup'"):
+        resolve_config("rwp_backupp", "verify")
+
+
+def test_the_wheel_ships_the_configs_and_reproduces_outside_the_source_tree(tmp_path: Path) -> None:
+    wheels = tmp_path / "wheels"
+    pip = [sys.executable, "-m", "pip"]
+    subprocess.run([*pip, "wheel", str(ROOT), "--no-deps", "-q", "-w", str(wheels)], check=True, timeout=300)
+    wheel = next(wheels.glob("shieldgym-*.whl"))
+    names = zipfile.ZipFile(wheel).namelist()
+    for kind in ("thesis", "train", "verify"):
+        shipped = {p.name for p in (ROOT / "configs" / kind).glob("*.yaml")}
+        assert {n.rsplit("/", 1)[-1] for n in names if n.startswith(f"shieldgym_configs/{kind}/")} == shipped
+    assert {"safe_envs/py.typed", "shields/py.typed", "training/py.typed"} <= set(names)
+    site = tmp_path / "site"
+    subprocess.run([*pip, "install", "--no-deps", "-q", "--target", str(site), str(wheel)], check=True, timeout=300)
+    env = {**os.environ, "PYTHONPATH": str(site)}
+    code = "import sys, training; from training.cli import main; print(training.__file__); sys.exit(main(sys.argv[1:]))"
+    args = ["reproduce", "--only", "rwp-lqr", "--quick", "--no-progress", "--out", str(tmp_path / "out")]
+    run = subprocess.run([sys.executable, "-c", code, *args], cwd=tmp_path, env=env, capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.splitlines()[0].startswith(str(site)) and "| rwp-lqr " in run.stdout
