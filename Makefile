@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --upgrade pip
 	# The CPU build of torch first, from PyTorch's CPU wheel index (the plain index's torch is the multi-GB
 	# CUDA build); the plain index only when that one cannot be reached.
-	$(BIN)/python -m pip install --index-url https://download.pytorch.org/whl/cpu --timeout 30 --retries 1 \
+	$(BIN)/python -m pip install --index-url https://download.pytorch.org/whl/cpu --timeout 5 --retries 0 \
 		"torch==2.13.0" || $(BIN)/python -m pip install "torch==2.13.0"
 	$(BIN)/python -m pip install -e ".[dev]"
 	touch $(STAMP)

@@ -38,7 +38,14 @@ def test_the_wheel_ships_the_configs_and_reproduces_outside_the_source_tree(tmp_
     subprocess.run([*pip, "install", "--no-deps", "-q", "--target", str(site), str(wheel)], check=True, timeout=300)
     env = {**os.environ, "PYTHONPATH": str(site)}
     code = "import sys, training; from training.cli import main; print(training.__file__); sys.exit(main(sys.argv[1:]))"
-    args = ["reproduce", "--only", "rwp-lqr", "--quick", "--no-progress", "--out", str(tmp_path / "out")]
-    run = subprocess.run([sys.executable, "-c", code, *args], cwd=tmp_path, env=env, capture_output=True, text=True)
-    assert run.returncode == 0, run.stderr
-    assert run.stdout.splitlines()[0].startswith(str(site)) and "| rwp-lqr " in run.stdout
+    commands = {
+        "reproduce": ["reproduce", "--only", "rwp-lqr", "--quick", "--no-progress", "--out", "rep"],
+        "verify": ["verify", "rwp_backup", "--episodes", "8", "--no-progress", "--out", "ver"],
+        "train": ["train", "rwp_ppo_noshield", "--timesteps", "64", "--no-progress", "--out", "run"],
+    }
+    for name, args in commands.items():
+        run = subprocess.run([sys.executable, "-c", code, *args], cwd=tmp_path, env=env, capture_output=True, text=True)
+        assert run.returncode == 0, (name, run.stderr[-2000:])
+        assert run.stdout.splitlines()[0].startswith(str(site)), name  # the installed package, not the sources
+    assert (tmp_path / "rep" / "reproduce.md").is_file() and (tmp_path / "run" / "model.zip").is_file()
+    assert "violation rate" in (tmp_path / "ver" / "report.md").read_text()
