@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test demo lint bench clean
+.PHONY: venv test demo docs lint bench clean
 
 venv: $(STAMP)
 
@@ -32,6 +32,16 @@ test: venv $(NUMBA_STAMP)
 
 demo: venv $(NUMBA_STAMP)
 	$(BIN)/shieldgym reproduce
+
+# The documentation site (Sphinx, furo, myst-parser, napoleon: Gymnasium's stack), warnings as errors.
+DOCS_STAMP := $(VENV)/.docs-installed
+
+$(DOCS_STAMP): pyproject.toml | $(STAMP)
+	$(BIN)/python -m pip install "sphinx>=7" furo "myst-parser>=2"
+	touch $(DOCS_STAMP)
+
+docs: venv $(DOCS_STAMP)
+	$(BIN)/python -m sphinx -W --keep-going -b html docs docs/_build/html
 
 lint: venv
 	$(BIN)/ruff check safe_envs shields training tests benchmarks

@@ -45,7 +45,7 @@ class BackupLaw:
     horizon : float
         Seconds the shield's rollout may take to bring the plant into the backup set (> 0).
     terminal : tuple of SymPy expressions of the model's states
-        A backup set :math:`\\{x : s_i(x) \\ge 0\\ \forall i\\}`, invariant under the law and inside the safe set,
+        A backup set :math:`\\{x : s_i(x) \\ge 0\\ \\forall i\\}`, invariant under the law and inside the safe set,
         when the plant knows one; empty: the shield computes a level set.
     rollout_dynamics : callable, optional
         ``rollout_dynamics(x_dot) -> x_dot'``: the rollout's derivative from the model's (SymPy, same

@@ -1,0 +1,19 @@
+"""Sphinx configuration of the shieldgym documentation (Gymnasium's stack: furo, myst-parser, napoleon)."""
+
+from __future__ import annotations
+
+import safe_envs
+
+project = "shieldgym"
+author = "the shieldgym developers"
+release = safe_envs.__version__
+extensions = ["myst_parser", "sphinx.ext.autodoc", "sphinx.ext.napoleon", "sphinx.ext.mathjax"]
+source_suffix = {".md": "markdown", ".rst": "restructuredtext"}
+html_theme = "furo"
+exclude_patterns = ["_build"]
+myst_heading_anchors = 3
+autodoc_member_order = "bysource"
+autodoc_typehints = "description"
+napoleon_numpy_docstring = True
+suppress_warnings = ["myst.xref_missing"]
+napoleon_use_ivar = True  # (dataclass fields: documented once, in the class docstring)
