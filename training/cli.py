@@ -88,8 +88,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
     config_dir = CONFIG_DIR if args.config_dir is None else args.config_dir
     return reproduce(
-        only=args.only, out=args.out, quick=args.quick, progress=not args.no_progress, config_dir=config_dir
-    )
+        only=args.only, out=args.out, quick=args.quick, progress=not args.no_progress, config_dir=config_dir,
+        workers=args.workers,
+    )  # fmt: skip
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -236,6 +237,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--config-dir", type=Path, default=None, help="experiment configs (default: the shipped thesis ones)"
     )
+    p.add_argument("--workers", type=_positive_int, default=None, help="processes (default: one per core)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_reproduce)
     p = sub.add_parser("train", help="train a Stable-Baselines3 agent with the shield active")

@@ -402,31 +402,57 @@ def plot_result(r: Result, path: Path) -> None:
     fig.savefig(path)
 
 
+def _run_and_plot(exp: Experiment, quick: bool, out: Path) -> Result:
+    """One experiment and its figure (a worker's job)."""
+    r = run_experiment(exp, quick=quick)
+    plot_result(r, out / f"{exp.name}.png")
+    return r
+
+
 def reproduce(
     only: Sequence[str] | None = None,
     out: Path = Path("results/reproduce"),
     quick: bool = False,
     progress: bool = True,
     config_dir: Path = CONFIG_DIR,
+    workers: int | None = None,
 ) -> int:
-    """Run the experiments, print and write the table and figures; 0 when every row agrees (or is a finding)."""
+    """Run the experiments, print and write the table and figures; 0 when every row agrees (or is a finding).
+
+    ``workers`` processes run the experiments side by side (default: one per core); each experiment is the
+    same computation wherever it runs, and the table keeps the configs' order.
+    """
+    import os
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from multiprocessing import get_context
+
     from tqdm import tqdm
 
     from training.cli import format_table
 
     exps = load_experiments(config_dir, only=only)
-    results = []
-    bar = tqdm(exps, desc="experiments", unit="exp", disable=not progress)
-    for exp in bar:
-        bar.set_postfix_str(exp.name)
-        r = run_experiment(exp, quick=quick)
-        results.append(r)
-        out.mkdir(parents=True, exist_ok=True)
-        plot_result(r, out / f"{exp.name}.png")
-    md, csv_path = write_tables(results, out)
-    print(format_table(TABLE_HEADER, table_rows(results)))
+    n = min(len(exps), workers or os.cpu_count() or 1)
+    out.mkdir(parents=True, exist_ok=True)
+    bar = tqdm(total=len(exps), desc="experiments", unit="exp", disable=not progress)
+    results: list[Result | None] = [None] * len(exps)
+    if n <= 1:
+        for i, exp in enumerate(exps):
+            bar.set_postfix_str(exp.name)
+            results[i] = _run_and_plot(exp, quick, out)
+            bar.update()
+    else:
+        with ProcessPoolExecutor(n, mp_context=get_context("spawn")) as pool:
+            jobs = {pool.submit(_run_and_plot, exp, quick, out): i for i, exp in enumerate(exps)}
+            for job in as_completed(jobs):
+                results[jobs[job]] = job.result()
+                bar.set_postfix_str(exps[jobs[job]].name)
+                bar.update()
+    bar.close()
+    done = [r for r in results if r is not None]
+    md, csv_path = write_tables(done, out)
+    print(format_table(TABLE_HEADER, table_rows(done)))
     print(f"\ntable: {md}, {csv_path}; figures: {out}/<experiment>.png")
-    failed = [r.experiment.name for r in results if not r.ok]
+    failed = [r.experiment.name for r in done if not r.ok]
     if failed:
         print(f"disagreeing with the thesis: {failed}")
         return 1

@@ -57,6 +57,14 @@ def test_reproduce_writes_table_and_figures(tmp_path: Path) -> None:
     assert (tmp_path / "rwp-lqr.png").stat().st_size > 1000
 
 
+def test_reproduce_in_worker_processes_gives_the_same_table(tmp_path: Path) -> None:
+    names = ["rwp-lqr", "rwp-lqr-cbf", "furuta-lqr-nominal"]
+    assert reproduce(only=names, out=tmp_path / "one", quick=True, progress=False, workers=1) == 0
+    assert reproduce(only=names, out=tmp_path / "two", quick=True, progress=False, workers=2) == 0
+    one, two = ((tmp_path / d / "reproduce.md").read_text() for d in ("one", "two"))
+    assert one == two and one.index("furuta-lqr-nominal") < one.index("| rwp-lqr ")  # the configs' order
+
+
 def test_config_errors_name_the_bad_key() -> None:
     base = {
         "name": "x",
