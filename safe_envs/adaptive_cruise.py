@@ -132,6 +132,7 @@ class AdaptiveCruiseEnv(CruiseEnv):
     """
 
     true_dynamics = staticmethod(upper_level_dynamics)
+    action_labels = ("u = F_w / M_h (m/s^2)",)
 
     def __init__(
         self,

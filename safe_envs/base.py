@@ -156,6 +156,12 @@ class SafeControlEnv(PlantViews, gym.Env[Array, Array]):
     true_dynamics: ClassVar[Callable[[Any], Dynamics]]
     #: the view (``"measured_state"`` or ``"state"``) that is the state of :attr:`action_model`
     action_state: ClassVar[str] = "measured_state"
+    #: what :meth:`limit_ratio` measures, with its unit (figures' labels)
+    limit_label: ClassVar[str] = "limited quantity / bound (-)"
+    #: each action's name and unit (figures' labels); empty: the model's input names
+    action_labels: ClassVar[tuple[str, ...]] = ()
+    #: the unit of the safety barriers' values h(x) (figures' labels)
+    barrier_unit: ClassVar[str] = "-"
 
     @property
     def action_model(self) -> ControlAffineModel:

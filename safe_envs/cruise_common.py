@@ -192,6 +192,8 @@ class CruiseEnv(SafeControlEnv):
     """
 
     reference_names: ClassVar[tuple[str, ...]] = ("v_c",)
+    limit_label = "tau_th v_h / x_r, headway used / required (-)"
+    barrier_unit = "m"
 
     def _setup_scenario(self, scenario: str | CruiseScenario, initial_state: str) -> None:
         if initial_state not in ("thesis", "random"):

@@ -138,6 +138,7 @@ class CruiseDelayEnv(CruiseEnv):
     """
 
     true_dynamics = staticmethod(throttle_dynamics)
+    action_labels = ("throttle u_th (%)",)
 
     def __init__(
         self,

@@ -140,6 +140,7 @@ class AdaptiveCruisePedalsEnv(CruiseEnv):
 
     true_dynamics = staticmethod(pedal_dynamics)
     action_state = "state"
+    action_labels = ("throttle u_th (%)", "brake u_br (%)")
 
     #: the lag-state deceleration a_br - a_th (m/s^2) the backup set requires, as a fraction of A_br
     BACKUP_DECEL_FRACTION: ClassVar[float] = 0.5

@@ -178,6 +178,9 @@ class FurutaPendulumEnv(AngleLimitedEnv):
 
     reference_names = ("theta0_ref", "theta1_ref")
     ANGLE_INDEX = 1
+    limit_label = "|theta_1| / theta_1,max (-)"
+    action_labels = ("PWM duty cycle (-)",)
+    barrier_unit = "rad^2"
     REFERENCE_INDEX = 1
     BACKUP_GAIN = (-0.1812, -8.8716, -0.2146, -0.9226)  # (6.39)
     BACKUP_SOURCE = "LQR (6.39), saturated"

@@ -246,6 +246,10 @@ class MaglevEnv(SafeControlEnv):
     * v0: initial version.
     """
 
+    limit_label = "max_j |r_j - r_j,rs| / r_b (-)"
+    barrier_unit = "m^2"
+    action_labels = ("w_1 = V_1^2 (V^2)", "w_2 = V_2^2 (V^2)", "w_3 = V_3^2 (V^2)")
+
     reference_names = ("r1_ref", "r2_ref", "r3_ref")
     REFERENCE_START = 2.0  # s
     REFERENCE_PERIOD = 4.0  # s

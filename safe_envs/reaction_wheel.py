@@ -187,6 +187,9 @@ class ReactionWheelPendulumEnv(AngleLimitedEnv):
     reference_names = ("alpha_ref",)
     ENCODER_RESOLUTION = (2 * math.pi / 2048, 2 * math.pi / 230.7)  # rad: pendulum, wheel
     ANGLE_INDEX = 0
+    limit_label = "|alpha| / alpha_max (-)"
+    action_labels = ("PWM duty cycle (-)",)
+    barrier_unit = "rad^2"
     REFERENCE_INDEX = 0
     BACKUP_GAIN = (-3.906, -0.599, -0.0569)  # (6.12)
     BACKUP_SOURCE = "LQR (6.12), saturated"

@@ -252,6 +252,7 @@ class Result:
     worst_margin: float
     checks: dict[str, bool]
     infeasible_steps: int
+    labels: dict[str, Any] = field(default_factory=dict)  # the plant's names and units, bounds (figures)
     tracking_rmse: float = math.nan  # root mean square of the env's tracking error after evaluate_after
     intervention_rate: float = math.nan  # fraction of the steps after evaluate_after the shield changed
     mean_correction: float = math.nan  # mean correction norm over those interventions (action units)
@@ -323,8 +324,16 @@ def run_experiment(exp: Experiment, quick: bool = False) -> Result:
     err = np.array(errors)[after]
     corr = np.array(corrections)[after] if corrections else np.zeros(0)
     touched = corr[corr > 0.0]
+    labels = {
+        "limit": base.limit_label,
+        "actions": list(base.action_labels or base.model.input_names),
+        "barriers": [b.name for b in base.barriers],
+        "barrier_unit": base.barrier_unit,
+        "low": base.action_space.low.tolist(),
+        "high": base.action_space.high.tolist(),
+    }
     return Result(
-        exp, t, ratio, np.array(us), h, outcome, peak, worst, checks, infeasible,
+        exp, t, ratio, np.array(us), h, outcome, peak, worst, checks, infeasible, labels,
         tracking_rmse=float(np.sqrt(np.mean(err**2))) if err.size else math.nan,
         intervention_rate=float(touched.size / corr.size) if corr.size else math.nan,
         mean_correction=float(touched.mean()) if touched.size else 0.0,
@@ -376,30 +385,52 @@ def write_tables(results: Sequence[Result], out: Path) -> tuple[Path, Path]:
 
 
 def plot_result(r: Result, path: Path) -> None:
-    """Figure in the thesis's style: limited quantity against its bound, control input, barrier values."""
+    """Save :func:`result_figure` of ``r`` at ``path``."""
+    result_figure(r).savefig(path)
+
+
+def result_figure(r: Result) -> Any:
+    """Figure in the thesis's style: the limited quantity against its bound, the applied actions with their
+    bounds, the safety barriers' values; every panel names its quantity and unit, multi-line panels have a
+    legend, and the time from which the outcome is judged (the shield's activation) is drawn and labelled."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(8, 7), dpi=100)
+    lab = r.labels
+    fig = Figure(figsize=(8, 7.5), dpi=100, layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(3, 1, sharex=True)
     e = r.experiment
-    axes[0].plot(r.t, r.ratio, "b-", lw=1, label="limited quantity / bound")
+    axes[0].plot(r.t, r.ratio, "b-", lw=1, label=lab.get("limit", "limited quantity / bound"))
     axes[0].axhline(1.0, color="r", ls="--", lw=1, label="bound")
-    axes[0].set_ylabel("peak / bound")
-    axes[0].legend(loc="upper right", fontsize=8)
-    axes[1].plot(r.t, r.u, lw=1)
-    axes[1].set_ylabel("control input (applied)")
-    axes[2].plot(r.t, r.h, lw=1)
-    axes[2].axhline(0.0, color="r", ls="--", lw=1)
-    axes[2].set_ylabel("h(x)")
+    axes[0].set_ylabel(lab.get("limit", "limited quantity / bound (-)"), fontsize=8)
+    u = np.atleast_2d(r.u.T).T if r.u.ndim == 1 else r.u
+    names = lab.get("actions") or [f"u_{i + 1}" for i in range(u.shape[1])]
+    for i in range(u.shape[1]):
+        axes[1].plot(r.t, u[:, i], lw=1, label=names[i] if i < len(names) else f"u_{i + 1}")
+    for k, (lo, hi) in enumerate(zip(lab.get("low", []), lab.get("high", []))):
+        for v in (lo, hi):
+            axes[1].axhline(v, color="0.4", ls="--", lw=0.8, label="action bounds" if k == 0 and v == lo else None)
+    axes[1].set_ylabel("applied action" + (f" ({_unit(names[0])})" if len(set(map(_unit, names))) == 1 else ""))
+    h = np.atleast_2d(r.h.T).T if r.h.ndim == 1 else r.h
+    bnames = lab.get("barriers") or [f"h_{i + 1}" for i in range(h.shape[1])]
+    for i in range(h.shape[1]):
+        axes[2].plot(r.t, h[:, i], lw=1, label=bnames[i] if i < len(bnames) else f"h_{i + 1}")
+    axes[2].axhline(0.0, color="r", ls="--", lw=1, label="h = 0")
+    axes[2].set_ylabel(f"h(x) ({lab.get('barrier_unit', '-')})")
     axes[2].set_xlabel("t (s)")
     for ax in axes:
         if e.evaluate_after > 0:
-            ax.axvline(e.evaluate_after, color="k", ls=":", lw=1)
+            ax.axvline(e.evaluate_after, color="k", ls=":", lw=1, label="shield on, outcome judged from here")
         ax.grid(alpha=0.3)
-    fig.suptitle(f"{e.title} ({e.section}): {r.outcome}, thesis {e.thesis_outcome}", fontsize=10)
-    fig.savefig(path)
+        ax.legend(loc="upper right", fontsize=7)
+    fig.suptitle(f"{e.title} ({e.section}): {r.outcome}, thesis {e.thesis_outcome}", fontsize=9)
+    return fig
+
+
+def _unit(label: str) -> str:
+    """The unit in a label "name (unit)" ("-" when none)."""
+    return label.rsplit("(", 1)[1].rstrip(")") if label.endswith(")") and "(" in label else "-"
 
 
 def _run_and_plot(exp: Experiment, quick: bool, out: Path) -> Result:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import gymnasium as gym
 import pytest
 
 from safe_envs import ParameterError
@@ -82,3 +83,29 @@ def test_config_errors_name_the_bad_key() -> None:
         Experiment.from_dict({**base, "thesis_outcome": "ok"})
     with pytest.raises(ParameterError, match="unknown experiment"):
         load_experiments(only=["no-such-row"])
+
+
+@pytest.mark.parametrize("name", ["rwp-lqr-cbf", "maglev-ecbf-nominal", "acc2-upper-lower"])
+def test_every_panel_names_its_quantity_with_units_and_draws_the_bounds(name: str) -> None:
+    """The figures made the reader guess: an unnamed "limited quantity / bound", no units, no input bounds,
+    no legend for the maglev's three inputs and barriers, an unlabelled activation line."""
+    from training.reproduce import result_figure
+
+    exp = load_experiments(only=[name])[0]
+    r = run_experiment(exp, quick=True)
+    fig = result_figure(r)
+    axes = fig.axes
+    assert len(axes) == 3
+    for ax in axes:
+        label = ax.get_ylabel()
+        assert label.endswith(")") and "(" in label, label  # a name and its unit
+        assert ax.get_legend() is not None
+    env = gym.make(exp.env_id).unwrapped
+    assert env.limit_label in axes[0].get_ylabel()
+    lines = {line.get_label() for line in axes[1].get_lines()}
+    assert set(env.action_labels) <= lines and "action bounds" in lines
+    levels = {float(line.get_ydata()[0]) for line in axes[1].get_lines() if line.get_linestyle() == "--"}
+    assert set(env.action_space.low.tolist()) | set(env.action_space.high.tolist()) <= levels
+    assert {b.name for b in env.barriers} <= {line.get_label() for line in axes[2].get_lines()}
+    if exp.evaluate_after > 0:
+        assert any("shield on" in line.get_label() for line in axes[0].get_lines())
