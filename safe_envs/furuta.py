@@ -250,6 +250,9 @@ class FurutaPendulumEnv(AngleLimitedEnv):
         m = self.nominal_params.theta1_max
         for s in (-1, 1):
             ax.plot([0, 1.3 * L * math.sin(s * m)], [-0.2, -0.2 + 1.3 * L * math.cos(s * m)], "r--", lw=1)
+        ax.plot([0, 0], [0.3, -0.2], "o", color="0.3", ms=5)  # the two views' pivots: the motor shaft, the arm's tip
+        ax.text(-0.28, 0.5, "arm, seen from above (theta0)", fontsize=7)
+        ax.text(0.03, -0.23, "pendulum, seen\nalong the arm (theta1)", fontsize=7)
         ax.set_xlim(-0.3, 0.3)
         ax.set_ylim(-0.25, 0.55)
         ax.set_aspect("equal")
