@@ -212,7 +212,12 @@ class FurutaPendulumEnv(AngleLimitedEnv):
             model=model,
             true_model=furuta_model(true),
             barriers=limit["quadratic"],
-            candidate_barriers={"ecbf": limit["quadratic"], "pair": limit["pair"]},
+            candidate_barriers={  # the thesis's name, and names that say what the barrier is
+                "ecbf": limit["quadratic"],
+                "pair": limit["pair"],
+                "quadratic": limit["quadratic"],
+                "linear_pair": limit["pair"],
+            },  # fmt: skip
             action_low=[-1.0],
             action_high=[1.0],
             dt=dt,

@@ -281,7 +281,7 @@ class MaglevEnv(SafeControlEnv):
             model=maglev_model(nominal),
             true_model=maglev_model(true),
             barriers=barriers,
-            candidate_barriers={"ecbf": barriers},
+            candidate_barriers={"ecbf": barriers, "quadratic": barriers},
             action_low=np.zeros(3),
             action_high=np.full(3, nominal.w_max),
             dt=dt,

@@ -116,14 +116,18 @@ def reaction_wheel_barriers(
     * ``"ecbf"``: (6.15) alpha_max^2 - alpha^2 (relative degree 2),
     * ``"cbf"``: (6.14) c1 (alpha_max^2 - alpha^2 - c2 alpha_dot^2) (relative degree 1),
     * ``"dcbf"``: the linear pair of (6.21), alpha_max - alpha >= 0 and alpha_max + alpha >= 0.
+
+    Names that say what the barrier is, beside the thesis's: ``"quadratic"`` (= ``"ecbf"``; singular at
+    alpha = 0, where L_g L_f h = 0), ``"linear_pair"`` (= ``"dcbf"``; never singular), ``"energy"``
+    (= ``"cbf"``).
     """
     a = p.alpha_max
     limit = symmetric_limit(alpha, a, STATES, "alpha", "(6.15)")
+    cbf = (Barrier(c1 * (a**2 - alpha**2 - c2 * alpha_dot**2), STATES, name="cbf (6.14)"),)
     return {
-        "ecbf": limit["quadratic"],
-        "cbf": (Barrier(c1 * (a**2 - alpha**2 - c2 * alpha_dot**2), STATES, name="cbf (6.14)"),),
-        "dcbf": limit["pair"],
-    }
+        "ecbf": limit["quadratic"], "cbf": cbf, "dcbf": limit["pair"],
+        "quadratic": limit["quadratic"], "linear_pair": limit["pair"], "energy": cbf,
+    }  # fmt: skip
 
 
 class ReactionWheelPendulumEnv(AngleLimitedEnv):

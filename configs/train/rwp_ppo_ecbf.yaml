@@ -9,7 +9,7 @@ env:
 # margin 0.001 rad: the shield certifies |alpha| <= alpha_max - 0.001 with the nominal model, so
 # that the "real" plant (pendulum mass +30 %), which it does not know, keeps |alpha| <= alpha_max
 # (without it the learned policy crossed the limit by 4e-7 rad in one evaluation episode of five).
-shield: {type: ecbf, barriers: dcbf, gains: [2000, 100], solver: osqp, margin: 0.001}
+shield: {type: ecbf, barriers: linear_pair, gains: [2000, 100], solver: osqp, margin: 0.001}
 action_repeat: 10
 max_episode_seconds: 2.0
 n_envs: 4
