@@ -555,6 +555,10 @@ def correction_norms(corr: Array) -> Array:
     of 1e300 has norm 1e300, not inf)."""
     if corr.shape[1] == 1:
         return np.abs(corr[:, 0])
+    with np.errstate(over="ignore"):
+        plain = np.sqrt((corr * corr).sum(axis=1))
+    if np.isfinite(plain).all():  # (the usual case: no square overflowed)
+        return plain
     big = np.max(np.abs(corr), axis=1)
     safe = np.where(big > 0.0, big, 1.0)
     return big * np.sqrt(((corr / safe[:, None]) ** 2).sum(axis=1))

@@ -433,6 +433,21 @@ def _unit(label: str) -> str:
     return label.rsplit("(", 1)[1].rstrip(")") if label.endswith(")") and "(" in label else "-"
 
 
+def _plant_steps(exp: Experiment, quick: bool) -> float:
+    """The integration steps an experiment takes (horizon / dt x substeps): the workers start with the
+    longest, so that none is left alone at the end."""
+    import inspect
+
+    params = inspect.signature(gym.envs.registration.load_env_creator(gym.spec(exp.env_id).entry_point)).parameters
+
+    def arg(name: str, fallback: float) -> float:
+        default = params[name].default if name in params else fallback
+        return float(exp.env_kwargs.get(name, default))
+
+    horizon = exp.quick_horizon if (quick and exp.quick_horizon) else exp.horizon
+    return horizon / arg("dt", 1.0) * arg("substeps", 1.0)
+
+
 def _run_and_plot(exp: Experiment, quick: bool, out: Path) -> Result:
     """One experiment and its figure (a worker's job)."""
     r = run_experiment(exp, quick=quick)
@@ -473,7 +488,8 @@ def reproduce(
             bar.update()
     else:
         with ProcessPoolExecutor(n, mp_context=get_context("spawn")) as pool:
-            jobs = {pool.submit(_run_and_plot, exp, quick, out): i for i, exp in enumerate(exps)}
+            longest_first = sorted(range(len(exps)), key=lambda i: -_plant_steps(exps[i], quick))
+            jobs = {pool.submit(_run_and_plot, exps[i], quick, out): i for i in longest_first}
             for job in as_completed(jobs):
                 results[jobs[job]] = job.result()
                 bar.set_postfix_str(exps[jobs[job]].name)
