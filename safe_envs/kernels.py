@@ -120,7 +120,12 @@ class BatchFunction:
         if self._kernel is None:
             self._kernel = _batch_kernel(self.exprs, self.groups)
         w = self._widths
-        if len(zs) != len(w) or any(z.ndim != 2 or z.shape != (zs[0].shape[0], k) for z, k in zip(zs, w)):
+        if len(zs) == 1 and len(w) == 1:  # (the usual call: one array of states)
+            bad = zs[0].ndim != 2 or zs[0].shape[1] != w[0]
+        else:
+            B = zs[0].shape[0] if zs and zs[0].ndim == 2 else -1
+            bad = len(zs) != len(w) or not all(z.shape == (B, k) for z, k in zip(zs, w))
+        if bad:
             raise ParameterError(  # (the loop reads exactly these columns: a narrower array would be read past)
                 f"expected {len(w)} arrays of shapes {[('B', k) for k in w]} (columns "
                 f"{[[str(s) for s in g] for g in self.groups]}), got {[np.shape(z) for z in zs]}"

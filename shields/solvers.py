@@ -169,20 +169,61 @@ def snap_to_rows(u: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Ar
     (ACC at h = 0: 4.4e-16 where the row requires u <= 0), which the next-sample check then reports as
     unsafe. The rule of every solver: a row violated by at most :data:`SNAP_TOL` of its scale
     (:math:`|b| + \|a\| \|u\| + 1`) gets the closed form's step onto it,
-    :math:`u \leftarrow u + \max(0, b - a u)/\|a\|^2 a^T`, then the bounds. Returns ``(u, slack)``.
+    :math:`u \leftarrow u + \max(0, b - a u)/\|a\|^2 a^T`, then the bounds. Returns ``(u, moved)``: the
+    actions (a copy) and which of them moved.
     """
-    u = u.copy()
-    for i in range(A.shape[1]):
-        a, bi = A[:, i, :], b[:, i]
-        au = np.einsum("bj,bj->b", a, u)
-        nrm2 = np.einsum("bj,bj->b", a, a)
-        gap = bi - au
-        scale = np.abs(bi) + np.sqrt(nrm2) * np.sqrt(np.einsum("bj,bj->b", u, u)) + 1.0
-        near = (gap > 0.0) & (gap <= SNAP_TOL * scale) & (nrm2 > 0.0)
-        if near.any():
-            step = np.where(near, gap / np.where(nrm2 > 0.0, nrm2, 1.0), 0.0)
-            u = np.clip(u + step[:, None] * a, lo, hi)
-    return u, np.max(row_violation(u, A, b), axis=-1, initial=0.0)
+    out = np.ascontiguousarray(u, dtype=np.float64).copy()
+    moved, _ = _snap_rows(out, _f64(A), _f64(b), _f64(lo), _f64(hi), SNAP_TOL, ROW_NORM_EPS)
+    return out, moved
+
+
+@numba.njit(cache=True)
+def _clip_rows(u: Array, lo: Array, hi: Array) -> tuple[Array, npt.NDArray[np.bool_]]:
+    """:func:`in_bounds` of a batch (B, m) in one loop, and which rows it changed (NaN stays NaN)."""
+    out = u.copy()
+    outside = np.zeros(u.shape[0], dtype=np.bool_)
+    for p in range(u.shape[0]):
+        for j in range(u.shape[1]):
+            if u[p, j] < lo[j]:
+                out[p, j] = lo[j]
+                outside[p] = True
+            elif u[p, j] > hi[j]:
+                out[p, j] = hi[j]
+                outside[p] = True
+    return out, outside
+
+
+@numba.njit(cache=True)
+def _snap_rows(
+    u: Array, A: Array, b: Array, lo: Array, hi: Array, tol: float, eps: float
+) -> tuple[npt.NDArray[np.bool_], Array]:
+    """:func:`snap_to_rows` in place, one compiled loop over the problems and their rows; returns which moved
+    and, for those, the largest row violation after the step (:func:`row_violation`'s units)."""
+    B, k, m = A.shape
+    moved = np.zeros(B, dtype=np.bool_)
+    slack = np.zeros(B)
+    for p in range(B):
+        for i in range(k):
+            au, nrm2, uu = 0.0, 0.0, 0.0
+            for j in range(m):
+                au += A[p, i, j] * u[p, j]
+                nrm2 += A[p, i, j] * A[p, i, j]
+                uu += u[p, j] * u[p, j]
+            gap = b[p, i] - au
+            if gap > 0.0 and nrm2 > 0.0 and gap <= tol * (abs(b[p, i]) + np.sqrt(nrm2) * np.sqrt(uu) + 1.0):
+                for j in range(m):
+                    u[p, j] = min(max(u[p, j] + gap / nrm2 * A[p, i, j], lo[j]), hi[j])
+                moved[p] = True
+        if moved[p]:
+            for i in range(k):
+                au, nrm2 = 0.0, 0.0
+                for j in range(m):
+                    au += A[p, i, j] * u[p, j]
+                    nrm2 += A[p, i, j] * A[p, i, j]
+                nrm = np.sqrt(nrm2)
+                v = max(0.0, b[p, i] - au) / nrm if nrm >= eps else max(0.0, b[p, i])
+                slack[p] = max(slack[p], v)
+    return moved, slack
 
 
 #: the status of a problem whose (clipped) agent action already holds
@@ -225,8 +266,9 @@ class Solver:
             return Solution(u=u_ref.copy(), feasible=True, status=status, slack=np.zeros(b.size))
         sol = self._project(u_ref, A, b, lo, hi)
         if sol.feasible:
-            u, _ = snap_to_rows(sol.u[None], A[None], b[None], lo, hi)
-            sol = dataclasses.replace(sol, u=u[0], slack=row_violation(u[0], A, b))
+            u, moved = snap_to_rows(sol.u[None], A[None], b[None], lo, hi)
+            if moved[0]:
+                sol = dataclasses.replace(sol, u=u[0], slack=row_violation(u[0], A, b))
         return sol
 
     def project_batch(
@@ -240,15 +282,23 @@ class Solver:
         (B,), status (B,) object, slack (B,) the largest row violation)``; ``u_ref`` is clipped to the
         bounds first (:func:`in_bounds`; a clipped action that holds is "solved": a bound was active).
         """
-        clipped = in_bounds(u_ref, lo, hi)
+        clipped, outside = _clip_rows(_f64(u_ref), _f64(lo), _f64(hi))
+        inside = not outside.any()
         u, feasible, status, slack = self._project_batch(clipped, A, b, lo, hi)
-        solved = np.flatnonzero(feasible & (status != NO_ACTIVE_ROW))
-        if solved.size:
-            u[solved], slack[solved] = snap_to_rows(u[solved], A[solved], b[solved], lo, hi)
-        moved = (clipped != u_ref).any(axis=1) & (status == NO_ACTIVE_ROW)
-        if moved.any():
-            status = status.copy()
-            status[moved] = "solved"
+        held = status == NO_ACTIVE_ROW
+        if not held.all():
+            solved = np.flatnonzero(feasible & ~held)
+            snapped = np.ascontiguousarray(u[solved])
+            moved, new_slack = _snap_rows(snapped, _f64(A[solved]), _f64(b[solved]), _f64(lo), _f64(hi), SNAP_TOL,
+                                          ROW_NORM_EPS)  # fmt: skip
+            if moved.any():
+                idx = solved[moved]
+                u[idx], slack[idx] = snapped[moved], new_slack[moved]
+        if not inside:
+            moved = outside & held
+            if moved.any():
+                status = status.copy()
+                status[moved] = "solved"
         return u, feasible, status, slack
 
     def _project_batch(
