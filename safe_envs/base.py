@@ -92,9 +92,9 @@ def check_param_sign(cls: type, name: str, values: Array) -> None:
 
 def check_dt(dt: float, substeps: int) -> None:
     """Validate the control period (s) and the number of RK4 substeps."""
-    if isinstance(dt, bool) or not is_real(dt) or not math.isfinite(dt) or dt <= 0:
+    if not is_real(dt) or not math.isfinite(dt) or dt <= 0:
         raise ParameterError(f"dt must be a positive finite number of seconds, got {dt!r}")
-    if isinstance(substeps, bool) or not is_integer(substeps) or substeps < 1:
+    if not is_integer(substeps) or substeps < 1:
         raise ParameterError(f"substeps must be an integer >= 1, got {substeps!r}")
 
 

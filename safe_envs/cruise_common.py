@@ -219,7 +219,7 @@ class CruiseEnv(SafeControlEnv):
         The backup set is the plant's :meth:`_backup_set`, invariant under the braking law for any leader whose
         speed stays >= 0."""
         a = worst_leader_decel(self.scenario) if leader_decel is None else leader_decel
-        if isinstance(a, bool) or not is_real(a) or not (np.isfinite(a) and a >= 0):
+        if not is_real(a) or not (np.isfinite(a) and a >= 0):
             raise ParameterError(f"leader_decel must be a finite deceleration >= 0 (m/s^2), got {a!r}")
         worst = sp.Piecewise((-float(a), v_l > 0), (0.0, True))
         rollout = functools.partial(_leader_braking, self, worst)

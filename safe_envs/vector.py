@@ -112,7 +112,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         params: Mapping[str, Any] | None = None,
         **env_kwargs: Any,
     ) -> None:
-        if isinstance(num_envs, bool) or not is_integer(num_envs) or num_envs < 1:
+        if not is_integer(num_envs) or num_envs < 1:
             raise ParameterError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         if autoreset_mode not in AUTORESET:
             raise ParameterError(f"autoreset_mode must be one of {list(AUTORESET)}, got {autoreset_mode!r}")

@@ -26,7 +26,7 @@ class ActionRepeat(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorA
     """
 
     def __init__(self, env: gym.Env, k: int) -> None:
-        if isinstance(k, bool) or not is_integer(k) or k < 1:
+        if not is_integer(k) or k < 1:
             raise ParameterError(f"k must be an integer >= 1 (steps per agent action), got {k!r}")
         gym.utils.RecordConstructorArgs.__init__(self, k=k)  # env.spec names the wrapper with k
         gym.Wrapper.__init__(self, env)

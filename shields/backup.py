@@ -265,7 +265,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         self.substeps = int(getattr(base, "substeps", 1) or 1)
         self.margin = _finite(margin, "margin", nonnegative=False)
         self.tolerance = _finite(tolerance, "tolerance", nonnegative=True)
-        if isinstance(blend_iterations, bool) or not is_integer(blend_iterations) or blend_iterations < 0:
+        if not is_integer(blend_iterations) or blend_iterations < 0:
             raise ParameterError(f"blend_iterations must be an integer >= 0, got {blend_iterations!r}")
         self.blend_iterations = blend_iterations
         self.active_after = _finite(active_after, "active_after", nonnegative=True)
@@ -591,13 +591,13 @@ def _cached_level_set(
 
 
 def _positive(v: Any, what: str) -> float:
-    if isinstance(v, bool) or not is_real(v) or not math.isfinite(v) or v <= 0:
+    if not is_real(v) or not math.isfinite(v) or v <= 0:
         raise ParameterError(f"{what} must be a positive number, got {v!r}")
     return float(v)
 
 
 def _finite(v: Any, what: str, nonnegative: bool) -> float:
-    if isinstance(v, bool) or not is_real(v) or not math.isfinite(v) or (nonnegative and v < 0):
+    if not is_real(v) or not math.isfinite(v) or (nonnegative and v < 0):
         raise ParameterError(f"{what} must be a finite{' non-negative' if nonnegative else ''} number, got {v!r}")
     return float(v)
 

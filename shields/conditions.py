@@ -49,13 +49,13 @@ Array = npt.NDArray[np.float64]
 
 
 def _positive(name: str, value: float) -> float:
-    if isinstance(value, bool) or not is_real(value) or not math.isfinite(value) or value <= 0:
+    if not is_real(value) or not math.isfinite(value) or value <= 0:
         raise ParameterError(f"{name} must be a positive finite number, got {value!r}")
     return float(value)
 
 
 def _non_negative(name: str, value: float) -> float:
-    if isinstance(value, bool) or not is_real(value) or not math.isfinite(value) or value < 0:
+    if not is_real(value) or not math.isfinite(value) or value < 0:
         raise ParameterError(f"{name} must be a non-negative finite number, got {value!r}")
     return float(value)
 
@@ -366,7 +366,7 @@ class DCBFCondition(Condition):
         self.model = model
         self.r = 1
         barrier.check_states(model)
-        g = float(gamma_d) if is_real(gamma_d) and not isinstance(gamma_d, bool) else math.nan
+        g = float(gamma_d) if is_real(gamma_d) else math.nan
         if not (0.0 < g <= 1.0):
             raise ParameterError(f"gamma_d must be in (0, 1], got {gamma_d!r}")
         self.gamma_d = g

@@ -335,7 +335,7 @@ def verify(
     total = int(episodes if episodes is not None else cfg.episodes)
     if total < 1:
         raise ParameterError(f"episodes must be a positive integer, got {episodes!r}")
-    if isinstance(workers, bool) or not is_integer(workers) or workers < 1:
+    if not is_integer(workers) or workers < 1:
         raise ParameterError(f"workers must be a positive integer, got {workers!r}")
     idx = np.arange(total, dtype=np.int64)
     batches = [idx[start : start + cfg.batch] for start in range(0, total, cfg.batch)]
