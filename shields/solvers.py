@@ -169,12 +169,12 @@ def snap_to_rows(u: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Ar
     (ACC at h = 0: 4.4e-16 where the row requires u <= 0), which the next-sample check then reports as
     unsafe. The rule of every solver: a row violated by at most :data:`SNAP_TOL` of its scale
     (:math:`|b| + \|a\| \|u\| + 1`) gets the closed form's step onto it,
-    :math:`u \leftarrow u + \max(0, b - a u)/\|a\|^2 a^T`, then the bounds. Returns ``(u, moved)``: the
-    actions (a copy) and which of them moved.
+    :math:`u \leftarrow u + \max(0, b - a u)/\|a\|^2 a^T`, then the bounds. Returns ``(u, moved, slack)``:
+    the actions (a copy), which of them moved and, for those, their largest row violation.
     """
     out = np.ascontiguousarray(u, dtype=np.float64).copy()
-    moved, _ = _snap_rows(out, _f64(A), _f64(b), _f64(lo), _f64(hi), SNAP_TOL, ROW_NORM_EPS)
-    return out, moved
+    moved, slack = _snap_rows(out, _f64(A), _f64(b), _f64(lo), _f64(hi), SNAP_TOL, ROW_NORM_EPS)
+    return out, moved, slack
 
 
 @numba.njit(cache=True)
@@ -230,8 +230,9 @@ def _snap_rows(
 NO_ACTIVE_ROW = "solved (no active row)"
 
 
-def in_bounds(u_ref: Array, lo: npt.ArrayLike, hi: npt.ArrayLike) -> Array:
-    r"""The agent's action clipped to the bounds, what every solver projects (NaN stays NaN).
+def in_bounds(u_ref: Array, lo: npt.ArrayLike, hi: npt.ArrayLike) -> tuple[Array, npt.NDArray[np.bool_]]:
+    r"""The agents' actions (B, m) clipped to the bounds, what every solver projects (NaN stays NaN), and which
+    rows the clip changed (one compiled loop, :func:`_clip_rows`).
 
     An agent's action outside the bounds is legal input (a Gaussian policy's sample) and may be of any size;
     a QP in :math:`\|u - u_{ref}\|^2` with :math:`|u_{ref}|` = 1e17 loses every digit of the answer to
@@ -239,7 +240,7 @@ def in_bounds(u_ref: Array, lo: npt.ArrayLike, hi: npt.ArrayLike) -> Array:
     of :math:`u_{ref}` (the certified set is an interval inside the bounds); with several it is the
     projection of the nearest admissible action, whatever the agent's magnitude.
     """
-    return np.clip(np.asarray(u_ref, dtype=np.float64), lo, hi)
+    return _clip_rows(_f64(u_ref), _f64(lo), _f64(hi))  # type: ignore[no-any-return]
 
 
 class Solver:
@@ -254,19 +255,19 @@ class Solver:
     ) -> Solution:
         """Certified action closest to ``u_ref`` clipped to the bounds (:func:`in_bounds`) with ``A u >= b`` and
         ``lo <= u <= hi``."""
-        raw = np.asarray(u_ref, dtype=np.float64)
-        u_ref = in_bounds(raw, lo, hi)
+        clipped, outside = in_bounds(np.asarray(u_ref, dtype=np.float64).reshape(1, -1), lo, hi)
+        u_ref = clipped[0]
         A = np.asarray(A, dtype=np.float64).reshape(-1, u_ref.size)
         b = np.asarray(b, dtype=np.float64).reshape(-1)
         lo = np.asarray(lo, dtype=np.float64)
         hi = np.asarray(hi, dtype=np.float64)
         rows_finite = np.isfinite(A).all() and np.isfinite(b).all()  # (a diverged state is not certified)
         if rows_finite and np.all(u_ref >= lo) and np.all(u_ref <= hi) and np.all(A @ u_ref >= b):
-            status = NO_ACTIVE_ROW if np.array_equal(u_ref, raw) else "solved"  # (clipped: a bound was active)
+            status = "solved" if outside[0] else NO_ACTIVE_ROW  # (clipped: a bound was active)
             return Solution(u=u_ref.copy(), feasible=True, status=status, slack=np.zeros(b.size))
         sol = self._project(u_ref, A, b, lo, hi)
         if sol.feasible:
-            u, moved = snap_to_rows(sol.u[None], A[None], b[None], lo, hi)
+            u, moved, _ = snap_to_rows(sol.u[None], A[None], b[None], lo, hi)
             if moved[0]:
                 sol = dataclasses.replace(sol, u=u[0], slack=row_violation(u[0], A, b))
         return sol
@@ -282,19 +283,16 @@ class Solver:
         (B,), status (B,) object, slack (B,) the largest row violation)``; ``u_ref`` is clipped to the
         bounds first (:func:`in_bounds`; a clipped action that holds is "solved": a bound was active).
         """
-        clipped, outside = _clip_rows(_f64(u_ref), _f64(lo), _f64(hi))
-        inside = not outside.any()
+        clipped, outside = in_bounds(u_ref, lo, hi)
         u, feasible, status, slack = self._project_batch(clipped, A, b, lo, hi)
         held = status == NO_ACTIVE_ROW
         if not held.all():
             solved = np.flatnonzero(feasible & ~held)
-            snapped = np.ascontiguousarray(u[solved])
-            moved, new_slack = _snap_rows(snapped, _f64(A[solved]), _f64(b[solved]), _f64(lo), _f64(hi), SNAP_TOL,
-                                          ROW_NORM_EPS)  # fmt: skip
+            snapped, moved, new_slack = snap_to_rows(u[solved], A[solved], b[solved], lo, hi)
             if moved.any():
                 idx = solved[moved]
                 u[idx], slack[idx] = snapped[moved], new_slack[moved]
-        if not inside:
+        if outside.any():
             moved = outside & held
             if moved.any():
                 status = status.copy()
