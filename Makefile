@@ -43,8 +43,11 @@ $(DOCS_STAMP): pyproject.toml | $(STAMP)
 docs: venv $(DOCS_STAMP)
 	$(BIN)/python -m sphinx -W --keep-going -b html docs docs/_build/html
 
+# Style, the import floors (import-linter's contracts in pyproject.toml) and the types.
 lint: venv
 	$(BIN)/ruff check safe_envs shields training tests benchmarks
+	$(BIN)/ruff format --check safe_envs shields training tests benchmarks
+	$(BIN)/lint-imports
 
 bench: venv
 	$(BIN)/python benchmarks/env_step.py

@@ -28,7 +28,8 @@ import numpy as np
 import safe_envs  # noqa: F401
 from safe_envs.maglev import state_from_outputs
 from shields import BackupShield
-from training.reproduce import load_experiments, run_experiment
+from training.commands.reproduce import run_experiment
+from training.configs import load_experiments
 
 PLANTS = (
     "safe_envs/ReactionWheelPendulum-v0",
@@ -48,7 +49,7 @@ def safe_states(env_id: str, count: int, rng: np.random.Generator) -> np.ndarray
         p = base.nominal_params
         return state_from_outputs(np.array(p.r_rs) + rng.uniform(-p.r_b, p.r_b, size=(count, 3)), p)
     if hasattr(base, "angle_max"):
-        _, low, high = base._initial_box()
+        _, low, high = base.initial_box()
         x = rng.uniform(low, high, size=(count, low.size))
         x[:, base.ANGLE_INDEX] = rng.uniform(-base.angle_max, base.angle_max, size=count)
         return x

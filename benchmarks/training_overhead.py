@@ -14,7 +14,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from training.train import ALGOS, load_train_config, make_vec_env
+from training.builders import make_vec_env
+from training.configs import load_train_config
+from training.sb3.algorithms import ALGOS
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "train" / "rwp_ppo_ecbf.yaml"
 

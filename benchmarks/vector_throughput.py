@@ -25,7 +25,7 @@ import numpy as np
 
 import safe_envs  # noqa: F401
 from safe_envs.registration import ENVS
-from training.reproduce import make_vector_shield
+from training.builders import make_vector_shield
 
 VERIFY = Path(__file__).resolve().parents[1] / "configs" / "verify"
 SHIELDS = {  # env id -> verify config whose shield is measured

@@ -164,7 +164,7 @@ class AdaptiveCruiseEnv(CruiseEnv):
             render_mode=render_mode,
         )
 
-    def _initial_state_batch(self, rngs: Sequence[np.random.Generator], options: Mapping[str, Any]) -> Array:
+    def initial_state_batch(self, rngs: Sequence[np.random.Generator], options: Mapping[str, Any]) -> Array:
         return self._cruise_initial(rngs, options, ())
 
     def _backup_set(self) -> tuple[sp.Expr, ...]:

@@ -225,24 +225,24 @@ class SafeControlEnv(PlantViews, gym.Env[Array, Array]):
     def _measured_dim(self) -> int:
         return self.model.n
 
-    def _initial_box(self) -> tuple[Array, Array, Array] | None:
+    def initial_box(self) -> tuple[Array, Array, Array] | None:
         """The thesis's initial state and the box ``(low, high)`` that ``initial_state="random"`` draws
         from uniformly (a box inside the safe set); None for a plant that overrides the initial-state hooks."""
         return None
 
     def _initial_state(self, options: Mapping[str, Any]) -> Array:
         """The initial state of an episode, drawn from :attr:`np_random` (the batch hook on one generator)."""
-        return self._initial_state_batch([self.np_random], options)[0]  # type: ignore[no-any-return]
+        return self.initial_state_batch([self.np_random], options)[0]  # type: ignore[no-any-return]
 
-    def _initial_state_batch(self, rngs: Sequence[np.random.Generator], options: Mapping[str, Any]) -> Array:
+    def initial_state_batch(self, rngs: Sequence[np.random.Generator], options: Mapping[str, Any]) -> Array:
         """The initial states (B, n) of B episodes, episode ``i`` drawn from ``rngs[i]`` exactly as
-        :meth:`_initial_state` draws from :attr:`np_random` (default: the box of :meth:`_initial_box`,
+        :meth:`_initial_state` draws from :attr:`np_random` (default: the box of :meth:`initial_box`,
         or :meth:`_initial_state` once per generator)."""
-        box = self._initial_box()
+        box = self.initial_box()
         if box is not None:
             return initial_states_option(options, *box, rngs, self.initial_state_mode)  # type: ignore[attr-defined]
         if type(self)._initial_state is SafeControlEnv._initial_state:
-            raise NotImplementedError(f"{type(self).__name__} defines neither _initial_box nor _initial_state")
+            raise NotImplementedError(f"{type(self).__name__} defines neither initial_box nor _initial_state")
         saved, out = self._np_random, []
         for rng in rngs:
             self._np_random = rng
@@ -289,70 +289,70 @@ class SafeControlEnv(PlantViews, gym.Env[Array, Array]):
     # times are arrays (N,). The defaults hand the scalar hooks tuples of columns:
     # a scalar hook written with arithmetic only (no ``math``, min/max or
     # branches on values) then serves both; the plants override the others.
-    def _check_vectorizable(self) -> None:
+    def check_vectorizable(self) -> None:
         """Raise :class:`ParameterError` for options the vector env does not batch (default: none)."""
 
-    def _memory_batch(self, n: int) -> dict[str, Array]:
+    def memory_batch(self, n: int) -> dict[str, Array]:
         """Per-env memory of the plant (delays, sensors) for ``n`` fresh episodes (default: none)."""
         return {}
 
-    def _reference_batch(self, t: Array) -> Array:
+    def reference_batch(self, t: Array) -> Array:
         """The references at times ``t`` (N,), shape (N, r); the default calls :meth:`_reference` per env."""
         return np.array([self._reference(float(ti)) for ti in t], dtype=np.float64).reshape(len(t), -1)
 
-    def _actuate_batch(self, u: Array, memory: dict[str, Array]) -> Array:
+    def actuate_batch(self, u: Array, memory: dict[str, Array]) -> Array:
         """Batched :meth:`_actuate` (default: ideal actuators)."""
         return u
 
-    def _derivative_batch(self, t: Array, x: Array, u: Array, x_dot: Any) -> Array:
+    def derivative_batch(self, t: Array, x: Array, u: Array, x_dot: Any) -> Array:
         """Batched :meth:`_derivative`; ``x_dot(x, u)`` is the true model with each env's parameters."""
         return x_dot(x, u)  # type: ignore[no-any-return]
 
-    #: time-varying signals in :meth:`_derivative` (SymPy symbols), valued by :meth:`_signals_batch`
+    #: time-varying signals in :meth:`_derivative` (SymPy symbols), valued by :meth:`signals_batch`
     derivative_signals: ClassVar[tuple[sp.Symbol, ...]] = ()
 
-    def _derivative_exprs(self, x_dot: list[sp.Expr]) -> list[sp.Expr] | None:
+    def derivative_exprs(self, x_dot: list[sp.Expr]) -> list[sp.Expr] | None:
         """:meth:`_derivative` as expressions of the true model's ``x_dot`` and :attr:`derivative_signals`,
         which the vector env compiles into its RK4 kernel; None: no symbolic form (RK4 in NumPy on
-        :meth:`_derivative_batch`). Default: ``x_dot`` itself, unless a plant overrides the batch derivative."""
-        return x_dot if type(self)._derivative_batch is SafeControlEnv._derivative_batch else None
+        :meth:`derivative_batch`). Default: ``x_dot`` itself, unless a plant overrides the batch derivative."""
+        return x_dot if type(self).derivative_batch is SafeControlEnv.derivative_batch else None
 
-    def _signals_batch(self, t: Array) -> Array:
+    def signals_batch(self, t: Array) -> Array:
         """The :attr:`derivative_signals` at times ``t`` (K,), shape (K, len(derivative_signals))."""
         return np.zeros((t.shape[0], 0))
 
-    def _post_integrate_batch(self, x: Array, t_next: Array) -> Array:
+    def post_integrate_batch(self, x: Array, t_next: Array) -> Array:
         """Batched :meth:`_post_integrate` at the end of the period ``t_next`` (default: none)."""
         return x
 
-    def _measure_batch(self, x: Array) -> Array:
+    def measure_batch(self, x: Array) -> Array:
         """Batched :meth:`_measure` (default: perfect measurement of the model's state)."""
         return x[:, : self.model.n]
 
-    def _extra_obs_batch(self, t: Array, x: Array, u_applied: Array, memory: dict[str, Array], deriv: Any) -> Array:
+    def extra_obs_batch(self, t: Array, x: Array, u_applied: Array, memory: dict[str, Array], deriv: Any) -> Array:
         """Batched :meth:`_extra_obs`, shape (N, len(extra_observation_names)); ``deriv(t, x, u)`` is the plant's."""
         return np.zeros((x.shape[0], 0))
 
-    def _reward_batch(self, x: Array, u: Array, ref: Array, params: Mapping[str, Array] | None = None) -> Array:
+    def reward_batch(self, x: Array, u: Array, ref: Array, params: Mapping[str, Array] | None = None) -> Array:
         """Batched :meth:`_reward`, shape (N,): one compiled loop when the reward is arithmetic on its
         arguments (:func:`traced_reward`), else the scalar reward on the columns (NumPy).
 
         ``params``: each env's true parameters (N,) by name, when a vector env's envs have their own
         (None: this env's); a plant whose reward reads a true parameter overrides this hook and uses
         them (the default reward reads none)."""
-        if self._reward_kernel is not None:
-            return self._reward_kernel(x, u, ref)[:, 0]  # type: ignore[no-any-return]
+        if self.reward_kernel is not None:
+            return self.reward_kernel(x, u, ref)[:, 0]  # type: ignore[no-any-return]
         r = np.asarray(self._reward(tuple(x.T), tuple(u.T), tuple(ref.T)), dtype=np.float64)  # type: ignore[arg-type]
         return _fresh(r, x.shape[0])
 
     @functools.cached_property
-    def _reward_kernel(self) -> Callable[..., Array] | None:
+    def reward_kernel(self) -> Callable[..., Array] | None:
         """:func:`traced_reward` of this plant's reward (traced on the first batched reward)."""
         m = int(np.prod(self.action_space.shape))  # type: ignore[arg-type]
         return traced_reward(self._reward, self.true_model.n, m, len(self.reference_names))
 
-    def _terminated_batch(self, x: Array, params: Mapping[str, Array] | None = None) -> Array:
-        """Batched :meth:`_terminated`, shape (N,) of bool; ``params`` as for :meth:`_reward_batch`."""
+    def terminated_batch(self, x: Array, params: Mapping[str, Array] | None = None) -> Array:
+        """Batched :meth:`_terminated`, shape (N,) of bool; ``params`` as for :meth:`reward_batch`."""
         d = np.asarray(self._terminated(tuple(x.T)), dtype=bool)  # type: ignore[arg-type]
         return _fresh(d, x.shape[0])
 

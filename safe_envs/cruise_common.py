@@ -268,10 +268,10 @@ class CruiseEnv(SafeControlEnv):
     def _post_integrate(self, x: tuple[float, ...]) -> tuple[float, ...]:
         return (max(x[0], 0.0), x[1], self.scenario.leader_speed(self.t + self.dt), *x[3:])
 
-    def _reference_batch(self, t: Array) -> Array:
+    def reference_batch(self, t: Array) -> Array:
         return np.full((t.shape[0], 1), self.scenario.cruise_speed)
 
-    def _derivative_batch(self, t: Array, x: Array, u: Array, x_dot: Any) -> Array:
+    def derivative_batch(self, t: Array, x: Array, u: Array, x_dot: Any) -> Array:
         d = x_dot(x, u)
         d[:, 2] += self.scenario.leader_accel_batch(t)
         d[:, 0] = np.where((x[:, 0] <= 0.0) & (d[:, 0] < 0.0), 0.0, d[:, 0])
@@ -279,7 +279,7 @@ class CruiseEnv(SafeControlEnv):
 
     derivative_signals = (a_l,)
 
-    def _derivative_exprs(self, x_dot: list[sp.Expr]) -> list[sp.Expr]:
+    def derivative_exprs(self, x_dot: list[sp.Expr]) -> list[sp.Expr]:
         """:meth:`_derivative` symbolically: the leader's acceleration ``a_l`` (a signal of time) added
         to v_l', and the brakes holding a stopped car (v_h' = 0 when v_h <= 0 and v_h' < 0)."""
         d = list(x_dot)
@@ -287,14 +287,14 @@ class CruiseEnv(SafeControlEnv):
         d[0] = sp.Piecewise((0.0, sp.And(v_h <= 0, d[0] < 0)), (d[0], True))
         return d
 
-    def _signals_batch(self, t: Array) -> Array:
+    def signals_batch(self, t: Array) -> Array:
         return self.scenario.leader_accel_batch(t)[:, None]
 
-    def _post_integrate_batch(self, x: Array, t_next: Array) -> Array:
+    def post_integrate_batch(self, x: Array, t_next: Array) -> Array:
         ts, vs = self.scenario._breakpoints
         return _after_period(x, ts, vs, np.ascontiguousarray(t_next, dtype=np.float64))  # type: ignore[no-any-return]
 
-    def _reward_batch(self, x: Array, u: Array, ref: Array, params: Mapping[str, Array] | None = None) -> Array:
+    def reward_batch(self, x: Array, u: Array, ref: Array, params: Mapping[str, Array] | None = None) -> Array:
         return _speed_rewards(x, ref)  # type: ignore[no-any-return]
 
     def _reward(self, x: tuple[float, ...], u: tuple[float, ...], ref: tuple[float, ...]) -> float:
@@ -330,7 +330,7 @@ class CruiseEnv(SafeControlEnv):
 
 def _leader_braking(env: CruiseEnv, worst: sp.Expr, x_dot: list[sp.Expr]) -> list[sp.Expr]:
     """The backup rollout's dynamics: the plant's derivative with the leader's acceleration ``worst``."""
-    return [e.subs(a_l, worst) for e in env._derivative_exprs(x_dot)]
+    return [e.subs(a_l, worst) for e in env.derivative_exprs(x_dot)]
 
 
 def _car(x: float, color: str) -> Any:

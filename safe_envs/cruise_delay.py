@@ -192,13 +192,13 @@ class CruiseDelayEnv(CruiseEnv):
     def _extra_obs(self) -> tuple[float, ...]:
         return tuple(self._sent)
 
-    def _memory_batch(self, n: int) -> dict[str, Array]:
+    def memory_batch(self, n: int) -> dict[str, Array]:
         return {"fifo": np.zeros((n, self.delay_steps)), "sent": np.zeros((n, self.nominal_delay_steps))}
 
-    def _extra_obs_batch(self, t: Array, x: Array, u_applied: Array, memory: dict[str, Array], deriv: Any) -> Array:
+    def extra_obs_batch(self, t: Array, x: Array, u_applied: Array, memory: dict[str, Array], deriv: Any) -> Array:
         return memory["sent"].copy()
 
-    def _actuate_batch(self, u: Array, memory: dict[str, Array]) -> Array:
+    def actuate_batch(self, u: Array, memory: dict[str, Array]) -> Array:
         if self.nominal_delay_steps:
             _push(memory["sent"], u)
         if self.delay_steps == 0:
@@ -214,7 +214,7 @@ class CruiseDelayEnv(CruiseEnv):
         self._fifo.append(u[0])
         return (self._fifo.popleft(),)
 
-    def _initial_state_batch(self, rngs: Sequence[np.random.Generator], options: Mapping[str, Any]) -> Array:
+    def initial_state_batch(self, rngs: Sequence[np.random.Generator], options: Mapping[str, Any]) -> Array:
         return self._cruise_initial(rngs, options, ())
 
     def _backup_set(self) -> tuple[sp.Expr, ...]:

@@ -203,11 +203,11 @@ class AdaptiveCruisePedalsEnv(CruiseEnv):
         """Host acceleration a_h (m/s^2) at the current state and applied pedals."""
         return float(self._derivative(self.t, self._xs, self._u_applied)[0])
 
-    def _extra_obs_batch(self, t: Array, x: Array, u_applied: Array, memory: dict[str, Array], deriv: Any) -> Array:
+    def extra_obs_batch(self, t: Array, x: Array, u_applied: Array, memory: dict[str, Array], deriv: Any) -> Array:
         return deriv(t, x, u_applied)[:, :1]  # type: ignore[no-any-return]
 
     def _extra_obs(self) -> tuple[float, ...]:
         return (self.acceleration,)
 
-    def _initial_state_batch(self, rngs: Sequence[np.random.Generator], options: Mapping[str, Any]) -> Array:
+    def initial_state_batch(self, rngs: Sequence[np.random.Generator], options: Mapping[str, Any]) -> Array:
         return self._cruise_initial(rngs, options, (0.0, 0.0))

@@ -234,10 +234,10 @@ class FurutaPendulumEnv(AngleLimitedEnv):
     def _reference(self, t: float) -> tuple[float, ...]:
         return (0.0, 0.0 if self.pulses is None else self.pulses(t))
 
-    def _reference_batch(self, t: Array) -> Array:
+    def reference_batch(self, t: Array) -> Array:
         return np.stack([np.zeros(t.shape), pulses_batch(self.pulses, t)], axis=1)
 
-    def _initial_box(self) -> tuple[Array, Array, Array]:
+    def initial_box(self) -> tuple[Array, Array, Array]:
         return np.zeros(4), np.array([-0.1, -0.03, -0.05, -0.05]), np.array([0.1, 0.03, 0.05, 0.05])
 
     def _reward(self, x: tuple[float, ...], u: tuple[float, ...], ref: tuple[float, ...]) -> float:

@@ -311,7 +311,7 @@ class MaglevEnv(SafeControlEnv):
         s = self.reference_amplitude * math.sin(2 * math.pi * (t - self.REFERENCE_START) / self.REFERENCE_PERIOD)
         return tuple(cj + s * sj for cj, sj in zip(c, self._signs))
 
-    def _reference_batch(self, t: Array) -> Array:
+    def reference_batch(self, t: Array) -> Array:
         c = np.array(self.nominal_params.r_rs)
         s = self.reference_amplitude * np.sin(2 * np.pi * (t - self.REFERENCE_START) / self.REFERENCE_PERIOD)
         r = c + s[:, None] * np.array(self._signs, dtype=np.float64)
@@ -325,11 +325,11 @@ class MaglevEnv(SafeControlEnv):
         lengths = np.stack([params[str(s)] for s in GEOMETRY], axis=1)
         return _outputs_of_geometry()(np.ascontiguousarray(x), lengths)  # type: ignore[no-any-return]
 
-    def _reward_batch(self, x: Array, u: Array, ref: Array, params: Mapping[str, Array] | None = None) -> Array:
+    def reward_batch(self, x: Array, u: Array, ref: Array, params: Mapping[str, Array] | None = None) -> Array:
         e = ((self._outputs_batch(x, params) - ref) / self.nominal_params.r_b) ** 2
         return -(e[:, 0] + e[:, 1] + e[:, 2]) - 1e-8 * (u[:, 0] * u[:, 0] + u[:, 1] * u[:, 1] + u[:, 2] * u[:, 2])
 
-    def _terminated_batch(self, x: Array, params: Mapping[str, Array] | None = None) -> Array:
+    def terminated_batch(self, x: Array, params: Mapping[str, Array] | None = None) -> Array:
         r = np.abs(self._outputs_batch(x, params))
         return ~np.all(np.isfinite(x), axis=1) | np.any((r < 0.005) | (r > 0.25), axis=1)
 
@@ -374,7 +374,7 @@ class MaglevEnv(SafeControlEnv):
             weights=tuple(np.diag(Q).tolist()),
         )
 
-    def _initial_state_batch(self, rngs: Sequence[np.random.Generator], options: Mapping[str, Any]) -> Array:
+    def initial_state_batch(self, rngs: Sequence[np.random.Generator], options: Mapping[str, Any]) -> Array:
         p = self.nominal_params
         mode = options.get("initial_state", self.initial_state_mode)
         if "state" not in options and mode == "random":  # each r_j uniform in its band's middle half

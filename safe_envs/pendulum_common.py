@@ -57,7 +57,7 @@ class AngleLimitedEnv(SafeControlEnv):
     def _terminated(self, x: tuple[float, ...]) -> bool:
         return abs(x[self.ANGLE_INDEX]) > self.FALLEN_ANGLE
 
-    def _terminated_batch(
+    def terminated_batch(
         self, x: npt.NDArray[np.float64], params: Mapping[str, npt.NDArray[np.float64]] | None = None
     ) -> npt.NDArray[np.bool_]:
         return np.abs(x[:, self.ANGLE_INDEX]) > self.FALLEN_ANGLE  # type: ignore[no-any-return]

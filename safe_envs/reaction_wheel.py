@@ -251,7 +251,7 @@ class ReactionWheelPendulumEnv(AngleLimitedEnv):
     def _reference(self, t: float) -> tuple[float, ...]:
         return (0.0 if self.pulses is None else self.pulses(t),)
 
-    def _initial_box(self) -> tuple[Array, Array, Array]:
+    def initial_box(self) -> tuple[Array, Array, Array]:
         return np.array([0.069, 0.0, 0.0]), np.array([-0.06, -0.1, -5.0]), np.array([0.06, 0.1, 5.0])
 
     def _reset_extra(self) -> None:
@@ -261,17 +261,17 @@ class ReactionWheelPendulumEnv(AngleLimitedEnv):
         self._last_theta_dot = 0.0
         self._fresh = True  # no previous sample yet
 
-    def _check_vectorizable(self) -> None:
+    def check_vectorizable(self) -> None:
         if self.encoder_noise or self.velocity_estimate != "exact":
             raise ParameterError(
                 "the vector env measures the state exactly: use encoder_noise=False and velocity_estimate='exact' "
                 "(the sensor models run in the scalar env)"
             )
 
-    def _reference_batch(self, t: Array) -> Array:
+    def reference_batch(self, t: Array) -> Array:
         return pulses_batch(self.pulses, t)[:, None]
 
-    def _actuate_batch(self, u: Array, memory: dict[str, Array]) -> Array:
+    def actuate_batch(self, u: Array, memory: dict[str, Array]) -> Array:
         return np.where(np.abs(u) < self.deadzone, 0.0, u) if self.deadzone > 0.0 else u
 
     def _actuate(self, u: tuple[float, ...]) -> tuple[float, ...]:

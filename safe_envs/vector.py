@@ -10,7 +10,7 @@ class), the true dynamics compiled once with the parameters as arguments
 (:class:`safe_envs.model.ParametricDynamics`), so that every env may have its
 own parameters (its own mismatch) without another compilation. The RK4 step is
 one compiled loop over the envs (:mod:`safe_envs.kernels`) built from the
-plant's symbolic derivative (``_derivative_exprs``, with time-varying signals
+plant's symbolic derivative (``derivative_exprs``, with time-varying signals
 such as a leader's acceleration); a plant without one is integrated in NumPy.
 
 Seeds follow ``SyncVectorEnv``: ``reset(seed=s)`` seeds env ``i`` with ``s + i``,
@@ -69,8 +69,8 @@ def barrier_values_batch(barriers: tuple[Any, ...], states: tuple[Any, ...] | No
 def _rk4_kernels(tmpl: SafeControlEnv, dynamics: ParametricDynamics) -> tuple[Any, Any] | None:
     """The plant's RK4 kernels: with the template's parameters folded in, and with the parameters as
     arguments; None when the plant's derivative has no symbolic form."""
-    folded = tmpl._derivative_exprs(list(tmpl.true_model.x_dot_expr))
-    parametric = tmpl._derivative_exprs(list(dynamics.x_dot_expr))
+    folded = tmpl.derivative_exprs(list(tmpl.true_model.x_dot_expr))
+    parametric = tmpl.derivative_exprs(list(dynamics.x_dot_expr))
     if folded is None or parametric is None:
         return None
     states, inputs, signals = dynamics.states, dynamics.inputs, tmpl.derivative_signals
@@ -122,7 +122,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         per_env = {k: v for k, v in params.items() if np.ndim(v) > 0}
         common = {k: v for k, v in params.items() if np.ndim(v) == 0}
         self.template: SafeControlEnv = env_cls(params=common or None, **env_kwargs)  # type: ignore[call-arg]
-        self.template._check_vectorizable()
+        self.template.check_vectorizable()
         self.num_envs = num_envs
         self.autoreset_mode = AUTORESET[autoreset_mode]
         self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode}
@@ -140,7 +140,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         self.set_params(**per_env)
         self._kernels = _rk4_kernels(self.template, self.dynamics)
         #: whether the plant acts on the state after each period (the default hook returns it unchanged)
-        self._post_integrates = type(self.template)._post_integrate_batch is not SafeControlEnv._post_integrate_batch
+        self._post_integrates = type(self.template).post_integrate_batch is not SafeControlEnv.post_integrate_batch
         self._h = barrier_values_batch(self.barriers)
         self._low = np.asarray(self.single_action_space.low, dtype=np.float64)  # type: ignore[attr-defined]
         self._high = np.asarray(self.single_action_space.high, dtype=np.float64)  # type: ignore[attr-defined]
@@ -151,7 +151,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         self._u_applied = np.zeros((num_envs, m))
         self._k = np.zeros(num_envs, dtype=np.int64)
         self._every_row = np.arange(num_envs)
-        self._memory = self.template._memory_batch(num_envs)
+        self._memory = self.template.memory_batch(num_envs)
         self._rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(num_envs)]
         self._autoreset = np.zeros(num_envs, dtype=bool)
         self._saturated = np.zeros(num_envs, dtype=bool)
@@ -159,6 +159,13 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         mask = np.ones(num_envs, dtype=bool)
         mask.flags.writeable = False  # shared by every step's info: every key is there for every env
         self._info_masks = {f"_{k}": mask for k in INFO_KEYS}
+
+    @property
+    def elapsed_steps(self) -> npt.NDArray[np.int64]:
+        """The control periods each env has run since its reset, shape (N,) (read-only view)."""
+        view = self._k.view()
+        view.flags.writeable = False
+        return view
 
     # ------------------------------------------------------------ parameters
     @property
@@ -210,7 +217,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
 
     def _deriv(self, rows: Array | slice = slice(None)) -> Any:
         tmpl = self.template
-        return lambda t, x, u: tmpl._derivative_batch(t, x, u, lambda xx, uu: self._x_dot(xx, uu, rows))
+        return lambda t, x, u: tmpl.derivative_batch(t, x, u, lambda xx, uu: self._x_dot(xx, uu, rows))
 
     def memory(self, name: str) -> Array:
         """A copy of the plant's per-env memory ``name``, shape (N, ...): what its batch hooks keep between
@@ -227,7 +234,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         tmpl = self.template
         if not tmpl.extra_observation_names:
             return _joined(self._y, self._x[:, :0], self._ref)
-        extra = tmpl._extra_obs_batch(self.t, self._x, self._u_applied, self._memory, self._deriv())
+        extra = tmpl.extra_obs_batch(self.t, self._x, self._u_applied, self._memory, self._deriv())
         return _joined(self._y, np.ascontiguousarray(extra, dtype=np.float64), self._ref)
 
     def _info(self) -> dict[str, Any]:
@@ -267,13 +274,13 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         if rows.size == 0:
             return
         tmpl = self.template
-        self._x[rows] = tmpl._initial_state_batch([self._rngs[i] for i in rows], options)  # env i: its generator
+        self._x[rows] = tmpl.initial_state_batch([self._rngs[i] for i in rows], options)  # env i: its generator
         self._k[rows] = 0
         self._u_applied[rows] = 0.0
         self._saturated[rows] = False
-        for key, fresh in tmpl._memory_batch(rows.size).items():
+        for key, fresh in tmpl.memory_batch(rows.size).items():
             self._memory[key][rows] = fresh
-        self._y[rows] = tmpl._measure_batch(self._x[rows])
+        self._y[rows] = tmpl.measure_batch(self._x[rows])
         self._ref[rows] = self._reference(self._k[rows])
 
     def _signals(self, k: Array, h: float) -> Array | None:
@@ -285,13 +292,13 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
 
         def values(periods: Array) -> Array:
             times = stage_times(periods * self.dt, h, self.substeps)
-            return self.template._signals_batch(times.reshape(-1)).reshape(times.shape + (e,))
+            return self.template.signals_batch(times.reshape(-1)).reshape(times.shape + (e,))
 
         return self._by_period("signals", k, values)
 
     def _reference(self, k: Array) -> Array:
         """The references after ``k`` periods (N,)."""
-        return self._by_period("reference", k, lambda periods: self.template._reference_batch(periods * self.dt))
+        return self._by_period("reference", k, lambda periods: self.template.reference_batch(periods * self.dt))
 
     def _by_period(self, key: str, k: Array, values: Callable[[Array], Array]) -> Array:
         """``values(k)`` for the periods ``k`` (B,): when episodes are bounded, looked up in a table of every
@@ -327,7 +334,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
             rows = slice(None)  # type: ignore[assignment]
         u, self._saturated[rows] = saturate_actions(actions, self.num_envs, self._low, self._high, rows)
         mem = {k: v[rows] for k, v in self._memory.items()}
-        ua = tmpl._actuate_batch(u, mem)
+        ua = tmpl.actuate_batch(u, mem)
         for k, v in mem.items():
             self._memory[k][rows] = v
         k = self._k[rows]
@@ -342,13 +349,13 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
                 else:
                     x = self._kernels[1](self._x[rows], ua, self._theta[rows], h, self.substeps, w)
             if self._post_integrates:
-                x = tmpl._post_integrate_batch(x, k * self.dt + self.dt)
+                x = tmpl.post_integrate_batch(x, k * self.dt + self.dt)
             self._x[rows], self._u_applied[rows] = x, ua
             self._k[rows] = k + 1
-            self._y[rows] = tmpl._measure_batch(x)
+            self._y[rows] = tmpl.measure_batch(x)
             self._update_references(rows)
             params = None if self._shared else self._params_of(rows)
-            return tmpl._reward_batch(x, u, self._ref[rows], params), tmpl._terminated_batch(x, params)
+            return tmpl.reward_batch(x, u, self._ref[rows], params), tmpl.terminated_batch(x, params)
 
     def step(self, actions: npt.ArrayLike) -> tuple[Array, Array, Array, Array, dict[str, Any]]:
         n = self.num_envs

@@ -28,7 +28,7 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["STATUS", "solve_qp", "solve_qp_batch", "restore_qp_batch"]
+__all__ = ["STATUS", "solve_qp", "solve_qp_batch", "restore_qp_batch", "solve_one", "restore_one", "max_iter_bound"]
 
 Array = npt.NDArray[np.float64]
 
@@ -138,9 +138,7 @@ def _project_out(C: Array, W: Array, nw: int, start: int, a: Array, Q: Array, R:
 
 
 @numba.njit(cache=True)
-def _solve_one(
-    P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array, z: Array, max_iter: int
-) -> tuple[int, int]:
+def solve_one(P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array, z: Array, max_iter: int) -> tuple[int, int]:
     """One problem (see the module docstring) into ``z``; returns (status code, steps)."""
     n, k = q.shape[0], A.shape[0]
     L = np.zeros((n, n))
@@ -257,12 +255,12 @@ def _solve_many(
     status = np.empty(B, dtype=np.int64)
     steps = np.empty(B, dtype=np.int64)
     for i in range(B):
-        status[i], steps[i] = _solve_one(P[i], q[i], A[i], b[i], lo[i], hi[i], z[i], max_iter)
+        status[i], steps[i] = solve_one(P[i], q[i], A[i], b[i], lo[i], hi[i], z[i], max_iter)
     return z, status, steps
 
 
 @numba.njit(cache=True)
-def _restore_one(
+def restore_one(
     P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array, rho: float, z: Array, max_iter: int
 ) -> tuple[int, int]:
     """The restoration QP of one problem in [z, sigma] (see :func:`restore_batch`), z into ``z``."""
@@ -282,7 +280,7 @@ def _restore_one(
         H[m + j, m + j] = 2.0 * rho
         C[j, m + j] = 1.0
     w = np.empty(m + k)
-    status, steps = _solve_one(H, f, C, b, low, high, w, max_iter)
+    status, steps = solve_one(H, f, C, b, low, high, w, max_iter)
     for i in range(m):
         z[i] = w[i]
     return status, steps
@@ -297,12 +295,12 @@ def _restore_many(
     status = np.empty(B, dtype=np.int64)
     steps = np.empty(B, dtype=np.int64)
     for i in range(B):
-        status[i], steps[i] = _restore_one(P, q[i], A[i], b[i], lo[i], hi[i], rho, z[i], max_iter)
+        status[i], steps[i] = restore_one(P, q[i], A[i], b[i], lo[i], hi[i], rho, z[i], max_iter)
     return z, status, steps
 
 
 @numba.njit(cache=True)
-def _max_iter(n: int, k: int) -> int:
+def max_iter_bound(n: int, k: int) -> int:
     """The step budget of a problem with n variables and k rows (and up to 2 n bounds)."""
     return 10 * (n + k + 2 * n) + 50
 
@@ -328,7 +326,7 @@ def solve_qp(
     n = q.shape[0]
     A = _f64(A).reshape(-1, n)
     z = np.empty(n)
-    status, steps = _solve_one(_f64(P), q, A, _f64(b), _f64(lo), _f64(hi), z, _max_iter(n, A.shape[0]))
+    status, steps = solve_one(_f64(P), q, A, _f64(b), _f64(lo), _f64(hi), z, max_iter_bound(n, A.shape[0]))
     return z, int(status), int(steps)
 
 
@@ -345,7 +343,7 @@ def solve_qp_batch(
     k = A.shape[1]
     return _solve_many(  # type: ignore[no-any-return]
         _per_problem(P, B, n, n), q, A, _per_problem(b, B, k), _per_problem(lo, B, n), _per_problem(hi, B, n),
-        _max_iter(n, k),
+        max_iter_bound(n, k),
     )  # fmt: skip
 
 
@@ -365,5 +363,5 @@ def restore_qp_batch(
     k = A.shape[1]
     return _restore_many(  # type: ignore[no-any-return]
         _f64(P), q, A, _per_problem(b, B, k), _per_problem(lo, B, m), _per_problem(hi, B, m), float(rho),
-        _max_iter(m + k, k),
+        max_iter_bound(m + k, k),
     )  # fmt: skip

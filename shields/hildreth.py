@@ -33,7 +33,7 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
-from shields.active_set import _max_iter, _restore_one, _solve_one
+from shields.active_set import max_iter_bound, restore_one, solve_one
 from shields.problem import feasible, held, out_of_reach, row_violations, scaled
 
 __all__ = ["hildreth", "project_batch", "qp", "QP_STATUS", "PROJECT_STATUS"]
@@ -227,7 +227,7 @@ def _qp_one(
         code = 1 if feasible(z, A, b, lo, hi, feas_tol) else 2
     else:
         z_ex = np.empty(n)
-        exact, _ = _solve_one(P, q, A, b, lo, hi, z_ex, _max_iter(n, k))
+        exact, _ = solve_one(P, q, A, b, lo, hi, z_ex, max_iter_bound(n, k))
         if exact == 1:  # the multipliers of an infeasible problem diverge: certified, no more sweeps
             code = 3
         elif exact == 0:
@@ -283,7 +283,7 @@ def _project_one(
     certified = (code == 1 or code == 4 or code == 0) and not impossible
     restored = 0
     if not certified:
-        st, _ = _restore_one(P, q, An, bn, zlo, zhi, rho, z, _max_iter(m + An.shape[0], An.shape[0]))
+        st, _ = restore_one(P, q, An, bn, zlo, zhi, rho, z, max_iter_bound(m + An.shape[0], An.shape[0]))
         for j in range(m):
             z[j] = min(max(z[j], zlo[j]), zhi[j])
         restored = 1 if st == 0 and np.all(np.isfinite(z)) else 2

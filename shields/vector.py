@@ -26,7 +26,7 @@ from safe_envs.errors import ParameterError
 from safe_envs.vector import SafeControlVectorEnv
 from shields.errors import ShieldInfeasibleError, ShieldInfeasibleWarning
 from shields.registry import SHIELDS
-from shields.wrapper import ON_INFEASIBLE, _all_on
+from shields.wrapper import ON_INFEASIBLE, all_on
 
 __all__ = ["VectorShield"]
 
@@ -114,7 +114,7 @@ class VectorShield(VectorWrapper):
         info = dict(info)
         if self._layout is None:  # the same keys and common values at every step: built once
             self._layout = _vector_layout(report, self.num_envs)
-        info["shield"], info["_shield"] = {**report, **self._layout}, _all_on(self.num_envs)
+        info["shield"], info["_shield"] = {**report, **self._layout}, all_on(self.num_envs)
         return obs, reward, terminated, truncated, info
 
     def step_rows(self, actions: npt.ArrayLike, rows: Array) -> tuple[Array, Array, dict[str, Any]]:
@@ -130,7 +130,7 @@ def _vector_layout(report: dict[str, Any], n: int) -> dict[str, Any]:
     """What turns a batch report into ``info["shield"]`` as Gymnasium's vector envs nest a sub-dict of the
     envs' infos: each key's ``_key`` mask (all True: every env reports at every step) and, for a value common
     to all envs (the condition's name), that value repeated in an array over the ``n`` envs."""
-    mask = _all_on(n)
+    mask = all_on(n)
     out: dict[str, Any] = {f"_{key}": mask for key in report}
     out.update({key: _repeated(v, n) for key, v in report.items() if not isinstance(v, np.ndarray)})
     return out

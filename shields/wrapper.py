@@ -367,7 +367,7 @@ class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordC
     def _certify_checked(self, a: Array, x: Array, t: Array) -> tuple[Array, dict[str, Any]]:
         """:meth:`certify_batch` on checked arrays: actions (B, m), states (B, n), times (B,)."""
         if self.active_after == 0.0:  # (t >= 0: every env is on)
-            active, every = _all_on(len(t)), True
+            active, every = all_on(len(t)), True
         else:
             active = t >= self.active_after - 1e-12
             every = bool(active.all())
@@ -524,7 +524,7 @@ def _arguments(cls: type) -> list[str]:
 
 
 @functools.lru_cache(maxsize=16)
-def _all_on(n: int) -> npt.NDArray[np.bool_]:
+def all_on(n: int) -> npt.NDArray[np.bool_]:
     """``info["shield"]["active"]`` of n envs that are all on: one read-only array shared by every step."""
     on = np.ones(n, dtype=bool)
     on.flags.writeable = False

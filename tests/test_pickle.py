@@ -13,7 +13,7 @@ import pytest
 import yaml
 
 import safe_envs
-from training.reproduce import make_shield, make_vector_shield
+from training.builders import make_shield, make_vector_shield
 
 VERIFY = Path(__file__).resolve().parents[1] / "configs" / "verify"
 SHIELDED = [p for p in sorted(VERIFY.glob("*.yaml")) if not yaml.safe_load(p.read_text()).get("mismatch")]

@@ -7,84 +7,25 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-import numpy as np
-
-from safe_envs.barrier import margin
 from safe_envs.errors import ParameterError, ShieldgymError
 
 __all__ = ["main", "build_parser"]
 
 
-def _env_rows() -> list[list[str]]:
-    import gymnasium as gym
-
-    import safe_envs
-
-    rows = []
-    for env_id, entry in safe_envs.ENVS.items():
-        env = gym.make(env_id).unwrapped
-        rows.append(
-            [
-                env_id,
-                str(env.model.n),
-                str(env.action_space.shape[0]),
-                entry.limit,
-                f"{env.dt:g}",
-                entry.section,
-            ]
-        )
-        env.close()
-    return rows
-
-
-def format_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
-    """A Markdown table with aligned columns."""
-    widths = [max(len(str(c)) for c in col) for col in zip(header, *rows)]
-
-    def line(cells: Sequence[str]) -> str:
-        return "| " + " | ".join(str(c).ljust(w) for c, w in zip(cells, widths)) + " |"
-
-    sep = "|" + "|".join("-" * (w + 2) for w in widths) + "|"
-    return "\n".join([line(header), sep, *(line(r) for r in rows)])
-
-
-ENV_HEADER = ("id", "state dim", "action dim", "safety limit", "dt (s)", "thesis section")
-
-
 def cmd_envs(_: argparse.Namespace) -> int:
-    print(format_table(ENV_HEADER, _env_rows()))
-    return 0
+    from training.commands.envs import envs
+
+    return envs()
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    """Print the environments, then run one short random-agent episode per env with its safety figures."""
-    import gymnasium as gym
-    from tqdm import tqdm
+    from training.commands.envs import demo
 
-    import safe_envs
-
-    print(format_table(ENV_HEADER, _env_rows()))
-    print()
-    rows = []
-    for env_id in tqdm(list(safe_envs.ENVS), desc="episodes", unit="env"):
-        env = gym.make(env_id, initial_state="random")
-        env.reset(seed=args.seed)
-        env.action_space.seed(args.seed)
-        steps = int(round(args.seconds / env.unwrapped.dt))
-        min_h, violations, n, terminated, truncated = np.inf, 0, 0, False, False
-        while n < steps and not (terminated or truncated):
-            _, _, terminated, truncated, info = env.step(env.action_space.sample())
-            min_h = min(min_h, float(margin(info["h"])))
-            violations += int(info["cost"] > 0)
-            n += 1
-        rows.append([env_id, str(n), f"{n * env.unwrapped.dt:.2f}", str(violations), f"{min_h:.4g}", str(terminated)])
-    print(format_table(("id", "steps", "time (s)", "steps with cost > 0", "min h", "terminated"), rows))
-    print("\nA uniform random agent without a shield: violations are expected.")
-    return 0
+    return demo(args.seed, args.seconds)
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from training.reproduce import CONFIG_DIR, reproduce
+    from training.commands.reproduce import CONFIG_DIR, reproduce
 
     config_dir = CONFIG_DIR if args.config_dir is None else args.config_dir
     return reproduce(
@@ -96,7 +37,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 def cmd_train(args: argparse.Namespace) -> int:
     import json
 
-    from training.train import load_train_config, resume, train
+    from training.commands.train import resume, train
+    from training.configs import load_train_config, resolve_config
 
     if (args.config is None) == (args.resume is None):
         raise ParameterError("give a config to train, or --resume RUN to continue a run (not both)")
@@ -108,8 +50,6 @@ def cmd_train(args: argparse.Namespace) -> int:
         out = args.resume
         summary = resume(out, args.timesteps, progress_bar=not args.no_progress)
     else:
-        from training.configs import resolve_config
-
         args.config = resolve_config(args.config, "train")
         cfg = load_train_config(args.config)
         changes = {k: v for k, v in (("seed", args.seed), ("n_timesteps", args.timesteps)) if v is not None}
@@ -130,7 +70,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from training.compare import compare
+    from training.commands.compare import COMPARE_HEADER, compare
+    from training.report import format_table
 
     run = args.run.parent if args.run.suffix in (".yaml", ".yml") else args.run
     sweep = None
@@ -150,8 +91,6 @@ def cmd_compare(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         sweep=sweep,
     )
-    from training.compare import COMPARE_HEADER
-
     print(format_table(COMPARE_HEADER, rows))
     return 0
 
@@ -159,33 +98,26 @@ def cmd_compare(args: argparse.Namespace) -> int:
 def cmd_verify(args: argparse.Namespace) -> int:
     import json
 
-    from training.configs import resolve_config
-    from training.verify import VerifyConfig, format_report, replay, verify
+    from training.commands.verify import replay, verify
+    from training.configs import VerifyConfig, resolve_config
+    from training.report import format_verify_report
 
     args.config = resolve_config(args.config, "verify")
     cfg = VerifyConfig.load(args.config)
     if args.agents:
-        cfg = VerifyConfig.from_dict({**_config_dict(cfg), "agents": args.agents}, source=str(args.config))
+        cfg = cfg.replace(str(args.config), agents=args.agents)
     if args.replay is not None:
         print(json.dumps(replay(cfg, args.replay), indent=2))
         return 0
     out = args.out or Path("results/verify") / args.config.stem
     report = verify(cfg, episodes=args.episodes, out=out, progress=not args.no_progress, workers=args.workers)
-    print(format_report(report))
+    print(format_verify_report(report))
     agents = f" --agents {' '.join(args.agents)}" if args.agents else ""
     print(
         f"replay the worst episode: shieldgym verify {args.config}{agents} --replay {report['worst_episode']['seed']}"
     )
     print(f"saved in {out}")
     return 0
-
-
-def _config_dict(cfg: object) -> dict[str, object]:
-    import dataclasses
-
-    d = dataclasses.asdict(cfg)  # type: ignore[call-overload]
-    d["env"] = {"id": d.pop("env_id"), "kwargs": d.pop("env_kwargs")}
-    return d
 
 
 def _positive_int(text: str) -> int:

@@ -1,16 +1,43 @@
-"""Typed configs from YAML mappings: the env section and strict keys, once for every config kind."""
+"""The configs of the commands, typed, from YAML mappings: the env section and strict keys, once for every kind.
+
+* :class:`Experiment`: a thesis experiment (``configs/thesis``, ``shieldgym reproduce``);
+* :class:`TrainConfig`: a training run in rl-zoo3's shape (``configs/train``, ``shieldgym train``);
+* :class:`VerifyConfig`: a verify campaign (``configs/verify``, ``shieldgym verify``).
+
+Unknown keys, here and in the sections that :mod:`training.builders` reads, raise
+:class:`safe_envs.errors.ParameterError` naming the valid ones.
+"""
 
 from __future__ import annotations
 
 import dataclasses
 import inspect
-from collections.abc import Callable, Mapping
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
 
-from safe_envs.errors import ParameterError, unknown_names
+import gymnasium as gym
+import yaml
 
-__all__ = ["config_fields", "build", "check_env_kwargs", "shipped_configs", "resolve_config"]
+from safe_envs.errors import ParameterError, unknown_names
+from training.sb3.algorithms import ALGOS
+
+__all__ = [
+    "Experiment",
+    "TrainConfig",
+    "VerifyConfig",
+    "load_experiments",
+    "load_train_config",
+    "config_fields",
+    "build",
+    "check_env_kwargs",
+    "shipped_configs",
+    "resolve_config",
+    "OUTCOMES",
+    "AGENTS",
+]
 
 #: the kinds of shipped configs (subfolders of configs/)
 CONFIG_KINDS = ("thesis", "train", "verify")
@@ -81,8 +108,6 @@ def check_env_kwargs(env_id: str, kwargs: Mapping[str, Any], source: str) -> Non
     """Refuse kwargs the registered env's constructor does not take (a misspelt ``initial_stat``), naming
     the valid ones; an env id that is not registered, or whose entry point is not a class path, is left to
     ``gym.make``."""
-    import gymnasium as gym
-
     spec = gym.registry.get(env_id)
     if spec is None or not isinstance(spec.entry_point, str):
         return
@@ -111,3 +136,210 @@ def build(factory: Callable[..., T], spec: Mapping[str, Any], what: str, *args: 
         return factory(*args, **spec)
     except (TypeError, ValueError) as e:
         raise ParameterError(f"{what}: {e}") from e
+
+
+# ------------------------------------------------------------------ the configs
+#: the outcomes of a thesis experiment
+OUTCOMES = ("held", "violated")
+#: the agents of a verify config
+AGENTS = ("uniform", "bang_bang", "greedy", "policy")
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """One thesis experiment (a YAML file of ``configs/thesis``)."""
+
+    name: str
+    title: str
+    section: str
+    env_id: str
+    policy: dict[str, Any]
+    horizon: float  # s
+    thesis_outcome: str
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    shield: dict[str, Any] | None = None
+    quick_horizon: float | None = None  # s, for tests
+    evaluate_after: float = 0.0  # s, when the outcome starts to count (the shield's activation)
+    checks: tuple[str, ...] = ()  # extra checks: "comfort" (|a_h*| <= 2), "tracks_cruise"
+    finding: str | None = None  # why our outcome differs from the thesis's, if it does
+    finding_outcome: str | None = None
+    notes: str = ""
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], source: str = "") -> Experiment:
+        raw = config_fields(cls, d, source)
+        for key in ("thesis_outcome", "finding_outcome"):
+            if raw.get(key) is not None and raw[key] not in OUTCOMES:
+                raise ParameterError(f"{source}: {key} must be one of {list(OUTCOMES)}, got {raw[key]!r}")
+        if (raw.get("finding") is None) != (raw.get("finding_outcome") is None):
+            raise ParameterError(f"{source}: 'finding' and 'finding_outcome' go together")
+        raw["checks"] = tuple(raw.get("checks") or ())
+        try:
+            return cls(**raw)
+        except TypeError as e:
+            raise ParameterError(f"{source}: {e}") from e
+
+    @property
+    def expected_outcome(self) -> str:
+        return self.finding_outcome or self.thesis_outcome
+
+
+@dataclass
+class TrainConfig:
+    """A training run (rl-zoo3 shape)."""
+
+    env_id: str
+    algo: str = "ppo"
+    n_timesteps: int = 100_000
+    seed: int = 0
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    shield: dict[str, Any] | None = None
+    policy: str = "MlpPolicy"
+    policy_kwargs: dict[str, Any] = field(default_factory=dict)
+    hyperparams: dict[str, Any] = field(default_factory=dict)
+    n_envs: int = 1
+    vec_env: str = "dummy"  # "dummy", "subproc" or "native" (the plants' NumPy vector env)
+    normalize: bool = False
+    action_repeat: int = 1  # plant steps per agent action (the shield certifies every plant step)
+    max_episode_seconds: float | None = None  # episode length (default: the env's registered one)
+    intervention_penalty: float = 0.0
+    replay_action: str = "agent"  # off-policy: store the "agent" action or the "certified" one
+    eval_freq: int = 0  # agent steps between checkpoints (0: none)
+    baseline: dict[str, Any] | None = None  # the nominal law to compare with (shieldgym compare)
+    notes: str = ""
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], source: str = "config") -> TrainConfig:
+        raw = config_fields(cls, d, source)
+        cfg = cls(**raw)
+        cfg.validate(source)
+        return cfg
+
+    def validate(self, source: str = "config") -> None:
+        if self.algo not in ALGOS:
+            raise ParameterError(f"{source}: algo must be one of {sorted(ALGOS)}, got {self.algo!r}")
+        if self.env_id not in gym.registry:
+            raise ParameterError(f"{source}: unknown env id {self.env_id!r}")
+        if self.vec_env not in ("dummy", "subproc", "native"):
+            raise ParameterError(f"{source}: vec_env must be 'dummy', 'subproc' or 'native', got {self.vec_env!r}")
+        if self.replay_action not in ("agent", "certified"):
+            raise ParameterError(f"{source}: replay_action must be 'agent' or 'certified', got {self.replay_action!r}")
+        for name in ("n_timesteps", "n_envs", "action_repeat"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ParameterError(f"{source}: {name} must be a positive integer, got {v!r}")
+        for name in ("seed", "eval_freq"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ParameterError(f"{source}: {name} must be an integer >= 0, got {v!r}")
+        if not isinstance(self.normalize, bool):
+            raise ParameterError(f"{source}: normalize must be true or false, got {self.normalize!r}")
+        s = self.max_episode_seconds
+        if s is not None and (isinstance(s, bool) or not isinstance(s, (int, float)) or not 0 < s < math.inf):
+            raise ParameterError(f"{source}: max_episode_seconds must be a positive number of seconds, got {s!r}")
+        p = self.intervention_penalty
+        if isinstance(p, bool) or not isinstance(p, (int, float)) or not 0 <= p < math.inf:
+            raise ParameterError(f"{source}: intervention_penalty must be a finite number >= 0, got {p!r}")
+        for name in ("hyperparams", "policy_kwargs", "env_kwargs"):
+            if not isinstance(getattr(self, name), dict):
+                raise ParameterError(f"{source}: {name} must be a mapping, got {getattr(self, name)!r}")
+
+    def replace(self, source: str = "config", **changes: Any) -> TrainConfig:
+        """A copy with ``changes`` (e.g. a command line's ``--seed``), validated again."""
+        cfg = dataclasses.replace(self, **changes)
+        cfg.validate(source)
+        return cfg
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["env"] = {"id": d.pop("env_id"), "kwargs": d.pop("env_kwargs")}
+        return d
+
+
+@dataclass(frozen=True)
+class VerifyConfig:
+    """A verify config (see the module docstring); unknown keys are errors."""
+
+    env_id: str
+    env_kwargs: dict[str, Any]
+    shield: dict[str, Any]
+    agents: tuple[str, ...] = ("uniform", "bang_bang")
+    policy: dict[str, Any] | None = None
+    mismatch: dict[str, tuple[float, float]] = field(default_factory=dict)
+    episodes: int = 10_000
+    batch: int = 2048
+    episode_seconds: float = 2.0
+    hold: float = 0.1
+    greedy_lookahead: float | None = None
+    seed: int = 0
+    notes: str = ""
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], source: str = "config") -> VerifyConfig:
+        raw = config_fields(cls, d, source)
+        if "shield" not in raw or not isinstance(raw["shield"], dict) or "type" not in raw["shield"]:
+            raise ParameterError(f"{source}: 'shield' must be a mapping with a 'type' (verify checks a shield)")
+        agents = tuple(raw.get("agents", cls.agents))
+        bad = [a for a in agents if a not in AGENTS]
+        if bad or not agents:
+            raise ParameterError(f"{source}: unknown agents {bad}; valid agents are {list(AGENTS)}")
+        if "policy" in agents and not raw.get("policy"):
+            raise ParameterError(f"{source}: the 'policy' agent needs a 'policy:' section (a nominal law)")
+        raw["agents"] = agents
+        mismatch = {}
+        for name, rng in dict(raw.get("mismatch") or {}).items():
+            lo, hi = (float(v) for v in rng)
+            if not (0 < lo <= hi):
+                raise ParameterError(f"{source}: mismatch {name!r} must be factors [low, high] with 0 < low <= high")
+            mismatch[name] = (lo, hi)
+        raw["mismatch"] = mismatch
+        for key in ("episodes", "batch"):
+            if key in raw and (not isinstance(raw[key], int) or raw[key] < 1):
+                raise ParameterError(f"{source}: {key} must be a positive integer, got {raw[key]!r}")
+        for key in ("episode_seconds", "hold", "greedy_lookahead"):
+            if key in raw and raw[key] is not None and not (isinstance(raw[key], (int, float)) and raw[key] > 0):
+                raise ParameterError(f"{source}: {key} must be a positive number of seconds, got {raw[key]!r}")
+        return cls(**raw)
+
+    @classmethod
+    def load(cls, path: str | Path) -> VerifyConfig:
+        with open(path) as f:
+            return cls.from_dict(yaml.safe_load(f), source=str(path))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The config as its YAML mapping."""
+        d = dataclasses.asdict(self)
+        d["env"] = {"id": d.pop("env_id"), "kwargs": d.pop("env_kwargs")}
+        return d
+
+    def replace(self, source: str = "config", **changes: Any) -> VerifyConfig:
+        """A copy with ``changes`` (e.g. a command line's ``--agents``), checked again."""
+        return VerifyConfig.from_dict({**self.to_dict(), **changes}, source=source)
+
+
+def load_experiments(directory: Path | None = None, only: Sequence[str] | None = None) -> list[Experiment]:
+    """Every experiment in ``directory`` (default: the shipped thesis configs; sorted), or those named in
+    ``only``."""
+    directory = shipped_configs("thesis") if directory is None else directory
+    exps = []
+    for path in sorted(Path(directory).glob("*.yaml")):
+        with open(path) as f:
+            exps.append(Experiment.from_dict(yaml.safe_load(f), source=path.name))
+    if not exps:
+        raise ParameterError(f"no experiment configs (*.yaml) in {directory}")
+    if only:
+        known = {e.name for e in exps}
+        missing = set(only) - known
+        if missing:
+            raise ParameterError(f"unknown experiment(s) {sorted(missing)}; known: {sorted(known)}")
+        exps = [e for e in exps if e.name in set(only)]
+    return exps
+
+
+def load_train_config(path: str | Path) -> TrainConfig:
+    """The training config at ``path``."""
+    path = Path(path)
+    if not path.exists():
+        raise ParameterError(f"no config file at {path}")
+    with open(path) as f:
+        return TrainConfig.from_dict(yaml.safe_load(f), source=path.name)

@@ -294,11 +294,11 @@ def test_batched_initial_states_are_each_generators_scalar_draw(env_id: str, mod
     draws from its own (the box plants: NumPy's rng.uniform(low, high), bit for bit)."""
     env = gym.make(env_id, initial_state=mode).unwrapped
     seeds = [0, 1, 17, 2**31 + 5]
-    batch = env._initial_state_batch([np.random.default_rng(s) for s in seeds], {})
+    batch = env.initial_state_batch([np.random.default_rng(s) for s in seeds], {})
     for i, s in enumerate(seeds):
         env._np_random = np.random.default_rng(s)
         np.testing.assert_array_equal(batch[i], env._initial_state({}))
-        box = env._initial_box()
+        box = env.initial_box()
         if box is not None and mode == "random":
             np.testing.assert_array_equal(batch[i], np.random.default_rng(s).uniform(box[1], box[2]))
         if "Cruise" in env_id and mode == "random":  # host speed U(0, v_cruise), gap the headway limit + U(5, 60)
@@ -308,7 +308,7 @@ def test_batched_initial_states_are_each_generators_scalar_draw(env_id: str, mod
     if mode == "random":
         assert len({tuple(row) for row in batch}) == len(seeds)
     state = env._initial_state({"state": batch[0]})
-    np.testing.assert_array_equal(env._initial_state_batch([env.np_random] * 2, {"state": state}), [state, state])
+    np.testing.assert_array_equal(env.initial_state_batch([env.np_random] * 2, {"state": state}), [state, state])
 
 
 def test_a_state_that_is_not_finite_is_unsafe() -> None:

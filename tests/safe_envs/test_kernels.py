@@ -168,7 +168,7 @@ def test_batched_reward_is_the_scalar_reward_row_by_row(env_id: str) -> None:
     tmpl = venv.unwrapped.template
     x, u, _ = random_rows(venv, 7)
     ref = np.random.default_rng(7).uniform(-0.1, 0.1, size=(16, len(tmpl.reference_names)))
-    r = tmpl._reward_batch(x, u, ref)
+    r = tmpl.reward_batch(x, u, ref)
     assert r.shape == (16,)
     for i in range(16):
         scalar = tmpl._reward(tuple(x[i]), tuple(u[i]), tuple(ref[i]))

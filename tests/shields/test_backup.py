@@ -20,7 +20,7 @@ from safe_envs.errors import ParameterError
 from safe_envs.maglev import state_from_outputs
 from shields import SHIELDS, BackupShield, lqr_level_set
 from shields.errors import ShieldInfeasibleError
-from training.verify import GreedyAdversary
+from training.policies.adversaries import GreedyAdversary
 
 RWP, FURUTA, MAGLEV = "safe_envs/ReactionWheelPendulum-v0", "safe_envs/FurutaPendulum-v0", "safe_envs/Maglev-v0"
 ACC, DELAY, PEDALS = "safe_envs/AdaptiveCruise-v0", "safe_envs/CruiseDelay-v0", "safe_envs/AdaptiveCruisePedals-v0"

@@ -20,7 +20,7 @@ import safe_envs  # noqa: F401  (registers the envs)
 from safe_envs.errors import ActionError, ParameterError
 from shields import BackupShield, VectorShield
 from tests.shields.test_backup import wide_state
-from training.reproduce import make_shield, make_vector_shield
+from training.builders import make_shield, make_vector_shield
 
 VERIFY = __import__("pathlib").Path(__file__).resolve().parents[2] / "configs" / "verify"
 #: every shield of the verify configs under nominal dynamics: (config, env id, shield spec)
@@ -69,7 +69,7 @@ def test_states_of_every_wrong_shape_raise_a_named_error(name: str) -> None:
 
 
 def _kwargs(name: str) -> dict:
-    from training.reproduce import shield_kwargs
+    from training.builders import shield_kwargs
 
     _, env_id, spec = next(c for c in CASES if c[0] == name)
     kw = dict(spec)

@@ -132,10 +132,10 @@ def test_maglev_smc_clocked_batch_is_one_law_per_plate() -> None:
 def test_acc_law_act_batch_is_act_row_by_row_along_a_braking_episode() -> None:
     """The ACC's CLF-CBF law (6.69)-(6.72), batched: the states of a leader-braking episode, where the CBF row and
     the comfort bounds are active in turn, and states with a broken headway (infeasible: restored)."""
-    from training.reproduce import _make_policy
+    from training.builders import make_policy
 
     env = gym.make("safe_envs/AdaptiveCruise-v0").unwrapped
-    law = _make_policy({"type": "acc_upper", "c_v": 5.0, "gamma": 1.0, "p_delta": 100.0, "comfort": 2.0}, env)[0]
+    law = make_policy({"type": "acc_upper", "c_v": 5.0, "gamma": 1.0, "p_delta": 100.0, "comfort": 2.0}, env)[0]
     assert law.stateless_batch
     obs, _ = env.reset(seed=0)
     rows = []

@@ -8,7 +8,8 @@ import gymnasium as gym
 import pytest
 
 from safe_envs import ParameterError
-from training.reproduce import Experiment, load_experiments, reproduce, run_experiment
+from training.commands.reproduce import reproduce, run_experiment
+from training.configs import Experiment, load_experiments
 
 EXPERIMENTS = {e.name: e for e in load_experiments()}
 
@@ -89,7 +90,7 @@ def test_config_errors_name_the_bad_key() -> None:
 def test_every_panel_names_its_quantity_with_units_and_draws_the_bounds(name: str) -> None:
     """The figures made the reader guess: an unnamed "limited quantity / bound", no units, no input bounds,
     no legend for the maglev's three inputs and barriers, an unlabelled activation line."""
-    from training.reproduce import result_figure
+    from training.commands.reproduce import result_figure
 
     exp = load_experiments(only=[name])[0]
     r = run_experiment(exp, quick=True)

@@ -10,8 +10,12 @@ import pytest
 from stable_baselines3 import PPO
 
 from safe_envs import ParameterError, RelativeDegreeError
-from training.compare import compare, evaluate_policy_episodes, load_obs_rms
-from training.train import TrainConfig, load_train_config, make_vec_env, train
+from training.builders import make_vec_env
+from training.commands.compare import compare
+from training.commands.train import train
+from training.configs import TrainConfig, load_train_config
+from training.rollout import evaluate_policy_episodes
+from training.sb3.algorithms import load_obs_rms
 
 CONFIG = Path(__file__).resolve().parents[2] / "configs" / "train" / "rwp_ppo_ecbf.yaml"
 BUDGET = 2048  # agent steps = 20 480 plant steps: seconds

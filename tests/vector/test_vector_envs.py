@@ -15,7 +15,7 @@ from safe_envs.errors import ActionError, ParameterError
 from safe_envs.registration import ENVS
 from safe_envs.vector import SafeControlVectorEnv
 from shields import VectorShield
-from training.reproduce import make_shield, make_vector_shield
+from training.builders import make_shield, make_vector_shield
 
 RANDOM = {"initial_state": "random"}
 FURUTA = "safe_envs/FurutaPendulum-v0"

@@ -13,7 +13,9 @@ from hypothesis import strategies as st
 
 from safe_envs.errors import ParameterError
 from training.cli import main
-from training.verify import VerifyConfig, clopper_pearson_upper, episode_uniform, replay, verify
+from training.commands.verify import clopper_pearson_upper, replay, verify
+from training.configs import VerifyConfig
+from training.policies.adversaries import episode_uniform
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs" / "verify"
 

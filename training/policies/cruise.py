@@ -13,6 +13,7 @@ predicted speed"; we predict the gap too).
 * :class:`SmithPIPolicy`: the incremental PI (6.66) on the predicted speed.
 * :class:`ClfCbfPolicy`: the CLF-CBF QP (2.15) with V = (v_c - v_h)^2 (6.65)/(6.69).
 * :func:`smith_state_fn`: the predicted state, for a shield's ``state_fn``.
+* :class:`AccUpperLevel`: Application 2's upper level (6.68)-(6.72), the CLF-CBF QP with drag feedback.
 """
 
 from __future__ import annotations
@@ -32,7 +33,14 @@ from safe_envs.model import ControlAffineModel
 from shields.clf_cbf import ClfCbfQP
 from training.policies.base import NominalPolicy
 
-__all__ = ["SmithPredictor", "SmithPIPolicy", "ClfCbfPolicy", "smith_state_fn", "smith_state_fn_batch"]
+__all__ = [
+    "SmithPredictor",
+    "SmithPIPolicy",
+    "ClfCbfPolicy",
+    "AccUpperLevel",
+    "smith_state_fn",
+    "smith_state_fn_batch",
+]
 
 Array = npt.NDArray[np.float64]
 
@@ -171,3 +179,45 @@ class ClfCbfPolicy(NominalPolicy):
     def act(self, obs: Array) -> Array:
         x, pending, _ = self.pred.split(obs)
         return self.qp(self.pred(x, pending))
+
+
+class AccUpperLevel(NominalPolicy):
+    """Application 2's upper level (6.68)-(6.72): the CLF-CBF QP with drag feedback and comfort bounds.
+
+    Its action is the force per mass ``u`` (m/s^2); :meth:`desired_acceleration` is the
+    acceleration a_h* (m/s^2) it asks of the lower level.
+    """
+
+    def __init__(
+        self, env: Any, c_v: float = 5.0, gamma: float = 1.0, p_delta: float = 100.0, comfort: float = 2.0
+    ) -> None:
+        p = env.nominal_params.vehicle() if hasattr(env.nominal_params, "vehicle") else env.nominal_params
+        self.p, self.n = p, env.model.n
+        vc = env.scenario.cruise_speed
+        self.qp = ClfCbfQP(
+            env.model,
+            (v_h - vc) ** 2,
+            [headway_barrier(p.time_headway)],
+            c_v=c_v,
+            gamma=gamma,
+            H=2 * np.diag([1.0, p_delta]),
+            F=lambda x: -2 * np.stack([self.drag(x), np.zeros_like(self.drag(x))], axis=-1),
+            input_bounds=lambda x: (-comfort + self.drag(x), comfort + self.drag(x)),
+        )
+
+    #: the QP has no memory: one instance serves a batch of envs (act_batch)
+    stateless_batch = True
+
+    def drag(self, x: Array) -> Any:
+        """F_r / M_h (m/s^2) at the state x (n,) or states (B, n)."""
+        return self.p.drag(x[..., 0]) / self.p.mass
+
+    def act(self, obs: Array) -> Array:
+        return self.qp(obs[: self.n])
+
+    def act_batch(self, obs: Array) -> Array:
+        return self.qp.solve_batch(obs[:, : self.n])[0]
+
+    def desired_acceleration(self, obs: Array, u: Array) -> float:
+        """a_h* = u - F_r / M_h (6.68), m/s^2."""
+        return float(u[0] - self.drag(obs[: self.n]))

@@ -119,7 +119,7 @@ class NativeVecEnv(VecEnv):
             cost_sum[rows] += cost
             steps[rows] += 1
             trunc = (
-                self.base._k[rows] >= self.max_episode_steps
+                self.base.elapsed_steps[rows] >= self.max_episode_steps
                 if self.max_episode_steps is not None
                 else np.zeros(rows.size, dtype=bool)
             )

@@ -1,0 +1,1 @@
+"""The ``shieldgym`` commands, one module each; :mod:`training.cli` parses their arguments."""

@@ -1,0 +1,131 @@
+"""``shieldgym compare``: nominal laws and learned policies side by side, with and without the shield.
+
+For a training run's folder: the learned policy with the shield and without
+it, the config's nominal law (``baseline``) alone and with the shield, each
+under the nominal and the "real" (perturbed) dynamics, and optionally a sweep
+of one plant parameter (``--sweep NAME=F1,F2``: the parameter times each
+factor, the shield and the nominal law keeping the nominal model). The table (Markdown and
+CSV) gives the mean and standard deviation of the return, the tracking RMSE,
+the failure rate (share of episodes with any violation), the mean violating
+plant steps per episode, the worst barrier value, the intervention rate
+(interventions per plant step) and the mean correction norm. Figures: learning
+curves (return and cumulative violations against timesteps, for this run and,
+if given, an unshielded one) and a trajectory overlay of the policies.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import yaml
+from tqdm import tqdm
+
+from safe_envs.errors import ParameterError
+from training.builders import baseline_env, learned_env
+from training.configs import TrainConfig
+from training.report import comparison_figures, write_table
+from training.rollout import Actor, model_actor, policy_actor, run_episodes, summarize
+from training.sb3.algorithms import ALGOS, load_obs_rms
+
+__all__ = ["compare", "COMPARE_HEADER"]
+
+COMPARE_HEADER = (
+    "policy",
+    "dynamics",
+    "return (mean)",
+    "return (std)",
+    "tracking RMSE",
+    "failure rate",
+    "violating steps / episode",
+    "worst h",
+    "intervention rate",
+    "mean correction",
+)
+
+
+def _label(dynamics: Any) -> str:
+    if isinstance(dynamics, str):
+        return "real" if dynamics == "perturbed" else "nominal"
+    return f"{dynamics[0]} x{dynamics[1]:g}"
+
+
+def _baseline(cfg: TrainConfig, dynamics: Any, shielded: bool) -> tuple[gym.Env, Actor]:
+    env, policy = baseline_env(cfg, dynamics, shielded)
+    return env, policy_actor(policy)
+
+
+def _repeat(env: gym.Env) -> int:
+    """The env's action repeat (1 without an ActionRepeat wrapper)."""
+    try:
+        return int(env.get_wrapper_attr("k"))
+    except AttributeError:
+        return 1
+
+
+def compare(
+    run_dir: Path,
+    episodes: int = 5,
+    out: Path | None = None,
+    unshielded_dir: Path | None = None,
+    progress: bool = True,
+    sweep: tuple[str, list[float]] | None = None,
+) -> list[list[str]]:
+    """Evaluate the policies of a training run and write the table and figures.
+
+    ``sweep = (parameter, factors)`` adds rows with that plant parameter multiplied by each factor.
+    """
+    run_dir = Path(run_dir)
+    cfg_path, model_path = run_dir / "config.yaml", run_dir / "model.zip"
+    for p in (cfg_path, model_path):
+        if not p.exists():
+            raise ParameterError(f"{run_dir} is not a training run: {p.name} is missing (run `shieldgym train` first)")
+    with open(cfg_path) as f:
+        cfg = TrainConfig.from_dict(yaml.safe_load(f), source=str(cfg_path))
+    model = ALGOS[cfg.algo].load(model_path, device="cpu")
+    obs_rms = load_obs_rms(run_dir)
+    out = Path(out) if out is not None else run_dir / "compare"
+    out.mkdir(parents=True, exist_ok=True)
+    jobs: list[tuple[str, str, Callable[[], tuple[gym.Env, Actor]]]] = []
+    dynamics: list[Any] = ["nominal", "perturbed"]
+    if sweep is not None:
+        dynamics += [(sweep[0], float(f)) for f in sweep[1]]
+    for dyn in dynamics:
+        if cfg.shield:
+            jobs.append(
+                ("learned + shield", dyn, lambda d=dyn: (learned_env(cfg, True, d), model_actor(model, obs_rms)))
+            )
+        jobs.append(
+            ("learned, no shield", dyn, lambda d=dyn: (learned_env(cfg, False, d), model_actor(model, obs_rms)))
+        )
+        if cfg.baseline:
+            jobs.append(("nominal law", dyn, lambda d=dyn: _baseline(cfg, d, False)))
+            if cfg.shield:
+                jobs.append(("nominal law + shield", dyn, lambda d=dyn: _baseline(cfg, d, True)))
+    rows, traces = [], {}
+    for name, dyn, make in tqdm(jobs, desc="policies", disable=not progress):
+        env, actor = make()
+        runs = run_episodes(env, actor, episodes, seed=10_000)
+        r = summarize(runs)
+        if dyn == "nominal":
+            traces[name] = (runs[0].limit_ratio.tolist(), env.unwrapped.dt * _repeat(env))
+        label = _label(dyn)
+        rows.append(
+            [
+                name,
+                label,
+                f"{r['return_mean']:.3f}",
+                f"{r['return_std']:.3f}",
+                f"{r['tracking_rmse']:.4g}",
+                f"{r['failure_rate']:.2f}",
+                f"{r['violating_steps']:.1f}",
+                f"{r['worst_h']:.3g}",
+                f"{r['intervention_rate']:.3f}",
+                f"{r['mean_correction']:.3g}",
+            ]
+        )
+    write_table(COMPARE_HEADER, rows, out, "compare")
+    comparison_figures(run_dir, unshielded_dir, traces, out)
+    return rows

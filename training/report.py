@@ -1,0 +1,195 @@
+"""Tables and figures: Markdown/CSV tables, the thesis-style figure of an experiment, the learning curves and
+trajectories of a comparison, the verify report and its histogram. Nothing here runs an env."""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "format_table",
+    "write_table",
+    "experiment_figure",
+    "comparison_figures",
+    "format_verify_report",
+    "write_verify_report",
+]
+
+
+def format_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    """A Markdown table with aligned columns."""
+    widths = [max(len(str(c)) for c in col) for col in zip(header, *rows)]
+
+    def line(cells: Sequence[str]) -> str:
+        return "| " + " | ".join(str(c).ljust(w) for c, w in zip(cells, widths)) + " |"
+
+    sep = "|" + "|".join("-" * (w + 2) for w in widths) + "|"
+    return "\n".join([line(header), sep, *(line(r) for r in rows)])
+
+
+def write_table(
+    header: Sequence[str], rows: Sequence[Sequence[str]], out: Path, stem: str, notes: Sequence[str] = ()
+) -> tuple[Path, Path]:
+    """``out/<stem>.md`` (the Markdown table, then ``notes`` as a list) and ``out/<stem>.csv``."""
+    out.mkdir(parents=True, exist_ok=True)
+    md = out / f"{stem}.md"
+    lines = [format_table(header, rows)] + ([""] + [f"* {n}" for n in notes] if notes else [])
+    md.write_text("\n".join(lines) + "\n")
+    path = out / f"{stem}.csv"
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(header)
+        w.writerows(rows)
+    return md, path
+
+
+def experiment_figure(r: Any) -> Any:
+    """The figure of a thesis experiment's run ``r`` (a :class:`training.commands.reproduce.Result`: its
+    traces ``t``, ``ratio``, ``u``, ``h``, its ``labels``, ``outcome`` and ``experiment``), in the thesis's
+    style: the limited quantity against its bound, the applied actions with their bounds, the safety
+    barriers' values; every panel names its quantity and unit, multi-line panels have a legend, and the time
+    from which the outcome is judged (the shield's activation) is drawn and labelled."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    lab = r.labels
+    fig = Figure(figsize=(8, 7.5), dpi=100, layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(3, 1, sharex=True)
+    e = r.experiment
+    axes[0].plot(r.t, r.ratio, "b-", lw=1, label=lab.get("limit", "limited quantity / bound"))
+    axes[0].axhline(1.0, color="r", ls="--", lw=1, label="bound")
+    axes[0].set_ylabel(lab.get("limit", "limited quantity / bound (-)"), fontsize=8)
+    u = np.atleast_2d(r.u.T).T if r.u.ndim == 1 else r.u
+    names = lab.get("actions") or [f"u_{i + 1}" for i in range(u.shape[1])]
+    for i in range(u.shape[1]):
+        axes[1].plot(r.t, u[:, i], lw=1, label=names[i] if i < len(names) else f"u_{i + 1}")
+    for k, (lo, hi) in enumerate(zip(lab.get("low", []), lab.get("high", []))):
+        for v in (lo, hi):
+            axes[1].axhline(v, color="0.4", ls="--", lw=0.8, label="action bounds" if k == 0 and v == lo else None)
+    axes[1].set_ylabel("applied action" + (f" ({_unit(names[0])})" if len(set(map(_unit, names))) == 1 else ""))
+    h = np.atleast_2d(r.h.T).T if r.h.ndim == 1 else r.h
+    bnames = lab.get("barriers") or [f"h_{i + 1}" for i in range(h.shape[1])]
+    for i in range(h.shape[1]):
+        axes[2].plot(r.t, h[:, i], lw=1, label=bnames[i] if i < len(bnames) else f"h_{i + 1}")
+    axes[2].axhline(0.0, color="r", ls="--", lw=1, label="h = 0")
+    axes[2].set_ylabel(f"h(x) ({lab.get('barrier_unit', '-')})")
+    axes[2].set_xlabel("t (s)")
+    for ax in axes:
+        if e.evaluate_after > 0:
+            ax.axvline(e.evaluate_after, color="k", ls=":", lw=1, label="shield on, outcome judged from here")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right", fontsize=7)
+    fig.suptitle(f"{e.title} ({e.section}): {r.outcome}, thesis {e.thesis_outcome}", fontsize=9)
+    return fig
+
+
+def _unit(label: str) -> str:
+    """The unit in a label "name (unit)" ("-" when none)."""
+    return label.rsplit("(", 1)[1].rstrip(")") if label.endswith(")") and "(" in label else "-"
+
+
+def _monitor_curves(run_dir: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(timesteps, episode returns, cumulative violating plant steps) from a run's Monitor CSVs."""
+    rows: list[dict[str, str]] = []
+    for p in sorted((run_dir / "monitor").glob("*.monitor.csv")):
+        with open(p) as f:
+            next(f)  # the JSON header line of SB3's Monitor
+            rows.extend(csv.DictReader(f))
+    if not rows:
+        return np.zeros(0), np.zeros(0), np.zeros(0)
+    rows.sort(key=lambda r: float(r["t"]))
+    steps = np.cumsum([float(r["l"]) for r in rows])
+    returns = np.array([float(r["r"]) for r in rows])
+    cost = np.array([float(r.get("episode_cost") or 0.0) for r in rows])
+    return steps, returns, np.cumsum(cost)
+
+
+def comparison_figures(run_dir: Path, unshielded_dir: Path | None, traces: dict[str, Any], out: Path) -> None:
+    """``learning_curves.png`` (return and cumulative violations against timesteps, from the Monitor CSVs of
+    ``run_dir`` and ``unshielded_dir``) and ``trajectories.png`` (each policy's limited quantity over its
+    bound, ``traces``: name -> (trace, dt))."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(8, 6), dpi=100)
+    FigureCanvasAgg(fig)
+    ax1, ax2 = fig.subplots(2, 1, sharex=True)
+    for label, d in (("this run (shielded)", run_dir), ("unshielded run", unshielded_dir)):
+        if d is None:
+            continue
+        s, r, c = _monitor_curves(Path(d))
+        ax1.plot(s, r, label=label)
+        ax2.plot(s, c, label=label)
+    ax1.set_ylabel("episode return")
+    ax2.set_ylabel("cumulative violating steps")
+    ax2.set_xlabel("agent timesteps")
+    ax1.legend(fontsize=8)
+    fig.savefig(out / "learning_curves.png")
+    fig = Figure(figsize=(8, 4), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    for name, (trace, dt) in traces.items():
+        ax.plot(np.arange(1, len(trace) + 1) * dt, trace, label=name, lw=1)
+    ax.axhline(1.0, color="r", ls="--", lw=1)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("limited quantity / bound")
+    ax.legend(fontsize=8)
+    fig.savefig(out / "trajectories.png")
+
+
+def format_verify_report(r: dict[str, Any]) -> str:
+    """A verify report as Markdown."""
+    w = r["worst_episode"]
+    agents = ", ".join(f"{k}: {v}" for k, v in r["agents"].items())
+    lines = [
+        f"# verify: {r['env']} with the {r['shield']['type']} shield",
+        "",
+        "| quantity | value |",
+        "|---|---|",
+        f"| episodes ({r['episode_seconds']} s each) | {r['episodes']} ({agents}) |",
+        f"| parameter mismatch (factors) | {r['mismatch'] or 'none'} |",
+        f"| episodes with a violation | {r['episodes_with_violation']} |",
+        f"| violation rate | {r['violation_rate']:.3g} (95 % upper bound {r['violation_rate_upper_95']:.3g}) |",
+        f"| violating plant steps | {r['violating_steps']} |",
+        f"| infeasible steps (episodes) | {r['infeasible_steps']} ({r['episodes_with_infeasible_steps']}) |",
+        f"| initial states redrawn (outside the certified set) | {r.get('initial_state_redraws', 0)} |",
+        f"| worst margin | {r['worst_margin']:.4g} |",
+        f"| worst episode | seed {w['seed']}, agent {w['agent']}, params {w['params'] or 'nominal'} |",
+        "",
+        "| agent | episodes | with a violation | 95 % upper bound | infeasible steps | worst margin |",
+        "|---|---|---|---|---|---|",
+    ]
+    for a, v in r["by_agent"].items():
+        lines.append(
+            f"| {a} | {v['episodes']} | {v['episodes_with_violation']} | {v['violation_rate_upper_95']:.3g} | "
+            f"{v['infeasible_steps']} | {v['worst_margin']:.4g} |"
+        )
+    return "\n".join(lines)
+
+
+def write_verify_report(report: dict[str, Any], res: dict[str, Any], out: Path) -> None:
+    """``report.json``, ``report.md`` and the histogram of the episodes' worst margins ``worst_margins.png``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
+    (out / "report.md").write_text(format_verify_report(report) + "\n")
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.hist(res["worst"], bins=60, color="tab:blue")
+    ax.axvline(0.0, color="r", ls="--", lw=1, label="h = 0 (the limit)")
+    ax.set_xlabel("worst margin of the episode, min_t h")
+    ax.set_ylabel("episodes")
+    ax.set_title(f"{report['env'].split('/')[-1]}, {report['shield']['type']}: {report['episodes']} episodes")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "worst_margins.png", dpi=120)
+    plt.close(fig)
