@@ -48,6 +48,7 @@ lint: venv
 	$(BIN)/ruff check safe_envs shields training tests benchmarks
 	$(BIN)/ruff format --check safe_envs shields training tests benchmarks
 	$(BIN)/lint-imports
+	$(BIN)/mypy
 
 bench: venv
 	$(BIN)/python benchmarks/env_step.py

@@ -22,16 +22,15 @@ from functools import lru_cache
 from typing import Any, ClassVar
 
 import numpy as np
-import numpy.typing as npt
 import sympy as sp
 
 from safe_envs.base import resolve_params
 from safe_envs.cruise_common import CruiseEnv, CruiseScenario, headway_barrier, v_h, v_l, x_r
 from safe_envs.model import ControlAffineModel, Dynamics
+from safe_envs.types import Array
 
 __all__ = ["VehicleParams", "AdaptiveCruiseEnv", "upper_level_model"]
 
-Array = npt.NDArray[np.float64]
 
 u_acc = sp.Symbol("u", real=True)
 

@@ -24,10 +24,9 @@ import scipy.linalg
 import sympy as sp
 
 from safe_envs.errors import ParameterError
+from safe_envs.types import Array
 
 __all__ = ["BackupLaw", "lqr_gain", "dlqr_gain"]
-
-Array = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True)

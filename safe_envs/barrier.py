@@ -27,10 +27,10 @@ import sympy as sp
 from safe_envs.errors import ParameterError, RelativeDegreeError, is_real
 from safe_envs.kernels import batch_function
 from safe_envs.model import ControlAffineModel, compile_scalar_tuple, compile_vector, state_array
+from safe_envs.types import Array
 
 __all__ = ["Barrier", "BarrierDerivatives", "margin"]
 
-Array = npt.NDArray[np.float64]
 
 _ZERO_PROBES = 8
 

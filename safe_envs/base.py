@@ -35,10 +35,12 @@ from safe_envs.errors import ActionError, ParameterError, action_array, is_integ
 from safe_envs.integrators import rk4
 from safe_envs.kernels import batch_function
 from safe_envs.model import ControlAffineModel, Dynamics, compile_scalar_tuple
+from safe_envs.types import Array, BoolArray
 
 __all__ = [
     "SafeControlEnv",
     "PlantViews",
+    "plant_of",
     "replace_params",
     "check_param_names",
     "check_param_sign",
@@ -47,7 +49,6 @@ __all__ = [
     "DYNAMICS",
 ]
 
-Array = npt.NDArray[np.float64]
 P = TypeVar("P")
 
 DYNAMICS = ("nominal", "perturbed")
@@ -143,17 +144,30 @@ class SafeControlEnv(PlantViews, gym.Env[Array, Array]):
         (``model`` and ``"measured_state"`` for every plant whose ``model`` takes the actions).
     ``t``
         time in seconds since reset.
+    ``params``, ``nominal_params``
+        the integrated plant's parameters and the nominal model's (frozen dataclasses of the plant).
+    ``initial_state_mode``
+        ``"thesis"`` or ``"random"`` (the ``initial_state`` argument).
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 30}
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 30}
+    # (every plant's spaces are boxes of float64)
+    action_space: gym.spaces.Box  # type: ignore[assignment]
+    observation_space: gym.spaces.Box  # type: ignore[assignment]
 
     #: names of the reference signals appended to the observation
     reference_names: ClassVar[tuple[str, ...]] = ()
     #: names of observations between the measured state and the reference
-    extra_observation_names: ClassVar[tuple[str, ...]] = ()
-    #: the plant's :class:`Dynamics` builder from its parameter dataclass (the vector env compiles
-    #: it once with the parameters as arguments)
-    true_dynamics: ClassVar[Callable[[Any], Dynamics]]
+    extra_observation_names: tuple[str, ...] = ()
+    #: the plant's :class:`Dynamics` builder from its parameter dataclass, a ``staticmethod`` (the vector env
+    #: compiles it once with the parameters as arguments)
+    true_dynamics: ClassVar[staticmethod[[Any], Dynamics]]
+    #: the parameters that are integrated (the plant's frozen parameter dataclass: nominal or perturbed)
+    params: Any
+    #: the parameters the nominal ``model`` is built with (what laws and shields may know)
+    nominal_params: Any
+    #: the initial state of an episode: ``"thesis"`` (the thesis's) or ``"random"`` (uniform in :meth:`initial_box`)
+    initial_state_mode: str = "thesis"
     #: the view (``"measured_state"`` or ``"state"``) that is the state of :attr:`action_model`
     action_state: ClassVar[str] = "measured_state"
     #: what :meth:`limit_ratio` measures, with its unit (figures' labels)
@@ -232,7 +246,7 @@ class SafeControlEnv(PlantViews, gym.Env[Array, Array]):
 
     def _initial_state(self, options: Mapping[str, Any]) -> Array:
         """The initial state of an episode, drawn from :attr:`np_random` (the batch hook on one generator)."""
-        return self.initial_state_batch([self.np_random], options)[0]  # type: ignore[no-any-return]
+        return self.initial_state_batch([self.np_random], options)[0]
 
     def initial_state_batch(self, rngs: Sequence[np.random.Generator], options: Mapping[str, Any]) -> Array:
         """The initial states (B, n) of B episodes, episode ``i`` drawn from ``rngs[i]`` exactly as
@@ -240,7 +254,7 @@ class SafeControlEnv(PlantViews, gym.Env[Array, Array]):
         or :meth:`_initial_state` once per generator)."""
         box = self.initial_box()
         if box is not None:
-            return initial_states_option(options, *box, rngs, self.initial_state_mode)  # type: ignore[attr-defined]
+            return initial_states_option(options, *box, rngs, self.initial_state_mode)
         if type(self)._initial_state is SafeControlEnv._initial_state:
             raise NotImplementedError(f"{type(self).__name__} defines neither initial_box nor _initial_state")
         saved, out = self._np_random, []
@@ -306,7 +320,7 @@ class SafeControlEnv(PlantViews, gym.Env[Array, Array]):
 
     def derivative_batch(self, t: Array, x: Array, u: Array, x_dot: Any) -> Array:
         """Batched :meth:`_derivative`; ``x_dot(x, u)`` is the true model with each env's parameters."""
-        return x_dot(x, u)  # type: ignore[no-any-return]
+        return x_dot(x, u)
 
     #: time-varying signals in :meth:`_derivative` (SymPy symbols), valued by :meth:`signals_batch`
     derivative_signals: ClassVar[tuple[sp.Symbol, ...]] = ()
@@ -341,19 +355,19 @@ class SafeControlEnv(PlantViews, gym.Env[Array, Array]):
         (None: this env's); a plant whose reward reads a true parameter overrides this hook and uses
         them (the default reward reads none)."""
         if self.reward_kernel is not None:
-            return self.reward_kernel(x, u, ref)[:, 0]  # type: ignore[no-any-return]
-        r = np.asarray(self._reward(tuple(x.T), tuple(u.T), tuple(ref.T)), dtype=np.float64)  # type: ignore[arg-type]
+            return self.reward_kernel(x, u, ref)[:, 0]
+        r = np.asarray(self._reward(tuple(x.T), tuple(u.T), tuple(ref.T)), dtype=np.float64)
         return _fresh(r, x.shape[0])
 
     @functools.cached_property
     def reward_kernel(self) -> Callable[..., Array] | None:
         """:func:`traced_reward` of this plant's reward (traced on the first batched reward)."""
-        m = int(np.prod(self.action_space.shape))  # type: ignore[arg-type]
+        m = int(np.prod(self.action_space.shape))
         return traced_reward(self._reward, self.true_model.n, m, len(self.reference_names))
 
-    def terminated_batch(self, x: Array, params: Mapping[str, Array] | None = None) -> Array:
+    def terminated_batch(self, x: Array, params: Mapping[str, Array] | None = None) -> BoolArray:
         """Batched :meth:`_terminated`, shape (N,) of bool; ``params`` as for :meth:`reward_batch`."""
-        d = np.asarray(self._terminated(tuple(x.T)), dtype=bool)  # type: ignore[arg-type]
+        d = np.asarray(self._terminated(tuple(x.T)), dtype=bool)
         return _fresh(d, x.shape[0])
 
     # ------------------------------------------------------------- helpers
@@ -375,7 +389,7 @@ class SafeControlEnv(PlantViews, gym.Env[Array, Array]):
         return np.array(self._barrier_tuple(xs))
 
     def _barrier_tuple(self, xs: tuple[float, ...]) -> tuple[float, ...]:
-        return self._barrier_fn(*xs[: self.model.n])  # type: ignore[no-any-return]
+        return self._barrier_fn(*xs[: self.model.n])
 
     def _integrate(self, xs: tuple[float, ...], us: tuple[float, ...]) -> tuple[float, ...]:
         """RK4 over one control period, input held (zero-order hold)."""
@@ -436,7 +450,7 @@ class SafeControlEnv(PlantViews, gym.Env[Array, Array]):
         terminated = self._terminated(xs)
         return self._obs(), reward, terminated, False, self._info(saturated)
 
-    def render(self) -> Array | None:  # type: ignore[override]
+    def render(self) -> npt.NDArray[np.uint8] | None:
         if self.render_mode != "rgb_array":
             return None
         from safe_envs.rendering import render_figure
@@ -514,7 +528,7 @@ def initial_states_option(
         return np.tile(default, (n, 1))
     if mode == "random":
         draws = np.array([rng.random(default.size) for rng in rngs]).reshape(n, default.size)
-        return low + (high - low) * draws  # type: ignore[no-any-return]
+        return low + (high - low) * draws
     raise ParameterError(f"initial_state must be 'thesis' or 'random', got {mode!r}")
 
 
@@ -540,3 +554,12 @@ def resolve_params(
     nominal = replace_params(default, nominal_params)
     true = nominal.perturbed() if dynamics == "perturbed" else nominal  # type: ignore[attr-defined]
     return nominal, replace_params(true, params)
+
+
+def plant_of(env: gym.Env) -> SafeControlEnv:
+    """The :class:`SafeControlEnv` under ``env``'s wrappers (``env.unwrapped``); a :class:`ParameterError`
+    when ``env`` is not one of the package's plants."""
+    base = env.unwrapped
+    if not isinstance(base, SafeControlEnv):
+        raise ParameterError(f"this needs one of the safe_envs plants, got {type(base).__name__} ({env})")
+    return base

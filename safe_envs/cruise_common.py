@@ -35,10 +35,10 @@ from safe_envs.backup import BackupLaw
 from safe_envs.barrier import Barrier
 from safe_envs.base import SafeControlEnv
 from safe_envs.errors import ParameterError, is_real
+from safe_envs.types import Array
 
 __all__ = ["CruiseScenario", "SCENARIOS", "CruiseEnv", "headway_barrier", "v_h", "x_r", "v_l"]
 
-Array = npt.NDArray[np.float64]
 
 v_h, x_r, v_l = sp.symbols("v_h x_r v_l", real=True)
 a_l = sp.Symbol("a_l", real=True)  # the leader's acceleration, m/s^2: a signal of time in the derivative
@@ -49,11 +49,11 @@ TIME_HEADWAY = 1.8  # s, tau_th
 def _leader_speed_at(ts: Array, vs: Array, ti: float) -> float:
     """The scalar :meth:`CruiseScenario.leader_speed` at time ``ti``: linear between breakpoints."""
     if ti <= ts[0]:
-        return vs[0]  # type: ignore[no-any-return]
+        return vs[0]
     for j in range(ts.shape[0] - 1):
         if ts[j] <= ti < ts[j + 1]:
-            return vs[j] + (vs[j + 1] - vs[j]) * (ti - ts[j]) / (ts[j + 1] - ts[j])  # type: ignore[no-any-return]
-    return vs[-1]  # type: ignore[no-any-return]
+            return vs[j] + (vs[j + 1] - vs[j]) * (ti - ts[j]) / (ts[j + 1] - ts[j])
+    return vs[-1]
 
 
 @numba.njit(cache=True)
@@ -275,7 +275,7 @@ class CruiseEnv(SafeControlEnv):
         d = x_dot(x, u)
         d[:, 2] += self.scenario.leader_accel_batch(t)
         d[:, 0] = np.where((x[:, 0] <= 0.0) & (d[:, 0] < 0.0), 0.0, d[:, 0])
-        return d  # type: ignore[no-any-return]
+        return d
 
     derivative_signals = (a_l,)
 
@@ -292,10 +292,10 @@ class CruiseEnv(SafeControlEnv):
 
     def post_integrate_batch(self, x: Array, t_next: Array) -> Array:
         ts, vs = self.scenario._breakpoints
-        return _after_period(x, ts, vs, np.ascontiguousarray(t_next, dtype=np.float64))  # type: ignore[no-any-return]
+        return _after_period(x, ts, vs, np.ascontiguousarray(t_next, dtype=np.float64))
 
     def reward_batch(self, x: Array, u: Array, ref: Array, params: Mapping[str, Array] | None = None) -> Array:
-        return _speed_rewards(x, ref)  # type: ignore[no-any-return]
+        return _speed_rewards(x, ref)
 
     def _reward(self, x: tuple[float, ...], u: tuple[float, ...], ref: tuple[float, ...]) -> float:
         e = (x[0] - ref[0]) / max(ref[0], 1.0)

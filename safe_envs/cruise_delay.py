@@ -25,17 +25,16 @@ from typing import Any, ClassVar
 
 import numba
 import numpy as np
-import numpy.typing as npt
 import sympy as sp
 
 from safe_envs.base import check_dt, resolve_params
 from safe_envs.cruise_common import CruiseEnv, CruiseScenario, headway_barrier, v_h, v_l, x_r
 from safe_envs.errors import ParameterError, is_real
 from safe_envs.model import ControlAffineModel, Dynamics
+from safe_envs.types import Array
 
 __all__ = ["ThrottleVehicleParams", "CruiseDelayEnv", "throttle_model"]
 
-Array = npt.NDArray[np.float64]
 u_th = sp.Symbol("u_th", real=True)
 
 

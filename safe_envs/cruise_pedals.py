@@ -28,17 +28,16 @@ from functools import lru_cache
 from typing import Any, ClassVar
 
 import numpy as np
-import numpy.typing as npt
 import sympy as sp
 
 from safe_envs.adaptive_cruise import VehicleParams, drag_expr, upper_level_model
 from safe_envs.base import resolve_params
 from safe_envs.cruise_common import CruiseEnv, CruiseScenario, headway_barrier, v_h, v_l, x_r
 from safe_envs.model import ControlAffineModel, Dynamics
+from safe_envs.types import Array
 
 __all__ = ["PedalVehicleParams", "AdaptiveCruisePedalsEnv", "pedal_model"]
 
-Array = npt.NDArray[np.float64]
 a_th, a_br = sp.symbols("a_th a_br", real=True)
 u_th, u_br = sp.symbols("u_th u_br", real=True)
 
@@ -204,7 +203,7 @@ class AdaptiveCruisePedalsEnv(CruiseEnv):
         return float(self._derivative(self.t, self._xs, self._u_applied)[0])
 
     def extra_obs_batch(self, t: Array, x: Array, u_applied: Array, memory: dict[str, Array], deriv: Any) -> Array:
-        return deriv(t, x, u_applied)[:, :1]  # type: ignore[no-any-return]
+        return deriv(t, x, u_applied)[:, :1]
 
     def _extra_obs(self) -> tuple[float, ...]:
         return (self.acceleration,)

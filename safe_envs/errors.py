@@ -8,9 +8,12 @@ specific class or the builtin (``except ValueError`` catches a
 from __future__ import annotations
 
 import numbers
+from typing import TypeGuard
 
 import numpy as np
 import numpy.typing as npt
+
+from safe_envs.types import Array
 
 __all__ = [
     "ShieldgymError",
@@ -41,12 +44,12 @@ class RelativeDegreeError(ShieldgymError, ValueError):
     """A barrier has no (or the wrong) relative degree with respect to a model."""
 
 
-def is_real(v: object) -> bool:
+def is_real(v: object) -> TypeGuard[float]:
     """A real number given as a Python or NumPy scalar (``np.float32``, ``np.int64`` included), not a bool."""
     return isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
 
 
-def is_integer(v: object) -> bool:
+def is_integer(v: object) -> TypeGuard[int]:
     """An integer given as a Python or NumPy scalar (``np.int64`` included), not a bool."""
     return isinstance(v, numbers.Integral) and not isinstance(v, (bool, np.bool_))
 
@@ -60,7 +63,7 @@ def unknown_names(kind: str, given: object, allowed: object) -> ParameterError:
 
 def float_array(
     value: npt.ArrayLike, what: str, must: str = "must be numbers", error: type[ShieldgymError] = ParameterError
-) -> npt.NDArray[np.float64]:
+) -> Array:
     """``value`` as a float array; a value that is not real numbers (a string, a bool, a complex number, None,
     a ragged list) raises ``error``: "``what`` ``must``, got ``value``"."""
     if type(value) is np.ndarray and value.dtype == np.float64:
@@ -74,6 +77,6 @@ def float_array(
         raise error(f"{what} {must}, got {value!r} ({type(value).__name__})") from e
 
 
-def action_array(action: npt.ArrayLike, what: str = "action") -> npt.NDArray[np.float64]:
+def action_array(action: npt.ArrayLike, what: str = "action") -> Array:
     """``action`` as a float array; one that is not numbers raises :class:`ActionError` naming it."""
     return float_array(action, what, error=ActionError)

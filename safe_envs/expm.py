@@ -16,9 +16,10 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
+from safe_envs.types import Array
+
 __all__ = ["expm_batch"]
 
-Array = npt.NDArray[np.float64]
 
 #: the largest 1-norm for which the Pade approximant of each degree is accurate to double precision
 _THETA = (1.495585217958292e-2, 2.539398330063230e-1, 9.504178996162932e-1, 2.097847961257068e0, 5.371920351148152e0)
@@ -148,4 +149,4 @@ def expm_batch(A: npt.ArrayLike) -> Array:
         out[good] = expm_batch(A[good])
         return out
     n = A.shape[-1]
-    return _expm_many(np.ascontiguousarray(A.reshape(-1, n, n))).reshape(A.shape)  # type: ignore[no-any-return]
+    return _expm_many(np.ascontiguousarray(A.reshape(-1, n, n))).reshape(A.shape)

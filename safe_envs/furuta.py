@@ -36,7 +36,6 @@ from functools import lru_cache
 from typing import Any, ClassVar
 
 import numpy as np
-import numpy.typing as npt
 import sympy as sp
 
 from safe_envs.barrier import symmetric_limit
@@ -44,10 +43,10 @@ from safe_envs.base import check_choice, resolve_params
 from safe_envs.model import ControlAffineModel, Dynamics
 from safe_envs.pendulum_common import AngleLimitedEnv
 from safe_envs.scenarios import PulseReference, make_pulse_reference, pulses_batch
+from safe_envs.types import Array
 
 __all__ = ["FurutaParams", "FurutaPendulumEnv", "furuta_model", "STATES", "INPUTS"]
 
-Array = npt.NDArray[np.float64]
 
 theta0, theta1, theta0_dot, theta1_dot = sp.symbols("theta0 theta1 theta0_dot theta1_dot", real=True)
 pwm = sp.Symbol("pwm", real=True)

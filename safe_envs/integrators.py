@@ -4,12 +4,10 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 
-import numpy as np
-import numpy.typing as npt
+from safe_envs.types import Array
 
 __all__ = ["rk4", "rk4_batch"]
 
-Array = npt.NDArray[np.float64]
 Deriv = Callable[[float, Sequence[float], Sequence[float]], Sequence[float]]
 
 

@@ -30,6 +30,7 @@ import sympy as sp
 from sympy.printing.pycode import PythonCodePrinter
 
 from safe_envs.errors import ParameterError
+from safe_envs.types import Array
 
 __all__ = [
     "batch_function",
@@ -43,7 +44,6 @@ __all__ = [
     "names",
 ]
 
-Array = npt.NDArray[np.float64]
 
 _counter = itertools.count()
 
@@ -287,7 +287,7 @@ def affine_map(M: Array, x: npt.ArrayLike, c: npt.ArrayLike | None = None) -> Ar
         x = x.reshape(-1, n)
         cs = np.broadcast_to(cs if c is not None else cs[0], lead + (k,)).reshape(-1, k)
     out = _affine_rows(M, x, cs if cs.ndim == 2 else cs[None, :])
-    return out.reshape(lead + (k,))  # type: ignore[no-any-return]
+    return out.reshape(lead + (k,))
 
 
 @numba.njit(cache=True)

@@ -49,10 +49,10 @@ from safe_envs.base import SafeControlEnv, check_choice, initial_states_option, 
 from safe_envs.errors import ParameterError, is_real
 from safe_envs.kernels import batch_function
 from safe_envs.model import ControlAffineModel, Dynamics, compile_scalar_tuple, compile_vector, zoh
+from safe_envs.types import Array, BoolArray
 
 __all__ = ["MaglevParams", "MaglevEnv", "maglev_model", "maglev_outputs", "STATES", "INPUTS"]
 
-Array = npt.NDArray[np.float64]
 
 x_v, theta_p, theta_r, x_v_dot, theta_p_dot, theta_r_dot = sp.symbols(
     "x_v theta_p theta_r x_v_dot theta_p_dot theta_r_dot", real=True
@@ -321,15 +321,15 @@ class MaglevEnv(SafeControlEnv):
         """The true plate positions (B, 3) of states (B, 6), m: with each env's arm lengths when ``params``
         (each env's true parameters by name) is given, else this env's."""
         if params is None:
-            return _outputs_fn(self.params)(x)  # type: ignore[no-any-return]
+            return _outputs_fn(self.params)(x)
         lengths = np.stack([params[str(s)] for s in GEOMETRY], axis=1)
-        return _outputs_of_geometry()(np.ascontiguousarray(x), lengths)  # type: ignore[no-any-return]
+        return _outputs_of_geometry()(np.ascontiguousarray(x), lengths)
 
     def reward_batch(self, x: Array, u: Array, ref: Array, params: Mapping[str, Array] | None = None) -> Array:
         e = ((self._outputs_batch(x, params) - ref) / self.nominal_params.r_b) ** 2
         return -(e[:, 0] + e[:, 1] + e[:, 2]) - 1e-8 * (u[:, 0] * u[:, 0] + u[:, 1] * u[:, 1] + u[:, 2] * u[:, 2])
 
-    def terminated_batch(self, x: Array, params: Mapping[str, Array] | None = None) -> Array:
+    def terminated_batch(self, x: Array, params: Mapping[str, Array] | None = None) -> BoolArray:
         r = np.abs(self._outputs_batch(x, params))
         return ~np.all(np.isfinite(x), axis=1) | np.any((r < 0.005) | (r > 0.25), axis=1)
 

@@ -26,6 +26,7 @@ import sympy as sp
 from safe_envs.errors import ParameterError, float_array
 from safe_envs.expm import expm_batch
 from safe_envs.kernels import batch_function, rk4_function
+from safe_envs.types import Array
 
 __all__ = [
     "ControlAffineModel",
@@ -35,8 +36,6 @@ __all__ = [
     "compile_scalar_tuple",
     "state_array",
 ]
-
-Array = npt.NDArray[np.float64]
 
 
 def _states_only(exprs: Sequence[sp.Expr], states: Sequence[sp.Symbol], inputs: Sequence[sp.Symbol], what: str) -> None:
@@ -124,7 +123,7 @@ def compile_scalar_tuple(exprs: Sequence[sp.Expr], args: Sequence[sp.Symbol]) ->
     Used on the hot path of a single environment step: ``fn(*floats)`` returns a
     tuple of floats.
     """
-    return sp.lambdify(list(args), tuple(exprs), modules="math", cse=True)  # type: ignore[no-any-return]
+    return sp.lambdify(list(args), tuple(exprs), modules="math", cse=True)
 
 
 class Dynamics(NamedTuple):
@@ -385,7 +384,7 @@ class ControlAffineModel:
 
     def x_dot_fast(self, x: Sequence[float], u: Sequence[float]) -> tuple[float, ...]:
         """Scalar hot path: floats in, tuple of floats out (no validation)."""
-        return self._c.x_dot_scalar(*x, *u)  # type: ignore[no-any-return]
+        return self._c.x_dot_scalar(*x, *u)
 
     def linearize(self, x0: npt.ArrayLike, u0: npt.ArrayLike | None = None) -> tuple[Array, Array]:
         r"""Exact Jacobians :math:`A = \partial \dot x/\partial x`, :math:`B = \partial \dot x/\partial u` at (x0, u0).

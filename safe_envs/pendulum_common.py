@@ -11,6 +11,7 @@ import numpy.typing as npt
 
 from safe_envs.backup import BackupLaw
 from safe_envs.base import SafeControlEnv
+from safe_envs.types import Array
 
 __all__ = ["AngleLimitedEnv"]
 
@@ -57,7 +58,5 @@ class AngleLimitedEnv(SafeControlEnv):
     def _terminated(self, x: tuple[float, ...]) -> bool:
         return abs(x[self.ANGLE_INDEX]) > self.FALLEN_ANGLE
 
-    def terminated_batch(
-        self, x: npt.NDArray[np.float64], params: Mapping[str, npt.NDArray[np.float64]] | None = None
-    ) -> npt.NDArray[np.bool_]:
-        return np.abs(x[:, self.ANGLE_INDEX]) > self.FALLEN_ANGLE  # type: ignore[no-any-return]
+    def terminated_batch(self, x: Array, params: Mapping[str, Array] | None = None) -> npt.NDArray[np.bool_]:
+        return np.abs(x[:, self.ANGLE_INDEX]) > self.FALLEN_ANGLE

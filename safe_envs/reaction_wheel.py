@@ -32,7 +32,6 @@ from functools import lru_cache
 from typing import Any, ClassVar
 
 import numpy as np
-import numpy.typing as npt
 import sympy as sp
 
 from safe_envs.barrier import Barrier, symmetric_limit
@@ -42,10 +41,10 @@ from safe_envs.model import ControlAffineModel, Dynamics
 from safe_envs.pendulum_common import AngleLimitedEnv
 from safe_envs.rendering import circle_patch
 from safe_envs.scenarios import PulseReference, make_pulse_reference, pulses_batch
+from safe_envs.types import Array
 
 __all__ = ["ReactionWheelParams", "ReactionWheelPendulumEnv", "reaction_wheel_model", "STATES", "INPUTS"]
 
-Array = npt.NDArray[np.float64]
 
 alpha, alpha_dot, theta_dot = sp.symbols("alpha alpha_dot theta_dot", real=True)
 pwm = sp.Symbol("pwm", real=True)

@@ -9,6 +9,7 @@ import numpy as np
 import numpy.typing as npt
 
 from safe_envs.errors import ParameterError, is_real
+from safe_envs.types import Array
 
 __all__ = ["PulseReference"]
 
@@ -43,7 +44,7 @@ class PulseReference:
             return 0.0
         return self.amplitude if int(k) % 2 == 0 else -self.amplitude
 
-    def batch(self, t: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    def batch(self, t: npt.ArrayLike) -> Array:
         """The reference at an array of times ``t`` (s): :meth:`__call__` entry by entry, rad."""
         t = np.asarray(t, dtype=np.float64)
         k, phase = np.divmod(t - self.start, self.period)
@@ -52,7 +53,7 @@ class PulseReference:
         return np.where(on, np.where(even, self.amplitude, -self.amplitude), 0.0)
 
 
-def pulses_batch(pulses: PulseReference | None, t: npt.ArrayLike) -> npt.NDArray[np.float64]:
+def pulses_batch(pulses: PulseReference | None, t: npt.ArrayLike) -> Array:
     """``pulses.batch(t)``, zeros when there are no pulses."""
     return np.zeros(np.shape(t)) if pulses is None else pulses.batch(t)
 

@@ -40,10 +40,10 @@ from safe_envs.errors import ActionError, ParameterError, action_array, is_integ
 from safe_envs.integrators import rk4_batch
 from safe_envs.kernels import batch_function, rk4_function, stage_times
 from safe_envs.model import ParametricDynamics
+from safe_envs.types import AnyArray, Array, BoolArray, IntArray
 
 __all__ = ["SafeControlVectorEnv", "make_vector_env", "check_actions", "barrier_values_batch"]
 
-Array = npt.NDArray[np.float64]
 
 AUTORESET = {
     "next_step": AutoresetMode.NEXT_STEP,
@@ -55,7 +55,7 @@ INFO_KEYS = ("cost", "h", "reference", "saturated", "t", "state")
 
 
 @lru_cache(maxsize=32)
-def _parametric(env_cls: type, params: Any) -> ParametricDynamics:
+def _parametric(env_cls: type[SafeControlEnv], params: Any) -> ParametricDynamics:
     return ParametricDynamics(env_cls.true_dynamics, params)
 
 
@@ -80,7 +80,7 @@ def _rk4_kernels(tmpl: SafeControlEnv, dynamics: ParametricDynamics) -> tuple[An
     )
 
 
-class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
+class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, AnyArray]):
     """N plants of one class stepped at once (see the module docstring).
 
     ``t``, ``state`` and ``measured_state`` are those of the scalar env with a
@@ -134,16 +134,16 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         self.model = self.template.model
         self.barriers = self.template.barriers
         self.dt, self.substeps = self.template.dt, self.template.substeps
-        self.dynamics = _parametric(env_cls, self.template.params)  # type: ignore[attr-defined]
-        self._theta_template = np.array(self.dynamics.values(self.template.params))  # type: ignore[attr-defined]
+        self.dynamics = _parametric(env_cls, self.template.params)  # type: ignore[arg-type]  # (a class is hashable)
+        self._theta_template: Array = np.array(self.dynamics.values(self.template.params), dtype=np.float64)
         self._theta = np.tile(self._theta_template, (num_envs, 1))
         self.set_params(**per_env)
         self._kernels = _rk4_kernels(self.template, self.dynamics)
         #: whether the plant acts on the state after each period (the default hook returns it unchanged)
         self._post_integrates = type(self.template).post_integrate_batch is not SafeControlEnv.post_integrate_batch
         self._h = barrier_values_batch(self.barriers)
-        self._low = np.asarray(self.single_action_space.low, dtype=np.float64)  # type: ignore[attr-defined]
-        self._high = np.asarray(self.single_action_space.high, dtype=np.float64)  # type: ignore[attr-defined]
+        self._low = np.asarray(self.single_action_space.low, dtype=np.float64)
+        self._high = np.asarray(self.single_action_space.high, dtype=np.float64)
         n, m = self.template.true_model.n, self.template.true_model.m
         self._x = np.zeros((num_envs, n))
         self._y = np.zeros((num_envs, self.model.n))
@@ -161,7 +161,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         self._info_masks = {f"_{k}": mask for k in INFO_KEYS}
 
     @property
-    def elapsed_steps(self) -> npt.NDArray[np.int64]:
+    def elapsed_steps(self) -> IntArray:
         """The control periods each env has run since its reset, shape (N,) (read-only view)."""
         view = self._k.view()
         view.flags.writeable = False
@@ -193,7 +193,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         #: every env has the template's parameters: integrate its true model, parameters folded in (faster)
         self._shared = bool(np.all(self._theta == self._theta_template))
 
-    def _params_of(self, rows: Array | slice) -> dict[str, Array]:
+    def _params_of(self, rows: IntArray | slice) -> dict[str, Array]:
         """The parameters of the envs ``rows`` by name, (B,) each (for the plant's reward and termination)."""
         return {name: self._theta[rows, self._param_index(name)] for name in self.dynamics.used}
 
@@ -210,12 +210,12 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
     def barrier_values(self, x: Array | None = None) -> Array:
         """Values of the safety barriers at the true states (or at ``x``), shape (N, n_barriers)."""
         xs = self._x if x is None else np.asarray(x, dtype=np.float64)
-        return self._h(xs[:, : self.model.n])  # type: ignore[no-any-return]
+        return self._h(xs[:, : self.model.n])
 
-    def _x_dot(self, x: Array, u: Array, rows: Array | slice = slice(None)) -> Array:
+    def _x_dot(self, x: Array, u: Array, rows: IntArray | slice = slice(None)) -> Array:
         return self.dynamics(x, u, self._theta[rows])
 
-    def _deriv(self, rows: Array | slice = slice(None)) -> Any:
+    def _deriv(self, rows: IntArray | slice = slice(None)) -> Any:
         tmpl = self.template
         return lambda t, x, u: tmpl.derivative_batch(t, x, u, lambda xx, uu: self._x_dot(xx, uu, rows))
 
@@ -261,7 +261,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         if mask.shape != (self.num_envs,):
             raise ParameterError(f"options['reset_mask'] must be {self.num_envs} booleans, got shape {mask.shape}")
         if seed is not None:
-            seeds = [seed + i for i in range(self.num_envs)] if is_integer(seed) else list(seed)
+            seeds: list[int | None] = [seed + i for i in range(self.num_envs)] if is_integer(seed) else list(seed)  # type: ignore[arg-type]
             if len(seeds) != self.num_envs:
                 raise ParameterError(f"seed must be an int or {self.num_envs} seeds, got {len(seeds)}")
             for i in np.flatnonzero(mask):
@@ -270,7 +270,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         self._autoreset[mask] = False
         return self._obs(), self._info()
 
-    def _reset_rows(self, rows: Array, options: Mapping[str, Any]) -> None:
+    def _reset_rows(self, rows: IntArray, options: Mapping[str, Any]) -> None:
         if rows.size == 0:
             return
         tmpl = self.template
@@ -283,24 +283,28 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         self._y[rows] = tmpl.measure_batch(self._x[rows])
         self._ref[rows] = self._reference(self._k[rows])
 
-    def _signals(self, k: Array, h: float) -> Array | None:
+    def _signals(self, k: IntArray, h: float) -> Array | None:
         """The plant's derivative signals at the RK4 stage times of period ``k`` (B,), (B, 3 steps, e); None
         for a plant without signals."""
         e = len(self.template.derivative_signals)
         if e == 0:
             return None
 
-        def values(periods: Array) -> Array:
-            times = stage_times(periods * self.dt, h, self.substeps)
+        def values(periods: IntArray) -> Array:
+            times = stage_times(np.asarray(periods * self.dt, dtype=np.float64), h, self.substeps)
             return self.template.signals_batch(times.reshape(-1)).reshape(times.shape + (e,))
 
         return self._by_period("signals", k, values)
 
-    def _reference(self, k: Array) -> Array:
+    def _reference(self, k: IntArray) -> Array:
         """The references after ``k`` periods (N,)."""
-        return self._by_period("reference", k, lambda periods: self.template.reference_batch(periods * self.dt))
+        return self._by_period(
+            "reference",
+            k,
+            lambda periods: self.template.reference_batch(np.asarray(periods * self.dt, dtype=np.float64)),
+        )
 
-    def _by_period(self, key: str, k: Array, values: Callable[[Array], Array]) -> Array:
+    def _by_period(self, key: str, k: IntArray, values: Callable[[IntArray], Array]) -> Array:
         """``values(k)`` for the periods ``k`` (B,): when episodes are bounded, looked up in a table of every
         period of an episode, built on first use (the same numbers: ``values`` works element by element)."""
         top = self.max_episode_steps
@@ -315,7 +319,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
 
     _ref_constant = False
 
-    def _update_references(self, rows: Array | slice) -> None:
+    def _update_references(self, rows: IntArray | slice) -> None:
         """The references of the envs ``rows`` at their current period (kept when they are the same at every
         period of an episode, as set at reset)."""
         k = self._k[rows]
@@ -323,7 +327,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
             return
         self._ref[rows] = self._reference(k)
 
-    def step_rows(self, actions: npt.ArrayLike, rows: Array) -> tuple[Array, Array]:
+    def step_rows(self, actions: npt.ArrayLike, rows: IntArray) -> tuple[Array, BoolArray]:
         """Advance only the envs ``rows`` (indices) one period; return their rewards and terminations.
 
         No autoreset and no truncation: the building block of :meth:`step` and of
@@ -331,7 +335,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
         """
         tmpl = self.template
         if len(rows) == self.num_envs:  # every env: views, not copies
-            rows = slice(None)  # type: ignore[assignment]
+            rows = slice(None)
         u, self._saturated[rows] = saturate_actions(actions, self.num_envs, self._low, self._high, rows)
         mem = {k: v[rows] for k, v in self._memory.items()}
         ua = tmpl.actuate_batch(u, mem)
@@ -357,12 +361,14 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
             params = None if self._shared else self._params_of(rows)
             return tmpl.reward_batch(x, u, self._ref[rows], params), tmpl.terminated_batch(x, params)
 
-    def step(self, actions: npt.ArrayLike) -> tuple[Array, Array, Array, Array, dict[str, Any]]:
+    def step(self, actions: npt.ArrayLike) -> tuple[Array, Array, BoolArray, BoolArray, dict[str, Any]]:
         n = self.num_envs
         # Every env is stepped (views, no gathers); in next-step mode the envs that ended on the
         # previous step are then reset, and their step's reward and flags are dropped.
         next_step = self.autoreset_mode == AutoresetMode.NEXT_STEP
-        restart = np.flatnonzero(self._autoreset) if next_step and self._autoreset.any() else ()
+        restart = (
+            np.flatnonzero(self._autoreset) if next_step and self._autoreset.any() else np.zeros(0, dtype=np.int64)
+        )
         rewards, terminated = self.step_rows(actions, self._every_row)
         truncated = self._k >= self.max_episode_steps if self.max_episode_steps is not None else np.zeros(n, dtype=bool)
         if len(restart):
@@ -383,7 +389,7 @@ class SafeControlVectorEnv(PlantViews, VectorEnv[Array, Array, Array]):
 
 
 def saturate_actions(
-    actions: npt.ArrayLike, n: int, low: Array, high: Array, rows: Array | slice = slice(None)
+    actions: npt.ArrayLike, n: int, low: Array, high: Array, rows: IntArray | slice = slice(None)
 ) -> tuple[Array, Array]:
     """The actions of the envs ``rows`` (of ``n``) clipped to ``[low, high]``, and whether each was clipped.
 

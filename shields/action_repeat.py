@@ -36,7 +36,8 @@ class ActionRepeat(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorA
         total = 0.0
         costs: list[float] = []
         interventions = infeasible = 0
-        obs, terminated, truncated, info = None, False, False, {}
+        obs, terminated, truncated = None, False, False
+        info: dict[str, Any] = {}
         n = 0
         while n < self.k and not (terminated or truncated):
             n += 1

@@ -28,9 +28,10 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
+from safe_envs.types import Array, IntArray
+
 __all__ = ["STATUS", "solve_qp", "solve_qp_batch", "restore_qp_batch", "solve_one", "restore_one", "max_iter_bound"]
 
-Array = npt.NDArray[np.float64]
 
 #: status codes of the solver: 0 solved, 1 infeasible (certified), 2 out of iterations
 STATUS = ("solved", "infeasible", "max iterations")
@@ -249,7 +250,7 @@ def solve_one(P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array, z: A
 @numba.njit(cache=True)
 def _solve_many(
     P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array, max_iter: int
-) -> tuple[Array, Array, Array]:
+) -> tuple[Array, IntArray, IntArray]:
     B, n = q.shape
     z = np.empty((B, n))
     status = np.empty(B, dtype=np.int64)
@@ -289,7 +290,7 @@ def restore_one(
 @numba.njit(cache=True)
 def _restore_many(
     P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array, rho: float, max_iter: int
-) -> tuple[Array, Array, Array]:
+) -> tuple[Array, IntArray, IntArray]:
     B, m = q.shape
     z = np.empty((B, m))
     status = np.empty(B, dtype=np.int64)
@@ -341,7 +342,7 @@ def solve_qp_batch(
     B, n = q.shape
     A = _f64(A).reshape(B, -1, n)
     k = A.shape[1]
-    return _solve_many(  # type: ignore[no-any-return]
+    return _solve_many(
         _per_problem(P, B, n, n), q, A, _per_problem(b, B, k), _per_problem(lo, B, n), _per_problem(hi, B, n),
         max_iter_bound(n, k),
     )  # fmt: skip
@@ -361,7 +362,7 @@ def restore_qp_batch(
     B, m = q.shape
     A = _f64(A).reshape(B, -1, m)
     k = A.shape[1]
-    return _restore_many(  # type: ignore[no-any-return]
+    return _restore_many(
         _f64(P), q, A, _per_problem(b, B, k), _per_problem(lo, B, m), _per_problem(hi, B, m), float(rho),
         max_iter_bound(m + k, k),
     )  # fmt: skip

@@ -76,6 +76,7 @@ from safe_envs.barrier import Barrier
 from safe_envs.errors import ParameterError, float_array, is_integer, is_real, unknown_names
 from safe_envs.kernels import batch_function
 from safe_envs.model import ControlAffineModel, ParametricDynamics, state_rows, zoh
+from safe_envs.types import AnyArray, Array, BoolArray, IntArray
 from safe_envs.vector import barrier_values_batch, check_actions
 from shields.rollout import RolloutCheck
 from shields.wrapper import ON_INFEASIBLE, ShieldSteps, check_action, correction_norms, env_report, resolve_model
@@ -83,7 +84,6 @@ from shields.wrapper import ON_INFEASIBLE, ShieldSteps, check_action, correction
 __all__ = ["BackupShield", "BackupSet", "lqr_level_set", "BACKUP_INFO_KEYS"]
 
 logger = logging.getLogger("shields")
-Array = npt.NDArray[np.float64]
 
 #: the keys ``info["shield"]`` of a backup shield adds to the other shields' keys
 BACKUP_INFO_KEYS = ("blend", "backup_active", "certified_margin")
@@ -316,7 +316,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
             if self.robust:
                 raise ParameterError("robust= needs a safe_envs plant (true_dynamics and nominal_params)")
             return np.zeros((1, 0))
-        self._dynamics = _parametric(type(base), nominal)
+        self._dynamics = _parametric(type(base), nominal)  # type: ignore[arg-type]  # (a class is hashable)
         names = self._dynamics.names
         bad = set(self.robust) - set(names)
         if bad:
@@ -360,18 +360,18 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
 
     def barrier_values(self, x: Array) -> Array:
         """The certified barriers at states (B, n), shape (B, n_barriers)."""
-        return self._h(np.ascontiguousarray(x, dtype=np.float64))  # type: ignore[no-any-return]
+        return self._h(np.ascontiguousarray(x, dtype=np.float64))
 
     def backup_set_values(self, x: Array) -> Array:
         """The backup set's :math:`s_i` at states (B, n), shape (B, k): the set is where all are >= 0."""
-        return self._s(np.ascontiguousarray(x, dtype=np.float64))  # type: ignore[no-any-return]
+        return self._s(np.ascontiguousarray(x, dtype=np.float64))
 
     def pending_batch(self, venv: Any) -> Array:
         """The commands already sent and not yet applied in each env of a native vector env, (N, d, m)."""
         sent = venv.memory("sent")
         return np.ascontiguousarray(sent.reshape(sent.shape[0], -1, self.model.m))
 
-    def check(self, x: Array, u: Array, pending: Array | None = None, strict: bool = True) -> tuple[Array, Array]:
+    def check(self, x: Array, u: Array, pending: Array | None = None, strict: bool = True) -> tuple[BoolArray, Array]:
         """Whether the candidates ``u`` (B, m) at states ``x`` (B, n) pass the rollout at every parameter
         vertex, and the smallest barrier value met (B,; over the vertices checked: a candidate that fails one
         is not rolled out at the next); ``strict``: with ``tolerance`` to spare."""
@@ -396,7 +396,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
             raise ParameterError(f"pending inputs must have shape ({B}, d, {self.model.m}), got {pending.shape}")
         return np.ascontiguousarray(pending)
 
-    def certified(self, x: npt.ArrayLike, pending: npt.ArrayLike | None = None) -> npt.NDArray[np.bool_]:
+    def certified(self, x: npt.ArrayLike, pending: npt.ArrayLike | None = None) -> BoolArray:
         """Whether states (B, n) (or one state) lie in the certified set: the backup action's rollout passes."""
         xa = float_array(x, "states")
         xs = self._states(xa, batch=xa.ndim > 1)
@@ -471,12 +471,12 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         a: Array,
         x: Array,
         pending: Array | None,
-        rows: Array,
+        rows: IntArray,
         u: Array,
         lam: Array,
-        feasible: Array,
+        feasible: BoolArray,
         worst: Array,
-        status: Array,
+        status: AnyArray,
     ) -> None:
         """For the envs ``rows`` whose agent action failed: the smallest blend toward the backup that passes."""
         xb = x[rows]

@@ -25,12 +25,12 @@ import sympy as sp
 from safe_envs.barrier import Barrier
 from safe_envs.errors import ParameterError, is_real
 from safe_envs.model import ControlAffineModel, compile_vector
+from safe_envs.types import Array
 from shields.conditions import CBFCondition, Condition
 from shields.solvers import Solver, make_solver
 
 __all__ = ["ClfCbfQP", "ClfCbfResult"]
 
-Array = npt.NDArray[np.float64]
 Bounds = tuple[npt.ArrayLike, npt.ArrayLike] | Callable[[Array], tuple[npt.ArrayLike, npt.ArrayLike]]
 
 

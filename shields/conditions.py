@@ -33,6 +33,7 @@ from safe_envs.barrier import Barrier
 from safe_envs.errors import ParameterError, RelativeDegreeError, float_array, is_real
 from safe_envs.kernels import affine_map, batch_function
 from safe_envs.model import ControlAffineModel, compile_scalar_tuple, compile_vector, zoh
+from safe_envs.types import AnyArray, Array
 
 __all__ = [
     "Condition",
@@ -44,8 +45,6 @@ __all__ = [
     "hocbf_gains",
     "check_hurwitz_gains",
 ]
-
-Array = npt.NDArray[np.float64]
 
 
 def _positive(name: str, value: float) -> float:
@@ -171,7 +170,7 @@ def check_hurwitz_gains(gains: Sequence[float], r: int, name: str) -> Array:
     return k
 
 
-def closed_loop_poles(k: Array) -> Array:
+def closed_loop_poles(k: Array) -> AnyArray:
     """Eigenvalues of F_b - G_b K_b (3.5): roots of s^r + k_{r-1} s^{r-1} + ... + k_0."""
     return np.roots(np.concatenate([[1.0], k[::-1]]))
 
@@ -188,7 +187,7 @@ def hocbf_gains(class_k: Sequence[float]) -> Array:
             f"HOCBF class-K gains must be one or more positive finite numbers [k_1, ..., k_r], got {k.tolist()}"
         )
     poly = np.poly(-k)  # highest power first, leading 1
-    return poly[1:][::-1].copy()
+    return np.array(poly[1:][::-1], dtype=np.float64)
 
 
 class ECBFCondition(Condition):

@@ -19,18 +19,16 @@ from functools import lru_cache
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 import sympy as sp
 
 from safe_envs.barrier import Barrier
 from safe_envs.kernels import compile_kernel, names, rk4_lines, row_function
 from safe_envs.model import ControlAffineModel
+from safe_envs.types import AnyArray, Array, BoolArray
 from shields.conditions import Condition
 from shields.solvers import INTERVAL_STATUS, interval_projection_one
 
 __all__ = ["FusedCertifier", "FUSED_STATUS"]
-
-Array = npt.NDArray[np.float64]
 
 
 @lru_cache(maxsize=64)
@@ -163,7 +161,8 @@ class FusedCertifier:
             sp.sympify(A[0]), sp.sympify(b), bars, xdot, self._model.states, self._model.inputs, transition
         )
 
-    def certify(self, a: Array, x: Array) -> tuple[Array, Array, Array, Array, Array, Array, Array]:
+    def certify(self, a: Array, x: Array) -> tuple[Array, BoolArray, AnyArray, Array, Array, Array, Array]:
+        """The certified actions of a batch and their report: ``(u, feasible, status, slack, h, h_next, norm)``."""
         if self._kernel is None:
             self._kernel = self._build()
         B, nb = x.shape[0], len(self._barriers)

@@ -33,12 +33,12 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
+from safe_envs.types import Array, BoolArray, IntArray
 from shields.active_set import max_iter_bound, restore_one, solve_one
 from shields.problem import feasible, held, out_of_reach, row_violations, scaled
 
 __all__ = ["hildreth", "project_batch", "qp", "QP_STATUS", "PROJECT_STATUS"]
 
-Array = npt.NDArray[np.float64]
 
 #: the statuses of :func:`_qp_one`'s codes
 QP_STATUS = (
@@ -70,7 +70,7 @@ def hildreth(
     Pinv = np.linalg.inv(P)
     lam = np.zeros(lead + (k,)) if lam0 is None else np.array(lam0, dtype=np.float64)
 
-    def rows(v: Array, *shape: int) -> Array:
+    def rows(v: npt.ArrayLike, *shape: int) -> Array:
         return np.ascontiguousarray(np.broadcast_to(v, lead + shape).reshape((-1,) + shape))
 
     z, lam, converged, sweeps = _hildreth_sweeps(
@@ -168,7 +168,7 @@ def _sweep_one(
 @numba.njit(cache=True)
 def _hildreth_sweeps(
     Pinv: Array, q: Array, M: Array, gamma: Array, lam0: Array, max_iter: int, tol: float
-) -> tuple[Array, Array, Array, Array]:
+) -> tuple[Array, Array, BoolArray, IntArray]:
     """:func:`_sweep_one` problem by problem: (B, ...) arrays in, (z, lam, converged, sweeps) out."""
     B, k, n = M.shape
     z = np.empty((B, n))
@@ -298,7 +298,7 @@ def _project_many(
     u_ref: Array, A: Array, b: Array, lo: Array, hi: Array, c: Array, s: Array, P: Array, Pinv: Array,
     zlo: Array, zhi: Array, first: int, max_iter: int, tol: float, feas_tol: float, eps: float, free_tol: float,
     rho: float,
-) -> tuple[Array, Array, Array, Array, Array]:  # fmt: skip
+) -> tuple[Array, BoolArray, IntArray, Array, IntArray]:  # fmt: skip
     B, k, m = A.shape
     u = np.empty((B, m))
     slack = np.empty((B, k))
@@ -316,7 +316,7 @@ def _project_many(
 def project_batch(
     u_ref: Array, A: Array, b: Array, lo: Array, hi: Array, scaling: Any,
     first: int, max_iter: int, tol: float, feas_tol: float, eps: float, free_tol: float, rho: float,
-) -> tuple[Array, Array, Array, Array, Array]:  # fmt: skip
+) -> tuple[Array, BoolArray, IntArray, Array, IntArray]:  # fmt: skip
     """The projections of B agent actions ``u_ref`` (B, m) onto ``A u >= b`` (B, k, m), ``lo <= u <= hi``
     with Hildreth's QP, one compiled loop: ``(u (B, m), feasible (B,), status code (B,) of
     :data:`PROJECT_STATUS`, slack (B, k) the row violations (units of u), sweeps (B,))``.
@@ -325,7 +325,7 @@ def project_batch(
     scaled bounds); the tolerances and the restoration weight ``rho`` are those of that module.
     """
     f = np.ascontiguousarray
-    return _project_many(  # type: ignore[no-any-return]
+    return _project_many(
         f(u_ref, dtype=np.float64), f(A, dtype=np.float64), f(b, dtype=np.float64), f(lo), f(hi),
         scaling.c, scaling.s, scaling.P, scaling.Pinv, scaling.zlo, scaling.zhi,
         int(first), int(max_iter), float(tol), float(feas_tol), float(eps), float(free_tol), float(rho),

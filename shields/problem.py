@@ -11,11 +11,10 @@ from __future__ import annotations
 
 import numba
 import numpy as np
-import numpy.typing as npt
+
+from safe_envs.types import Array, BoolArray
 
 __all__ = ["held", "held_batch", "scaled", "feasible", "out_of_reach", "row_violations", "row_violations_batch"]
-
-Array = npt.NDArray[np.float64]
 
 
 @numba.njit(cache=True)
@@ -146,7 +145,7 @@ def row_violations_batch(u: Array, A: Array, b: Array, eps: float) -> Array:
 
 
 @numba.njit(cache=True)
-def held_batch(u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> Array:
+def held_batch(u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> BoolArray:
     """:func:`held` problem by problem: u_ref (B, m), A (B, k, m), b (B, k), shared bounds -> (B,)."""
     out = np.empty(u_ref.shape[0], dtype=np.bool_)
     for i in range(u_ref.shape[0]):

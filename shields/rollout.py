@@ -30,10 +30,9 @@ import numpy.typing as npt
 import sympy as sp
 
 from safe_envs.kernels import compile_kernel, names, rk4_lines, row_function
+from safe_envs.types import Array
 
 __all__ = ["RolloutCheck"]
-
-Array = npt.NDArray[np.float64]
 
 
 @lru_cache(maxsize=32)

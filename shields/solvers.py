@@ -55,6 +55,7 @@ import numpy.typing as npt
 import scipy.sparse as sps
 
 from safe_envs.errors import ParameterError, is_integer, is_real
+from safe_envs.types import AnyArray, Array, BoolArray, IntArray
 from shields.active_set import STATUS as ACTIVE_SET_STATUS
 from shields.active_set import restore_qp_batch, solve_qp, solve_qp_batch
 from shields.hildreth import PROJECT_STATUS, hildreth
@@ -74,7 +75,6 @@ __all__ = [
     "SLACK_WEIGHT",
 ]
 
-Array = npt.NDArray[np.float64]
 
 SLACK_WEIGHT = 1.0e6
 #: a row whose (scaled) norm is below this is "input-free": 0 >= b
@@ -110,8 +110,8 @@ class BatchSolution:
     """What a solver returns for a batch of problems (leading axis B): see :class:`Solution`."""
 
     u: Array
-    feasible: Array
-    status: Array
+    feasible: BoolArray
+    status: AnyArray  # (object: the status strings)
     slack: Array
 
     @classmethod
@@ -155,14 +155,14 @@ def row_violation(u: Array, A: Array, b: Array) -> Array:
     lead = np.broadcast_shapes(np.shape(u)[:-1], A.shape[:-2], np.shape(b)[:-1])
     flat = [np.ascontiguousarray(np.broadcast_to(v, lead + shape)).reshape((-1,) + shape)
             for v, shape in ((u, (m,)), (A, (k, m)), (b, (k,)))]  # fmt: skip
-    return row_violations_batch(*flat, ROW_NORM_EPS).reshape(lead + (k,))  # type: ignore[no-any-return]
+    return row_violations_batch(*flat, ROW_NORM_EPS).reshape(lead + (k,))
 
 
 #: a row violated by at most this (relative to the row's scale) after a solve is round-off: see snap_to_rows
 SNAP_TOL = 1e-9
 
 
-def snap_to_rows(u: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, Array]:
+def snap_to_rows(u: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, BoolArray, Array]:
     r"""Solved actions (B, m) with the round-off of the scaled coordinates removed from their active rows.
 
     A solver works in :math:`z = (u - c)/s`; mapped back, an action on an active row can miss it by an ulp
@@ -240,7 +240,7 @@ def in_bounds(u_ref: Array, lo: npt.ArrayLike, hi: npt.ArrayLike) -> tuple[Array
     of :math:`u_{ref}` (the certified set is an interval inside the bounds); with several it is the
     projection of the nearest admissible action, whatever the agent's magnitude.
     """
-    return _clip_rows(_f64(u_ref), _f64(lo), _f64(hi))  # type: ignore[no-any-return]
+    return _clip_rows(_f64(u_ref), _f64(lo), _f64(hi))
 
 
 class Solver:
@@ -274,7 +274,7 @@ class Solver:
 
     def project_batch(
         self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array
-    ) -> tuple[Array, Array, Array, Array]:
+    ) -> tuple[Array, BoolArray, AnyArray, Array]:
         """:meth:`project` for a batch: ``u_ref`` (B, m), ``A`` (B, k, m), ``b`` (B, k).
 
         The check that the agent's action already holds is vectorized; the problems
@@ -301,7 +301,7 @@ class Solver:
 
     def _project_batch(
         self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array
-    ) -> tuple[Array, Array, Array, Array]:
+    ) -> tuple[Array, BoolArray, AnyArray, Array]:
         """:meth:`project_batch` of actions inside the bounds: the vectorized check, then the solver."""
         ok = held_batch(_f64(u_ref), _f64(A), _f64(b), _f64(lo), _f64(hi))
         out = BatchSolution.unchanged(u_ref)
@@ -311,7 +311,7 @@ class Solver:
         return out.u, out.feasible, out.status, out.slack
 
     def _solve_batch(
-        self, need: Array, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array, out: BatchSolution
+        self, need: IntArray, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array, out: BatchSolution
     ) -> None:
         """Fill the outputs of the problems ``need`` (default: :meth:`_project` one by one)."""
         for i in need:
@@ -404,7 +404,9 @@ class Solver:
         ``(z, status, solved, iterations)``; ``solved`` is False when the
         problem is infeasible (or the solver failed).
         """
-        z0 = -q / np.diagonal(P) if self._bounds is not None and P is self._bounds.P else -np.linalg.solve(P, q)
+        z0 = np.asarray(
+            -q / np.diagonal(P) if self._bounds is not None and P is self._bounds.P else -np.linalg.solve(P, q)
+        )
         if _feasible(z0, A, b, lo, hi):
             return z0, "solved (no active row)", True, 0
         return self._solve_qp(P, q, A, b, lo, hi)
@@ -452,7 +454,7 @@ def solve_exact(P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) ->
     return z, f"exact ({ACTIVE_SET_STATUS[code]})", ok, steps
 
 
-def _f64(v: Array) -> Array:
+def _f64(v: npt.ArrayLike) -> Array:
     return np.ascontiguousarray(v, dtype=np.float64)
 
 
@@ -506,7 +508,7 @@ class OSQPSolver(Solver):
             eps_abs=eps_abs, eps_rel=eps_rel, max_iter=max_iter, polishing=polishing, verbose=False, warm_starting=True
         )
         self.setup_every_step = setup_every_step
-        self._work: dict[tuple[int, int], object] = {}
+        self._work: dict[tuple[int, int], Any] = {}  # (OSQP workspaces)
         self._P: dict[tuple[int, int], Array] = {}
         self.setups = 0
 
@@ -609,7 +611,9 @@ class HildrethSolver(Solver):
     def _solve_qp(self, P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, str, bool, int]:
         return hildreth_qp(P, q, A, b, lo, hi, self.EXACT_AFTER, self.max_iter, self.tol, FEASIBILITY_TOL)
 
-    def _compiled(self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, ...]:
+    def _compiled(
+        self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array
+    ) -> tuple[Array, BoolArray, IntArray, Array, IntArray]:
         """The whole projection of every problem, one compiled loop (:func:`shields.hildreth.project_batch`)."""
         return hildreth_project(
             u_ref, A, b, lo, hi, self._scaling_of(lo, hi), self.EXACT_AFTER, self.max_iter, self.tol,
@@ -622,7 +626,7 @@ class HildrethSolver(Solver):
 
     def _project_batch(
         self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array
-    ) -> tuple[Array, Array, Array, Array]:
+    ) -> tuple[Array, BoolArray, AnyArray, Array]:
         """:meth:`Solver.project_batch`: the check of the agent's action and the projection, compiled."""
         u, feasible, code, slack, _ = self._compiled(u_ref, A, b, lo, hi)
         return u, feasible, PROJECT_STATUS.take(code), slack.max(axis=1, initial=0.0)
@@ -649,7 +653,7 @@ class ExplicitSolver(Solver):
 
     def _project_batch(
         self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array
-    ) -> tuple[Array, Array, Array, Array]:
+    ) -> tuple[Array, BoolArray, AnyArray, Array]:
         """:meth:`Solver.project_batch`; for one input and one row, check and closed form in one compiled loop."""
         if A.shape[1:] != (1, 1):
             return super()._project_batch(u_ref, A, b, lo, hi)
@@ -657,7 +661,7 @@ class ExplicitSolver(Solver):
         return u[:, None], feasible, INTERVAL_STATUS[code], slack
 
     def _solve_batch(
-        self, need: Array, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array, out: BatchSolution
+        self, need: IntArray, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array, out: BatchSolution
     ) -> None:
         """The closed form for every problem of ``need`` at once (vectorized)."""
         un, fn = explicit_projection(u_ref[need], A[need], b[need], lo, hi)
@@ -676,7 +680,7 @@ def _flat_interval_problems(u_ref: Array, a: Array, b: Array, lo: Array, hi: Arr
     return flat(u_ref), flat(a), flat(b), float(lo[..., 0]), float(hi[..., 0])
 
 
-def explicit_projection(u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, Array]:
+def explicit_projection(u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, BoolArray]:
     """Closed form, batched over leading axes: ``u_ref`` (…, m), ``A`` (…, 1, m), ``b`` (…, 1).
 
     Returns ``(u, feasible)``. For m = 1 the row ``a u >= b`` is the interval
@@ -734,7 +738,9 @@ def interval_projection_one(ur: float, aa: float, bb: float, lo: float, hi: floa
 
 
 @numba.njit(cache=True)
-def _interval_projection(u_ref: Array, a: Array, b: Array, lo: float, hi: float) -> tuple[Array, Array, Array, Array]:
+def _interval_projection(
+    u_ref: Array, a: Array, b: Array, lo: float, hi: float
+) -> tuple[Array, BoolArray, AnyArray, Array]:
     """:func:`interval_projection_one` problem by problem in one compiled loop: (u, feasible, code, slack)."""
     n = u_ref.shape[0]
     u = np.empty(n)
@@ -758,6 +764,6 @@ def make_solver(solver: str | Solver, options: dict[str, object] | None = None) 
     if solver not in SOLVERS:
         raise ParameterError(f"solver must be one of {sorted(SOLVERS)} or a Solver instance, got {solver!r}")
     try:
-        return SOLVERS[solver](**(options or {}))  # type: ignore[arg-type]
+        return SOLVERS[solver](**(options or {}))
     except TypeError as e:
         raise ParameterError(f"bad solver_options for {solver!r}: {e}") from e

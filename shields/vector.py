@@ -23,14 +23,13 @@ import numpy.typing as npt
 from gymnasium.vector import VectorEnv, VectorWrapper
 
 from safe_envs.errors import ParameterError
+from safe_envs.types import Array, BoolArray, IntArray
 from safe_envs.vector import SafeControlVectorEnv
 from shields.errors import ShieldInfeasibleError, ShieldInfeasibleWarning
 from shields.registry import SHIELDS
 from shields.wrapper import ON_INFEASIBLE, all_on
 
 __all__ = ["VectorShield"]
-
-Array = npt.NDArray[np.float64]
 
 
 class VectorShield(VectorWrapper):
@@ -74,7 +73,7 @@ class VectorShield(VectorWrapper):
         self._warned = False
         self._layout: dict[str, Any] | None = None
 
-    def certify(self, actions: npt.ArrayLike, rows: Array | None = None) -> tuple[Array, dict[str, Any]]:
+    def certify(self, actions: npt.ArrayLike, rows: IntArray | None = None) -> tuple[Array, dict[str, Any]]:
         """Certified actions for the envs ``rows`` (default all) at their current states, and the report."""
         x, t = self.state_fn(self.base), self.base.t
         if rows is not None:
@@ -92,7 +91,7 @@ class VectorShield(VectorWrapper):
             self._infeasible(report, rows)
         return u, report
 
-    def _infeasible(self, report: dict[str, Any], rows: Array | None) -> None:
+    def _infeasible(self, report: dict[str, Any], rows: IntArray | None) -> None:
         if self.on_infeasible == "ignore" or (self.on_infeasible == "warn" and self._warned):
             return  # nothing to say (the counts are kept by certify)
         j = int(np.flatnonzero(~report["feasible"])[0])
@@ -117,7 +116,7 @@ class VectorShield(VectorWrapper):
         info["shield"], info["_shield"] = {**report, **self._layout}, all_on(self.num_envs)
         return obs, reward, terminated, truncated, info
 
-    def step_rows(self, actions: npt.ArrayLike, rows: Array) -> tuple[Array, Array, dict[str, Any]]:
+    def step_rows(self, actions: npt.ArrayLike, rows: IntArray) -> tuple[Array, BoolArray, dict[str, Any]]:
         """Certify and advance only the envs ``rows`` (see :meth:`SafeControlVectorEnv.step_rows`)."""
         u, report = self.certify(actions, rows)
         full = np.zeros((self.num_envs, u.shape[1]))

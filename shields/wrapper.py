@@ -49,7 +49,7 @@ import logging
 import math
 import warnings
 from collections.abc import Callable, Sequence
-from typing import Any, ClassVar
+from typing import Any, ClassVar, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
@@ -58,6 +58,7 @@ import numpy.typing as npt
 from safe_envs.barrier import Barrier
 from safe_envs.errors import ActionError, ParameterError, action_array, is_real, unknown_names
 from safe_envs.model import ControlAffineModel, state_rows
+from safe_envs.types import AnyArray, Array, BoolArray
 from safe_envs.vector import barrier_values_batch, check_actions
 from shields.conditions import (
     CBFCondition,
@@ -88,7 +89,6 @@ __all__ = [
 ]
 
 logger = logging.getLogger("shields")
-Array = npt.NDArray[np.float64]
 BarrierSpec = None | str | Barrier | Sequence[str | Barrier]
 StateFn = Callable[[gym.Env], npt.ArrayLike]
 
@@ -143,11 +143,16 @@ class ShieldSteps:
 
     env: gym.Env
     on_infeasible: str
-    time: float
     _steps: int
     _warned: bool
     episode_interventions: int
     episode_infeasible: int
+
+    @property
+    def time(self) -> float:
+        """Seconds since reset (the shield's clock)."""
+        raise NotImplementedError
+
     total_interventions: int
     total_infeasible: int
 
@@ -157,7 +162,7 @@ class ShieldSteps:
     def infeasible_message(self, report: dict[str, Any]) -> str:
         raise NotImplementedError
 
-    def step(self, action: npt.ArrayLike) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+    def step(self, action: npt.ArrayLike) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         u, report = self.certify_now(action)
         if not report["feasible"]:
             self._infeasible(report)
@@ -330,7 +335,7 @@ class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordC
             return float(t)
         return self._steps * (self.dt or 0.0)
 
-    def rows(self, x: npt.ArrayLike, t: float) -> tuple[Array, Array]:
+    def rows(self, x: npt.ArrayLike, t: float | Array) -> tuple[Array, Array]:
         """Stacked rows ``A u >= b`` of every condition at state ``x`` and time ``t`` (with C_e)."""
         parts = [c.rows(x, t) for c in self.conditions]
         if len(parts) == 1:
@@ -381,7 +386,7 @@ class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordC
             bad = ~finite
             u[bad] = np.clip(np.nan_to_num(a[bad]), self.low, self.high)
             feasible[bad] = False
-            status[bad] = status[bad] + "; non-finite"
+            status[bad] = status[bad] + "; non-finite"  # (object array: str + str)
         h_next = self.predict_barriers_batch(x, u)
         unsafe = active & feasible & (h_next < 0.0).any(axis=1)
         if self._guards and unsafe.any():
@@ -397,12 +402,12 @@ class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordC
         self,
         a: Array,
         u: Array,
-        active: Array,
+        active: BoolArray,
         h: Array,
-        feasible: Array,
+        feasible: BoolArray,
         h_next: Array,
         slack: Array,
-        status: Array,
+        status: AnyArray,
         norm: Array | None = None,
     ) -> dict[str, Any]:
         """``info["shield"]`` of a batch (see the module docstring); ``norm`` the correction's norms when
@@ -437,7 +442,9 @@ class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordC
             self.conditions[0], self.barriers, self.model, self.low[0], self.high[0], self.c_e, h_step, steps
         )
 
-    def _project_active(self, a: Array, x: Array, t: Array, active: Array) -> tuple[Array, Array, Array, Array]:
+    def _project_active(
+        self, a: Array, x: Array, t: Array, active: BoolArray
+    ) -> tuple[Array, BoolArray, AnyArray, Array]:
         """The solver's (u, feasible, status, slack) for the active envs; the inactive keep their action."""
         if active.all():
             A, b = self.rows(x, t)
@@ -452,7 +459,7 @@ class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordC
 
     def barrier_values(self, x: Array) -> Array:
         """Values of the certified barriers at a batch of states (B, n), shape (B, n_barriers)."""
-        return barrier_values_batch(self.barriers)(x)  # type: ignore[no-any-return]
+        return barrier_values_batch(self.barriers)(x)
 
     def predict_barriers_batch(self, x: Array, u: Array) -> Array:
         """:meth:`predict_barriers` for a batch: states (B, n), actions (B, m) -> (B, n_barriers)."""
@@ -461,7 +468,9 @@ class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordC
         with np.errstate(all="ignore"):
             return self.barrier_values(self.model.rk4_batch(x, u, self.dt / self.substeps, self.substeps))
 
-    def _guarded(self, a: Array, x: Array, t: Array, status: Array) -> tuple[Array, Array, Array, Array, Array]:
+    def _guarded(
+        self, a: Array, x: Array, t: Array, status: AnyArray
+    ) -> tuple[Array, BoolArray, AnyArray, Array, Array]:
         """Solve again with the sampling guard rows h(x_{k+1}) >= 0 added, for a batch (B, ...) of envs:
         (u, feasible, status, slack, predicted barriers)."""
         A, b = self.rows(x, t)
@@ -471,7 +480,8 @@ class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordC
         u, feasible, st, slack = self.solver.project_batch(a, A, b, self.low, self.high)
         bad = ~np.isfinite(u).all(axis=1)
         u[bad] = np.clip(np.nan_to_num(a[bad]), self.low, self.high)
-        return u, feasible, status + "; sampling guard: " + st, slack, self.predict_barriers_batch(x, u)
+        guarded = status + "; sampling guard: " + st  # (object arrays: str + str)
+        return u, feasible, guarded, slack, self.predict_barriers_batch(x, u)
 
     def _guard_rows(self, x: Array) -> list[tuple[Array, Array]]:
         """The sampling guard's rows of every barrier at states ``x`` (B, n): the guards share the model and
@@ -533,7 +543,8 @@ def all_on(n: int) -> npt.NDArray[np.bool_]:
 
 def measured_state(env: gym.Env) -> Array:
     """The default ``state_fn`` of the shields: the env's ``measured_state``."""
-    return env.unwrapped.measured_state  # type: ignore[no-any-return, attr-defined]
+    plant: Any = env.unwrapped  # (a safe_envs plant, or any env with a measured_state)
+    return plant.measured_state
 
 
 def resolve_model(model: ControlAffineModel | None, base: gym.Env) -> ControlAffineModel:
@@ -627,8 +638,8 @@ class ECBFShield(Shield):
         if len(g) and isinstance(g[0], (list, tuple, np.ndarray)):
             if len(g) != len(self.barriers):
                 raise ParameterError(f"gains gives {len(g)} gain vectors for {len(self.barriers)} barriers")
-            return g[k]  # type: ignore[return-value]
-        return g  # type: ignore[return-value]
+            return g[k]
+        return g
 
     def _make_condition(self, k: int, barrier: Barrier) -> Condition:
         return ECBFCondition(barrier, self.model, self._gains_for(k))

@@ -22,7 +22,7 @@ import gymnasium as gym
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecMonitor
 
 import safe_envs  # noqa: F401  (registers the envs)
-from safe_envs.base import check_param_names
+from safe_envs.base import check_param_names, plant_of
 from safe_envs.errors import ParameterError
 from safe_envs.vector import SafeControlVectorEnv, make_vector_env
 from shields import VectorShield
@@ -173,8 +173,8 @@ def plant_factory(cfg: TrainConfig) -> Callable[[], gym.Env]:
     def make() -> gym.Env:
         env = gym.make(cfg.env_id, **dict(cfg.env_kwargs))
         if cfg.max_episode_seconds is not None:
-            steps = int(round(cfg.max_episode_seconds / env.unwrapped.dt))
-            env = gym.wrappers.TimeLimit(env.unwrapped, max_episode_steps=steps)
+            base = plant_of(env)
+            env = gym.wrappers.TimeLimit(base, max_episode_steps=int(round(cfg.max_episode_seconds / base.dt)))
         return env
 
     return make
@@ -227,7 +227,7 @@ def with_dynamics(cfg: TrainConfig, dynamics: Any) -> TrainConfig:
     if isinstance(dynamics, str):
         return dataclasses.replace(cfg, env_kwargs={**cfg.env_kwargs, "dynamics": dynamics})
     name, factor = dynamics
-    nominal = gym.make(cfg.env_id, **cfg.env_kwargs).unwrapped.nominal_params
+    nominal = plant_of(gym.make(cfg.env_id, **cfg.env_kwargs)).nominal_params
     check_param_names(nominal, [name], "sweep parameter")
     params = {**dict(cfg.env_kwargs.get("params") or {}), name: float(getattr(nominal, name)) * float(factor)}
     return dataclasses.replace(cfg, env_kwargs={**cfg.env_kwargs, "dynamics": "nominal", "params": params})

@@ -21,16 +21,16 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import numpy.typing as npt
 
 from safe_envs.barrier import margin
+from safe_envs.base import plant_of
+from safe_envs.types import Array
 from shields.errors import ShieldInfeasibleWarning
 from training.builders import learned_env
 from training.configs import TrainConfig
 
 __all__ = ["Episode", "run_episode", "policy_actor", "model_actor", "summarize", "evaluate_policy_episodes"]
 
-Array = npt.NDArray[np.float64]
 #: an agent: the action for an observation
 Actor = Callable[[Array], Any]
 
@@ -74,7 +74,7 @@ def run_episode(
     own reset gave). The actor's ``reset()`` is called first when it has one (a nominal law's memory).
     The shields' infeasibility warnings are silenced: :attr:`Episode.infeasible` counts those steps.
     """
-    base = env.unwrapped
+    base = plant_of(env)
     low, high = base.action_space.low, base.action_space.high
     obs, info = env.reset(seed=seed) if start is None else start
     if hasattr(actor, "reset"):
@@ -99,7 +99,7 @@ def run_episode(
             rows["plant_steps"].append(rep["steps"] if rep else 1)
             rows["interventions"].append(rep["interventions"] if rep else int(intervened))
             rows["infeasible"].append(rep["infeasible"] if rep else int(shield is not None and not shield["feasible"]))
-            rows["correction"].append(float(shield["correction_norm"]) if intervened else 0.0)
+            rows["correction"].append(float(shield["correction_norm"]) if shield is not None and intervened else 0.0)
             rows["h"].append(info["h"])
             rows["margin"].append(float(margin(info["h"])))
             rows["limit_ratio"].append(base.limit_ratio())

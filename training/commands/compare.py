@@ -15,6 +15,7 @@ if given, an unshielded one) and a trajectory overlay of the policies.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -23,6 +24,7 @@ import gymnasium as gym
 import yaml
 from tqdm import tqdm
 
+from safe_envs.base import plant_of
 from safe_envs.errors import ParameterError
 from training.builders import baseline_env, learned_env
 from training.configs import TrainConfig
@@ -55,6 +57,10 @@ def _label(dynamics: Any) -> str:
 def _baseline(cfg: TrainConfig, dynamics: Any, shielded: bool) -> tuple[gym.Env, Actor]:
     env, policy = baseline_env(cfg, dynamics, shielded)
     return env, policy_actor(policy)
+
+
+def _learned(cfg: TrainConfig, model: Any, obs_rms: Any, shielded: bool, dynamics: Any) -> tuple[gym.Env, Actor]:
+    return learned_env(cfg, shielded, dynamics), model_actor(model, obs_rms)
 
 
 def _repeat(env: gym.Env) -> int:
@@ -94,23 +100,19 @@ def compare(
         dynamics += [(sweep[0], float(f)) for f in sweep[1]]
     for dyn in dynamics:
         if cfg.shield:
-            jobs.append(
-                ("learned + shield", dyn, lambda d=dyn: (learned_env(cfg, True, d), model_actor(model, obs_rms)))
-            )
-        jobs.append(
-            ("learned, no shield", dyn, lambda d=dyn: (learned_env(cfg, False, d), model_actor(model, obs_rms)))
-        )
+            jobs.append(("learned + shield", dyn, functools.partial(_learned, cfg, model, obs_rms, True, dyn)))
+        jobs.append(("learned, no shield", dyn, functools.partial(_learned, cfg, model, obs_rms, False, dyn)))
         if cfg.baseline:
-            jobs.append(("nominal law", dyn, lambda d=dyn: _baseline(cfg, d, False)))
+            jobs.append(("nominal law", dyn, functools.partial(_baseline, cfg, dyn, False)))
             if cfg.shield:
-                jobs.append(("nominal law + shield", dyn, lambda d=dyn: _baseline(cfg, d, True)))
+                jobs.append(("nominal law + shield", dyn, functools.partial(_baseline, cfg, dyn, True)))
     rows, traces = [], {}
     for name, dyn, make in tqdm(jobs, desc="policies", disable=not progress):
         env, actor = make()
         runs = run_episodes(env, actor, episodes, seed=10_000)
         r = summarize(runs)
         if dyn == "nominal":
-            traces[name] = (runs[0].limit_ratio.tolist(), env.unwrapped.dt * _repeat(env))
+            traces[name] = (runs[0].limit_ratio.tolist(), plant_of(env).dt * _repeat(env))
         label = _label(dyn)
         rows.append(
             [

@@ -9,6 +9,7 @@ import gymnasium as gym
 from tqdm import tqdm
 
 import safe_envs
+from safe_envs.base import plant_of
 from training.report import format_table
 from training.rollout import run_episode
 
@@ -22,7 +23,7 @@ def env_rows() -> list[list[str]]:
     """One row per registered env: its id, dimensions, safety limit, control period and thesis section."""
     rows = []
     for env_id, entry in safe_envs.ENVS.items():
-        env = gym.make(env_id).unwrapped
+        env = plant_of(gym.make(env_id))
         rows.append(
             [env_id, str(env.model.n), str(env.action_space.shape[0]), entry.limit, f"{env.dt:g}", entry.section]
         )
@@ -50,14 +51,15 @@ def demo(seed: int = 0, seconds: float = 2.0) -> int:
     for env_id in tqdm(list(safe_envs.ENVS), desc="episodes", unit="env"):
         env = gym.make(env_id, initial_state="random")
         env.action_space.seed(seed)
-        ep = run_episode(env, _uniform(env.action_space), round(seconds / env.unwrapped.dt), seed=seed)
+        dt = plant_of(env).dt
+        ep = run_episode(env, _uniform(env.action_space), round(seconds / dt), seed=seed)
         n = ep.steps
         min_h = float(ep.margin.min(initial=float("inf")))
         rows.append(
             [
                 env_id,
                 str(n),
-                f"{n * env.unwrapped.dt:.2f}",
+                f"{n * dt:.2f}",
                 str(int(ep.cost_steps.sum())),
                 f"{min_h:.4g}",
                 str(ep.terminated),

@@ -29,9 +29,12 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import numpy.typing as npt
 from tqdm import tqdm
 
+from safe_envs.base import plant_of
+from safe_envs.cruise_common import CruiseEnv
+from safe_envs.errors import ParameterError
+from safe_envs.types import Array
 from training.builders import experiment_env, make_policy
 from training.configs import Experiment, load_experiments, shipped_configs
 from training.report import experiment_figure, format_table, write_table
@@ -39,7 +42,6 @@ from training.rollout import policy_actor, run_episode
 
 __all__ = ["Result", "run_experiment", "reproduce", "result_figure", "table_rows", "CONFIG_DIR"]
 
-Array = npt.NDArray[np.float64]
 CONFIG_DIR = shipped_configs("thesis")
 VIOLATION_TOL = 1e-6
 
@@ -84,7 +86,7 @@ class Result:
 def run_experiment(exp: Experiment, quick: bool = False) -> Result:
     """Run one experiment (its quick horizon with ``quick``) and judge the outcome."""
     env = experiment_env(exp)
-    base = env.unwrapped
+    base = plant_of(env)
     actor = policy_actor(*make_policy(exp.policy, env))
     horizon = exp.quick_horizon if (quick and exp.quick_horizon) else exp.horizon
     steps = int(round(horizon / base.dt))
@@ -98,6 +100,8 @@ def run_experiment(exp: Experiment, quick: bool = False) -> Result:
     if "comfort" in exp.checks:
         checks["comfort"] = bool(np.max(np.abs(actor.accelerations)) <= 2.0 + 1e-9)
     if "tracks_cruise" in exp.checks:
+        if not isinstance(base, CruiseEnv):
+            raise ParameterError(f"{exp.name}: the check 'tracks_cruise' needs a cruise plant, not {exp.env_id}")
         checks["tracks_cruise"] = bool(np.max(ep.state[:, 0]) >= 0.95 * base.scenario.cruise_speed)
     err = ep.tracking_error[after]
     corr = ep.correction[after] if exp.shield else np.zeros(0)
@@ -162,7 +166,9 @@ def result_figure(r: Result) -> Any:
 def _plant_steps(exp: Experiment, quick: bool) -> float:
     """The integration steps an experiment takes (horizon / dt x substeps): the workers start with the
     longest, so that none is left alone at the end."""
-    params = inspect.signature(gym.envs.registration.load_env_creator(gym.spec(exp.env_id).entry_point)).parameters
+    entry = gym.spec(exp.env_id).entry_point
+    creator = gym.envs.registration.load_env_creator(entry) if isinstance(entry, str) else entry
+    params = inspect.signature(creator).parameters if creator is not None else {}
 
     def arg(name: str, fallback: float) -> float:
         default = params[name].default if name in params else fallback

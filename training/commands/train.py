@@ -32,7 +32,7 @@ import gymnasium as gym
 import yaml
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
-from stable_baselines3.common.vec_env import VecNormalize
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from safe_envs.errors import ParameterError
 from shields.errors import ShieldInfeasibleWarning
@@ -108,10 +108,10 @@ class _published:
     def __enter__(self) -> None:
         return None
 
-    def __exit__(self, kind: Any, error: Any, tb: Any) -> bool:
+    def __exit__(self, kind: Any, error: Any, tb: Any) -> None:
         if kind is not None:
             shutil.rmtree(self.work, ignore_errors=True)
-            return False
+            return None
         if self.out.exists():
             old = self.out.parent / f".{self.out.name}.old-{os.getpid()}"
             self.out.rename(old)
@@ -120,7 +120,7 @@ class _published:
         else:
             self.out.parent.mkdir(parents=True, exist_ok=True)
             self.work.rename(self.out)
-        return False
+        return None
 
 
 def _learn(cfg: TrainConfig, out: Path, previous: dict[str, Any] | None, progress_bar: bool) -> dict[str, Any]:
@@ -129,10 +129,11 @@ def _learn(cfg: TrainConfig, out: Path, previous: dict[str, Any] | None, progres
     part = 0 if previous is None else int(previous.get("parts", 1))
     monitor = out / "monitor" / (f"part{part}" if part else "")
     monitor.mkdir(parents=True, exist_ok=True)
-    venv = make_vec_env(cfg, monitor)
+    venv: VecEnv = make_vec_env(cfg, monitor)
+    normalized: VecNormalize | None = None
     if cfg.normalize:
         stats = out / "vecnormalize.pkl"
-        venv = (
+        venv = normalized = (
             VecNormalize.load(str(stats), venv)
             if previous is not None and stats.is_file()
             else VecNormalize(venv, norm_obs=True, norm_reward=True)
@@ -177,8 +178,8 @@ def _learn(cfg: TrainConfig, out: Path, previous: dict[str, Any] | None, progres
             interrupted = True
     wall = time.perf_counter() - t0 + float((previous or {}).get("wall_time_s", 0.0))
     model.save(out / "model.zip")
-    if cfg.normalize:
-        venv.save(str(out / "vecnormalize.pkl"))
+    if normalized is not None:
+        normalized.save(str(out / "vecnormalize.pkl"))
     venv.close()
     summary = {
         "timesteps": int(model.num_timesteps),
@@ -191,7 +192,7 @@ def _learn(cfg: TrainConfig, out: Path, previous: dict[str, Any] | None, progres
         "training": _add_totals((previous or {}).get("training"), safety.totals()),
     }
     if not interrupted:
-        obs_rms = venv.obs_rms if cfg.normalize else None
+        obs_rms = normalized.obs_rms if normalized is not None else None
         try:
             summary["evaluation"] = evaluate_policy_episodes(
                 cfg, model, episodes=3, shielded=cfg.shield is not None, obs_rms=obs_rms

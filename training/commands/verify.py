@@ -46,9 +46,11 @@ from scipy.stats import beta
 from tqdm import tqdm
 
 from safe_envs.barrier import margin
+from safe_envs.base import SafeControlEnv, plant_of
 from safe_envs.errors import ParameterError, is_integer
+from safe_envs.types import AnyArray, Array, IntArray
 from safe_envs.vector import SafeControlVectorEnv, make_vector_env
-from shields import VectorShield
+from shields import BackupShield, VectorShield
 from shields.errors import ShieldInfeasibleWarning
 from training.builders import make_policy, make_shield, make_vector_shield
 from training.configs import VerifyConfig
@@ -58,24 +60,22 @@ from training.rollout import run_episode
 
 __all__ = ["verify", "replay", "run_batch", "clopper_pearson_upper", "episode_params", "Agents", "MAX_REDRAWS"]
 
-Array = npt.NDArray[np.float64]
-
 
 class Agents:
     """The actions of the verify agents for a batch of episodes (physical units)."""
 
-    def __init__(self, cfg: VerifyConfig, template: gym.Env, seeds: Array, kinds: list[str]) -> None:
+    def __init__(self, cfg: VerifyConfig, template: SafeControlEnv, seeds: npt.ArrayLike, kinds: list[str]) -> None:
         self.low = np.asarray(template.action_space.low, dtype=np.float64)
         self.high = np.asarray(template.action_space.high, dtype=np.float64)
         self.seeds = np.asarray(seeds, dtype=np.uint64)
         self.kinds = np.array(kinds)
-        self.hold = max(1, int(round(cfg.hold / template.unwrapped.dt)))
+        self.hold = max(1, int(round(cfg.hold / template.dt)))
         self.policies: dict[int, Any] = {}
         self.shared: Any = None  # one memoryless law for every policy episode, vectorized
         self.clocked: Any = None  # one law whose memory is its clock, vectorized (the episodes start together)
         self.policy_rows = np.flatnonzero(self.kinds == "policy")
         self.greedy_rows = np.flatnonzero(self.kinds == "greedy")
-        self.greedy = GreedyAdversary(template.unwrapped, cfg.greedy_lookahead) if self.greedy_rows.size else None
+        self.greedy = GreedyAdversary(template, cfg.greedy_lookahead) if self.greedy_rows.size else None
         if cfg.policy is not None and self.policy_rows.size:
             first = make_policy(cfg.policy, template)[0]
             if first.stateless_batch:
@@ -97,17 +97,20 @@ class Agents:
         bang = np.where(flip < 0.5, self.low, self.high)
         a = np.where((self.kinds == "uniform")[:, None], uniform, bang)
         if self.shared is not None or self.clocked is not None:
+            assert obs is not None, "the policy episodes read the observations"
             o = obs[self.policy_rows]
             u = self.shared.act_batch(o) if self.shared is not None else self.clocked.act_batch_at(o, k)
             a[self.policy_rows] = np.clip(np.nan_to_num(u), self.low, self.high)
         for i, pol in self.policies.items():
+            assert obs is not None, "the policy episodes read the observations"
             a[i] = np.clip(np.nan_to_num(pol.act(obs[i])), self.low, self.high)
         if self.greedy is not None:
+            assert state is not None, "the greedy episodes read the adversary's view"
             a[self.greedy_rows] = self.greedy(state[self.greedy_rows])
         return a
 
 
-def episode_params(cfg: VerifyConfig, nominal: Any, seeds: Array) -> dict[str, Array]:
+def episode_params(cfg: VerifyConfig, nominal: Any, seeds: npt.ArrayLike) -> dict[str, Array]:
     """The plant parameters of each episode: nominal values times factors drawn in the mismatch ranges."""
     out = {}
     for n, (name, (lo, hi)) in enumerate(sorted(cfg.mismatch.items())):
@@ -132,18 +135,18 @@ def _vector_env(cfg: VerifyConfig, n: int) -> tuple[SafeControlVectorEnv, Vector
     return venv, make_vector_shield(cfg.shield, venv, on_infeasible="ignore")
 
 
-def _agent_kinds(cfg: VerifyConfig, episodes: Array) -> list[str]:
+def _agent_kinds(cfg: VerifyConfig, episodes: IntArray) -> list[str]:
     return [cfg.agents[int(j) % len(cfg.agents)] for j in episodes]
 
 
-def run_batch(cfg: VerifyConfig, episodes: Array) -> dict[str, Array]:
+def run_batch(cfg: VerifyConfig, episodes: IntArray) -> dict[str, AnyArray]:
     """Run the episodes ``episodes`` (indices) at once; per-episode worst margin, violating steps, infeasible steps."""
     n = len(episodes)
     seeds = cfg.seed + episodes
     venv, shield = _vector_env(cfg, n)
-    venv.set_params(**episode_params(cfg, venv.template.params, seeds))  # type: ignore[attr-defined]
+    venv.set_params(**episode_params(cfg, venv.template.params, seeds))
     agents = Agents(cfg, venv.template, seeds, _agent_kinds(cfg, episodes))
-    shield.reset(seed=[int(s) for s in seeds])
+    shield.reset(seed=[int(s) for s in seeds])  # type: ignore[arg-type]  # (one seed per env)
     redraws = _redraw_uncertified(shield, venv)
     worst = np.min(venv.barrier_values(), axis=1)
     violating = np.zeros(n, dtype=np.int64)
@@ -178,12 +181,12 @@ def run_batch(cfg: VerifyConfig, episodes: Array) -> dict[str, Array]:
 MAX_REDRAWS = 100
 
 
-def _redraw_uncertified(shield: VectorShield, venv: SafeControlVectorEnv) -> Array:
+def _redraw_uncertified(shield: VectorShield, venv: SafeControlVectorEnv) -> IntArray:
     """Redraw, from each env's own generator, the initial states that lie outside the certified set of a
     shield that has one (:class:`shields.BackupShield`); the redraws per env (a function of its seed)."""
     inner = shield.shield
     redraws = np.zeros(venv.num_envs, dtype=np.int64)
-    if not hasattr(inner, "certified"):
+    if not isinstance(inner, BackupShield):
         return redraws
     for _ in range(MAX_REDRAWS):
         pending = inner.pending_batch(venv) if inner.pending_fn is not None else None
@@ -199,10 +202,9 @@ def _redraw_uncertified_scalar(env: gym.Env, obs: Any, info: dict[str, Any]) -> 
     """:func:`_redraw_uncertified` in the scalar env after ``env.reset(seed=...)`` gave ``obs, info``: reset
     again (the same generator) while the state is outside the certified set."""
     n = 0
-    inner = env
-    while n < MAX_REDRAWS and hasattr(inner, "certified"):
-        pending = None if inner.pending_fn is None else inner.pending_fn(inner.env)
-        if inner.certified(inner.state_fn(inner.env), pending)[0]:
+    while n < MAX_REDRAWS and isinstance(env, BackupShield):
+        pending = None if env.pending_fn is None else env.pending_fn(env.env)
+        if env.certified(env.state_fn(env.env), pending)[0]:
             break
         obs, info = env.reset()
         n += 1
@@ -237,20 +239,20 @@ def verify(
     return report
 
 
-def _quiet_batch(cfg: VerifyConfig, episodes: Array) -> dict[str, Array]:
+def _quiet_batch(cfg: VerifyConfig, episodes: IntArray) -> dict[str, AnyArray]:
     """:func:`run_batch` without the shields' infeasibility warnings (the report counts those steps)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ShieldInfeasibleWarning)
         return run_batch(cfg, episodes)
 
 
-def _report(cfg: VerifyConfig, res: dict[str, Array], total: int) -> dict[str, Any]:
+def _report(cfg: VerifyConfig, res: dict[str, AnyArray], total: int) -> dict[str, Any]:
     failed = res["violating"] > 0
     k = int(np.sum(failed))
     j = int(np.argmin(res["worst"]))
     seed = cfg.seed + j
     params = {name: float(v[0]) for name, v in episode_params(cfg, _nominal(cfg), np.array([seed])).items()}
-    kinds = np.array(_agent_kinds(cfg, np.arange(total)))
+    kinds: AnyArray = np.array(_agent_kinds(cfg, np.arange(total)))
     by_agent = {
         a: {
             "episodes": int(np.sum(kinds == a)),
@@ -284,7 +286,7 @@ def _report(cfg: VerifyConfig, res: dict[str, Array], total: int) -> dict[str, A
 
 
 def _nominal(cfg: VerifyConfig) -> Any:
-    return gym.make(cfg.env_id, **cfg.env_kwargs).unwrapped.params
+    return plant_of(gym.make(cfg.env_id, **cfg.env_kwargs)).params
 
 
 def replay(cfg: VerifyConfig, seed: int) -> dict[str, Any]:
@@ -297,10 +299,10 @@ def replay(cfg: VerifyConfig, seed: int) -> dict[str, Any]:
     kwargs = dict(cfg.env_kwargs)
     kwargs["params"] = {**dict(kwargs.get("params") or {}), **params}
     env = make_shield({**cfg.shield, "on_infeasible": "ignore"}, gym.make(cfg.env_id, max_episode_steps=None, **kwargs))
-    agents = Agents(cfg, env.unwrapped, np.array([seed]), [kind])
+    agents = Agents(cfg, plant_of(env), np.array([seed]), [kind])
     obs, info, redraws = _redraw_uncertified_scalar(env, *env.reset(seed=seed))
     ep = run_episode(
-        env, _replay_actor(agents, env), int(round(cfg.episode_seconds / env.unwrapped.dt)), start=(obs, info)
+        env, _replay_actor(agents, env), int(round(cfg.episode_seconds / plant_of(env).dt)), start=(obs, info)
     )
     return {
         "seed": seed,

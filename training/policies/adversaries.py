@@ -16,11 +16,11 @@ import numpy as np
 import numpy.typing as npt
 
 from safe_envs.barrier import margin
+from safe_envs.types import Array
 from safe_envs.vector import barrier_values_batch
 
 __all__ = ["episode_uniform", "GreedyAdversary"]
 
-Array = npt.NDArray[np.float64]
 _MASK = np.uint64(0xFFFFFFFFFFFFFFFF)
 
 

@@ -7,9 +7,9 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["NominalPolicy"]
+from safe_envs.types import Array
 
-Array = npt.NDArray[np.float64]
+__all__ = ["NominalPolicy"]
 
 
 class NominalPolicy:

@@ -25,11 +25,13 @@ from typing import Any
 import gymnasium as gym
 import numba
 import numpy as np
-import numpy.typing as npt
 
 from safe_envs.cruise_common import headway_barrier, v_h
+from safe_envs.cruise_delay import CruiseDelayEnv
+from safe_envs.errors import ParameterError
 from safe_envs.kernels import affine_row
 from safe_envs.model import ControlAffineModel
+from safe_envs.types import Array
 from shields.clf_cbf import ClfCbfQP
 from training.policies.base import NominalPolicy
 
@@ -41,8 +43,6 @@ __all__ = [
     "smith_state_fn",
     "smith_state_fn_batch",
 ]
-
-Array = npt.NDArray[np.float64]
 
 
 class SmithPredictor:
@@ -60,9 +60,10 @@ class SmithPredictor:
         pending = np.asarray(pending, dtype=np.float64).reshape(x.shape[:-1] + (-1,))
         if not self.d:
             return x
-        rows, cmds = x.reshape(-1, self.n), pending.reshape(-1, pending.shape[-1])
+        rows = x.reshape(-1, self.n)
+        cmds = pending.reshape(rows.shape[0], -1)
         out = _predict(self.G, self._h, self.w, rows, cmds, self.d)
-        return out.reshape(x.shape)  # type: ignore[no-any-return]
+        return out.reshape(x.shape)
 
     def split(self, obs: Array) -> tuple[Array, Array, float]:
         """(state, pending commands, cruise speed) from a ``CruiseDelay-v0`` observation."""
@@ -90,9 +91,17 @@ def _predict(G: Array, H: Array, w: Array, x: Array, pending: Array, d: int) -> 
     return out
 
 
+def _delay_plant(env: gym.Env) -> CruiseDelayEnv:
+    """The ``CruiseDelay-v0`` plant under ``env``'s wrappers; a :class:`ParameterError` for another env."""
+    base = env.unwrapped
+    if not isinstance(base, CruiseDelayEnv):
+        raise ParameterError(f"the Smith-predicted state needs CruiseDelay-v0, got {type(base).__name__}")
+    return base
+
+
 def smith_state_fn(env: gym.Env) -> Callable[[gym.Env], Array]:
     """A shield ``state_fn`` giving the Smith-predicted state of a ``CruiseDelay-v0`` env."""
-    base = env.unwrapped
+    base = _delay_plant(env)
     return functools.partial(_smith_state, SmithPredictor(base.model, base.dt, base.nominal_delay_steps))
 
 
@@ -103,7 +112,8 @@ def smith_state_fn_batch(venv: Any) -> Callable[[Any], Array]:
 
 
 def _smith_state(pred: SmithPredictor, env: gym.Env) -> Array:
-    return pred(env.unwrapped.measured_state, env.unwrapped.pending_inputs)
+    base = _delay_plant(env)
+    return pred(base.measured_state, base.pending_inputs)
 
 
 def _smith_states(pred: SmithPredictor, venv: Any) -> Array:

@@ -16,11 +16,10 @@ import numpy.typing as npt
 
 from safe_envs.backup import dlqr_gain, lqr_gain
 from safe_envs.errors import ParameterError
+from safe_envs.types import Array
 from training.policies.base import NominalPolicy
 
 __all__ = ["lqr_gain", "dlqr_gain", "LQRPolicy"]
-
-Array = npt.NDArray[np.float64]
 
 
 class LQRPolicy(NominalPolicy):

@@ -25,13 +25,11 @@ from __future__ import annotations
 from collections import deque
 
 import numpy as np
-import numpy.typing as npt
 
 from safe_envs.errors import ParameterError
+from safe_envs.types import Array
 
 __all__ = ["AlgebraicEstimator", "ModelFreeController", "PedalLowerLevel"]
-
-Array = npt.NDArray[np.float64]
 
 
 def _trapezoid(f: Array, h: float) -> float:

@@ -20,17 +20,16 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 
 import numpy as np
-import numpy.typing as npt
 import sympy as sp
 
 from safe_envs.errors import ParameterError
 from safe_envs.maglev import MaglevParams, maglev_model, output_exprs
 from safe_envs.model import compile_vector
+from safe_envs.types import Array
 from training.policies.base import NominalPolicy
 
 __all__ = ["MaglevSMCPolicy"]
 
-Array = npt.NDArray[np.float64]
 ReferenceFn = Callable[[float], tuple[Array, Array, Array]]
 
 

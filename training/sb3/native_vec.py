@@ -25,18 +25,16 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import numpy.typing as npt
 from gymnasium.wrappers.utils import rescale_box
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvObs, VecEnvStepReturn
 
 from safe_envs.barrier import margin
 from safe_envs.errors import ParameterError
+from safe_envs.types import Array
 from safe_envs.vector import SafeControlVectorEnv
 from shields import VectorShield
 
 __all__ = ["NativeVecEnv"]
-
-Array = npt.NDArray[np.float64]
 
 
 class NativeVecEnv(VecEnv):
@@ -83,7 +81,7 @@ class NativeVecEnv(VecEnv):
         for options, rows in groups:
             mask = np.zeros(self.num_envs, dtype=bool)
             mask[rows] = True
-            self.base.reset(seed=seeds, options={**options, "reset_mask": mask})  # type: ignore[arg-type]
+            self.base.reset(seed=seeds, options={**options, "reset_mask": mask})
         self._reset_seeds()
         self._reset_options()
         self._episode_cost[:] = 0.0

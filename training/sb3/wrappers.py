@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
@@ -34,7 +34,7 @@ class InterventionPenalty(gym.Wrapper[Any, Any, Any, Any]):
         super().__init__(env)
         self.coef = float(coef)
 
-    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
         shield = info.get("shield")
         if shield is not None and self.coef:
@@ -50,11 +50,13 @@ class CertifiedActionInfo(gym.wrappers.RescaleAction):
     """
 
     def __init__(self, env: gym.Env) -> None:
-        super().__init__(env, min_action=-1.0, max_action=1.0)
+        super().__init__(env, min_action=np.float64(-1.0), max_action=np.float64(1.0))
         box = env.action_space
+        if not isinstance(box, gym.spaces.Box):
+            raise ParameterError(f"the agent's actions are rescaled from a Box action space, got {box}")
         self._lo, self._hi = np.asarray(box.low, dtype=np.float64), np.asarray(box.high, dtype=np.float64)
 
-    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = super().step(action)
         shield = info.get("shield")
         if shield is not None:
@@ -71,7 +73,7 @@ class EpisodeCost(gym.Wrapper[Any, Any, Any, Any]):
         self.episode_cost = 0.0
         return self.env.reset(**kwargs)
 
-    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
         self.episode_cost += float(info.get("action_repeat", {}).get("cost_sum", info.get("cost", 0.0) > 0))
         info["episode_cost"] = self.episode_cost
