@@ -13,7 +13,7 @@ from importlib.metadata import PackageNotFoundError, version
 from safe_envs.barrier import Barrier, BarrierDerivatives
 from safe_envs.errors import ActionError, ParameterError, RelativeDegreeError
 from safe_envs.model import ControlAffineModel
-from safe_envs.registration import ENVS, register_envs
+from safe_envs.registration import ENVS, register_envs, register_plant
 
 register_envs()
 
@@ -31,4 +31,5 @@ __all__ = [
     "ControlAffineModel",
     "ParameterError",
     "RelativeDegreeError",
+    "register_plant",
 ]

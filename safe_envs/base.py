@@ -166,7 +166,8 @@ class SafeControlEnv(PlantViews, gym.Env[Array, Array]):
     params: Any
     #: the parameters the nominal ``model`` is built with (what laws and shields may know)
     nominal_params: Any
-    #: the initial state of an episode: ``"thesis"`` (the thesis's) or ``"random"`` (uniform in :meth:`initial_box`)
+    #: the initial state of an episode: ``"thesis"`` (the thesis's; ``"fixed"`` for another plant) or ``"random"``
+    #: (uniform in :meth:`initial_box`)
     initial_state_mode: str = "thesis"
     #: the view (``"measured_state"`` or ``"state"``) that is the state of :attr:`action_model`
     action_state: ClassVar[str] = "measured_state"
@@ -512,7 +513,8 @@ def initial_states_option(
 ) -> Array:
     """Resolve the initial states of ``len(rngs)`` episodes, shape (B, n): ``options["state"]`` wins, then ``mode``.
 
-    ``mode`` is ``"thesis"`` (the thesis's initial state) or ``"random"``
+    ``mode`` is ``"thesis"`` (the thesis's initial state; ``"fixed"`` says the same for a plant that is not
+    the thesis's) or ``"random"``
     (uniform in ``[low, high]``, a box inside the safe set: episode ``i`` draws
     ``low + (high - low) * rngs[i].random(n)``, NumPy's arithmetic of
     ``rngs[i].uniform(low, high)``).
@@ -524,12 +526,12 @@ def initial_states_option(
             raise ParameterError(f"options['state'] must be a finite array of shape {default.shape}, got {x0!r}")
         return np.tile(x0, (n, 1))
     mode = options.get("initial_state", mode)
-    if mode == "thesis":
+    if mode in ("thesis", "fixed"):
         return np.tile(default, (n, 1))
     if mode == "random":
         draws = np.array([rng.random(default.size) for rng in rngs]).reshape(n, default.size)
         return low + (high - low) * draws
-    raise ParameterError(f"initial_state must be 'thesis' or 'random', got {mode!r}")
+    raise ParameterError(f"initial_state must be 'thesis' (or 'fixed') or 'random', got {mode!r}")
 
 
 def check_choice(name: str, value: object, allowed: Sequence[object]) -> None:

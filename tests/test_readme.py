@@ -10,16 +10,22 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 PAGES = [README, *sorted((ROOT / "docs").glob("*.md"))]
-BLOCKS = [
-    (page, i, block)
-    for page in PAGES
-    for i, block in enumerate(re.findall(r"```python\n(.*?)```", page.read_text(), flags=re.S))
-]
+EXAMPLES = ROOT / "docs" / "examples"  # the example plant's module (docs/adding-a-plant.md)
 
 
-@pytest.mark.parametrize(("page", "index", "block"), BLOCKS, ids=[f"{p.name}-{i}" for p, i, _ in BLOCKS])
-def test_example_runs(page: Path, index: int, block: str) -> None:
-    exec(compile(block, f"{page.name} block {index}", "exec"), {})
+def _blocks(page: Path) -> list[str]:
+    return re.findall(r"```python\n(.*?)```", page.read_text(), flags=re.S)
+
+
+@pytest.mark.parametrize("page", [p for p in PAGES if _blocks(p)], ids=lambda p: p.name)
+def test_examples_run(page: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A page's Python blocks, in order, in one namespace (as a reader runs them), from the repository's
+    root with docs/examples on the path."""
+    monkeypatch.chdir(ROOT)
+    monkeypatch.syspath_prepend(str(EXAMPLES))
+    namespace: dict[str, object] = {}
+    for i, block in enumerate(_blocks(page)):
+        exec(compile(block, f"{page.name} block {i}", "exec"), namespace)
 
 
 def test_readme_shows_the_two_commands_and_links_pages_that_exist() -> None:

@@ -24,6 +24,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv,
 import safe_envs  # noqa: F401  (registers the envs)
 from safe_envs.base import check_param_names, plant_of
 from safe_envs.errors import ParameterError
+from safe_envs.registration import env_spec
 from safe_envs.vector import SafeControlVectorEnv, make_vector_env
 from shields import VectorShield
 from shields.registry import SHIELDS
@@ -204,12 +205,12 @@ def make_vec_env(cfg: TrainConfig, monitor_dir: Path | None = None, seed_offset:
 def _native_vec_env(cfg: TrainConfig, monitor_dir: Path | None, seed_offset: int) -> VecEnv:
     """``vec_env: native``: the plants' vector env and batched shield behind :class:`NativeVecEnv` and VecMonitor."""
     venv = make_vector_env(
-        str(gym.spec(cfg.env_id).entry_point), cfg.n_envs, autoreset_mode="disabled", **cfg.env_kwargs
+        str(env_spec(cfg.env_id).entry_point), cfg.n_envs, autoreset_mode="disabled", **cfg.env_kwargs
     )
     shield = make_vector_shield(cfg.shield, venv) if cfg.shield else None
     steps = None if cfg.max_episode_seconds is None else int(round(cfg.max_episode_seconds / venv.dt))
     if steps is None:
-        steps = gym.spec(cfg.env_id).max_episode_steps
+        steps = env_spec(cfg.env_id).max_episode_steps
     env = NativeVecEnv(venv, shield, cfg.action_repeat, cfg.intervention_penalty, steps)
     env.seed(cfg.seed + seed_offset)
     env.reset()

@@ -22,6 +22,7 @@ import gymnasium as gym
 import yaml
 
 from safe_envs.errors import ParameterError, unknown_names
+from safe_envs.registration import env_spec
 from training.sb3.algorithms import ALGOS
 
 __all__ = [
@@ -108,8 +109,11 @@ def check_env_kwargs(env_id: str, kwargs: Mapping[str, Any], source: str) -> Non
     """Refuse kwargs the registered env's constructor does not take (a misspelt ``initial_stat``), naming
     the valid ones; an env id that is not registered, or whose entry point is not a class path, is left to
     ``gym.make``."""
-    spec = gym.registry.get(env_id)
-    if spec is None or not isinstance(spec.entry_point, str):
+    try:
+        spec = env_spec(env_id)
+    except ParameterError:
+        return
+    if not isinstance(spec.entry_point, str):
         return
     creator = gym.envs.registration.load_env_creator(spec.entry_point)
     params = inspect.signature(creator).parameters.values()
@@ -218,8 +222,10 @@ class TrainConfig:
     def validate(self, source: str = "config") -> None:
         if self.algo not in ALGOS:
             raise ParameterError(f"{source}: algo must be one of {sorted(ALGOS)}, got {self.algo!r}")
-        if self.env_id not in gym.registry:
-            raise ParameterError(f"{source}: unknown env id {self.env_id!r}")
+        try:
+            env_spec(self.env_id)
+        except ParameterError as e:
+            raise ParameterError(f"{source}: {e}") from e
         if self.vec_env not in ("dummy", "subproc", "native"):
             raise ParameterError(f"{source}: vec_env must be 'dummy', 'subproc' or 'native', got {self.vec_env!r}")
         if self.replay_action not in ("agent", "certified"):

@@ -34,6 +34,7 @@ from tqdm import tqdm
 from safe_envs.base import plant_of
 from safe_envs.cruise_common import CruiseEnv
 from safe_envs.errors import ParameterError
+from safe_envs.registration import env_spec
 from safe_envs.types import Array
 from training.builders import experiment_env, make_policy
 from training.configs import Experiment, load_experiments, shipped_configs
@@ -166,7 +167,7 @@ def result_figure(r: Result) -> Any:
 def _plant_steps(exp: Experiment, quick: bool) -> float:
     """The integration steps an experiment takes (horizon / dt x substeps): the workers start with the
     longest, so that none is left alone at the end."""
-    entry = gym.spec(exp.env_id).entry_point
+    entry = env_spec(exp.env_id).entry_point
     creator = gym.envs.registration.load_env_creator(entry) if isinstance(entry, str) else entry
     params = inspect.signature(creator).parameters if creator is not None else {}
 

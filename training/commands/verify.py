@@ -48,6 +48,7 @@ from tqdm import tqdm
 from safe_envs.barrier import margin
 from safe_envs.base import SafeControlEnv, plant_of
 from safe_envs.errors import ParameterError, is_integer
+from safe_envs.registration import env_spec
 from safe_envs.types import AnyArray, Array, IntArray
 from safe_envs.vector import SafeControlVectorEnv, make_vector_env
 from shields import BackupShield, VectorShield
@@ -130,7 +131,7 @@ def clopper_pearson_upper(k: int, n: int, confidence: float = 0.95) -> float:
 
 # --------------------------------------------------------------- running
 def _vector_env(cfg: VerifyConfig, n: int) -> tuple[SafeControlVectorEnv, VectorShield]:
-    spec = gym.spec(cfg.env_id)
+    spec = env_spec(cfg.env_id)
     venv = make_vector_env(str(spec.entry_point), n, autoreset_mode="disabled", **cfg.env_kwargs)
     return venv, make_vector_shield(cfg.shield, venv, on_infeasible="ignore")
 
