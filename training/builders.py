@@ -49,6 +49,7 @@ __all__ = [
     "shield_kwargs",
     "make_shield",
     "make_vector_shield",
+    "shielded",
     "shield_factory",
     "experiment_env",
     "plant_factory",
@@ -145,6 +146,19 @@ def make_shield(spec: dict[str, Any], env: gym.Env) -> gym.Env:
     if kind not in SHIELDS:
         raise ParameterError(f"unknown shield type {kind!r}; valid types are {sorted(SHIELDS)}")
     return SHIELDS[kind](env, **shield_kwargs(kw, env))
+
+
+def shielded(env: gym.Env, **spec: Any) -> gym.Env:
+    """``env`` behind the shield of a config's shield section given as keywords: the same keys as the
+    project's configs (``type``, ``gains``, ``barriers``, ``model: linear``, ``state: smith``, ...), for
+    rl-zoo3's ``env_wrapper``::
+
+        env_wrapper:
+          - training.builders.shielded: {type: ecbf, gains: [2000, 100], barriers: linear_pair}
+    """
+    if "type" not in spec:
+        raise ParameterError(f"a shield section needs a 'type' (one of {sorted(SHIELDS)}), got keys {sorted(spec)}")
+    return make_shield(spec, env)
 
 
 def make_vector_shield(spec: dict[str, Any], venv: Any, **kwargs: Any) -> VectorShield:

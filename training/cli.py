@@ -24,6 +24,20 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return demo(args.seed, args.seconds)
 
 
+def cmd_configs(args: argparse.Namespace) -> int:
+    from training.commands.configs import copy_configs, list_configs
+    from training.configs import CONFIG_KINDS
+
+    kinds = args.kind or CONFIG_KINDS
+    if args.copy is None:
+        if args.names:
+            raise ParameterError("config names choose what --copy copies: give --copy DIR")
+        return list_configs(kinds)
+    written = copy_configs(args.copy, kinds, args.names)
+    print(f"copied {len(written)} config(s) to {args.copy}")
+    return 0
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from training.commands.reproduce import CONFIG_DIR, reproduce
 
@@ -162,6 +176,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     p = sub.add_parser("envs", help="list the registered environments and their safety limits")
     p.set_defaults(func=cmd_envs)
+    p = sub.add_parser("configs", help="list the shipped configs, or copy them to a folder to edit")
+    p.add_argument("names", nargs="*", metavar="NAME", help="with --copy: only these configs (default all)")
+    p.add_argument("--kind", nargs="+", choices=("thesis", "train", "verify"), help="only these kinds")
+    p.add_argument("--copy", type=Path, default=None, metavar="DIR", help="copy the configs to DIR/<kind>/")
+    p.set_defaults(func=cmd_configs)
     p = sub.add_parser("reproduce", help="run every thesis experiment; print and write the table and figures")
     p.add_argument("--only", nargs="+", metavar="NAME", help="run only these experiments (names of configs/thesis)")
     p.add_argument("--out", type=Path, default=Path("results/reproduce"), help="output folder (results/reproduce)")
