@@ -78,8 +78,10 @@ from safe_envs.kernels import batch_function
 from safe_envs.model import ControlAffineModel, ParametricDynamics, state_rows, zoh
 from safe_envs.types import AnyArray, Array, BoolArray, IntArray
 from safe_envs.vector import barrier_values_batch, check_actions
+from shields.certifier import check_action, correction_norms, env_report
+from shields.errors import ON_INFEASIBLE
 from shields.rollout import RolloutCheck
-from shields.wrapper import ON_INFEASIBLE, ShieldSteps, check_action, correction_norms, env_report, resolve_model
+from shields.wrapper import ShieldSteps, resolve_model
 
 __all__ = ["BackupShield", "BackupSet", "lqr_level_set", "BACKUP_INFO_KEYS"]
 

@@ -112,10 +112,10 @@ class ClfCbfQP:
         self.F = F
         self.input_bounds = input_bounds
         self.solver: Solver = make_solver(solver)
-        if self.solver.name == "explicit":
+        if not self.solver.general_qp:
             raise ParameterError(
-                "the explicit solution handles one row, but the CLF-CBF QP has a CLF row and CBF rows: "
-                "use solver='osqp' or 'hildreth'"
+                f"the {self.solver.name} solution projects onto one row, but the CLF-CBF QP has a CLF row, CBF "
+                "rows and its own cost: use solver='osqp' or 'hildreth'"
             )
 
     def _bounds(self, x: Array) -> tuple[Array, Array]:

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import logging
+import warnings
+from collections.abc import Callable
+
 from safe_envs.errors import ActionError, ParameterError, RelativeDegreeError, ShieldgymError
 
 __all__ = [
@@ -10,7 +14,13 @@ __all__ = [
     "RelativeDegreeError",
     "ShieldInfeasibleError",
     "ShieldInfeasibleWarning",
+    "ON_INFEASIBLE",
+    "act_on_infeasible",
 ]
+
+logger = logging.getLogger("shields")
+#: what a shield does at a step it cannot certify
+ON_INFEASIBLE = ("warn", "raise", "ignore")
 
 
 class ShieldInfeasibleError(ShieldgymError, RuntimeError):
@@ -19,3 +29,18 @@ class ShieldInfeasibleError(ShieldgymError, RuntimeError):
 
 class ShieldInfeasibleWarning(UserWarning):
     """Issued once per episode when the shield had to return a best-effort action."""
+
+
+def act_on_infeasible(on_infeasible: str, warned: bool, message: Callable[[], str], stacklevel: int = 4) -> bool:
+    """What a shield does at a step it could not certify, by its ``on_infeasible``: raise
+    :class:`ShieldInfeasibleError` (``"raise"``), warn with :class:`ShieldInfeasibleWarning` unless it has
+    ``warned`` already (``"warn"``), or nothing (``"ignore"``); the message is built only when it is used
+    (and for the ``shields`` logger at DEBUG). Returns whether the shield has now warned."""
+    if logger.isEnabledFor(logging.DEBUG):
+        logger.debug(message())
+    if on_infeasible == "ignore" or (on_infeasible == "warn" and warned):
+        return warned
+    if on_infeasible == "raise":
+        raise ShieldInfeasibleError(message())
+    warnings.warn(message(), ShieldInfeasibleWarning, stacklevel=stacklevel)
+    return True

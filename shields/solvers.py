@@ -47,7 +47,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numba
 import numpy as np
@@ -244,9 +244,38 @@ def in_bounds(u_ref: Array, lo: npt.ArrayLike, hi: npt.ArrayLike) -> tuple[Array
 
 
 class Solver:
-    """Base of the QP solvers: scaling, feasibility check and restoration are shared."""
+    """Base of the QP solvers: scaling, feasibility check and restoration are shared.
+
+    A solver says what it handles in its class attributes, which :meth:`check_problem` reads (the shields
+    and the CLF-CBF QP ask it, not its type).
+    """
 
     name = "solver"
+    #: the most rows ``A u >= b`` it projects onto (None: any number)
+    max_rows: ClassVar[int | None] = None
+    #: whether it handles finite action bounds with several inputs
+    bounds_with_several_inputs: ClassVar[bool] = True
+    #: whether it minimizes a general quadratic cost (the CLF-CBF QP), not only the distance to an action
+    general_qp: ClassVar[bool] = True
+    #: whether a one-row, one-input shield may run it fused with the checks in one compiled loop
+    fuses: ClassVar[bool] = False
+
+    def check_problem(self, rows: int, inputs: int, bounded: bool, barriers: int | None = None) -> None:
+        """A :class:`ParameterError` when this solver cannot handle ``rows`` rows on ``inputs`` inputs (with
+        finite action bounds when ``bounded``); ``barriers``: how many barriers gave the rows (for the
+        message)."""
+        if self.max_rows is not None and rows > self.max_rows:
+            given = f"{barriers} barrier(s) give {rows} rows" if barriers is not None else f"the problem has {rows}"
+            raise ParameterError(
+                f"the {self.name} solution handles {'one row' if self.max_rows == 1 else f'{self.max_rows} rows'}, "
+                f"but {given}: use solver='osqp' or 'hildreth'"
+            )
+        if inputs > 1 and bounded and not self.bounds_with_several_inputs:
+            raise ParameterError(
+                f"the {self.name} solution handles action bounds only for a scalar input; "
+                "use solver='osqp' or 'hildreth'"
+            )
+
     _bounds_key: tuple[bytes, bytes] | None = None
     _bounds: _BoundScaling | None = None
 
@@ -645,6 +674,10 @@ class ExplicitSolver(Solver):
     """
 
     name = "explicit"
+    max_rows = 1
+    bounds_with_several_inputs = False
+    general_qp = False
+    fuses = True
 
     def _project(self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> Solution:
         u, feasible = explicit_projection(u_ref, A, b, lo, hi)

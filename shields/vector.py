@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import functools
 import operator
-import warnings
 from typing import Any
 
 import numpy as np
@@ -25,9 +24,9 @@ from gymnasium.vector import VectorEnv, VectorWrapper
 from safe_envs.errors import ParameterError
 from safe_envs.types import Array, BoolArray, IntArray
 from safe_envs.vector import SafeControlVectorEnv
-from shields.errors import ShieldInfeasibleError, ShieldInfeasibleWarning
+from shields.certifier import all_on
+from shields.errors import ON_INFEASIBLE, act_on_infeasible
 from shields.registry import SHIELDS
-from shields.wrapper import ON_INFEASIBLE, all_on
 
 __all__ = ["VectorShield"]
 
@@ -92,20 +91,16 @@ class VectorShield(VectorWrapper):
         return u, report
 
     def _infeasible(self, report: dict[str, Any], rows: IntArray | None) -> None:
-        if self.on_infeasible == "ignore" or (self.on_infeasible == "warn" and self._warned):
-            return  # nothing to say (the counts are kept by certify)
-        j = int(np.flatnonzero(~report["feasible"])[0])
-        env = j if rows is None else int(rows[j])
-        msg = (
-            f"{type(self.shield).__name__} could not certify the action of env {env} "
-            f"({int(np.sum(~report['feasible']))} env(s) this step; {report['solver_status'][j]}; largest row "
-            f"violation {report['slack'][j]:.3g}); sending the bounded action that violates the rows least"
-        )
-        if self.on_infeasible == "raise":
-            raise ShieldInfeasibleError(msg)
-        if self.on_infeasible == "warn" and not self._warned:
-            self._warned = True
-            warnings.warn(msg, ShieldInfeasibleWarning, stacklevel=3)
+        def message() -> str:
+            j = int(np.flatnonzero(~report["feasible"])[0])
+            env = j if rows is None else int(rows[j])
+            return (
+                f"{type(self.shield).__name__} could not certify the action of env {env} "
+                f"({int(np.sum(~report['feasible']))} env(s) this step; {report['solver_status'][j]}; largest row "
+                f"violation {report['slack'][j]:.3g}); sending the bounded action that violates the rows least"
+            )
+
+        self._warned = act_on_infeasible(self.on_infeasible, self._warned, message)
 
     def step(self, actions: npt.ArrayLike) -> tuple[Any, Array, Array, Array, dict[str, Any]]:
         u, report = self.certify(actions)

@@ -43,11 +43,8 @@ Each step adds ``info["shield"]``:
 
 from __future__ import annotations
 
-import functools
 import inspect
 import logging
-import math
-import warnings
 from collections.abc import Callable, Sequence
 from typing import Any, ClassVar, SupportsFloat
 
@@ -56,10 +53,10 @@ import numpy as np
 import numpy.typing as npt
 
 from safe_envs.barrier import Barrier
-from safe_envs.errors import ActionError, ParameterError, action_array, is_real, unknown_names
-from safe_envs.model import ControlAffineModel, state_rows
-from safe_envs.types import AnyArray, Array, BoolArray
-from safe_envs.vector import barrier_values_batch, check_actions
+from safe_envs.errors import ParameterError, is_real, unknown_names
+from safe_envs.model import ControlAffineModel
+from safe_envs.types import Array
+from shields.certifier import Certifier, check_period, check_start
 from shields.conditions import (
     CBFCondition,
     Condition,
@@ -69,9 +66,8 @@ from shields.conditions import (
     RECBFCondition,
     SMCBFCondition,
 )
-from shields.errors import ShieldInfeasibleError, ShieldInfeasibleWarning
-from shields.fused import FusedCertifier
-from shields.solvers import ExplicitSolver, Solver, make_solver
+from shields.errors import ON_INFEASIBLE, act_on_infeasible
+from shields.solvers import Solver, make_solver
 
 __all__ = [
     "Shield",
@@ -83,7 +79,6 @@ __all__ = [
     "SHIELD_INFO_KEYS",
     "ON_INFEASIBLE",
     "ShieldSteps",
-    "env_report",
     "measured_state",
     "resolve_model",
 ]
@@ -106,7 +101,6 @@ SHIELD_INFO_KEYS = (
     "solver_status",
     "condition",
 )
-ON_INFEASIBLE = ("warn", "raise", "ignore")
 
 
 def resolve_barriers(spec: BarrierSpec, env: gym.Env) -> tuple[Barrier, ...]:
@@ -177,13 +171,7 @@ class ShieldSteps:
     def _infeasible(self, report: dict[str, Any]) -> None:
         self.episode_infeasible += 1
         self.total_infeasible += 1
-        msg = self.infeasible_message(report)
-        if self.on_infeasible == "raise":
-            raise ShieldInfeasibleError(msg)
-        if self.on_infeasible == "warn" and not self._warned:
-            self._warned = True
-            warnings.warn(msg, ShieldInfeasibleWarning, stacklevel=3)
-        logger.debug(msg)
+        self._warned = act_on_infeasible(self.on_infeasible, self._warned, lambda: self.infeasible_message(report))
 
 
 class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordConstructorArgs):
@@ -265,55 +253,24 @@ class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordC
                 )
             state_fn = measured_state
         self.state_fn: StateFn = state_fn
-        period = dt if dt is not None else getattr(base, "dt", None)
-        if period is not None and (not is_real(period) or not math.isfinite(period) or period <= 0):
-            raise ParameterError(f"dt must be a positive number of seconds, got {period!r}")
-        self.dt: float | None = None if period is None else float(period)
-        if not is_real(active_after) or not math.isfinite(active_after) or active_after < 0:
-            raise ParameterError(f"active_after must be a non-negative number of seconds, got {active_after!r}")
-        self.active_after = float(active_after)
+        self.dt = check_period(dt if dt is not None else getattr(base, "dt", None))
+        self.active_after = check_start(active_after)
         if self.active_after > 0 and not hasattr(base, "t") and self.dt is None:
             raise ParameterError("active_after needs the time: the env has neither `t` nor `dt`; pass dt=")
         if on_infeasible not in ON_INFEASIBLE:
             raise ParameterError(f"on_infeasible must be one of {list(ON_INFEASIBLE)}, got {on_infeasible!r}")
         self.on_infeasible = on_infeasible
-        if not is_real(c_e) or not math.isfinite(c_e):
-            raise ParameterError(f"c_e must be a finite number, got {c_e!r}")
-        self.c_e = float(c_e)
         self.barriers: tuple[Barrier, ...] = tuple(b.tightened(margin) for b in resolve_barriers(barriers, base))
         self.margin = float(margin)
         self.conditions: tuple[Condition, ...] = tuple(self._make_condition(k, b) for k, b in enumerate(self.barriers))
-        self.low = np.asarray(env.action_space.low, dtype=np.float64).reshape(-1)
-        self.high = np.asarray(env.action_space.high, dtype=np.float64).reshape(-1)
-        if self.low.size != self.model.m:
-            raise ParameterError(
-                f"the env's action has {self.low.size} entries but the model {self.model.name!r} has "
-                f"{self.model.m} inputs {list(self.model.input_names)}"
-            )
-        self.solver: Solver = make_solver(solver, solver_options)
-        n_rows = sum(c.n_rows for c in self.conditions)
-        if isinstance(self.solver, ExplicitSolver):
-            if n_rows != 1:
-                raise ParameterError(
-                    f"the explicit solution handles one row, but {len(self.barriers)} barrier(s) give {n_rows} "
-                    f"rows: use solver='osqp' or 'hildreth'"
-                )
-            if self.model.m > 1 and (np.any(np.isfinite(self.low)) or np.any(np.isfinite(self.high))):
-                raise ParameterError(
-                    "the explicit solution handles action bounds only for a scalar input; "
-                    "use solver='osqp' or 'hildreth'"
-                )
-        self.substeps = int(getattr(base, "substeps", 1) or 1)
-        if not isinstance(sample_guard, (bool, np.bool_)):
-            raise ParameterError(f"sample_guard must be true or false, got {sample_guard!r}")
-        self.sample_guard = bool(sample_guard) and self.dt is not None and not isinstance(self.solver, ExplicitSolver)
-        self._guards: tuple[DCBFCondition, ...] = (
-            tuple(DCBFCondition(b, self.model, 1.0, self.dt) for b in self.barriers)  # type: ignore[arg-type]
-            if self.sample_guard
-            else ()
-        )
-        #: the one-loop certification when the shield admits it (compiled on its first use)
-        self._fused = self._fused_certifier()
+        #: the env-free computation: conditions, bounds and solver -> certified actions and their report
+        self.certifier = Certifier(
+            self.model, self.barriers, self.conditions, env.action_space.low, env.action_space.high,
+            make_solver(solver, solver_options), dt=self.dt, substeps=int(getattr(base, "substeps", 1) or 1),
+            c_e=c_e, active_after=self.active_after, sample_guard=sample_guard, condition_name=self.condition_name,
+        )  # fmt: skip
+        c = self.certifier
+        self.solver, self.low, self.high, self.c_e, self.substeps = c.solver, c.low, c.high, c.c_e, c.substeps
         self._steps = 0
         self.episode_interventions = 0
         self.episode_infeasible = 0
@@ -337,166 +294,25 @@ class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordC
 
     def rows(self, x: npt.ArrayLike, t: float | Array) -> tuple[Array, Array]:
         """Stacked rows ``A u >= b`` of every condition at state ``x`` and time ``t`` (with C_e)."""
-        parts = [c.rows(x, t) for c in self.conditions]
-        if len(parts) == 1:
-            A, b = parts[0]
-        else:
-            A, b = np.concatenate([p[0] for p in parts], axis=-2), np.concatenate([p[1] for p in parts], axis=-1)
-        return A, (b + self.c_e if self.c_e else b)
+        return self.certifier.rows(x, t)
 
     def certify(self, action: npt.ArrayLike, x: npt.ArrayLike, t: float) -> tuple[Array, dict[str, Any]]:
-        """The certified action for ``action`` at state ``x`` and time ``t`` (s), and its report.
-
-        :meth:`certify_batch` on one env: the scalar and the batched shield are one computation.
-        """
-        a = check_action(action, self.low.size)
-        x1 = state_rows(x, self.model.states, "model", self.model.name, batch=False)
-        u, report = self._certify_checked(a[None], x1, np.array([float(t)]))
-        return u[0], env_report(report, 0)
+        """The certified action for ``action`` at state ``x`` and time ``t`` (s), and its report
+        (:meth:`Certifier.certify`)."""
+        return self.certifier.certify(action, x, t)
 
     def certify_batch(self, actions: npt.ArrayLike, x: npt.ArrayLike, t: npt.ArrayLike) -> tuple[Array, dict[str, Any]]:
-        """The certified actions of a batch of envs: actions (B, m), states (B, n), times (B,) in s.
-
-        The rows, the check of the agent's action, the closed form and the next-sample
-        prediction are vectorized (for a one-row, one-input shield with the explicit
-        solution, all of them in one compiled loop: :mod:`shields.fused`); the QPs of
-        the envs whose action breaks a row are solved by the solver's batch method,
-        each as it would be alone, as are the sampling guard's second solves. The
-        report holds arrays with a leading batch axis.
-        """
-        x = state_rows(x, self.model.states, "model", self.model.name, batch=True)
-        t = np.asarray(t, dtype=np.float64)
-        t = t if t.shape == (x.shape[0],) else np.full(x.shape[0], t)
-        return self._certify_checked(check_actions(actions, x.shape[0], self.low.size), x, t)
-
-    def _certify_checked(self, a: Array, x: Array, t: Array) -> tuple[Array, dict[str, Any]]:
-        """:meth:`certify_batch` on checked arrays: actions (B, m), states (B, n), times (B,)."""
-        if self.active_after == 0.0:  # (t >= 0: every env is on)
-            active, every = all_on(len(t)), True
-        else:
-            active = t >= self.active_after - 1e-12
-            every = bool(active.all())
-        if self._fused is not None and every:  # the decisions below, in the compiled loop
-            uf, feasible, status, slack, h, h_next, norm = self._fused.certify(np.ascontiguousarray(a[:, 0]), x)
-            return uf[:, None], self._report(a, uf[:, None], active, h, feasible, h_next, slack, status, norm)
-        h = self.barrier_values(x)
-        u, feasible, status, slack = self._project_active(a, x, t, active)
-        finite = np.isfinite(u).all(axis=1)  # never NaN: fall back to the bounded agent action
-        if not finite.all():
-            bad = ~finite
-            u[bad] = np.clip(np.nan_to_num(a[bad]), self.low, self.high)
-            feasible[bad] = False
-            status[bad] = status[bad] + "; non-finite"  # (object array: str + str)
-        h_next = self.predict_barriers_batch(x, u)
-        unsafe = active & feasible & (h_next < 0.0).any(axis=1)
-        if self._guards and unsafe.any():
-            i = np.flatnonzero(unsafe)
-            u[i], feasible[i], status[i], slack[i], h_next[i] = self._guarded(a[i], x[i], t[i], status[i])
-            unsafe = active & feasible & (h_next < 0.0).any(axis=1)
-        if unsafe.any():
-            feasible[unsafe] = False
-            status[unsafe] = status[unsafe] + "; next sample predicted unsafe"  # (object array: str + str)
-        return u, self._report(a, u, active, h, feasible, h_next, slack, status)
-
-    def _report(
-        self,
-        a: Array,
-        u: Array,
-        active: BoolArray,
-        h: Array,
-        feasible: BoolArray,
-        h_next: Array,
-        slack: Array,
-        status: AnyArray,
-        norm: Array | None = None,
-    ) -> dict[str, Any]:
-        """``info["shield"]`` of a batch (see the module docstring); ``norm`` the correction's norms when
-        already computed (the fused loop)."""
-        corr = u - a
-        if norm is None:
-            norm = correction_norms(corr)
-        return {
-            "action_in": a,
-            "action_out": u,
-            "correction": corr,
-            "correction_norm": norm,
-            "intervened": corr[:, 0] != 0.0 if corr.shape[1] == 1 else (corr != 0.0).any(axis=1),
-            "active": active,
-            "h": h,
-            "feasible": feasible,
-            "predicted_h": h_next,
-            "slack": slack,
-            "solver_status": status,
-            "condition": self.condition_name,
-        }
-
-    def _fused_certifier(self) -> FusedCertifier | None:
-        """The compiled one-loop certification (:mod:`shields.fused`) of a shield with the explicit solution
-        (one row, by construction), one input and a time-invariant row; None for any other shield."""
-        if not (isinstance(self.solver, ExplicitSolver) and self.model.m == 1):
-            return None
-        if self.conditions[0].row_exprs() is None:
-            return None
-        h_step, steps = (self.dt / self.substeps, self.substeps) if self.dt is not None else (0.0, 0)
-        return FusedCertifier(
-            self.conditions[0], self.barriers, self.model, self.low[0], self.high[0], self.c_e, h_step, steps
-        )
-
-    def _project_active(
-        self, a: Array, x: Array, t: Array, active: BoolArray
-    ) -> tuple[Array, BoolArray, AnyArray, Array]:
-        """The solver's (u, feasible, status, slack) for the active envs; the inactive keep their action."""
-        if active.all():
-            A, b = self.rows(x, t)
-            return self.solver.project_batch(a, A, b, self.low, self.high)
-        u, feasible, slack = a.copy(), np.ones(len(a), dtype=bool), np.zeros(len(a))
-        status = np.full(len(a), "inactive", dtype=object)
-        on = np.flatnonzero(active)
-        if on.size:
-            A, b = self.rows(x[on], t[on])
-            u[on], feasible[on], status[on], slack[on] = self.solver.project_batch(a[on], A, b, self.low, self.high)
-        return u, feasible, status, slack
+        """The certified actions of a batch of envs: actions (B, m), states (B, n), times (B,) in s
+        (:meth:`Certifier.certify_batch`)."""
+        return self.certifier.certify_batch(actions, x, t)
 
     def barrier_values(self, x: Array) -> Array:
         """Values of the certified barriers at a batch of states (B, n), shape (B, n_barriers)."""
-        return barrier_values_batch(self.barriers)(x)
-
-    def predict_barriers_batch(self, x: Array, u: Array) -> Array:
-        """:meth:`predict_barriers` for a batch: states (B, n), actions (B, m) -> (B, n_barriers)."""
-        if self.dt is None:
-            return self.barrier_values(x)
-        with np.errstate(all="ignore"):
-            return self.barrier_values(self.model.rk4_batch(x, u, self.dt / self.substeps, self.substeps))
-
-    def _guarded(
-        self, a: Array, x: Array, t: Array, status: AnyArray
-    ) -> tuple[Array, BoolArray, AnyArray, Array, Array]:
-        """Solve again with the sampling guard rows h(x_{k+1}) >= 0 added, for a batch (B, ...) of envs:
-        (u, feasible, status, slack, predicted barriers)."""
-        A, b = self.rows(x, t)
-        parts = self._guard_rows(x)
-        A = np.concatenate([A, *(p[0] for p in parts)], axis=-2)
-        b = np.concatenate([b, *(p[1] for p in parts)], axis=-1)
-        u, feasible, st, slack = self.solver.project_batch(a, A, b, self.low, self.high)
-        bad = ~np.isfinite(u).all(axis=1)
-        u[bad] = np.clip(np.nan_to_num(a[bad]), self.low, self.high)
-        guarded = status + "; sampling guard: " + st  # (object arrays: str + str)
-        return u, feasible, guarded, slack, self.predict_barriers_batch(x, u)
-
-    def _guard_rows(self, x: Array) -> list[tuple[Array, Array]]:
-        """The sampling guard's rows of every barrier at states ``x`` (B, n): the guards share the model and
-        ``dt``, so a non-affine model's next sample is predicted once for all of them."""
-        first = self._guards[0]
-        if first.affine:
-            return [g.rows(x) for g in self._guards]
-        prediction = first.predict(x)
-        return [g.rows_from_prediction(x, *prediction) for g in self._guards]
+        return self.certifier.barrier_values(x)
 
     def predict_barriers(self, x: Array, u: Array) -> Array:
         """Barrier values at the next sample predicted with the nominal model (RK4, ``substeps`` over ``dt``)."""
-        return self.predict_barriers_batch(
-            np.asarray(x, dtype=np.float64)[None], np.asarray(u, dtype=np.float64)[None]
-        )[0]
+        return self.certifier.predict_barriers(x, u)
 
     # ---------------------------------------------------------------- API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
@@ -504,8 +320,7 @@ class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordC
         self.episode_interventions = 0
         self.episode_infeasible = 0
         self._warned = False
-        for c in self.conditions:
-            c.reset()
+        self.certifier.reset()
         return self.env.reset(seed=seed, options=options)
 
     def certify_now(self, action: npt.ArrayLike) -> tuple[Array, dict[str, Any]]:
@@ -533,14 +348,6 @@ def _arguments(cls: type) -> list[str]:
     return names
 
 
-@functools.lru_cache(maxsize=16)
-def all_on(n: int) -> npt.NDArray[np.bool_]:
-    """``info["shield"]["active"]`` of n envs that are all on: one read-only array shared by every step."""
-    on = np.ones(n, dtype=bool)
-    on.flags.writeable = False
-    return on
-
-
 def measured_state(env: gym.Env) -> Array:
     """The default ``state_fn`` of the shields: the env's ``measured_state``."""
     plant: Any = env.unwrapped  # (a safe_envs plant, or any env with a measured_state)
@@ -559,44 +366,6 @@ def resolve_model(model: ControlAffineModel | None, base: gym.Env) -> ControlAff
             f"{type(base).__name__} exposes no `model`: pass model= (a safe_envs.ControlAffineModel) and state_fn="
         )
     return m
-
-
-def correction_norms(corr: Array) -> Array:
-    """The Euclidean norm of each row of ``corr`` (B, m), scaled so that it does not overflow (a correction
-    of 1e300 has norm 1e300, not inf)."""
-    if corr.shape[1] == 1:
-        return np.abs(corr[:, 0])
-    with np.errstate(over="ignore"):
-        plain = np.sqrt((corr * corr).sum(axis=1))
-    if np.isfinite(plain).all():  # (the usual case: no square overflowed)
-        return plain
-    big = np.max(np.abs(corr), axis=1)
-    safe = np.where(big > 0.0, big, 1.0)
-    return big * np.sqrt(((corr / safe[:, None]) ** 2).sum(axis=1))
-
-
-def check_action(action: npt.ArrayLike, m: int) -> Array:
-    """One agent action as a flat float array of m entries; another size, a non-number or a non-finite
-    entry raises :class:`ActionError`."""
-    a = action_array(action).reshape(-1)
-    if a.size != m:
-        raise ActionError(f"action must have {m} entries, got {a.size}: {a.tolist()}")
-    if not np.all(np.isfinite(a)):
-        raise ActionError(f"the agent's action must be finite, got {a.tolist()}")
-    return a
-
-
-def env_report(report: dict[str, Any], i: int) -> dict[str, Any]:
-    """The report of env ``i`` of a batch report, with Python scalars where the scalar shield has them."""
-    out: dict[str, Any] = {}
-    for key, v in report.items():
-        if not isinstance(v, np.ndarray):
-            out[key] = v
-        elif v.ndim > 1:
-            out[key] = v[i].copy()
-        else:
-            out[key] = v[i].item() if v.dtype != object else v[i]
-    return out
 
 
 class CBFShield(Shield):

@@ -31,8 +31,8 @@ def _shield(name: str):
 @pytest.fixture(scope="module", params=sorted(CASES))
 def pair(request):
     fused, separate, scale = _shield(request.param), _shield(request.param), CASES[request.param][-1]
-    separate._fused = None  # the separate steps: rows, explicit projection, RK4 prediction, barrier values
-    assert fused._fused is not None
+    separate.certifier.fused = None  # the separate steps: rows, explicit projection, RK4 prediction, barrier values
+    assert fused.certifier.fused is not None
     return fused, separate, np.array(scale)
 
 
