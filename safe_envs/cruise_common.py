@@ -259,11 +259,9 @@ class CruiseEnv(SafeControlEnv):
         return np.tile(np.array([s.host_speed, s.gap, s.leader_speed(0.0), *extra]), (n, 1))
 
     def _derivative(self, t: float, x: Sequence[float], u: Sequence[float]) -> tuple[float, ...]:
-        d = list(self.true_model.x_dot_fast(x, u))
-        d[2] += self.scenario.leader_accel(t)
-        if x[0] <= 0.0 and d[0] < 0.0:  # brakes hold a stopped car; they do not reverse it
-            d[0] = 0.0
-        return tuple(d)
+        """:meth:`derivative_exprs` on the true model's derivative at (x, u) and the leader's acceleration."""
+        d = self.true_model.x_dot_fast(x, u)
+        return self._plant_rules[0](*x, *d, self.scenario.leader_accel(t))
 
     def _post_integrate(self, x: tuple[float, ...]) -> tuple[float, ...]:
         return (max(x[0], 0.0), x[1], self.scenario.leader_speed(self.t + self.dt), *x[3:])
@@ -272,20 +270,31 @@ class CruiseEnv(SafeControlEnv):
         return np.full((t.shape[0], 1), self.scenario.cruise_speed)
 
     def derivative_batch(self, t: Array, x: Array, u: Array, x_dot: Any) -> Array:
+        """:meth:`derivative_exprs` on a batch: ``x_dot(x, u)`` with each env's parameters."""
         d = x_dot(x, u)
-        d[:, 2] += self.scenario.leader_accel_batch(t)
-        d[:, 0] = np.where((x[:, 0] <= 0.0) & (d[:, 0] < 0.0), 0.0, d[:, 0])
-        return d
+        out = self._plant_rules[1](*x.T, *d.T, self.scenario.leader_accel_batch(t))
+        return np.stack([np.broadcast_to(np.asarray(v, dtype=np.float64), (x.shape[0],)) for v in out], axis=1)
 
     derivative_signals = (a_l,)
 
     def derivative_exprs(self, x_dot: list[sp.Expr]) -> list[sp.Expr]:
-        """:meth:`_derivative` symbolically: the leader's acceleration ``a_l`` (a signal of time) added
-        to v_l', and the brakes holding a stopped car (v_h' = 0 when v_h <= 0 and v_h' < 0)."""
+        """The plant's rules on the model's derivative ``x_dot``, written once (the scalar env, the batch and
+        the vector env's compiled kernel all use them): the leader's acceleration ``a_l`` (a signal of time)
+        added to v_l', and the brakes holding a stopped car (v_h' = 0 when v_h <= 0 and v_h' < 0)."""
         d = list(x_dot)
         d[2] = d[2] + a_l
         d[0] = sp.Piecewise((0.0, sp.And(v_h <= 0, d[0] < 0)), (d[0], True))
         return d
+
+    @functools.cached_property
+    def _plant_rules(self) -> tuple[Any, Any]:
+        """:meth:`derivative_exprs` compiled on the state, the model's derivative (its values as arguments)
+        and a_l: for floats (``math``) and for columns (NumPy)."""
+        states = list(self.true_model.states)
+        values = sp.symbols(f"xdot_0:{len(states)}", real=True)
+        args = [*states, *values, a_l]
+        rules = tuple(self.derivative_exprs(list(values)))
+        return sp.lambdify(args, rules, modules="math"), sp.lambdify(args, rules, modules="numpy")
 
     def signals_batch(self, t: Array) -> Array:
         return self.scenario.leader_accel_batch(t)[:, None]
