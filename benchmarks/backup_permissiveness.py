@@ -24,21 +24,28 @@ import warnings
 
 import gymnasium as gym
 import numpy as np
+import yaml
 
 import safe_envs  # noqa: F401
 from safe_envs.maglev import state_from_outputs
+from safe_envs.registration import ENVS
 from shields import BackupShield
 from training.commands.reproduce import run_experiment
-from training.configs import load_experiments
+from training.configs import load_experiments, shipped_configs
 
-PLANTS = (
-    "safe_envs/ReactionWheelPendulum-v0",
-    "safe_envs/FurutaPendulum-v0",
-    "safe_envs/Maglev-v0",
-    "safe_envs/AdaptiveCruise-v0",
-    "safe_envs/CruiseDelay-v0",
-    "safe_envs/AdaptiveCruisePedals-v0",
-)
+
+def backup_plants() -> tuple[str, ...]:
+    """The env ids of the shipped verify configs of the backup-set shield under nominal dynamics (one per
+    plant that has a backup law), in the order of ``ENVS``."""
+    ids = set()
+    for path in shipped_configs("verify").glob("*.yaml"):
+        cfg = yaml.safe_load(path.read_text())
+        if cfg["shield"]["type"] == "backup" and not cfg.get("mismatch"):
+            ids.add(cfg["env"]["id"])
+    return tuple(e for e in ENVS if e in ids)
+
+
+PLANTS = backup_plants()
 
 
 def safe_states(env_id: str, count: int, rng: np.random.Generator) -> np.ndarray:

@@ -22,31 +22,37 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+import yaml
 
 import safe_envs  # noqa: F401
 from safe_envs.registration import ENVS
 from training.builders import make_vector_shield
+from training.configs import shipped_configs
 
-VERIFY = Path(__file__).resolve().parents[1] / "configs" / "verify"
-SHIELDS = {  # env id -> verify config whose shield is measured
-    "safe_envs/ReactionWheelPendulum-v0": "rwp_ecbf.yaml",
-    "safe_envs/FurutaPendulum-v0": "furuta_ecbf.yaml",
-    "safe_envs/Maglev-v0": "maglev_ecbf.yaml",
-    "safe_envs/AdaptiveCruise-v0": "acc_cbf.yaml",
-    "safe_envs/CruiseDelay-v0": "cruise_delay_dcbf.yaml",
-}
+
+def thesis_shield_configs() -> dict[str, Path]:
+    """Env id -> the first shipped verify config (by name) of the env with a thesis shield (not the backup
+    one): whose shield is measured as "thesis". A plant with none is measured unshielded and with the backup
+    shield only."""
+    out: dict[str, Path] = {}
+    for path in sorted(shipped_configs("verify").glob("*.yaml")):
+        cfg = yaml.safe_load(path.read_text())
+        if cfg["shield"]["type"] != "backup":
+            out.setdefault(cfg["env"]["id"], path)
+    return out
+
+
+SHIELDS = thesis_shield_configs()
 
 
 def make(env_id: str, n: int, shielded: str) -> gym.vector.VectorEnv:
-    import yaml
-
     if env_id == "CartPole-v1":
         return gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point")
     kwargs = {"initial_state": "random"}
     venv = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", **kwargs)
     if shielded == "no":
         return venv
-    spec = yaml.safe_load((VERIFY / SHIELDS[env_id]).read_text())["shield"] if shielded == "thesis" else {}
+    spec = yaml.safe_load(SHIELDS[env_id].read_text())["shield"] if shielded == "thesis" else {}
     return make_vector_shield(spec or {"type": "backup"}, venv, on_infeasible="ignore")
 
 
