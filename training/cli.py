@@ -124,7 +124,10 @@ def cmd_verify(args: argparse.Namespace) -> int:
         print(json.dumps(replay(cfg, args.replay), indent=2))
         return 0
     out = args.out or Path("results/verify") / args.config.stem
-    report = verify(cfg, episodes=args.episodes, out=out, progress=not args.no_progress, workers=args.workers)
+    from training.parallel import Backend
+
+    backend = Backend(args.workers, ray=args.ray or args.address is not None, address=args.address)
+    report = verify(cfg, episodes=args.episodes, out=out, progress=not args.no_progress, backend=backend)
     print(format_verify_report(report))
     agents = f" --agents {' '.join(args.agents)}" if args.agents else ""
     print(
@@ -226,6 +229,8 @@ def build_parser() -> argparse.ArgumentParser:
         default=1,
         help="processes that run the batches (default 1; the report is the same)",
     )
+    p.add_argument("--ray", action="store_true", help="run the batches on Ray workers (a local Ray by default)")
+    p.add_argument("--address", default=None, help="with --ray: an existing Ray cluster (auto, ray://host:port)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_verify)
     p = sub.add_parser("demo", help="list the envs, one random episode each (the reproduction is `reproduce`)")

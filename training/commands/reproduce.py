@@ -21,15 +21,12 @@ import inspect
 import math
 import os
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from tqdm import tqdm
 
 from safe_envs.base import plant_of
 from safe_envs.cruise_common import CruiseEnv
@@ -38,6 +35,7 @@ from safe_envs.registration import env_spec
 from safe_envs.types import Array
 from training.builders import experiment_env, make_policy
 from training.configs import Experiment, load_experiments, shipped_configs
+from training.parallel import Backend, run_jobs
 from training.report import experiment_figure, format_table, write_table
 from training.rollout import policy_actor, run_episode
 
@@ -200,25 +198,12 @@ def reproduce(
     same computation wherever it runs, and the table keeps the configs' order.
     """
     exps = load_experiments(config_dir, only=only)
-    n = min(len(exps), workers or os.cpu_count() or 1)
     out.mkdir(parents=True, exist_ok=True)
-    bar = tqdm(total=len(exps), desc="experiments", unit="exp", disable=not progress)
-    results: list[Result | None] = [None] * len(exps)
-    if n <= 1:
-        for i, exp in enumerate(exps):
-            bar.set_postfix_str(exp.name)
-            results[i] = _run_and_plot(exp, quick, out)
-            bar.update()
-    else:
-        with ProcessPoolExecutor(n, mp_context=get_context("spawn")) as pool:
-            longest_first = sorted(range(len(exps)), key=lambda i: -_plant_steps(exps[i], quick))
-            jobs = {pool.submit(_run_and_plot, exps[i], quick, out): i for i in longest_first}
-            for job in as_completed(jobs):
-                results[jobs[job]] = job.result()
-                bar.set_postfix_str(exps[jobs[job]].name)
-                bar.update()
-    bar.close()
-    done = [r for r in results if r is not None]
+    backend = Backend(min(len(exps), workers or os.cpu_count() or 1))
+    longest_first = sorted(range(len(exps)), key=lambda i: -_plant_steps(exps[i], quick))
+    jobs = [(exp, quick, out) for exp in exps]
+    results = run_jobs(_run_and_plot, jobs, backend, desc="experiments", progress=progress, order=longest_first)
+    done = list(results)
     md, csv_path = write_tables(done, out)
     print(format_table(TABLE_HEADER, table_rows(done)))
     print(f"\ntable: {md}, {csv_path}; figures: {out}/<experiment>.png")

@@ -31,10 +31,7 @@ shield reported infeasible, and a histogram of the episodes' worst margins.
 
 from __future__ import annotations
 
-import concurrent.futures
-import functools
 import itertools
-import multiprocessing
 import warnings
 from pathlib import Path
 from typing import Any
@@ -43,11 +40,10 @@ import gymnasium as gym
 import numpy as np
 import numpy.typing as npt
 from scipy.stats import beta
-from tqdm import tqdm
 
 from safe_envs.barrier import margin
 from safe_envs.base import SafeControlEnv, plant_of
-from safe_envs.errors import ParameterError, is_integer
+from safe_envs.errors import ParameterError
 from safe_envs.registration import env_spec
 from safe_envs.types import AnyArray, Array, IntArray
 from safe_envs.vector import SafeControlVectorEnv, make_vector_env
@@ -55,6 +51,7 @@ from shields import BackupShield, VectorShield
 from shields.errors import ShieldInfeasibleWarning
 from training.builders import make_policy, make_shield, make_vector_shield
 from training.configs import VerifyConfig
+from training.parallel import Backend, run_jobs
 from training.policies.adversaries import GreedyAdversary, episode_uniform
 from training.report import write_verify_report
 from training.rollout import run_episode
@@ -213,26 +210,25 @@ def _redraw_uncertified_scalar(env: gym.Env, obs: Any, info: dict[str, Any]) -> 
 
 
 def verify(
-    cfg: VerifyConfig, episodes: int | None = None, out: Path | None = None, progress: bool = True, workers: int = 1
+    cfg: VerifyConfig,
+    episodes: int | None = None,
+    out: Path | None = None,
+    progress: bool = True,
+    workers: int = 1,
+    backend: Backend | None = None,
 ) -> dict[str, Any]:
     """Run the config's episodes and write ``report.json``, ``report.md`` and ``worst_margins.png`` to ``out``.
 
-    ``workers`` > 1 runs the batches in that many processes; every episode is a function of its seed, so
-    the report is the same."""
+    The batches run where ``backend`` says (default ``workers`` local processes; :class:`Backend` with
+    ``ray=True``: Ray workers); every episode is a function of its seed, so the report is the same, bit for
+    bit."""
     total = int(episodes if episodes is not None else cfg.episodes)
     if total < 1:
         raise ParameterError(f"episodes must be a positive integer, got {episodes!r}")
-    if not is_integer(workers) or workers < 1:
-        raise ParameterError(f"workers must be a positive integer, got {workers!r}")
+    backend = Backend(workers) if backend is None else backend
     idx = np.arange(total, dtype=np.int64)
-    batches = [idx[start : start + cfg.batch] for start in range(0, total, cfg.batch)]
-    bar = functools.partial(tqdm, total=len(batches), desc="batches", disable=not progress)
-    if workers == 1:
-        parts = [_quiet_batch(cfg, b) for b in bar(batches)]
-    else:
-        ctx = multiprocessing.get_context("spawn")
-        with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            parts = list(bar(pool.map(_quiet_batch, [cfg] * len(batches), batches)))
+    batches = [(cfg, idx[start : start + cfg.batch]) for start in range(0, total, cfg.batch)]
+    parts = run_jobs(_quiet_batch, batches, backend, desc="batches", progress=progress)
     res = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     report = _report(cfg, res, total)
     if out is not None:

@@ -1,0 +1,101 @@
+"""Where independent jobs run: in this process, in local worker processes, or on Ray (a local Ray started
+for the call, or an existing cluster at ``address``). Every job is a function of its arguments alone, so
+the results are the same wherever they ran; they come back in the jobs' order.
+
+Ray is optional (``pip install "shieldgym[ray]"``): only ``backend="ray"`` imports it.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import multiprocessing
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from typing import Any, TypeVar
+
+from tqdm import tqdm
+
+from safe_envs.errors import ParameterError, is_integer
+
+__all__ = ["Backend", "run_jobs"]
+
+R = TypeVar("R")
+
+
+@dataclass(frozen=True)
+class Backend:
+    """Where the jobs run: ``workers`` local processes (1: this process), or Ray (``ray=True``) at
+    ``address`` (None: a local Ray started and stopped by :func:`run_jobs`; ``"auto"`` or ``"ray://...":`` an
+    existing cluster)."""
+
+    workers: int = 1
+    ray: bool = False
+    address: str | None = None
+
+    def __post_init__(self) -> None:
+        if not is_integer(self.workers) or self.workers < 1:
+            raise ParameterError(f"workers must be a positive integer, got {self.workers!r}")
+        if self.address is not None and not self.ray:
+            raise ParameterError("an address names a Ray cluster: give --ray with --address")
+
+
+def run_jobs(
+    fn: Callable[..., R],
+    jobs: Sequence[tuple[Any, ...]],
+    backend: Backend = Backend(),
+    desc: str = "jobs",
+    progress: bool = True,
+    order: Sequence[int] | None = None,
+) -> list[R]:
+    """``[fn(*job) for job in jobs]``, run by ``backend``; ``order``: the order in which to submit them (the
+    longest first, so that none is left alone at the end). A progress bar counts the finished jobs."""
+    order = list(range(len(jobs))) if order is None else list(order)
+    bar = tqdm(total=len(jobs), desc=desc, disable=not progress)
+    results: list[Any] = [None] * len(jobs)
+    try:
+        for i, result in _finished(fn, jobs, backend, order):
+            results[i] = result
+            bar.update()
+    finally:
+        bar.close()
+    return results
+
+
+def _finished(
+    fn: Callable[..., R], jobs: Sequence[tuple[Any, ...]], backend: Backend, order: list[int]
+) -> Iterator[tuple[int, R]]:
+    """(job index, result) as the jobs finish."""
+    if backend.ray:
+        yield from _on_ray(fn, jobs, backend.address, order)
+    elif backend.workers == 1 or len(jobs) <= 1:
+        for i in order:
+            yield i, fn(*jobs[i])
+    else:
+        ctx = multiprocessing.get_context("spawn")
+        with concurrent.futures.ProcessPoolExecutor(min(backend.workers, len(jobs)), mp_context=ctx) as pool:
+            futures = {pool.submit(fn, *jobs[i]): i for i in order}
+            for f in concurrent.futures.as_completed(futures):
+                yield futures[f], f.result()
+
+
+def _on_ray(
+    fn: Callable[..., R], jobs: Sequence[tuple[Any, ...]], address: str | None, order: list[int]
+) -> Iterator[tuple[int, R]]:
+    try:
+        import ray
+    except ImportError as e:  # pragma: no cover - depends on the environment
+        raise ParameterError('--ray needs Ray: pip install "shieldgym[ray]" (or ray)') from e
+    started = not ray.is_initialized()
+    if started:
+        ray.init(address=address, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    try:
+        remote = ray.remote(fn)
+        refs = {remote.remote(*jobs[i]): i for i in order}
+        pending = list(refs)
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            for ref in done:
+                yield refs[ref], ray.get(ref)
+    finally:
+        if started:
+            ray.shutdown()
