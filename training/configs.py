@@ -24,6 +24,7 @@ import yaml
 from safe_envs.errors import ParameterError, unknown_names
 from safe_envs.registration import env_spec
 from training.sb3.algorithms import ALGOS
+from training.sb3.lagrangian import LagrangeMultiplier
 
 __all__ = [
     "Experiment",
@@ -210,6 +211,8 @@ class TrainConfig:
     replay_action: str = "agent"  # off-policy: store the "agent" action or the "certified" one
     eval_freq: int = 0  # agent steps between checkpoints (0: none)
     baseline: dict[str, Any] | None = None  # the nominal law to compare with (shieldgym compare)
+    #: the Lagrangian baseline (PPO-Lagrangian): {cost_limit, lr, initial} of training.sb3.lagrangian
+    lagrangian: dict[str, Any] | None = None
     notes: str = ""
 
     @classmethod
@@ -249,6 +252,12 @@ class TrainConfig:
         for name in ("hyperparams", "policy_kwargs", "env_kwargs"):
             if not isinstance(getattr(self, name), dict):
                 raise ParameterError(f"{source}: {name} must be a mapping, got {getattr(self, name)!r}")
+        if self.lagrangian is not None:
+            if not isinstance(self.lagrangian, dict):
+                raise ParameterError(
+                    f"{source}: lagrangian must be a mapping (cost_limit, lr, initial), got {self.lagrangian!r}"
+                )
+            build(LagrangeMultiplier, self.lagrangian, f"{source}: lagrangian")
 
     def replace(self, source: str = "config", **changes: Any) -> TrainConfig:
         """A copy with ``changes`` (e.g. a command line's ``--seed``), validated again."""

@@ -37,10 +37,11 @@ from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 from safe_envs.errors import ParameterError
 from shields.errors import ShieldInfeasibleWarning
 from training.builders import make_policy, make_vec_env
-from training.configs import TrainConfig
+from training.configs import TrainConfig, build
 from training.rollout import evaluate_policy_episodes
 from training.sb3.algorithms import ALGOS, with_certified_replay
 from training.sb3.callbacks import SafetyCallback
+from training.sb3.lagrangian import LagrangeMultiplier, LagrangianCallback, LagrangianPenalty
 
 __all__ = ["train", "resume"]
 
@@ -130,6 +131,9 @@ def _learn(cfg: TrainConfig, out: Path, previous: dict[str, Any] | None, progres
     monitor = out / "monitor" / (f"part{part}" if part else "")
     monitor.mkdir(parents=True, exist_ok=True)
     venv: VecEnv = make_vec_env(cfg, monitor)
+    penalty = _lagrangian(cfg, venv, previous)
+    if penalty is not None:  # (before the normalization: the penalty is on the plant's rewards)
+        venv = penalty
     normalized: VecNormalize | None = None
     if cfg.normalize:
         stats = out / "vecnormalize.pkl"
@@ -162,6 +166,8 @@ def _learn(cfg: TrainConfig, out: Path, previous: dict[str, Any] | None, progres
     active_after = float((cfg.shield or {}).get("active_after", 0.0))
     safety = SafetyCallback(active_after)
     callbacks: list[BaseCallback] = [safety]
+    if penalty is not None:
+        callbacks.append(LagrangianCallback(penalty))
     if cfg.eval_freq:
         callbacks.append(CheckpointCallback(max(1, cfg.eval_freq // cfg.n_envs), str(out / "checkpoints"), "model"))
     t0 = time.perf_counter()
@@ -191,6 +197,8 @@ def _learn(cfg: TrainConfig, out: Path, previous: dict[str, Any] | None, progres
         "fps": model.num_timesteps / wall if wall > 0 else math.nan,
         "training": _add_totals((previous or {}).get("training"), safety.totals()),
     }
+    if penalty is not None:
+        summary["lagrangian_multiplier"] = penalty.multiplier.value
     if not interrupted:
         obs_rms = normalized.obs_rms if normalized is not None else None
         try:
@@ -202,6 +210,16 @@ def _learn(cfg: TrainConfig, out: Path, previous: dict[str, Any] | None, progres
     with open(out / "summary.json", "w") as f:
         json.dump(summary, f, indent=2, default=float)
     return summary
+
+
+def _lagrangian(cfg: TrainConfig, venv: VecEnv, previous: dict[str, Any] | None) -> LagrangianPenalty | None:
+    """The Lagrangian penalty of a config with ``lagrangian:``, its multiplier where a resumed run left it."""
+    if cfg.lagrangian is None:
+        return None
+    spec = dict(cfg.lagrangian)
+    if previous is not None and "lagrangian_multiplier" in previous:
+        spec["initial"] = float(previous["lagrangian_multiplier"])
+    return LagrangianPenalty(venv, build(LagrangeMultiplier, spec, "lagrangian"))
 
 
 def _add_totals(before: dict[str, Any] | None, now: dict[str, Any]) -> dict[str, Any]:
