@@ -46,9 +46,7 @@ def test_the_multiplier_rises_above_the_limit_falls_below_it_and_stays_nonnegati
 @pytest.mark.parametrize("bad", [{"lr": 0.0}, {"cost_limit": -1.0}, {"initial": float("nan")}, {"rate": 0.1}])
 def test_bad_lagrangian_settings_are_refused_by_name(bad: dict) -> None:
     with pytest.raises(ParameterError, match=next(iter(bad))):
-        TrainConfig.from_dict(
-            {"env": {"id": "safe_envs/ReactionWheelPendulum-v0"}, "lagrangian": bad}, source="test"
-        )
+        TrainConfig.from_dict({"env": {"id": "safe_envs/ReactionWheelPendulum-v0"}, "lagrangian": bad}, source="test")
 
 
 def test_the_penalty_is_the_multiplier_times_the_violating_plant_steps() -> None:
