@@ -51,8 +51,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 def cmd_train(args: argparse.Namespace) -> int:
     import json
 
-    from training.commands.train import resume, train
     from training.configs import load_train_config, resolve_config
+    from training.learning import resume, train
 
     if (args.config is None) == (args.resume is None):
         raise ParameterError("give a config to train, or --resume RUN to continue a run (not both)")
@@ -137,6 +137,22 @@ def cmd_verify(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from training.commands.sweep import SWEEP_HEADER, sweep, trial_table
+    from training.configs import resolve_config
+    from training.report import format_table
+
+    spec = resolve_config(args.spec, "sweep")
+    out = args.out or Path("results/sweep") / spec.stem
+    trials = sweep(spec, out, address=args.address, timesteps=args.timesteps)
+    for env_id in dict.fromkeys(t.env_id for t in trials):
+        print(f"\n## {env_id}\n")
+        print(format_table(SWEEP_HEADER, trial_table([t for t in trials if t.env_id == env_id])))
+    failed = [t for t in trials if t.error is not None]
+    print(f"\n{len(trials) - len(failed)} of {len(trials)} trials finished; tables and curves in {out}")
+    return 1 if failed else 0
+
+
 def _positive_int(text: str) -> int:
     """argparse type: an integer >= 1."""
     return _int_at_least(text, 1)
@@ -181,7 +197,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_envs)
     p = sub.add_parser("configs", help="list the shipped configs, or copy them to a folder to edit")
     p.add_argument("names", nargs="*", metavar="NAME", help="with --copy: only these configs (default all)")
-    p.add_argument("--kind", nargs="+", choices=("thesis", "train", "verify"), help="only these kinds")
+    p.add_argument("--kind", nargs="+", choices=("thesis", "train", "verify", "sweep"), help="only these kinds")
     p.add_argument("--copy", type=Path, default=None, metavar="DIR", help="copy the configs to DIR/<kind>/")
     p.set_defaults(func=cmd_configs)
     p = sub.add_parser("reproduce", help="run every thesis experiment; print and write the table and figures")
@@ -233,6 +249,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--address", default=None, help="with --ray: an existing Ray cluster (auto, ray://host:port)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_verify)
+    p = sub.add_parser("sweep", help="training configs x seeds on Ray Tune: tables with 95 %% intervals, curves")
+    p.add_argument("spec", type=Path, help="a sweep config: a path, or a shipped one's name (pendulums)")
+    p.add_argument("--out", type=Path, default=None, help="output folder (default results/sweep/<spec name>)")
+    p.add_argument("--timesteps", type=_positive_int, default=None, help="every trial's budget (agent steps)")
+    p.add_argument("--address", default=None, help="an existing Ray cluster (default: a local Ray)")
+    p.set_defaults(func=cmd_sweep)
     p = sub.add_parser("demo", help="list the envs, one random episode each (the reproduction is `reproduce`)")
     p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
     p.add_argument("--seconds", type=_seconds, default=2.0, help="simulated seconds per episode (default 2)")

@@ -30,6 +30,7 @@ __all__ = [
     "Experiment",
     "TrainConfig",
     "VerifyConfig",
+    "SweepConfig",
     "load_experiments",
     "load_train_config",
     "config_fields",
@@ -42,7 +43,7 @@ __all__ = [
 ]
 
 #: the kinds of shipped configs (subfolders of configs/)
-CONFIG_KINDS = ("thesis", "train", "verify")
+CONFIG_KINDS = ("thesis", "train", "verify", "sweep")
 
 
 def shipped_configs(kind: str) -> Path:
@@ -330,6 +331,48 @@ class VerifyConfig:
     def replace(self, source: str = "config", **changes: Any) -> VerifyConfig:
         """A copy with ``changes`` (e.g. a command line's ``--agents``), checked again."""
         return VerifyConfig.from_dict({**self.to_dict(), **changes}, source=source)
+
+
+@dataclass(frozen=True)
+class SweepConfig:
+    """A sweep (``configs/sweep``, ``shieldgym sweep``): training configs (shipped names or paths, relative
+    to the sweep file) times seeds, each pair a trial; unknown keys are errors."""
+
+    configs: tuple[str, ...]
+    seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
+    n_timesteps: int | None = None  # every trial's budget (default: each config's own)
+    notes: str = ""
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], source: str = "sweep") -> SweepConfig:
+        if not isinstance(d, dict):
+            raise ParameterError(f"{source}: a sweep must be a mapping, got {type(d).__name__}")
+        names = {f.name for f in dataclasses.fields(cls)}
+        if set(d) - names:
+            raise unknown_names(f"keys of {source}:", set(d) - names, names)
+        configs, seeds = d.get("configs"), d.get("seeds", cls.seeds)
+        if not isinstance(configs, (list, tuple)) or not configs or not all(isinstance(c, str) for c in configs):
+            raise ParameterError(
+                f"{source}: configs must be a list of training configs (names or paths), got {configs!r}"
+            )
+        if not isinstance(seeds, (list, tuple)) or not seeds or not all(is_seed(v) for v in seeds):
+            raise ParameterError(f"{source}: seeds must be a list of integers >= 0, got {seeds!r}")
+        if len(set(seeds)) != len(seeds) or len(set(configs)) != len(configs):
+            raise ParameterError(f"{source}: configs and seeds must each be distinct")
+        n = d.get("n_timesteps")
+        if n is not None and not (is_seed(n) and n >= 1):
+            raise ParameterError(f"{source}: n_timesteps must be a positive integer, got {n!r}")
+        return cls(tuple(configs), tuple(int(v) for v in seeds), n, str(d.get("notes", "")))
+
+    @classmethod
+    def load(cls, path: str | Path) -> SweepConfig:
+        with open(path) as f:
+            return cls.from_dict(yaml.safe_load(f), source=str(path))
+
+
+def is_seed(v: object) -> bool:
+    """An integer >= 0 (not a bool)."""
+    return isinstance(v, int) and not isinstance(v, bool) and v >= 0
 
 
 def load_experiments(directory: Path | None = None, only: Sequence[str] | None = None) -> list[Experiment]:

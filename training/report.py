@@ -16,6 +16,7 @@ __all__ = [
     "write_table",
     "experiment_figure",
     "comparison_figures",
+    "monitor_curves",
     "format_verify_report",
     "write_verify_report",
 ]
@@ -94,7 +95,7 @@ def _unit(label: str) -> str:
     return label.rsplit("(", 1)[1].rstrip(")") if label.endswith(")") and "(" in label else "-"
 
 
-def _monitor_curves(run_dir: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def monitor_curves(run_dir: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(timesteps, episode returns, cumulative violating plant steps) from a run's Monitor CSVs."""
     rows: list[dict[str, str]] = []
     for p in sorted((run_dir / "monitor").glob("*.monitor.csv")):
@@ -123,7 +124,7 @@ def comparison_figures(run_dir: Path, unshielded_dir: Path | None, traces: dict[
     for label, d in (("this run (shielded)", run_dir), ("unshielded run", unshielded_dir)):
         if d is None:
             continue
-        s, r, c = _monitor_curves(Path(d))
+        s, r, c = monitor_curves(Path(d))
         ax1.plot(s, r, label=label)
         ax2.plot(s, c, label=label)
     ax1.set_ylabel("episode return")

@@ -9,7 +9,7 @@ import pytest
 from safe_envs.registration import ENVS
 from training.cli import build_parser, main
 
-COMMANDS = ("envs", "configs", "reproduce", "train", "compare", "verify", "demo")
+COMMANDS = ("envs", "configs", "reproduce", "train", "compare", "verify", "sweep", "demo")
 
 
 @pytest.mark.parametrize("argv", [["--help"]] + [[c, "--help"] for c in COMMANDS])
@@ -35,7 +35,7 @@ def test_configs_lists_every_shipped_config_by_the_name_the_commands_take(capsys
 
     assert main(["configs"]) == 0
     out = capsys.readouterr().out
-    for kind in ("thesis", "train", "verify"):
+    for kind in ("thesis", "train", "verify", "sweep"):
         for path in shipped_configs(kind).glob("*.yaml"):
             assert f"| {path.stem} " in out
             assert resolve_config(path.stem, kind) == path

@@ -12,8 +12,8 @@ from hypothesis import strategies as st
 
 from safe_envs import ParameterError
 from training.builders import make_vec_env
-from training.commands.train import train
 from training.configs import TrainConfig, load_train_config
+from training.learning import train
 from training.sb3.lagrangian import LagrangeMultiplier, LagrangianPenalty, step_costs
 
 CONFIG = Path(__file__).resolve().parents[2] / "configs" / "train" / "rwp_ppo_noshield.yaml"

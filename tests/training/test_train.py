@@ -12,8 +12,8 @@ from stable_baselines3 import PPO
 from safe_envs import ParameterError, RelativeDegreeError
 from training.builders import make_vec_env
 from training.commands.compare import compare
-from training.commands.train import train
 from training.configs import TrainConfig, load_train_config
+from training.learning import train
 from training.rollout import evaluate_policy_episodes
 from training.sb3.algorithms import load_obs_rms
 

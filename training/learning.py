@@ -1,4 +1,5 @@
-"""``shieldgym train``: Stable-Baselines3 agents trained with the shield active from the first step.
+"""Training runs (``shieldgym train``, and each trial of ``shieldgym sweep``): Stable-Baselines3 agents
+trained with the shield active from the first step.
 
 Configs are in rl-zoo3's shape (``configs/train/*.yaml``): the algorithm, its
 hyperparameters and ``policy_kwargs``, ``n_envs``, ``normalize``, the env and its

@@ -1,0 +1,20 @@
+# PPO on the reaction wheel pendulum behind the backup-set shield (shields.BackupShield: the saturated LQR
+# (6.12) as backup law), the budget of rwp_ppo_ecbf.yaml: agent at 100 Hz, shield at 1 kHz, on the native
+# vector env (the batched shield).
+algo: ppo
+env:
+  id: safe_envs/ReactionWheelPendulum-v0
+  kwargs: {initial_state: random}
+shield: {type: backup}
+action_repeat: 10
+max_episode_seconds: 2.0
+n_envs: 4
+vec_env: native
+n_timesteps: 200000
+seed: 0
+eval_freq: 50000
+policy: MlpPolicy
+policy_kwargs: {net_arch: [64, 64]}
+hyperparams: {n_steps: 512, batch_size: 256, learning_rate: 3.0e-4, gamma: 0.99, gae_lambda: 0.95, n_epochs: 10}
+baseline:
+  policy: {type: lqr, K: [-3.906, -0.599, -0.0569], reference_states: [0]}

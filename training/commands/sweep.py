@@ -1,0 +1,204 @@
+"""``shieldgym sweep SPEC``: training configs times seeds, each pair a trial on Ray Tune, and the tables a
+reviewer asks for.
+
+A sweep config (``configs/sweep/*.yaml``) lists training configs (shipped names or paths) and seeds
+(default five). Each trial is ``shieldgym train CONFIG --seed S``, run by Ray Tune (one CPU each; a local
+Ray by default, an existing cluster with ``address``) and written to the usual run folder
+``OUT/runs/<config>/seed<S>/``. The sweep then writes, per plant, ``OUT/<plant>.md`` and ``.csv``: for each
+config (method), the training violations (sum and per seed: every plant step from the first), and the
+evaluation return, tracking RMSE, failure rate and intervention rate, each as the interquartile mean over
+the seeds with its stratified-bootstrap 95 % interval (:mod:`training.stats`); and
+``OUT/<plant>_curves.png``, the learning curves (episode return and cumulative violations against agent
+steps: the median over the seeds and the 25-75 % band). A trial that failed is reported with its error, not dropped.
+"""
+
+from __future__ import annotations
+
+import json
+import traceback
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from safe_envs.errors import ParameterError
+from training.configs import SweepConfig, TrainConfig, load_train_config, resolve_config
+from training.learning import train
+from training.report import monitor_curves, write_table
+from training.stats import iqm_interval
+
+__all__ = ["Trial", "sweep", "trial_table", "SWEEP_HEADER"]
+
+SWEEP_HEADER = (
+    "method",
+    "seeds",
+    "training violations (sum; per seed)",
+    "evaluation return, IQM [95 % CI]",
+    "tracking RMSE",
+    "failure rate",
+    "intervention rate",
+    "failed trials",
+)
+METRICS = ("return_mean", "tracking_rmse", "failure_rate", "intervention_rate")
+
+
+@dataclass
+class Trial:
+    """One (config, seed) of a sweep and what came of it."""
+
+    config: str  # the config's name (its file's stem)
+    path: Path
+    seed: int
+    env_id: str
+    summary: dict[str, Any] = field(default_factory=dict)
+    error: str | None = None
+
+    @property
+    def run_dir(self) -> Path:
+        return Path("runs") / self.config / f"seed{self.seed}"
+
+
+def sweep(spec_path: Path, out: Path, address: str | None = None, timesteps: int | None = None) -> list[Trial]:
+    """Run the sweep of ``spec_path`` into ``out`` and write its tables and figures (module docstring)."""
+    spec = SweepConfig.load(spec_path)
+    trials = _trials(spec, Path(spec_path).parent)
+    budget = timesteps if timesteps is not None else spec.n_timesteps
+    out = Path(out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    _run_on_tune(trials, out, budget, address)
+    for plant, rows in _tables(trials, out).items():
+        write_table(SWEEP_HEADER, rows, out, plant)
+    (out / "trials.json").write_text(
+        json.dumps([{"config": t.config, "seed": t.seed, "error": t.error, **t.summary} for t in trials], indent=2)
+        + "\n"
+    )
+    return trials
+
+
+def _trials(spec: SweepConfig, here: Path) -> list[Trial]:
+    """The trials of a sweep config; the configs are loaded now, so that a bad one fails before Ray starts."""
+    out = []
+    for name in spec.configs:
+        candidate = here / name
+        path = candidate if candidate.is_file() else resolve_config(name, "train")
+        cfg = load_train_config(path)
+        out += [Trial(path.stem, path, seed, cfg.env_id) for seed in spec.seeds]
+    return out
+
+
+def run_trial(path: str, seed: int, out: str, timesteps: int | None) -> dict[str, Any]:
+    """One trial: ``shieldgym train`` of the config at ``path`` with ``seed`` into ``out``; its summary, or
+    ``{"error": ...}`` with the traceback (a failed trial is reported, not dropped)."""
+    try:
+        cfg: TrainConfig = load_train_config(path)
+        changes: dict[str, Any] = {"seed": seed}
+        if timesteps is not None:
+            changes["n_timesteps"] = timesteps
+        cfg = cfg.replace(path, **changes)
+        return train(cfg, Path(out), progress_bar=False, overwrite=True)
+    except Exception:  # noqa: BLE001  (a trial's failure is a result of the sweep)
+        return {"error": traceback.format_exc(limit=6)}
+
+
+def _run_on_tune(trials: list[Trial], out: Path, timesteps: int | None, address: str | None) -> None:
+    """Every trial as a Ray Tune trial (one CPU each); their summaries into ``trials``."""
+    try:
+        import ray
+        from ray import tune
+    except ImportError as e:  # pragma: no cover - depends on the environment
+        raise ParameterError('shieldgym sweep needs Ray Tune: pip install "shieldgym[ray]"') from e
+
+    def trainable(params: dict[str, Any]) -> None:
+        trial = params["trial"]
+        summary = run_trial(trial["path"], trial["seed"], trial["out"], timesteps)
+        tune.report({"summary": json.dumps(summary, default=float)})
+
+    started = not ray.is_initialized()
+    if started:
+        ray.init(address=address, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    try:
+        space = [{"path": str(t.path), "seed": t.seed, "out": str(out / t.run_dir)} for t in trials]
+        tuner = tune.Tuner(
+            tune.with_resources(trainable, {"cpu": 1}),
+            param_space={"trial": tune.grid_search(space)},
+            run_config=tune.RunConfig(storage_path=str(out / "tune"), name="sweep", verbose=0),
+        )
+        grid = tuner.fit()
+        by_dir = {str(out / t.run_dir): t for t in trials}
+        for result in (grid[i] for i in range(len(grid))):
+            trial = by_dir[(result.config or {})["trial"]["out"]]
+            if result.error is not None or not result.metrics:
+                error = result.error or RuntimeError("the trial reported nothing")
+                trial.error = "".join(traceback.format_exception_only(type(error), error)).strip()
+                continue
+            summary = json.loads(result.metrics["summary"])
+            trial.error = summary.pop("error", None)
+            trial.summary = summary
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def trial_table(trials: Sequence[Trial]) -> list[list[str]]:
+    """One row per method (config) of a plant's trials (see :data:`SWEEP_HEADER`)."""
+    rows = []
+    for config in dict.fromkeys(t.config for t in trials):
+        mine = [t for t in trials if t.config == config]
+        done = [t for t in mine if t.error is None and "training" in t.summary]
+        violations = [int(t.summary["training"]["violations"]) for t in done]
+        evals = [t.summary.get("evaluation") for t in done]
+        evals = [e for e in evals if isinstance(e, dict)]
+        cells = [str(iqm_interval([e[m] for e in evals])) for m in METRICS]
+        failed = [f"seed {t.seed}: {(t.error or 'no summary').splitlines()[-1]}" for t in mine if t not in done]
+        rows.append(
+            [
+                config,
+                str(len(done)),
+                f"{sum(violations)}; {violations}" if done else "n/a",
+                *cells,
+                "; ".join(failed) or "0",
+            ]
+        )
+    return rows
+
+
+def _tables(trials: Sequence[Trial], out: Path) -> dict[str, list[list[str]]]:
+    """The table of each plant (by env id, named by its last part), and its learning curves' figure."""
+    tables = {}
+    for env_id in dict.fromkeys(t.env_id for t in trials):
+        plant = env_id.split("/")[-1].split(":")[-1]
+        mine = [t for t in trials if t.env_id == env_id]
+        tables[plant] = trial_table(mine)
+        _curves(mine, out, out / f"{plant}_curves.png")
+    return tables
+
+
+def _curves(trials: Sequence[Trial], root: Path, path: Path, bins: int = 50) -> None:
+    """Episode return and cumulative violating plant steps against agent steps, per method: the median over
+    the seeds with the 25-75 % band, on a common grid of steps."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(8, 6), dpi=100, layout="constrained")
+    FigureCanvasAgg(fig)
+    ax1, ax2 = fig.subplots(2, 1, sharex=True)
+    for config in dict.fromkeys(t.config for t in trials):
+        curves = [monitor_curves(root / t.run_dir) for t in trials if t.config == config and t.error is None]
+        curves = [c for c in curves if c[0].size]
+        if not curves:
+            continue
+        top = min(float(c[0][-1]) for c in curves)
+        grid = np.linspace(0.0, top, bins)
+        for ax, k in ((ax1, 1), (ax2, 2)):
+            ys = np.array([np.interp(grid, c[0], c[k]) for c in curves])
+            mid = np.percentile(ys, 50, axis=0)
+            line = ax.plot(grid, mid, lw=1.2, label=f"{config} ({len(curves)} seeds)")[0]
+            ax.fill_between(grid, *np.percentile(ys, [25, 75], axis=0), color=line.get_color(), alpha=0.2)
+    ax1.set_ylabel("episode return")
+    ax2.set_ylabel("cumulative violating plant steps")
+    ax2.set_xlabel("agent steps")
+    ax1.legend(fontsize=7)
+    fig.suptitle("learning curves: median over seeds, 25-75 % band", fontsize=9)
+    fig.savefig(path)
