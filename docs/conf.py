@@ -2,7 +2,15 @@
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import safe_envs
+
+sys.path.insert(0, str(Path(__file__).parent))
+from env_pages import write_pages  # noqa: E402
+
+write_pages(Path(__file__).parent / "envs")  # one page per env, from its docstring (not committed)
 
 project = "shieldgym"
 author = "the shieldgym developers"
@@ -10,7 +18,7 @@ release = safe_envs.__version__
 extensions = ["myst_parser", "sphinx.ext.autodoc", "sphinx.ext.napoleon", "sphinx.ext.mathjax"]
 source_suffix = {".md": "markdown", ".rst": "restructuredtext"}
 html_theme = "furo"
-exclude_patterns = ["_build"]
+exclude_patterns = ["_build", "examples"]
 myst_heading_anchors = 3
 autodoc_member_order = "bysource"
 autodoc_typehints = "description"

@@ -123,8 +123,12 @@ class AdaptiveCruisePedalsEnv(CruiseEnv):
     ## Rewards
     ``r = -((v_h - v_c) / v_c)^2``.
 
-    ## Starting State / Episode End
-    As ``AdaptiveCruise-v0`` (scenario "app2" by default), lags at rest.
+    ## Starting State
+    As ``AdaptiveCruise-v0`` (scenario "app2" by default), the lags at rest.
+
+    ## Episode End
+    As ``AdaptiveCruise-v0``: terminated on collision (x_r <= 0), truncated at 6000 steps (60 s at
+    0.01 s); the host speed never goes below 0.
 
     ## Arguments
     ``dynamics`` ("perturbed": mass +30 %), ``params``, ``nominal_params``

@@ -34,3 +34,25 @@ def test_readme_shows_the_two_commands_and_links_pages_that_exist() -> None:
     links = re.findall(r"\]\(([^)#]+\.(?:md|cff)|LICENSE)\)", text)
     assert links and all((ROOT / link).exists() for link in links), links
     assert len(text.encode()) <= 12_500  # the README stays short: detail lives in docs/
+
+
+def test_every_env_has_a_reference_page_from_its_docstring(tmp_path: Path) -> None:
+    import sys
+
+    import safe_envs
+
+    sys.path.insert(0, str(ROOT / "docs"))
+    try:
+        from env_pages import write_pages
+    finally:
+        sys.path.remove(str(ROOT / "docs"))
+    written = write_pages(tmp_path)
+    index = (tmp_path / "index.md").read_text()
+    for env_id in safe_envs.ENVS:
+        name = env_id.split("/")[-1]
+        text = (tmp_path / f"{name}.md").read_text()
+        assert f"`{env_id}`" in text and name in index
+        for section in ("## Action Space", "## Observation Space", "## Starting State", "## Episode End"):
+            assert section in text, (name, section)
+        assert ":class:`" not in text and ":mod:`" not in text  # (Sphinx roles in MyST's syntax)
+    assert len(written) == len(safe_envs.ENVS) + 1
