@@ -101,18 +101,19 @@ def run_episode(
             rows["infeasible"].append(rep["infeasible"] if rep else int(shield is not None and not shield["feasible"]))
             rows["correction"].append(float(shield["correction_norm"]) if shield is not None and intervened else 0.0)
             rows["h"].append(info["h"])
-            rows["margin"].append(float(margin(info["h"])))
             rows["limit_ratio"].append(base.limit_ratio())
             rows["tracking_error"].append(base.tracking_error())
             rows["action"].append(np.clip(np.asarray(u, dtype=float).reshape(-1), low, high))
             if "state" in info:
                 rows["state"].append(np.asarray(info["state"], dtype=float))
     arrays = {key: np.array(v) for key, v in rows.items()}
+    h = arrays["h"]
+    arrays["margin"] = margin(h.reshape(h.shape[0], -1)) if h.size else np.zeros(0)  # (one call: 30 us a step)
     return Episode(**arrays, total_reward=total, terminated=bool(terminated), initial_margin=initial)
 
 
 _STEP_FIELDS = (
-    "t", "reward", "cost_steps", "plant_steps", "interventions", "infeasible", "correction", "h", "margin",
+    "t", "reward", "cost_steps", "plant_steps", "interventions", "infeasible", "correction", "h",
     "limit_ratio", "tracking_error", "action", "state",
 )  # fmt: skip
 

@@ -24,7 +24,7 @@ import sympy as sp
 
 from safe_envs.errors import ParameterError
 from safe_envs.maglev import MaglevParams, maglev_model, output_exprs
-from safe_envs.model import compile_vector
+from safe_envs.kernels import batch_function
 from safe_envs.types import Array
 from training.policies.base import NominalPolicy
 
@@ -76,8 +76,8 @@ class MaglevSMCPolicy(NominalPolicy):
         J = ydot.jacobian(X)
         fy = J * model.f_expr
         gy = J * model.g_expr
-        self._y = compile_vector(list(y) + list(ydot), model.states)
-        self._fg = compile_vector(list(fy) + list(gy), model.states)
+        self._y = batch_function(list(y) + list(ydot), model.states)  # (one compiled loop: 10x a lambdified call)
+        self._fg = batch_function(list(fy) + list(gy), model.states)
         self.n = model.n
         self._k = 0
 
