@@ -23,8 +23,8 @@ import numpy as np
 import sympy as sp
 
 from safe_envs.errors import ParameterError
-from safe_envs.maglev import MaglevParams, maglev_model, output_exprs
 from safe_envs.kernels import batch_function
+from safe_envs.maglev import MaglevParams, maglev_model, output_exprs
 from safe_envs.types import Array
 from training.policies.base import NominalPolicy
 
