@@ -1,5 +1,5 @@
-"""The package as users install it: the wheel ships every config, and an installed shieldgym, run outside the
-source tree, reproduces an experiment and finds shipped train and verify configs by name."""
+"""The package as users install it: the wheel ships every config, and shieldgym installed from it in a fresh venv,
+run outside the source tree, reproduces an experiment and finds shipped train and verify configs by name."""
 
 from __future__ import annotations
 
@@ -30,13 +30,21 @@ def test_the_wheel_ships_the_configs_and_reproduces_outside_the_source_tree(tmp_
     subprocess.run([*pip, "wheel", str(ROOT), "--no-deps", "-q", "-w", str(wheels)], check=True, timeout=300)
     wheel = next(wheels.glob("shieldgym-*.whl"))
     names = zipfile.ZipFile(wheel).namelist()
-    for kind in ("thesis", "train", "verify"):
+    for kind in ("thesis", "train", "verify", "sweep"):
         shipped = {p.name for p in (ROOT / "configs" / kind).glob("*.yaml")}
         assert {n.rsplit("/", 1)[-1] for n in names if n.startswith(f"shieldgym_configs/{kind}/")} == shipped
     assert {"safe_envs/py.typed", "shields/py.typed", "training/py.typed"} <= set(names)
-    site = tmp_path / "site"
+    # A fresh venv with only the wheel installed in it; its dependencies (torch, SB3, ...) are this
+    # environment's, reached through a path entry, which does not run this environment's editable finder.
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=120)
+    python = str(venv / "bin" / "python")
+    where = "import sysconfig; print(sysconfig.get_paths()['purelib'])"
+    site = Path(subprocess.run([python, "-c", where], capture_output=True, text=True, check=True).stdout.strip())
+    deps = subprocess.run([sys.executable, "-c", where], capture_output=True, text=True, check=True).stdout.strip()
+    (site / "dependencies.pth").write_text(deps + "\n")
     subprocess.run([*pip, "install", "--no-deps", "-q", "--target", str(site), str(wheel)], check=True, timeout=300)
-    env = {**os.environ, "PYTHONPATH": str(site)}
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     code = "import sys, training; from training.cli import main; print(training.__file__); sys.exit(main(sys.argv[1:]))"
     commands = {
         "reproduce": ["reproduce", "--only", "rwp-lqr", "--quick", "--no-progress", "--out", "rep"],
@@ -44,7 +52,7 @@ def test_the_wheel_ships_the_configs_and_reproduces_outside_the_source_tree(tmp_
         "train": ["train", "rwp_ppo_noshield", "--timesteps", "64", "--no-progress", "--out", "run"],
     }
     for name, args in commands.items():
-        run = subprocess.run([sys.executable, "-c", code, *args], cwd=tmp_path, env=env, capture_output=True, text=True)
+        run = subprocess.run([python, "-c", code, *args], cwd=tmp_path, env=env, capture_output=True, text=True)
         assert run.returncode == 0, (name, run.stderr[-2000:])
         assert run.stdout.splitlines()[0].startswith(str(site)), name  # the installed package, not the sources
     assert (tmp_path / "rep" / "reproduce.md").is_file() and (tmp_path / "run" / "model.zip").is_file()
