@@ -42,6 +42,7 @@ __all__ = [
     "compile_kernel",
     "rk4_lines",
     "names",
+    "compiled_cache_is_warm",
 ]
 
 
@@ -308,3 +309,12 @@ def _affine_rows(M: Array, x: Array, c: Array) -> Array:
     for b in range(x.shape[0]):
         affine_row(M, x[b], c[0 if shared else b], out[b])
     return out
+
+
+def compiled_cache_is_warm() -> bool:
+    """Whether Numba's cache of the package's compiled loops holds anything (``*.nbi`` files beside the
+    sources): False on a fresh install, whose first run compiles them (about a minute)."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    return any(any((root / pkg).rglob("*.nbi")) for pkg in ("safe_envs", "shields", "training"))

@@ -31,6 +31,7 @@ import numpy as np
 from safe_envs.base import plant_of
 from safe_envs.cruise_common import CruiseEnv
 from safe_envs.errors import ParameterError
+from safe_envs.kernels import compiled_cache_is_warm
 from safe_envs.registration import env_spec
 from safe_envs.types import Array
 from training.builders import experiment_env, make_policy
@@ -199,6 +200,8 @@ def reproduce(
     """
     exps = load_experiments(config_dir, only=only)
     out.mkdir(parents=True, exist_ok=True)
+    if progress and not compiled_cache_is_warm():
+        print("first run: compiling the plants' and shields' loops (Numba, about a minute; cached afterwards)")
     backend = Backend(min(len(exps), workers or os.cpu_count() or 1))
     longest_first = sorted(range(len(exps)), key=lambda i: -_plant_steps(exps[i], quick))
     jobs = [(exp, quick, out) for exp in exps]
