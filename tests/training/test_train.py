@@ -152,3 +152,17 @@ def test_native_vector_env_takes_sb3_reset_options_as_dummy_vec_env_does() -> No
     native.seed(5)
     a, b = native.reset(), native.reset()  # the options were used once: random initial states again
     assert not np.allclose(a, b) and not np.allclose(a[0], obs[1][0])
+
+
+@pytest.mark.parametrize(
+    "path", sorted((Path(__file__).resolve().parents[2] / "configs" / "train").glob("*.yaml")), ids=lambda p: p.stem
+)
+def test_every_shipped_training_config_loads_and_builds_its_nominal_law(path: Path) -> None:
+    import gymnasium as gym
+
+    from training.builders import make_policy
+
+    cfg = load_train_config(path)
+    assert cfg.baseline is not None, "every shipped config names the nominal law it is compared with"
+    policy, _ = make_policy(cfg.baseline["policy"], gym.make(cfg.env_id, **cfg.env_kwargs))
+    assert hasattr(policy, "predict")
