@@ -286,6 +286,12 @@ class CruiseEnv(SafeControlEnv):
         d[0] = sp.Piecewise((0.0, sp.And(v_h <= 0, d[0] < 0)), (d[0], True))
         return d
 
+    def __getstate__(self) -> dict[str, Any]:
+        """As the base's, without the compiled rules (lambdified functions do not pickle; rebuilt on use)."""
+        state = super().__getstate__()
+        state.pop("_plant_rules", None)
+        return state
+
     @functools.cached_property
     def _plant_rules(self) -> tuple[Any, Any]:
         """:meth:`derivative_exprs` compiled on the state, the model's derivative (its values as arguments)
