@@ -52,7 +52,7 @@ def test_maglev_smc_tracks_within_its_boundary_layer_on_the_nominal_plant() -> N
         if k > 2000:
             r = env.outputs()
             rd, rd1, _ = env.reference_derivatives(env.t)
-            ydot = pol._y(env.state)[3:]
+            ydot = pol._y(env.state[None, :])[0, 3:]  # (the compiled map takes a batch)
             s = (ydot - rd1) + 50.0 * (r - rd)
             s_max_late = max(s_max_late, float(np.max(np.abs(s))))
     assert s_max_late <= 0.05  # inside the boundary layer Phi (6.54)
