@@ -201,7 +201,7 @@ def reproduce(
     exps = load_experiments(config_dir, only=only)
     out.mkdir(parents=True, exist_ok=True)
     if progress and not compiled_cache_is_warm():
-        print("first run: compiling the plants' and shields' loops (Numba, about a minute; cached afterwards)")
+        print("first run: compiling the plants' and shields' loops in the workers (Numba; cached afterwards)")
     backend = Backend(min(len(exps), workers or os.cpu_count() or 1))
     longest_first = sorted(range(len(exps)), key=lambda i: -_plant_steps(exps[i], quick))
     jobs = [(exp, quick, out) for exp in exps]
