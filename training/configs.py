@@ -21,7 +21,7 @@ from typing import Any, TypeVar
 import gymnasium as gym
 import yaml
 
-from safe_envs.errors import ParameterError, unknown_names
+from safe_envs.errors import ParameterError, is_integer, unknown_names
 from safe_envs.registration import env_spec
 from training.sb3.algorithms import ALGOS
 from training.sb3.lagrangian import LagrangeMultiplier
@@ -355,12 +355,12 @@ class SweepConfig:
             raise ParameterError(
                 f"{source}: configs must be a list of training configs (names or paths), got {configs!r}"
             )
-        if not isinstance(seeds, (list, tuple)) or not seeds or not all(is_seed(v) for v in seeds):
+        if not isinstance(seeds, (list, tuple)) or not seeds or not all(is_integer(v) and v >= 0 for v in seeds):
             raise ParameterError(f"{source}: seeds must be a list of integers >= 0, got {seeds!r}")
         if len(set(seeds)) != len(seeds) or len(set(configs)) != len(configs):
             raise ParameterError(f"{source}: configs and seeds must each be distinct")
         n = d.get("n_timesteps")
-        if n is not None and not (is_seed(n) and n >= 1):
+        if n is not None and not (is_integer(n) and n >= 1):
             raise ParameterError(f"{source}: n_timesteps must be a positive integer, got {n!r}")
         return cls(tuple(configs), tuple(int(v) for v in seeds), n, str(d.get("notes", "")))
 
@@ -368,11 +368,6 @@ class SweepConfig:
     def load(cls, path: str | Path) -> SweepConfig:
         with open(path) as f:
             return cls.from_dict(yaml.safe_load(f), source=str(path))
-
-
-def is_seed(v: object) -> bool:
-    """An integer >= 0 (not a bool)."""
-    return isinstance(v, int) and not isinstance(v, bool) and v >= 0
 
 
 def load_experiments(directory: Path | None = None, only: Sequence[str] | None = None) -> list[Experiment]:

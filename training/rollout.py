@@ -28,6 +28,7 @@ from safe_envs.types import Array
 from shields.errors import ShieldInfeasibleWarning
 from training.builders import learned_env
 from training.configs import TrainConfig
+from training.sb3.wrappers import step_cost
 
 __all__ = ["Episode", "run_episode", "policy_actor", "model_actor", "summarize", "evaluate_policy_episodes"]
 
@@ -95,7 +96,7 @@ def run_episode(
             intervened = shield is not None and bool(shield["intervened"])
             rows["t"].append(base.t)
             rows["reward"].append(float(reward))
-            rows["cost_steps"].append(int(rep["cost_sum"]) if rep else int(info["cost"] > 0))
+            rows["cost_steps"].append(int(step_cost(info)))
             rows["plant_steps"].append(rep["steps"] if rep else 1)
             rows["interventions"].append(rep["interventions"] if rep else int(intervened))
             rows["infeasible"].append(rep["infeasible"] if rep else int(shield is not None and not shield["feasible"]))

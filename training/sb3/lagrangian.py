@@ -27,6 +27,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 
 from safe_envs.errors import ParameterError, is_real
+from training.sb3.wrappers import step_cost
 
 __all__ = ["LagrangeMultiplier", "LagrangianPenalty", "LagrangianCallback"]
 
@@ -57,14 +58,8 @@ class LagrangeMultiplier:
 
 
 def step_costs(infos: Sequence[dict[str, Any]]) -> np.ndarray:
-    """The cost of each env's last agent step: its violating plant steps (``info["action_repeat"]["cost_sum"]``
-    with an action repeat, else ``info["cost"] > 0``)."""
-    return np.array(
-        [
-            float(i["action_repeat"]["cost_sum"]) if "action_repeat" in i else float(i.get("cost", 0.0) > 0)
-            for i in infos
-        ]
-    )
+    """The cost of each env's last agent step (:func:`training.sb3.wrappers.step_cost`)."""
+    return np.array([step_cost(i) for i in infos])
 
 
 class LagrangianPenalty(VecEnvWrapper):

@@ -22,7 +22,14 @@ from stable_baselines3.common.monitor import Monitor
 from safe_envs.errors import ParameterError, is_real
 from shields import ActionRepeat
 
-__all__ = ["InterventionPenalty", "EpisodeCost", "CertifiedActionInfo", "make_training_env"]
+__all__ = ["InterventionPenalty", "EpisodeCost", "CertifiedActionInfo", "make_training_env", "step_cost"]
+
+
+def step_cost(info: dict[str, Any]) -> float:
+    """The cost of one agent step from its ``info``: its violating plant steps (``info["action_repeat"]
+    ["cost_sum"]`` behind an action repeat), else 1 when ``info["cost"] > 0``."""
+    rep = info.get("action_repeat")
+    return float(rep["cost_sum"]) if rep else float(info.get("cost", 0.0) > 0)
 
 
 class InterventionPenalty(gym.Wrapper[Any, Any, Any, Any]):
@@ -75,7 +82,7 @@ class EpisodeCost(gym.Wrapper[Any, Any, Any, Any]):
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
-        self.episode_cost += float(info.get("action_repeat", {}).get("cost_sum", info.get("cost", 0.0) > 0))
+        self.episode_cost += step_cost(info)
         info["episode_cost"] = self.episode_cost
         return obs, reward, terminated, truncated, info
 
