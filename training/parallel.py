@@ -8,6 +8,7 @@ Ray is optional (``pip install "shieldgym[ray]"``): only ``backend="ray"`` impor
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import multiprocessing
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -17,7 +18,7 @@ from tqdm import tqdm
 
 from safe_envs.errors import ParameterError, is_integer
 
-__all__ = ["Backend", "run_jobs"]
+__all__ = ["Backend", "run_jobs", "ray_session"]
 
 R = TypeVar("R")
 
@@ -78,17 +79,28 @@ def _finished(
                 yield futures[f], f.result()
 
 
-def _on_ray(
-    fn: Callable[..., R], jobs: Sequence[tuple[Any, ...]], address: str | None, order: list[int]
-) -> Iterator[tuple[int, R]]:
+@contextlib.contextmanager
+def ray_session(address: str | None = None) -> Iterator[Any]:
+    """The ``ray`` module with Ray running: a Ray already initialized is used as it is; otherwise Ray is
+    started at ``address`` (None: a local Ray) and stopped when the block ends."""
     try:
         import ray
     except ImportError as e:  # pragma: no cover - depends on the environment
-        raise ParameterError('--ray needs Ray: pip install "shieldgym[ray]" (or ray)') from e
+        raise ParameterError('this needs Ray: pip install "shieldgym[ray]" (or ray)') from e
     started = not ray.is_initialized()
     if started:
         ray.init(address=address, include_dashboard=False, log_to_driver=False, configure_logging=False)
     try:
+        yield ray
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def _on_ray(
+    fn: Callable[..., R], jobs: Sequence[tuple[Any, ...]], address: str | None, order: list[int]
+) -> Iterator[tuple[int, R]]:
+    with ray_session(address) as ray:
         remote = ray.remote(fn)
         refs = {remote.remote(*jobs[i]): i for i in order}
         pending = list(refs)
@@ -96,6 +108,3 @@ def _on_ray(
             done, pending = ray.wait(pending, num_returns=1)
             for ref in done:
                 yield refs[ref], ray.get(ref)
-    finally:
-        if started:
-            ray.shutdown()

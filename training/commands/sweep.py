@@ -26,6 +26,7 @@ import numpy as np
 from safe_envs.errors import ParameterError
 from training.configs import SweepConfig, TrainConfig, load_train_config, resolve_config
 from training.learning import train
+from training.parallel import ray_session
 from training.report import monitor_curves, write_table
 from training.stats import iqm_interval
 
@@ -105,7 +106,6 @@ def run_trial(path: str, seed: int, out: str, timesteps: int | None) -> dict[str
 def _run_on_tune(trials: list[Trial], out: Path, timesteps: int | None, address: str | None) -> None:
     """Every trial as a Ray Tune trial (one CPU each); their summaries into ``trials``."""
     try:
-        import ray
         from ray import tune
     except ImportError as e:  # pragma: no cover - depends on the environment
         raise ParameterError('shieldgym sweep needs Ray Tune: pip install "shieldgym[ray]"') from e
@@ -115,10 +115,7 @@ def _run_on_tune(trials: list[Trial], out: Path, timesteps: int | None, address:
         summary = run_trial(trial["path"], trial["seed"], trial["out"], timesteps)
         tune.report({"summary": json.dumps(summary, default=float)})
 
-    started = not ray.is_initialized()
-    if started:
-        ray.init(address=address, include_dashboard=False, log_to_driver=False, configure_logging=False)
-    try:
+    with ray_session(address):
         space = [{"path": str(t.path), "seed": t.seed, "out": str(out / t.run_dir)} for t in trials]
         tuner = tune.Tuner(
             tune.with_resources(trainable, {"cpu": 1}),
@@ -136,9 +133,6 @@ def _run_on_tune(trials: list[Trial], out: Path, timesteps: int | None, address:
             summary = json.loads(result.metrics["summary"])
             trial.error = summary.pop("error", None)
             trial.summary = summary
-    finally:
-        if started:
-            ray.shutdown()
 
 
 def trial_table(trials: Sequence[Trial]) -> list[list[str]]:
