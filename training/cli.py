@@ -138,16 +138,17 @@ def cmd_verify(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from training.commands.sweep import SWEEP_HEADER, sweep, trial_table
+    from training.commands.sweep import SWEEP_HEADER, sweep
     from training.configs import resolve_config
     from training.report import format_table
 
     spec = resolve_config(args.spec, "sweep")
     out = args.out or Path("results/sweep") / spec.stem
-    trials = sweep(spec, out, address=args.address, timesteps=args.timesteps)
-    for env_id in dict.fromkeys(t.env_id for t in trials):
-        print(f"\n## {env_id}\n")
-        print(format_table(SWEEP_HEADER, trial_table([t for t in trials if t.env_id == env_id])))
+    done = sweep(spec, out, address=args.address, timesteps=args.timesteps, tables_only=args.tables_only)
+    for plant, rows in done.tables.items():
+        print(f"\n## {plant}\n")
+        print(format_table(SWEEP_HEADER, rows))
+    trials = done.trials
     failed = [t for t in trials if t.error is not None]
     print(f"\n{len(trials) - len(failed)} of {len(trials)} trials finished; tables and curves in {out}")
     return 1 if failed else 0
@@ -254,6 +255,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=None, help="output folder (default results/sweep/<spec name>)")
     p.add_argument("--timesteps", type=_positive_int, default=None, help="every trial's budget (agent steps)")
     p.add_argument("--address", default=None, help="an existing Ray cluster (default: a local Ray)")
+    p.add_argument(
+        "--tables-only", action="store_true", help="no training: rewrite the tables from the run folders in --out"
+    )
     p.set_defaults(func=cmd_sweep)
     p = sub.add_parser("demo", help="list the envs, one random episode each (the reproduction is `reproduce`)")
     p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")

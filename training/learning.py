@@ -204,7 +204,7 @@ def _learn(cfg: TrainConfig, out: Path, previous: dict[str, Any] | None, progres
         obs_rms = normalized.obs_rms if normalized is not None else None
         try:
             summary["evaluation"] = evaluate_policy_episodes(
-                cfg, model, episodes=3, shielded=cfg.shield is not None, obs_rms=obs_rms
+                cfg, model, shielded=cfg.shield is not None, obs_rms=obs_rms
             )
         except KeyboardInterrupt:  # (the model is trained and saved: only its evaluation is skipped)
             summary["evaluation"] = "interrupted"

@@ -26,11 +26,26 @@ from safe_envs.barrier import margin
 from safe_envs.base import plant_of
 from safe_envs.types import Array
 from shields.errors import ShieldInfeasibleWarning
-from training.builders import learned_env
+from training.builders import baseline_env, learned_env
 from training.configs import TrainConfig
 from training.sb3.wrappers import step_cost
 
-__all__ = ["Episode", "run_episode", "policy_actor", "model_actor", "summarize", "evaluate_policy_episodes"]
+__all__ = [
+    "Episode",
+    "run_episode",
+    "policy_actor",
+    "model_actor",
+    "summarize",
+    "EVALUATION_EPISODES",
+    "EVALUATION_SEED",
+    "evaluate_policy_episodes",
+    "evaluate_baseline_episodes",
+]
+
+#: a training run's evaluation: this many deterministic episodes, from the initial states of these seeds
+#: (the same states for every run, so that runs and nominal laws are compared on the same episodes)
+EVALUATION_EPISODES = 3
+EVALUATION_SEED = 10_000
 
 #: an agent: the action for an observation
 Actor = Callable[[Array], Any]
@@ -198,10 +213,10 @@ def run_episodes(env: gym.Env, actor: Actor, episodes: int, seed: int) -> list[E
 def evaluate_policy_episodes(
     cfg: TrainConfig,
     model: Any,
-    episodes: int = 5,
+    episodes: int = EVALUATION_EPISODES,
     shielded: bool = True,
     dynamics: str = "nominal",
-    seed: int = 10_000,
+    seed: int = EVALUATION_SEED,
     obs_rms: Any = None,
 ) -> dict[str, float]:
     """Evaluate an SB3 model (deterministic) in the training wrapper stack, with or without the shield:
@@ -209,3 +224,16 @@ def evaluate_policy_episodes(
     training."""
     env = learned_env(cfg, shielded and cfg.shield is not None, dynamics)
     return summarize(run_episodes(env, model_actor(model, obs_rms), episodes, seed))
+
+
+def evaluate_baseline_episodes(
+    cfg: TrainConfig,
+    shielded: bool,
+    episodes: int = EVALUATION_EPISODES,
+    dynamics: str = "nominal",
+    seed: int = EVALUATION_SEED,
+) -> dict[str, float]:
+    """The config's nominal law (``baseline``) alone or behind the config's shield, at the plant's rate, on
+    the episodes of :func:`evaluate_policy_episodes`: :func:`summarize` of its episodes."""
+    env, policy = baseline_env(cfg, dynamics, shielded)
+    return summarize(run_episodes(env, policy_actor(policy), episodes, seed))

@@ -9,7 +9,9 @@ import pytest
 import yaml
 
 from training.cli import main
-from training.configs import resolve_config
+from training.commands.sweep import Trial, trial_table
+from training.configs import load_train_config, resolve_config
+from training.rollout import evaluate_baseline_episodes
 
 ray = pytest.importorskip("ray")  # a dev dependency ("shieldgym[ray]")
 
@@ -39,7 +41,13 @@ def test_a_sweep_on_a_local_ray_writes_the_table_the_runs_and_reports_a_failed_t
     assert "2 of 3 trials finished" in printed and not ray.is_initialized()
     table = (out / "ReactionWheelPendulum-v0.md").read_text()
     rows = {line.split("|")[1].strip(): line for line in table.splitlines()[2:]}
-    assert set(rows) == {"rwp_ppo_ecbf", "rwp_ppo_noshield", "rwp_ppo_lagrangian"}
+    assert set(rows) == {
+        "rwp_ppo_ecbf",
+        "rwp_ppo_noshield",
+        "rwp_ppo_lagrangian",
+        "nominal law",
+        "nominal law + ecbf shield",
+    }
     trials = {t["config"]: t for t in json.loads((out / "trials.json").read_text())}
     for name in ("rwp_ppo_ecbf", "rwp_ppo_noshield"):
         summary = json.loads((out / "runs" / name / "seed0" / "summary.json").read_text())
@@ -51,3 +59,46 @@ def test_a_sweep_on_a_local_ray_writes_the_table_the_runs_and_reports_a_failed_t
     assert trials["rwp_ppo_noshield"]["training"]["violations"] > 0
     assert trials["rwp_ppo_lagrangian"]["error"] and "seed 0: " in rows["rwp_ppo_lagrangian"]
     assert (out / "ReactionWheelPendulum-v0_curves.png").stat().st_size > 0
+    # the nominal law alone and behind the ECBF, on the same evaluation episodes as the trials
+    cfg = load_train_config(tmp_path / configs[0])
+    for label, shielded in (("nominal law", False), ("nominal law + ecbf shield", True)):
+        r = evaluate_baseline_episodes(cfg, shielded)
+        assert rows[label].split("|")[4].strip() == f"{r['return_mean']:.4g}"
+    assert rows["nominal law + ecbf shield"].split("|")[6].strip() == "0"  # the shield holds the law
+    # the tables again from the run folders, without training: the same table
+    assert main(["sweep", str(spec), "--out", str(out), "--tables-only"]) == 1
+    assert (out / "ReactionWheelPendulum-v0.md").read_text() == table
+
+
+def _trial(returns: list[float], rmse: list[float]) -> list[Trial]:
+    path = resolve_config("rwp_ppo_ecbf", "train")
+    evaluation = {"failure_rate": 0.0, "intervention_rate": 0.1}
+    return [
+        Trial(
+            "rwp_ppo_ecbf",
+            path,
+            seed,
+            "env",
+            {"training": {"violations": 0}, "evaluation": {**evaluation, "return_mean": r, "tracking_rmse": e}},
+        )
+        for seed, (r, e) in enumerate(zip(returns, rmse, strict=True))
+    ]
+
+
+@pytest.mark.parametrize(
+    ("returns", "rmse", "verdict"),
+    [
+        ([-10.0, -11.0, -12.0, -10.5], [0.01, 0.012, 0.011, 0.01], "return better, tracking better"),
+        ([-30.0, -31.0, -32.0, -30.5], [0.05, 0.052, 0.051, 0.05], "return worse, tracking worse"),
+        ([-10.0, -30.0, -25.0, -12.0], [0.01, 0.05, 0.03, 0.011], "return within, tracking within"),
+    ],
+)
+def test_the_table_says_whether_the_learned_interval_beats_the_nominal_law_behind_the_same_shield(
+    returns: list[float], rmse: list[float], verdict: str
+) -> None:
+    nominal = {"return_mean": -20.0, "tracking_rmse": 0.02, "failure_rate": 0.0, "intervention_rate": 0.05}
+    other = {**nominal, "return_mean": -100.0, "tracking_rmse": 1.0}  # the law alone: not the comparison
+    rows = trial_table(_trial(returns, rmse), {"nominal law": other, "nominal law + ecbf shield": nominal})
+    assert rows[0][7] == verdict
+    assert [r[0] for r in rows] == ["rwp_ppo_ecbf", "nominal law", "nominal law + ecbf shield"]
+    assert rows[2][3] == "-20"

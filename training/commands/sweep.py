@@ -7,14 +7,19 @@ Ray by default, an existing cluster with ``address``) and written to the usual r
 ``OUT/runs/<config>/seed<S>/``. The sweep then writes, per plant, ``OUT/<plant>.md`` and ``.csv``: for each
 config (method), the training violations (sum and per seed: every plant step from the first), and the
 evaluation return, tracking RMSE, failure rate and intervention rate, each as the interquartile mean over
-the seeds with its stratified-bootstrap 95 % interval (:mod:`training.stats`); and
+the seeds with its stratified-bootstrap 95 % interval (:mod:`training.stats`); beside them, the configs'
+nominal law (``baseline``) alone and behind each shield of the table, on the same evaluation episodes
+(deterministic: one value), and for each method whether its interval lies above or below the nominal law
+with the same shield (without a shield: the law alone) on return and on tracking; and
 ``OUT/<plant>_curves.png``, the learning curves (episode return and cumulative violations against agent
-steps: the median over the seeds and the 25-75 % band). A trial that failed is reported with its error, not dropped.
+steps: the median over the seeds and the 25-75 % band). A trial that failed is reported with its error, not
+dropped. ``tables_only`` rewrites the tables and figures from the run folders already in ``OUT``.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import traceback
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -28,9 +33,10 @@ from training.configs import SweepConfig, TrainConfig, load_train_config, resolv
 from training.learning import train
 from training.parallel import ray_session
 from training.report import monitor_curves, write_table
-from training.stats import iqm_interval
+from training.rollout import evaluate_baseline_episodes
+from training.stats import Interval, iqm_interval
 
-__all__ = ["Trial", "sweep", "trial_table", "SWEEP_HEADER"]
+__all__ = ["Trial", "Sweep", "sweep", "trial_table", "nominal_summaries", "SWEEP_HEADER"]
 
 SWEEP_HEADER = (
     "method",
@@ -40,9 +46,12 @@ SWEEP_HEADER = (
     "tracking RMSE",
     "failure rate",
     "intervention rate",
+    "against the nominal law (same shield)",
     "failed trials",
 )
 METRICS = ("return_mean", "tracking_rmse", "failure_rate", "intervention_rate")
+#: the label of the nominal law's rows: alone, or behind a shield (its ``type``)
+NOMINAL = "nominal law"
 
 
 @dataclass
@@ -61,21 +70,53 @@ class Trial:
         return Path("runs") / self.config / f"seed{self.seed}"
 
 
-def sweep(spec_path: Path, out: Path, address: str | None = None, timesteps: int | None = None) -> list[Trial]:
+@dataclass
+class Sweep:
+    """The trials of a sweep and its tables (per plant, the rows of :data:`SWEEP_HEADER`)."""
+
+    trials: list[Trial]
+    tables: dict[str, list[list[str]]]
+
+
+def sweep(
+    spec_path: Path,
+    out: Path,
+    address: str | None = None,
+    timesteps: int | None = None,
+    tables_only: bool = False,
+) -> Sweep:
     """Run the sweep of ``spec_path`` into ``out`` and write its tables and figures (module docstring)."""
     spec = SweepConfig.load(spec_path)
     trials = _trials(spec, Path(spec_path).parent)
     budget = timesteps if timesteps is not None else spec.n_timesteps
     out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    _run_on_tune(trials, out, budget, address)
-    for plant, rows in _tables(trials, out).items():
+    if tables_only:
+        _read_trials(trials, out)
+    else:
+        _run_on_tune(trials, out, budget, address)
+        (out / "trials.json").write_text(
+            json.dumps([{"config": t.config, "seed": t.seed, "error": t.error, **t.summary} for t in trials], indent=2)
+            + "\n"
+        )
+    tables = _tables(trials, out)
+    for plant, rows in tables.items():
         write_table(SWEEP_HEADER, rows, out, plant)
-    (out / "trials.json").write_text(
-        json.dumps([{"config": t.config, "seed": t.seed, "error": t.error, **t.summary} for t in trials], indent=2)
-        + "\n"
-    )
-    return trials
+    return Sweep(trials, tables)
+
+
+def _read_trials(trials: list[Trial], out: Path) -> None:
+    """The trials' summaries from their run folders in ``out`` (and a failed trial's error from
+    ``trials.json``); a trial with neither is reported as not run."""
+    path = out / "trials.json"
+    recorded = json.loads(path.read_text()) if path.is_file() else []
+    errors = {(r["config"], r["seed"]): r.get("error") for r in recorded}
+    for t in trials:
+        summary = out / t.run_dir / "summary.json"
+        if summary.is_file():
+            t.summary, t.error = json.loads(summary.read_text()), None
+        else:
+            t.error = errors.get((t.config, t.seed)) or f"no run folder {out / t.run_dir}"
 
 
 def _trials(spec: SweepConfig, here: Path) -> list[Trial]:
@@ -135,8 +176,50 @@ def _run_on_tune(trials: list[Trial], out: Path, timesteps: int | None, address:
             trial.summary = summary
 
 
-def trial_table(trials: Sequence[Trial]) -> list[list[str]]:
-    """One row per method (config) of a plant's trials (see :data:`SWEEP_HEADER`)."""
+def _nominal_label(shield: dict[str, Any] | None) -> str:
+    return f"{NOMINAL} + {shield['type']} shield" if shield else NOMINAL
+
+
+def nominal_summaries(trials: Sequence[Trial]) -> dict[str, dict[str, float]]:
+    """The evaluation of the nominal law (``baseline``) of a plant's configs, alone and behind each of their
+    shields, on the episodes of a trial's evaluation, by row label (``nominal law``, ``nominal law + backup
+    shield``, ...). Configs without a ``baseline`` add nothing."""
+    out: dict[str, dict[str, float]] = {}
+    for path in dict.fromkeys(t.path for t in trials):
+        cfg = load_train_config(path)
+        if not cfg.baseline:
+            continue
+        for shielded in (False, True) if cfg.shield else (False,):
+            label = _nominal_label(cfg.shield if shielded else None)
+            if label not in out:
+                out[label] = evaluate_baseline_episodes(cfg, shielded)
+    return out
+
+
+def _against(learned: list[Interval], nominal: dict[str, float] | None) -> str:
+    """Whether the learned return's interval lies above the nominal law's value (better) or below (worse),
+    and the tracking RMSE's below (better) or above (worse); else "within"."""
+    if nominal is None or math.isnan(learned[0].point):
+        return "n/a"
+    words = []
+    for name, interval, value, higher_is_better in (
+        ("return", learned[0], nominal["return_mean"], True),
+        ("tracking", learned[1], nominal["tracking_rmse"], False),
+    ):
+        if interval.low > value:
+            verdict = "better" if higher_is_better else "worse"
+        elif interval.high < value:
+            verdict = "worse" if higher_is_better else "better"
+        else:
+            verdict = "within"
+        words.append(f"{name} {verdict}")
+    return ", ".join(words)
+
+
+def trial_table(trials: Sequence[Trial], nominal: dict[str, dict[str, float]] | None = None) -> list[list[str]]:
+    """One row per method (config) of a plant's trials, then one per nominal-law evaluation of ``nominal``
+    (:func:`nominal_summaries`); see :data:`SWEEP_HEADER`."""
+    nominal = nominal or {}
     rows = []
     for config in dict.fromkeys(t.config for t in trials):
         mine = [t for t in trials if t.config == config]
@@ -144,17 +227,21 @@ def trial_table(trials: Sequence[Trial]) -> list[list[str]]:
         violations = [int(t.summary["training"]["violations"]) for t in done]
         evals = [t.summary.get("evaluation") for t in done]
         evals = [e for e in evals if isinstance(e, dict)]
-        cells = [str(iqm_interval([e[m] for e in evals])) for m in METRICS]
+        cells = [iqm_interval([e[m] for e in evals]) for m in METRICS]
         failed = [f"seed {t.seed}: {(t.error or 'no summary').splitlines()[-1]}" for t in mine if t not in done]
+        shield = load_train_config(mine[0].path).shield
         rows.append(
             [
                 config,
                 str(len(done)),
                 f"{sum(violations)}; {violations}" if done else "n/a",
-                *cells,
+                *map(str, cells),
+                _against(cells, nominal.get(_nominal_label(shield))),
                 "; ".join(failed) or "0",
             ]
         )
+    for label, r in nominal.items():
+        rows.append([label, "-", "-", *(f"{r[m]:.4g}" for m in METRICS), "-", "0"])
     return rows
 
 
@@ -164,7 +251,7 @@ def _tables(trials: Sequence[Trial], out: Path) -> dict[str, list[list[str]]]:
     for env_id in dict.fromkeys(t.env_id for t in trials):
         plant = env_id.split("/")[-1].split(":")[-1]
         mine = [t for t in trials if t.env_id == env_id]
-        tables[plant] = trial_table(mine)
+        tables[plant] = trial_table(mine, nominal_summaries(mine))
         _curves(mine, out, out / f"{plant}_curves.png")
     return tables
 
