@@ -1,8 +1,13 @@
-"""Training throughput with and without the shield, same algorithm, env and budget, in one run.
+"""Training throughput with and without the shield, same algorithm, env, envs and budget, in one run.
 
-Prints the median agent-steps per second over repeats and their ratio.
+PPO on the reaction wheel pendulum (``configs/train/rwp_ppo_ecbf.yaml``: 10 plant steps per agent step,
+the shield certifying every plant step), on the DummyVecEnv path (one Gymnasium env per copy, the scalar
+shield) and on the native vector env path (the plant's NumPy vector env, the batched shield), with the same
+number of envs. Shields: none, the thesis's ECBF (6.15) with its explicit solution (the env's barrier, one
+row) and with OSQP (the config's two linear barriers), and the backup-set shield. The rows are interleaved in every repeat; printed: the median agent steps per second,
+and the ratios to the same path without a shield and to DummyVecEnv without a shield.
 
-    python benchmarks/training_overhead.py [--timesteps 4096] [--repeats 3]
+    python benchmarks/training_overhead.py [--timesteps 4096] [--repeats 3] [--envs 4]
 """
 
 from __future__ import annotations
@@ -10,24 +15,36 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import statistics
-import tempfile
 import time
+import warnings
 from pathlib import Path
+from typing import Any
 
 from training.builders import make_vec_env
 from training.configs import load_train_config
 from training.sb3.algorithms import ALGOS
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "train" / "rwp_ppo_ecbf.yaml"
+ECBF = {"type": "ecbf", "gains": [2000, 100], "margin": 0.001}
+SHIELDS: dict[str, dict[str, Any] | None] = {
+    "no shield": None,
+    # the env's one barrier, one row: the explicit solution (2.20) applies
+    "ECBF explicit": {**ECBF, "solver": "explicit"},
+    # the training config's shield: the two linear barriers, a QP of two rows
+    "ECBF osqp": {**ECBF, "barriers": "linear_pair", "solver": "osqp"},
+    "backup-set": {"type": "backup"},
+}
 
 
-def fps(shielded: bool, timesteps: int) -> float:
+def fps(vec_env: str, shield: dict[str, Any] | None, timesteps: int, envs: int) -> float:
+    """Agent steps per second of ``model.learn(timesteps)`` (the VecEnv built before the clock starts)."""
     cfg = load_train_config(CONFIG)
-    cfg = dataclasses.replace(cfg, shield=cfg.shield if shielded else None, n_timesteps=timesteps, n_envs=2)
+    cfg = dataclasses.replace(cfg, shield=shield, vec_env=vec_env, n_timesteps=timesteps, n_envs=envs, eval_freq=0)
     venv = make_vec_env(cfg)
     model = ALGOS[cfg.algo](cfg.policy, venv, seed=0, policy_kwargs=cfg.policy_kwargs, verbose=0, **cfg.hyperparams)
+    model.learn(512)  # (warm-up: compiled kernels, the first rollout buffer)
     t0 = time.perf_counter()
-    model.learn(timesteps)
+    model.learn(timesteps, reset_num_timesteps=False)
     return timesteps / (time.perf_counter() - t0)
 
 
@@ -35,17 +52,22 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--timesteps", type=int, default=4096)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--envs", type=int, default=4)
     args = parser.parse_args()
-    with tempfile.TemporaryDirectory():
-        on, off = [], []
-        for _ in range(args.repeats):  # interleaved
-            off.append(fps(False, args.timesteps))
-            on.append(fps(True, args.timesteps))
-    m_on, m_off = statistics.median(on), statistics.median(off)
-    print("PPO on ReactionWheelPendulum-v0, 10 plant steps per agent step, 2 envs")
-    print(f"{'without shield':20s} {m_off:10.0f} agent steps/s")
-    print(f"{'with ECBF shield':20s} {m_on:10.0f} agent steps/s")
-    print(f"{'ratio (with / without)':20s} {m_on / m_off:10.2f}")
+    warnings.simplefilter("ignore")
+    rows = [(path, name) for path in ("dummy", "native") for name in SHIELDS]
+    samples: dict[tuple[str, str], list[float]] = {r: [] for r in rows}
+    for _ in range(args.repeats):  # interleaved, so that machine noise hits every row alike
+        for path, name in rows:
+            samples[(path, name)].append(fps(path, SHIELDS[name], args.timesteps, args.envs))
+    med = {r: statistics.median(v) for r, v in samples.items()}
+    print(f"PPO on ReactionWheelPendulum-v0, 10 plant steps per agent step, {args.envs} envs, medians of {args.repeats}")
+    print(f"{'path':8s} {'shield':15s} {'agent steps/s':>14s} {'x same path, no shield':>23s} {'x dummy, no shield':>19s}")
+    for path, name in rows:
+        v = med[(path, name)]
+        print(
+            f"{path:8s} {name:15s} {v:14.0f} {v / med[(path, 'no shield')]:23.2f} {v / med[('dummy', 'no shield')]:19.2f}"
+        )
 
 
 if __name__ == "__main__":

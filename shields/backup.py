@@ -78,7 +78,7 @@ from safe_envs.kernels import batch_function
 from safe_envs.model import ControlAffineModel, ParametricDynamics, state_rows, zoh
 from safe_envs.types import AnyArray, Array, BoolArray, IntArray
 from safe_envs.vector import barrier_values_batch, check_actions
-from shields.certifier import check_action, correction_norms, env_report
+from shields.certifier import check_action, correction_norms, env_report, intervened
 from shields.errors import ON_INFEASIBLE
 from shields.rollout import RolloutCheck
 from shields.wrapper import ShieldSteps, resolve_model
@@ -455,7 +455,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
             "action_out": u,
             "correction": corr,
             "correction_norm": norm,
-            "intervened": (corr != 0.0).any(axis=1),
+            "intervened": intervened(corr, self.low, self.high),
             "active": active,
             "h": h,
             "feasible": feasible,

@@ -29,7 +29,21 @@ from shields.conditions import Condition, DCBFCondition
 from shields.fused import FusedCertifier
 from shields.solvers import Solver
 
-__all__ = ["Certifier", "all_on", "correction_norms", "check_action", "env_report", "check_period", "check_start"]
+__all__ = [
+    "Certifier",
+    "all_on",
+    "correction_norms",
+    "intervened",
+    "ROUND_OFF",
+    "check_action",
+    "env_report",
+    "check_period",
+    "check_start",
+]
+
+#: a correction smaller than this fraction of the bounds' width (of 1 where a bound is infinite) is round-off
+#: of the projection, not an intervention: it is applied, but not counted
+ROUND_OFF = 1e-12
 
 
 def check_period(dt: float | None) -> float | None:
@@ -203,7 +217,7 @@ class Certifier:
             "action_out": u,
             "correction": corr,
             "correction_norm": norm,
-            "intervened": corr[:, 0] != 0.0 if corr.shape[1] == 1 else (corr != 0.0).any(axis=1),
+            "intervened": intervened(corr, self.low, self.high),
             "active": active,
             "h": h,
             "feasible": feasible,
@@ -288,6 +302,17 @@ def all_on(n: int) -> npt.NDArray[np.bool_]:
     on = np.ones(n, dtype=bool)
     on.flags.writeable = False
     return on
+
+
+def intervened(corr: Array, low: Array, high: Array) -> BoolArray:
+    """Which rows of the corrections ``corr`` (B, m) are interventions: some entry larger than
+    :data:`ROUND_OFF` of its bounds' width. A law that acts on a row's boundary (the ACC's CLF-CBF upper
+    level under its own CBF) is moved by about 1e-15 by the projection: that is applied but not counted."""
+    width = np.asarray(high, dtype=np.float64) - np.asarray(low, dtype=np.float64)
+    tol = ROUND_OFF * np.where(np.isfinite(width), width, 1.0)
+    if corr.shape[1] == 1:
+        return np.abs(corr[:, 0]) > tol[0]
+    return (np.abs(corr) > tol).any(axis=1)
 
 
 def correction_norms(corr: Array) -> Array:
