@@ -40,7 +40,12 @@ def margin(h: npt.ArrayLike) -> Any:
 
     A value that is not a number (a diverged state) counts as -inf: such a state is unsafe, not
     safe by default (``nan < 0`` is false)."""
-    return np.nan_to_num(np.min(np.asarray(h, dtype=np.float64), axis=-1), nan=-np.inf, posinf=np.inf, neginf=-np.inf)
+    m = np.min(np.asarray(h, dtype=np.float64), axis=-1)  # (NaN propagates through the min)
+    if np.ndim(m) == 0:
+        return np.float64(-np.inf) if m != m else m
+    if np.isnan(m).any():
+        m[np.isnan(m)] = -np.inf
+    return m
 
 
 def _is_identically_zero(expr: sp.Expr, states: Sequence[sp.Symbol], rng: np.random.Generator) -> bool:

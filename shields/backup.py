@@ -78,7 +78,7 @@ from safe_envs.kernels import batch_function
 from safe_envs.model import ControlAffineModel, ParametricDynamics, state_rows, zoh
 from safe_envs.types import AnyArray, Array, BoolArray, IntArray
 from safe_envs.vector import barrier_values_batch, check_actions
-from shields.certifier import check_action, correction_norms, env_report, intervened
+from shields.certifier import check_action, correction_norms, env_report, intervened, round_off
 from shields.errors import ON_INFEASIBLE
 from shields.rollout import RolloutCheck
 from shields.wrapper import ShieldSteps, resolve_model
@@ -261,6 +261,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
             raise ParameterError(f"a shield needs a Box action space, got {env.action_space!r}")
         self.low = np.asarray(env.action_space.low, dtype=np.float64).reshape(-1)
         self.high = np.asarray(env.action_space.high, dtype=np.float64).reshape(-1)
+        self.round_off = round_off(self.low, self.high)  # (a smaller correction is not an intervention)
         if not (np.all(np.isfinite(self.low)) and np.all(np.isfinite(self.high))):
             raise ParameterError("a backup shield needs finite action bounds (a convex mix of two admissible inputs)")
         self.dt = _positive(getattr(base, "dt", None), "the env's dt (s)")
@@ -455,7 +456,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
             "action_out": u,
             "correction": corr,
             "correction_norm": norm,
-            "intervened": intervened(corr, self.low, self.high),
+            "intervened": intervened(corr, self.round_off),
             "active": active,
             "h": h,
             "feasible": feasible,

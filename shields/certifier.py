@@ -13,6 +13,8 @@ too. A one-row, one-input problem with the explicit solution runs as one compile
 
 from __future__ import annotations
 
+import math
+
 import functools
 from collections.abc import Sequence
 from typing import Any
@@ -34,6 +36,7 @@ __all__ = [
     "all_on",
     "correction_norms",
     "intervened",
+    "round_off",
     "ROUND_OFF",
     "check_action",
     "env_report",
@@ -101,6 +104,7 @@ class Certifier:
         self.conditions: tuple[Condition, ...] = tuple(conditions)
         self.low = np.asarray(low, dtype=np.float64).reshape(-1)
         self.high = np.asarray(high, dtype=np.float64).reshape(-1)
+        self.round_off = round_off(self.low, self.high)  # (a smaller correction is not an intervention)
         if self.low.size != model.m or self.high.size != model.m:
             raise ParameterError(
                 f"the action has {self.low.size} entries but the model {model.name!r} has {model.m} inputs "
@@ -148,8 +152,31 @@ class Certifier:
         """
         a = check_action(action, self.low.size)
         x1 = state_rows(x, self.model.states, "model", self.model.name, batch=False)
+        if self.fused is not None and (self.active_after == 0.0 or t >= self.active_after - 1e-12):
+            return self._certify_fused_one(a, x1)
         u, report = self._certify_checked(a[None], x1, np.array([float(t)]))
         return u[0], env_report(report, 0)
+
+    def _certify_fused_one(self, a: Array, x1: Array) -> tuple[Array, dict[str, Any]]:
+        """:meth:`certify` of one env by the compiled loop, its report built from the loop's outputs
+        directly: ``env_report(self._certify_checked(...)[1], 0)``, without the batch report between."""
+        assert self.fused is not None
+        u, feasible, status, slack, h, h_next, norm = self.fused.certify(a, x1)
+        corr = u - a
+        return u, {
+            "action_in": a.copy(),
+            "action_out": u.copy(),
+            "correction": corr,
+            "correction_norm": norm.item(),
+            "intervened": bool(abs(corr[0]) > self.round_off[0]),
+            "active": True,
+            "h": h[0],
+            "feasible": feasible.item(),
+            "predicted_h": h_next[0],
+            "slack": slack.item(),
+            "solver_status": status[0],
+            "condition": self.condition_name,
+        }
 
     def certify_batch(self, actions: npt.ArrayLike, x: npt.ArrayLike, t: npt.ArrayLike) -> tuple[Array, dict[str, Any]]:
         """The certified actions of a batch of envs: actions (B, m), states (B, n), times (B,) in s.
@@ -217,7 +244,7 @@ class Certifier:
             "action_out": u,
             "correction": corr,
             "correction_norm": norm,
-            "intervened": intervened(corr, self.low, self.high),
+            "intervened": intervened(corr, self.round_off),
             "active": active,
             "h": h,
             "feasible": feasible,
@@ -304,12 +331,17 @@ def all_on(n: int) -> npt.NDArray[np.bool_]:
     return on
 
 
-def intervened(corr: Array, low: Array, high: Array) -> BoolArray:
-    """Which rows of the corrections ``corr`` (B, m) are interventions: some entry larger than
-    :data:`ROUND_OFF` of its bounds' width. A law that acts on a row's boundary (the ACC's CLF-CBF upper
-    level under its own CBF) is moved by about 1e-15 by the projection: that is applied but not counted."""
-    width = np.asarray(high, dtype=np.float64) - np.asarray(low, dtype=np.float64)
-    tol = ROUND_OFF * np.where(np.isfinite(width), width, 1.0)
+def round_off(low: npt.ArrayLike, high: npt.ArrayLike) -> Array:
+    """The size (m,) below which a correction is round-off: :data:`ROUND_OFF` of each input's bounds' width
+    (of 1 where a bound is infinite)."""
+    width = np.asarray(high, dtype=np.float64).reshape(-1) - np.asarray(low, dtype=np.float64).reshape(-1)
+    return ROUND_OFF * np.where(np.isfinite(width), width, 1.0)
+
+
+def intervened(corr: Array, tol: Array) -> BoolArray:
+    """Which rows of the corrections ``corr`` (B, m) are interventions: some entry larger than ``tol`` (m,)
+    (:func:`round_off`). A law that acts on a row's boundary (the ACC's CLF-CBF upper level under its own
+    CBF) is moved by about 1e-15 by the projection: that is applied but not counted."""
     if corr.shape[1] == 1:
         return np.abs(corr[:, 0]) > tol[0]
     return (np.abs(corr) > tol).any(axis=1)
@@ -335,7 +367,7 @@ def check_action(action: npt.ArrayLike, m: int) -> Array:
     a = action_array(action).reshape(-1)
     if a.size != m:
         raise ActionError(f"action must have {m} entries, got {a.size}: {a.tolist()}")
-    if not np.all(np.isfinite(a)):
+    if not (math.isfinite(a[0]) if m == 1 else np.isfinite(a).all()):
         raise ActionError(f"the agent's action must be finite, got {a.tolist()}")
     return a
 

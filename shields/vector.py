@@ -75,6 +75,8 @@ class VectorShield(VectorWrapper):
     def certify(self, actions: npt.ArrayLike, rows: IntArray | None = None) -> tuple[Array, dict[str, Any]]:
         """Certified actions for the envs ``rows`` (default all) at their current states, and the report."""
         x, t = self.state_fn(self.base), self.base.t
+        if rows is not None and len(rows) == self.num_envs:  # (every env, in order: no gathers)
+            rows = None
         if rows is not None:
             x, t = x[rows], t[rows]
             actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)[rows]
@@ -114,8 +116,11 @@ class VectorShield(VectorWrapper):
     def step_rows(self, actions: npt.ArrayLike, rows: IntArray) -> tuple[Array, BoolArray, dict[str, Any]]:
         """Certify and advance only the envs ``rows`` (see :meth:`SafeControlVectorEnv.step_rows`)."""
         u, report = self.certify(actions, rows)
-        full = np.zeros((self.num_envs, u.shape[1]))
-        full[rows] = u
+        if len(u) == self.num_envs:  # (every env: u is already the full array)
+            full = u
+        else:
+            full = np.zeros((self.num_envs, u.shape[1]))
+            full[rows] = u
         reward, terminated = self.base.step_rows(full, rows)
         return reward, terminated, report
 

@@ -160,9 +160,11 @@ class ShieldSteps:
         u, report = self.certify_now(action)
         if not report["feasible"]:
             self._infeasible(report)
-        self.episode_interventions += int(report["intervened"])
-        self.total_interventions += int(report["intervened"])
-        obs, reward, terminated, truncated, info = self.env.step(u.reshape(self.env.action_space.shape))
+        if report["intervened"]:
+            self.episode_interventions += 1
+            self.total_interventions += 1
+        shape = self.action_space.shape
+        obs, reward, terminated, truncated, info = self.env.step(u if u.shape == shape else u.reshape(shape))
         self._steps += 1
         info = dict(info)
         info["shield"] = report

@@ -218,13 +218,20 @@ def make_vec_env(cfg: TrainConfig, monitor_dir: Path | None = None, seed_offset:
 
 def _native_vec_env(cfg: TrainConfig, monitor_dir: Path | None, seed_offset: int) -> VecEnv:
     """``vec_env: native``: the plants' vector env and batched shield behind :class:`NativeVecEnv` and VecMonitor."""
-    venv = make_vector_env(
-        str(env_spec(cfg.env_id).entry_point), cfg.n_envs, autoreset_mode="disabled", **cfg.env_kwargs
-    )
-    shield = make_vector_shield(cfg.shield, venv) if cfg.shield else None
-    steps = None if cfg.max_episode_seconds is None else int(round(cfg.max_episode_seconds / venv.dt))
+    dt = plant_of(gym.make(cfg.env_id, **cfg.env_kwargs)).dt
+    steps = None if cfg.max_episode_seconds is None else int(round(cfg.max_episode_seconds / dt))
     if steps is None:
         steps = env_spec(cfg.env_id).max_episode_steps
+    # (max_episode_steps: the vector env tabulates its references and signals over an episode's periods;
+    # NativeVecEnv ends the episodes, the vector env only steps rows)
+    venv = make_vector_env(
+        str(env_spec(cfg.env_id).entry_point),
+        cfg.n_envs,
+        autoreset_mode="disabled",
+        max_episode_steps=steps,
+        **cfg.env_kwargs,
+    )
+    shield = make_vector_shield(cfg.shield, venv) if cfg.shield else None
     env = NativeVecEnv(venv, shield, cfg.action_repeat, cfg.intervention_penalty, steps)
     env.seed(cfg.seed + seed_offset)
     env.reset()

@@ -98,32 +98,38 @@ class NativeVecEnv(VecEnv):
         terminated, truncated = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
         intervened, correction, certified = np.zeros(n, dtype=bool), np.zeros(n), u.copy()
         active = np.ones(n, dtype=bool)
+        every = np.arange(n)
         for _ in range(self.k):
-            rows = np.flatnonzero(active)
-            if rows.size == 0:
-                break
+            # rows: the envs still in this agent step; sel the same as a slice while they all are (views)
+            if active.all():
+                rows, sel = every, slice(None)
+            else:
+                rows = np.flatnonzero(active)
+                if rows.size == 0:
+                    break
+                sel = rows
             if self.shield is not None:
                 r, term, rep = self.shield.step_rows(u, rows)
                 r = r - self.coef * rep["correction_norm"] if self.coef else r
-                interventions[rows] += rep["intervened"]
-                infeasible[rows] += ~rep["feasible"]
-                intervened[rows], correction[rows] = rep["intervened"], rep["correction_norm"]
-                certified[rows] = rep["action_out"]
+                interventions[sel] += rep["intervened"]
+                infeasible[sel] += ~rep["feasible"]
+                intervened[sel], correction[sel] = rep["intervened"], rep["correction_norm"]
+                certified[sel] = rep["action_out"]
             else:
                 r, term = self.base.step_rows(u, rows)
-            cost = (margin(self.base.barrier_values()[rows]) < 0.0).astype(np.float64)
-            reward[rows] += r
-            cost_max[rows] = np.maximum(cost_max[rows], cost)
-            cost_sum[rows] += cost
-            steps[rows] += 1
-            trunc = (
-                self.base.elapsed_steps[rows] >= self.max_episode_steps
-                if self.max_episode_steps is not None
-                else np.zeros(rows.size, dtype=bool)
-            )
-            terminated[rows] |= term
-            truncated[rows] |= trunc
-            active[rows[term | trunc]] = False
+            cost = margin(self.base.barrier_values()[sel]) < 0.0
+            reward[sel] += r
+            cost_max[sel] = np.maximum(cost_max[sel], cost)
+            cost_sum[sel] += cost
+            steps[sel] += 1
+            ended = term.copy()
+            if self.max_episode_steps is not None:
+                trunc = self.base.elapsed_steps[sel] >= self.max_episode_steps
+                truncated[sel] |= trunc
+                ended |= trunc
+            terminated[sel] |= term
+            if ended.any():
+                active[rows[ended]] = False
         self._episode_cost += cost_sum
         obs = self.base.observations()
         h, t = self.base.barrier_values(), self.base.t
