@@ -4,8 +4,9 @@ PPO on the reaction wheel pendulum (``configs/train/rwp_ppo_ecbf.yaml``: 10 plan
 the shield certifying every plant step), on the DummyVecEnv path (one Gymnasium env per copy, the scalar
 shield) and on the native vector env path (the plant's NumPy vector env, the batched shield), with the same
 number of envs. Shields: none, the thesis's ECBF (6.15) with its explicit solution (the env's barrier, one
-row) and with OSQP (the config's two linear barriers), and the backup-set shield. The rows are interleaved in every repeat; printed: the median agent steps per second,
-and the ratios to the same path without a shield and to DummyVecEnv without a shield.
+row) and with OSQP (the config's two linear barriers), and the backup-set shield. The rows are interleaved
+in every repeat; printed: the median agent steps per second, and the ratios to the same path without a
+shield and to DummyVecEnv without a shield.
 
     python benchmarks/training_overhead.py [--timesteps 4096] [--repeats 3] [--envs 4]
 """
@@ -61,13 +62,13 @@ def main() -> None:
         for path, name in rows:
             samples[(path, name)].append(fps(path, SHIELDS[name], args.timesteps, args.envs))
     med = {r: statistics.median(v) for r, v in samples.items()}
-    print(f"PPO on ReactionWheelPendulum-v0, 10 plant steps per agent step, {args.envs} envs, medians of {args.repeats}")
-    print(f"{'path':8s} {'shield':15s} {'agent steps/s':>14s} {'x same path, no shield':>23s} {'x dummy, no shield':>19s}")
+    print(f"PPO on ReactionWheelPendulum-v0, 10 plant steps per agent step, {args.envs} envs, {args.repeats} repeats")
+    head = ("path", "shield", "agent steps/s", "x same path, no shield", "x dummy, no shield")
+    print(f"{head[0]:8s} {head[1]:15s} {head[2]:>14s} {head[3]:>23s} {head[4]:>19s}")
     for path, name in rows:
         v = med[(path, name)]
-        print(
-            f"{path:8s} {name:15s} {v:14.0f} {v / med[(path, 'no shield')]:23.2f} {v / med[('dummy', 'no shield')]:19.2f}"
-        )
+        same, dummy = v / med[(path, "no shield")], v / med[("dummy", "no shield")]
+        print(f"{path:8s} {name:15s} {v:14.0f} {same:23.2f} {dummy:19.2f}")
 
 
 if __name__ == "__main__":

@@ -13,9 +13,8 @@ too. A one-row, one-input problem with the explicit solution runs as one compile
 
 from __future__ import annotations
 
-import math
-
 import functools
+import math
 from collections.abc import Sequence
 from typing import Any
 
