@@ -342,8 +342,8 @@ def intervened(corr: Array, tol: Array) -> BoolArray:
     (:func:`round_off`). A law that acts on a row's boundary (the ACC's CLF-CBF upper level under its own
     CBF) is moved by about 1e-15 by the projection: that is applied but not counted."""
     if corr.shape[1] == 1:
-        return np.abs(corr[:, 0]) > tol[0]
-    return (np.abs(corr) > tol).any(axis=1)
+        return np.greater(np.abs(corr[:, 0]), tol[0])
+    return np.asarray(np.greater(np.abs(corr), tol).any(axis=1))
 
 
 def correction_norms(corr: Array) -> Array:

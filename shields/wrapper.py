@@ -136,6 +136,7 @@ class ShieldSteps:
     (``on_infeasible``), step the env with the certified action and report in ``info["shield"]``."""
 
     env: gym.Env
+    action_space: gym.spaces.Space[Any]
     on_infeasible: str
     _steps: int
     _warned: bool
