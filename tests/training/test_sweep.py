@@ -68,6 +68,18 @@ def test_a_sweep_on_a_local_ray_writes_the_table_the_runs_and_reports_a_failed_t
     # the tables again from the run folders, without training: the same table
     assert main(["sweep", str(spec), "--out", str(out), "--tables-only"]) == 1
     assert (out / "ReactionWheelPendulum-v0.md").read_text() == table
+    # the sweep again: the finished trials with the same config are read, not run again
+    done = out / "runs" / "rwp_ppo_ecbf" / "seed0" / "summary.json"
+    stamp = done.stat().st_mtime_ns
+    good = tmp_path / "good.yaml"
+    good.write_text(yaml.safe_dump({"configs": configs[:2], "seeds": [0], "n_timesteps": 128}))
+    assert main(["sweep", str(good), "--out", str(out)]) == 0
+    assert done.stat().st_mtime_ns == stamp
+    assert "2 of 2 trials finished" in capsys.readouterr().out
+    # another budget is another trial: run again
+    assert main(["sweep", str(good), "--out", str(out), "--timesteps", "64"]) == 0
+    assert done.stat().st_mtime_ns != stamp
+    assert json.loads(done.read_text())["budget"] == 64
 
 
 def _trial(returns: list[float], rmse: list[float]) -> list[Trial]:

@@ -13,7 +13,9 @@ nominal law (``baseline``) alone and behind each shield of the table, on the sam
 with the same shield (without a shield: the law alone) on return and on tracking; and
 ``OUT/<plant>_curves.png``, the learning curves (episode return and cumulative violations against agent
 steps: the median over the seeds and the 25-75 % band). A trial that failed is reported with its error, not
-dropped. ``tables_only`` rewrites the tables and figures from the run folders already in ``OUT``.
+dropped. A trial whose run folder in ``OUT`` is finished, with the same config, is not run again (a
+stopped sweep continues where it was); ``tables_only`` rewrites the tables and figures from the run folders
+already in ``OUT``, without training.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 from safe_envs.errors import ParameterError
 from training.configs import SweepConfig, TrainConfig, load_train_config, resolve_config
@@ -94,7 +97,9 @@ def sweep(
     if tables_only:
         _read_trials(trials, out)
     else:
-        _run_on_tune(trials, out, budget, address)
+        todo = [t for t in trials if not _finished(t, out, budget)]
+        if todo:
+            _run_on_tune(todo, out, budget, address)
         (out / "trials.json").write_text(
             json.dumps([{"config": t.config, "seed": t.seed, "error": t.error, **t.summary} for t in trials], indent=2)
             + "\n"
@@ -103,6 +108,27 @@ def sweep(
     for plant, rows in tables.items():
         write_table(SWEEP_HEADER, rows, out, plant)
     return Sweep(trials, tables)
+
+
+def trial_config(trial: Trial, timesteps: int | None) -> TrainConfig:
+    """The training config of a trial: its config with the trial's seed (and the sweep's budget)."""
+    changes: dict[str, Any] = {"seed": trial.seed}
+    if timesteps is not None:
+        changes["n_timesteps"] = timesteps
+    return load_train_config(trial.path).replace(str(trial.path), **changes)
+
+
+def _finished(trial: Trial, out: Path, timesteps: int | None) -> bool:
+    """Whether ``out`` holds the trial's finished run, with the same config (then its summary is read into
+    the trial and it is not run again: a sweep that was stopped continues where it was)."""
+    run = out / trial.run_dir
+    if not (run / "summary.json").is_file() or not (run / "config.yaml").is_file():
+        return False
+    wanted = yaml.safe_load(yaml.safe_dump(trial_config(trial, timesteps).to_dict(), sort_keys=False))
+    if yaml.safe_load((run / "config.yaml").read_text()) != wanted:
+        return False
+    trial.summary, trial.error = json.loads((run / "summary.json").read_text()), None
+    return not trial.summary.get("interrupted", False)
 
 
 def _read_trials(trials: list[Trial], out: Path) -> None:
@@ -134,11 +160,7 @@ def run_trial(path: str, seed: int, out: str, timesteps: int | None) -> dict[str
     """One trial: ``shieldgym train`` of the config at ``path`` with ``seed`` into ``out``; its summary, or
     ``{"error": ...}`` with the traceback (a failed trial is reported, not dropped)."""
     try:
-        cfg: TrainConfig = load_train_config(path)
-        changes: dict[str, Any] = {"seed": seed}
-        if timesteps is not None:
-            changes["n_timesteps"] = timesteps
-        cfg = cfg.replace(path, **changes)
+        cfg = trial_config(Trial("", Path(path), seed, ""), timesteps)
         return train(cfg, Path(out), progress_bar=False, overwrite=True)
     except Exception:  # noqa: BLE001  (a trial's failure is a result of the sweep)
         return {"error": traceback.format_exc(limit=6)}
