@@ -338,7 +338,9 @@ class SweepConfig:
     """A sweep (``configs/sweep``, ``shieldgym sweep``): training configs (shipped names or paths, relative
     to the sweep file) times seeds, each pair a trial; unknown keys are errors."""
 
-    configs: tuple[str, ...]
+    #: training configs: a name or path, or ``{config: NAME, name: METHOD, KEY: VALUE, ...}``, the config with
+    #: its top-level keys replaced (``algo: sac``, ``hyperparams: {...}``), named METHOD in the tables
+    configs: tuple[str | dict[str, Any], ...]
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
     n_timesteps: int | None = None  # every trial's budget (default: each config's own)
     notes: str = ""
@@ -351,14 +353,16 @@ class SweepConfig:
         if set(d) - names:
             raise unknown_names(f"keys of {source}:", set(d) - names, names)
         configs, seeds = d.get("configs"), d.get("seeds", cls.seeds)
-        if not isinstance(configs, (list, tuple)) or not configs or not all(isinstance(c, str) for c in configs):
+        if not isinstance(configs, (list, tuple)) or not configs or not all(_is_entry(c) for c in configs):
             raise ParameterError(
-                f"{source}: configs must be a list of training configs (names or paths), got {configs!r}"
+                f"{source}: configs must be a list of training configs (names or paths, or mappings "
+                f"{{config: NAME, name: METHOD, KEY: VALUE, ...}}), got {configs!r}"
             )
         if not isinstance(seeds, (list, tuple)) or not seeds or not all(is_integer(v) and v >= 0 for v in seeds):
             raise ParameterError(f"{source}: seeds must be a list of integers >= 0, got {seeds!r}")
-        if len(set(seeds)) != len(seeds) or len(set(configs)) != len(configs):
-            raise ParameterError(f"{source}: configs and seeds must each be distinct")
+        names = [sweep_entry(c)[1] for c in configs]
+        if len(set(seeds)) != len(seeds) or len(set(names)) != len(names):
+            raise ParameterError(f"{source}: the configs' names and the seeds must each be distinct")
         n = d.get("n_timesteps")
         if n is not None and not (is_integer(n) and n >= 1):
             raise ParameterError(f"{source}: n_timesteps must be a positive integer, got {n!r}")
@@ -368,6 +372,20 @@ class SweepConfig:
     def load(cls, path: str | Path) -> SweepConfig:
         with open(path) as f:
             return cls.from_dict(yaml.safe_load(f), source=str(path))
+
+
+def _is_entry(c: Any) -> bool:
+    return isinstance(c, str) or (
+        isinstance(c, dict) and isinstance(c.get("config"), str) and isinstance(c.get("name"), str)
+    )
+
+
+def sweep_entry(c: str | dict[str, Any]) -> tuple[str, str, dict[str, Any]]:
+    """A sweep's config entry as (the config's name or path, the method's name, the keys it replaces)."""
+    if isinstance(c, str):
+        return c, Path(c).stem, {}
+    changes = {k: v for k, v in c.items() if k not in ("config", "name")}
+    return c["config"], c["name"], changes
 
 
 def load_experiments(directory: Path | None = None, only: Sequence[str] | None = None) -> list[Experiment]:

@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 import yaml
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
@@ -40,7 +41,7 @@ from shields.errors import ShieldInfeasibleWarning
 from training.builders import make_policy, make_vec_env
 from training.configs import TrainConfig, build
 from training.rollout import evaluate_policy_episodes
-from training.sb3.algorithms import ALGOS, with_certified_replay
+from training.sb3.algorithms import ALGOS, algorithm_kwargs, with_certified_replay
 from training.sb3.callbacks import SafetyCallback
 from training.sb3.lagrangian import LagrangeMultiplier, LagrangianCallback, LagrangianPenalty
 
@@ -157,7 +158,7 @@ def _learn(cfg: TrainConfig, out: Path, previous: dict[str, Any] | None, progres
                 policy_kwargs=dict(cfg.policy_kwargs) or None,
                 tensorboard_log=str(out / "tb"),
                 verbose=0,
-                **cfg.hyperparams,
+                **algorithm_kwargs(cfg.hyperparams, int(np.prod(venv.action_space.shape or (1,)))),
             )
         else:
             model = algo.load(out / "model.zip", env=venv, tensorboard_log=str(out / "tb"))

@@ -51,6 +51,8 @@ BAD_TRAIN = {  # key -> (change, words the error must hold)
     "penalty": ({"intervention_penalty": float("inf")}, "intervention_penalty"),
     "policy key": ({"baseline.policy.reference_state": [0]}, "reference_state"),
     "normalize": ({"normalize": "yes"}, "normalize"),
+    "noise type": ({"hyperparams.noise_type": "gaussian", "hyperparams.noise_std": 0.1}, "'gaussian'"),
+    "noise std": ({"hyperparams.noise_type": "normal", "hyperparams.noise_std": -1}, "noise_std"),
 }
 
 

@@ -33,18 +33,21 @@ def test_a_sweep_on_a_local_ray_writes_the_table_the_runs_and_reports_a_failed_t
         _small("rwp_ppo_noshield", tmp_path),
         _small("rwp_ppo_lagrangian", tmp_path, hyperparams={"n_stepz": 64}),  # PPO refuses it, in the trial
     ]
+    td3 = {"learning_starts": 64, "batch_size": 32, "noise_type": "normal", "noise_std": 0.2}
+    configs.append({"config": configs[1], "name": "rwp_td3_noshield", "algo": "td3", "hyperparams": td3})
     spec = tmp_path / "spec.yaml"
     spec.write_text(yaml.safe_dump({"configs": configs, "seeds": [0], "n_timesteps": 128}))
     out = tmp_path / "out"
     assert main(["sweep", str(spec), "--out", str(out)]) == 1  # (one trial failed)
     printed = capsys.readouterr().out
-    assert "2 of 3 trials finished" in printed and not ray.is_initialized()
+    assert "3 of 4 trials finished" in printed and not ray.is_initialized()
     table = (out / "ReactionWheelPendulum-v0.md").read_text()
     rows = {line.split("|")[1].strip(): line for line in table.splitlines()[2:]}
     assert set(rows) == {
         "rwp_ppo_ecbf",
         "rwp_ppo_noshield",
         "rwp_ppo_lagrangian",
+        "rwp_td3_noshield",
         "nominal law",
         "nominal law + ecbf shield",
     }
@@ -55,6 +58,10 @@ def test_a_sweep_on_a_local_ray_writes_the_table_the_runs_and_reports_a_failed_t
         assert trials[name]["training"]["violations"] == violations
         assert f"| {violations}; [{violations}]" in rows[name]
         assert f"{summary['evaluation']['return_mean']:.4g} [" in rows[name]
+    # a sweep entry that replaces keys of a config: TD3 with rl-zoo3's exploration noise
+    run = yaml.safe_load((out / "runs" / "rwp_td3_noshield" / "seed0" / "config.yaml").read_text())
+    assert run["algo"] == "td3" and run["hyperparams"] == td3 and run["n_timesteps"] == 128
+    assert trials["rwp_td3_noshield"]["error"] is None and trials["rwp_td3_noshield"]["timesteps"] >= 128
     assert trials["rwp_ppo_ecbf"]["training"]["violations"] == 0  # behind the shield from the first step
     assert trials["rwp_ppo_noshield"]["training"]["violations"] > 0
     assert trials["rwp_ppo_lagrangian"]["error"] and "seed 0: " in rows["rwp_ppo_lagrangian"]

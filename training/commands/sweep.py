@@ -32,7 +32,7 @@ import numpy as np
 import yaml
 
 from safe_envs.errors import ParameterError
-from training.configs import SweepConfig, TrainConfig, load_train_config, resolve_config
+from training.configs import SweepConfig, TrainConfig, load_train_config, resolve_config, sweep_entry
 from training.learning import train
 from training.parallel import ray_session
 from training.report import monitor_curves, write_table
@@ -61,12 +61,13 @@ NOMINAL = "nominal law"
 class Trial:
     """One (config, seed) of a sweep and what came of it."""
 
-    config: str  # the config's name (its file's stem)
+    config: str  # the method's name (the config file's stem, or the name the sweep gives it)
     path: Path
     seed: int
     env_id: str
     summary: dict[str, Any] = field(default_factory=dict)
     error: str | None = None
+    changes: dict[str, Any] = field(default_factory=dict)  # the config's keys the sweep replaces
 
     @property
     def run_dir(self) -> Path:
@@ -112,10 +113,13 @@ def sweep(
 
 def trial_config(trial: Trial, timesteps: int | None) -> TrainConfig:
     """The training config of a trial: its config with the trial's seed (and the sweep's budget)."""
+    cfg = load_train_config(trial.path)
+    if trial.changes:
+        cfg = TrainConfig.from_dict({**cfg.to_dict(), **trial.changes}, source=f"{trial.path.name} as {trial.config}")
     changes: dict[str, Any] = {"seed": trial.seed}
     if timesteps is not None:
         changes["n_timesteps"] = timesteps
-    return load_train_config(trial.path).replace(str(trial.path), **changes)
+    return cfg.replace(str(trial.path), **changes)
 
 
 def _finished(trial: Trial, out: Path, timesteps: int | None) -> bool:
@@ -148,19 +152,23 @@ def _read_trials(trials: list[Trial], out: Path) -> None:
 def _trials(spec: SweepConfig, here: Path) -> list[Trial]:
     """The trials of a sweep config; the configs are loaded now, so that a bad one fails before Ray starts."""
     out = []
-    for name in spec.configs:
+    for entry in spec.configs:
+        name, method, changes = sweep_entry(entry)
         candidate = here / name
         path = candidate if candidate.is_file() else resolve_config(name, "train")
-        cfg = load_train_config(path)
-        out += [Trial(path.stem, path, seed, cfg.env_id) for seed in spec.seeds]
+        env_id = trial_config(Trial(method, path, spec.seeds[0], "", changes=changes), None).env_id
+        out += [Trial(method, path, seed, env_id, changes=changes) for seed in spec.seeds]
     return out
 
 
-def run_trial(path: str, seed: int, out: str, timesteps: int | None) -> dict[str, Any]:
-    """One trial: ``shieldgym train`` of the config at ``path`` with ``seed`` into ``out``; its summary, or
-    ``{"error": ...}`` with the traceback (a failed trial is reported, not dropped)."""
+def run_trial(
+    path: str, seed: int, out: str, timesteps: int | None, changes: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """One trial: ``shieldgym train`` of the config at ``path`` (with the keys ``changes`` replaced) with
+    ``seed`` into ``out``; its summary, or ``{"error": ...}`` with the traceback (a failed trial is
+    reported, not dropped)."""
     try:
-        cfg = trial_config(Trial("", Path(path), seed, ""), timesteps)
+        cfg = trial_config(Trial("", Path(path), seed, "", changes=dict(changes or {})), timesteps)
         return train(cfg, Path(out), progress_bar=False, overwrite=True)
     except Exception:  # noqa: BLE001  (a trial's failure is a result of the sweep)
         return {"error": traceback.format_exc(limit=6)}
@@ -175,11 +183,13 @@ def _run_on_tune(trials: list[Trial], out: Path, timesteps: int | None, address:
 
     def trainable(params: dict[str, Any]) -> None:
         trial = params["trial"]
-        summary = run_trial(trial["path"], trial["seed"], trial["out"], timesteps)
+        summary = run_trial(trial["path"], trial["seed"], trial["out"], timesteps, trial["changes"])
         tune.report({"summary": json.dumps(summary, default=float)})
 
     with ray_session(address):
-        space = [{"path": str(t.path), "seed": t.seed, "out": str(out / t.run_dir)} for t in trials]
+        space = [
+            {"path": str(t.path), "seed": t.seed, "out": str(out / t.run_dir), "changes": t.changes} for t in trials
+        ]
         tuner = tune.Tuner(
             tune.with_resources(trainable, {"cpu": 1}),
             param_space={"trial": tune.grid_search(space)},
@@ -207,8 +217,8 @@ def nominal_summaries(trials: Sequence[Trial]) -> dict[str, dict[str, float]]:
     shields, on the episodes of a trial's evaluation, by row label (``nominal law``, ``nominal law + backup
     shield``, ...). Configs without a ``baseline`` add nothing."""
     out: dict[str, dict[str, float]] = {}
-    for path in dict.fromkeys(t.path for t in trials):
-        cfg = load_train_config(path)
+    for config in dict.fromkeys(t.config for t in trials):
+        cfg = trial_config(next(t for t in trials if t.config == config), None)
         if not cfg.baseline:
             continue
         for shielded in (False, True) if cfg.shield else (False,):
@@ -251,7 +261,7 @@ def trial_table(trials: Sequence[Trial], nominal: dict[str, dict[str, float]] | 
         evals = [e for e in evals if isinstance(e, dict)]
         cells = [iqm_interval([e[m] for e in evals]) for m in METRICS]
         failed = [f"seed {t.seed}: {(t.error or 'no summary').splitlines()[-1]}" for t in mine if t not in done]
-        shield = load_train_config(mine[0].path).shield
+        shield = trial_config(mine[0], None).shield
         rows.append(
             [
                 config,
