@@ -1,6 +1,7 @@
 # Learning on every plant of the thesis but the pedal car, five seeds: PPO without a shield, behind the
 # thesis's shield, behind the backup-set shield, and the Lagrangian baseline, at each config's budget
-# (200 k agent steps). 100 trials: about 8 h on 2 cores; on a Ray cluster: shieldgym sweep all --address auto.
+# (200 k agent steps). 100 trials: about 5-8 h on 2 cores (four times the trial times of
+# configs/sweep/plants.yaml, two times those of rwp.yaml); on a Ray cluster: shieldgym sweep all --address auto.
 configs:
   - rwp_ppo_noshield
   - rwp_ppo_ecbf

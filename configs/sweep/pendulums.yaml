@@ -1,7 +1,8 @@
 # Learning behind the shields on the two pendulums, five seeds: PPO without a shield, behind the thesis's
 # ECBF, behind the backup-set shield, and the Lagrangian baseline (each config's own budget, 200 k agent
-# steps). 40 trials of 5 to 15 min each: about 3 h on 2 cores, or one Ray cluster (shieldgym sweep
-# pendulums --address auto).
+# steps). 40 trials, from under 1 min (no shield) to 25-55 min (the Furuta pendulum behind the backup
+# shield, four times its 6.5-14 min at 50 k steps in configs/sweep/plants.yaml): about 4 h on 2 cores, or
+# one Ray cluster (shieldgym sweep pendulums --address auto).
 configs:
   - rwp_ppo_noshield
   - rwp_ppo_ecbf

@@ -3,7 +3,7 @@
 # thesis's shield, behind the backup-set shield, and the Lagrangian baseline, at a quarter of the configs'
 # budget: 50 k agent steps (500 k plant steps on the ACC, the maglev and the pendulum; 50 k on the delayed
 # car, which has no action repeat). 80 trials; the Furuta pendulum behind the backup shield is the slowest
-# (about 13 min a trial on a shared core). The full budget: shieldgym sweep all (about 8 h on 2 cores, or a
+# (6.5-14 min a trial on a shared core). The full budget: shieldgym sweep all (about 5-8 h on 2 cores, or a
 # Ray cluster with --address).
 configs:
   - cruise_delay_ppo_noshield
