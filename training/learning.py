@@ -42,7 +42,7 @@ from training.builders import make_policy, make_vec_env
 from training.configs import TrainConfig, build
 from training.rollout import evaluate_policy_episodes
 from training.sb3.algorithms import ALGOS, algorithm_kwargs, with_certified_replay
-from training.sb3.callbacks import SafetyCallback
+from training.sb3.callbacks import SafetyCallback, StopOnInterrupt
 from training.sb3.lagrangian import LagrangeMultiplier, LagrangianCallback, LagrangianPenalty
 
 __all__ = ["train", "resume"]
@@ -174,7 +174,9 @@ def _learn(cfg: TrainConfig, out: Path, previous: dict[str, Any] | None, progres
         callbacks.append(CheckpointCallback(max(1, cfg.eval_freq // cfg.n_envs), str(out / "checkpoints"), "model"))
     t0 = time.perf_counter()
     interrupted = False
-    with warnings.catch_warnings():
+    stop = StopOnInterrupt()
+    callbacks.append(stop)
+    with warnings.catch_warnings(), stop.installed():
         warnings.simplefilter("ignore", ShieldInfeasibleWarning)
         try:
             if remaining > 0:
@@ -182,8 +184,9 @@ def _learn(cfg: TrainConfig, out: Path, previous: dict[str, Any] | None, progres
                     remaining, callback=CallbackList(callbacks), progress_bar=progress_bar,
                     reset_num_timesteps=previous is None,
                 )  # fmt: skip
-        except KeyboardInterrupt:
+        except KeyboardInterrupt:  # (a second Ctrl-C, or one outside the main thread)
             interrupted = True
+    interrupted = interrupted or stop.requested
     wall = time.perf_counter() - t0 + float((previous or {}).get("wall_time_s", 0.0))
     model.save(out / "model.zip")
     if normalized is not None:

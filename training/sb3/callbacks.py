@@ -1,15 +1,53 @@
-"""The SB3 callback that logs what the shield did and whether the plant stayed safe."""
+"""The SB3 callbacks: what the shield did and whether the plant stayed safe; a graceful stop on Ctrl-C."""
 
 from __future__ import annotations
 
+import contextlib
 import math
+import signal
+import threading
+from collections.abc import Iterator
 from typing import Any
 
 from stable_baselines3.common.callbacks import BaseCallback
 
 from safe_envs.barrier import margin
 
-__all__ = ["SafetyCallback"]
+__all__ = ["SafetyCallback", "StopOnInterrupt"]
+
+
+class StopOnInterrupt(BaseCallback):
+    """Ends ``model.learn`` at the next agent step after Ctrl-C (SIGINT), where a KeyboardInterrupt raised
+    at an arbitrary point could be lost (inside a finalizer or a compiled callback Python only prints it).
+
+    Within :meth:`installed` the first SIGINT sets :attr:`requested` and the next call of the callback stops
+    the training; a second SIGINT raises KeyboardInterrupt as usual. Outside the main thread (a Ray worker)
+    no handler is installed and Python's own handling stays.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.requested = False
+
+    def _on_step(self) -> bool:
+        return not self.requested
+
+    def _handler(self, signum: int, frame: Any) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    @contextlib.contextmanager
+    def installed(self) -> Iterator[StopOnInterrupt]:
+        """The SIGINT handler in place for the block (in the main thread), the previous one after."""
+        if threading.current_thread() is not threading.main_thread():
+            yield self
+            return
+        previous = signal.signal(signal.SIGINT, self._handler)
+        try:
+            yield self
+        finally:
+            signal.signal(signal.SIGINT, previous)
 
 
 class SafetyCallback(BaseCallback):
