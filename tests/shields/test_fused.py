@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 
 import safe_envs  # noqa: F401
 from shields import CBFShield, DCBFShield, ECBFShield
+from shields.certifier import env_report
 
 RWP, FURUTA, ACC = "safe_envs/ReactionWheelPendulum-v0", "safe_envs/FurutaPendulum-v0", "safe_envs/AdaptiveCruise-v0"
 CASES = {  # the shields of the verify configs (linear: the env's linear model), and the scale of the random states
@@ -55,3 +56,30 @@ def test_fused_certification_is_the_separate_steps(pair, seed: int, B: int) -> N
     for key in ("feasible", "intervened", "solver_status"):
         np.testing.assert_array_equal(r1[key], r2[key], err_msg=key)
     assert r1["intervened"].any() or B < 5 or np.all(a[:, 0] == u1[:, 0])
+
+
+def _same(a: object, b: object) -> bool:
+    """Equal values of the same type (arrays: same dtype, shape and bits)."""
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return type(a) is type(b) and a.dtype == b.dtype and a.shape == b.shape and np.array_equal(a, b)
+    return type(a) is type(b) and a == b
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_the_scalar_fused_report_is_the_batch_report_of_one_env(pair, seed: int) -> None:
+    """``certify`` builds its report from the compiled loop's outputs directly: the same keys, values and
+    types as ``env_report`` of ``certify_batch`` on one env."""
+    fused, _, scale = pair
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-1.0, 1.0, size=scale.size) * scale
+    if fused.model.states[0].name == "v_h":
+        x = np.abs(x)
+    a = np.clip(rng.uniform(fused.low, fused.high) * rng.choice([0.5, 1.0, 3.0]), 2 * fused.low, 2 * fused.high)
+    u, report = fused.certify(a, x, 0.0)
+    ub, batch = fused.certify_batch(a[None], x[None], np.zeros(1))
+    expected = env_report(batch, 0)
+    assert _same(u, ub[0])
+    assert list(report) == list(expected)
+    for key in report:
+        assert _same(report[key], expected[key]), (key, report[key], expected[key])
