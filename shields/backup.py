@@ -18,7 +18,11 @@ and of Agrawal, Chen & Panagou, T-RO 2024):
    :math:`u = (1 - \lambda) u_a + \lambda \pi_B(x)` (a convex mix of two
    admissible inputs stays in the bounds), with the smallest :math:`\lambda`
    a bisection finds that passes the same check; :math:`\lambda = 1` is the
-   backup action.
+   backup action. With several inputs (``per_input``, the default) each
+   input's own factor :math:`\lambda_i \le \lambda` is then bisected in turn,
+   the others held, keeping every candidate that passes: a common factor
+   pulls every input toward :math:`\pi_B` when one barrier needs one of them
+   (the maglev plate held 2 mm off the edge its reference rides).
 
 Why it never runs out of safe actions. If the action sent at step :math:`k`
 passed the check, then at step :math:`k+1` the candidate :math:`\pi_B(x_{k+1})`
@@ -49,8 +53,8 @@ trajectories are monotone in the parameters (checked by ``shieldgym verify``,
 not proved).
 
 ``info["shield"]`` has the keys of the other shields
-(:data:`shields.wrapper.SHIELD_INFO_KEYS`) and ``blend`` (:math:`\lambda`,
-0: the agent's action, 1: the backup action), ``backup_active``
+(:data:`shields.wrapper.SHIELD_INFO_KEYS`) and ``blend`` (:math:`\lambda`, the
+largest :math:`\lambda_i` with ``per_input``; 0: the agent's action, 1: the backup action), ``backup_active``
 (:math:`\lambda > 0`) and ``certified_margin`` (the smallest barrier value
 along the accepted rollout, minus ``margin``).
 """
@@ -78,7 +82,7 @@ from safe_envs.kernels import batch_function
 from safe_envs.model import ControlAffineModel, ParametricDynamics, state_rows, zoh
 from safe_envs.types import AnyArray, Array, BoolArray, IntArray
 from safe_envs.vector import barrier_values_batch, check_actions
-from shields.certifier import check_action, correction_norms, env_report, intervened, round_off
+from shields.certifier import brief_report, check_action, correction_norms, env_report, intervened, round_off
 from shields.errors import ON_INFEASIBLE
 from shields.rollout import RolloutCheck
 from shields.wrapper import ShieldSteps, resolve_model
@@ -210,6 +214,9 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
     blend_iterations : int
         Bisection steps on the blend factor (default 4: lambda to 1/16); 0 switches between the agent's
         action and the backup action.
+    per_input : bool
+        With several inputs, after the common factor, bisect each input's own factor in turn (the others
+        held; default True): the blend moves only the inputs the rollout needs (see step 3 above).
     margin : float
         Certify ``h >= margin`` along the rollout (units of h, default 0).
     tolerance : float
@@ -238,6 +245,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         backup_options: Mapping[str, Any] | None = None,
         horizon: float | None = None,
         blend_iterations: int = 4,
+        per_input: bool = True,
         margin: float = 0.0,
         tolerance: float = 1e-9,
         robust: Mapping[str, Sequence[float]] | None = None,
@@ -252,8 +260,8 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
             raise unknown_names("BackupShield argument(s)", unknown, _ARGUMENTS)
         gym.utils.RecordConstructorArgs.__init__(
             self, backup=backup, backup_options=backup_options, horizon=horizon, blend_iterations=blend_iterations,
-            margin=margin, tolerance=tolerance, robust=robust, active_after=active_after, model=model,
-            barriers=barriers, state_fn=state_fn, on_infeasible=on_infeasible,
+            per_input=per_input, margin=margin, tolerance=tolerance, robust=robust, active_after=active_after,
+            model=model, barriers=barriers, state_fn=state_fn, on_infeasible=on_infeasible,
         )  # fmt: skip
         gym.Wrapper.__init__(self, env)
         base = env.unwrapped
@@ -271,6 +279,9 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         if not is_integer(blend_iterations) or blend_iterations < 0:
             raise ParameterError(f"blend_iterations must be an integer >= 0, got {blend_iterations!r}")
         self.blend_iterations = blend_iterations
+        if not isinstance(per_input, (bool, np.bool_)):
+            raise ParameterError(f"per_input must be true or false, got {per_input!r}")
+        self.per_input = bool(per_input)
         self.active_after = _finite(active_after, "active_after", nonnegative=True)
         if on_infeasible not in ON_INFEASIBLE:
             raise ParameterError(f"on_infeasible must be one of {list(ON_INFEASIBLE)}, got {on_infeasible!r}")
@@ -423,9 +434,15 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         return u[0], env_report(report, 0)
 
     def certify_batch(
-        self, actions: npt.ArrayLike, x: npt.ArrayLike, t: npt.ArrayLike, pending: Array | None = None
+        self,
+        actions: npt.ArrayLike,
+        x: npt.ArrayLike,
+        t: npt.ArrayLike,
+        pending: Array | None = None,
+        brief: bool = False,
     ) -> tuple[Array, dict[str, Any]]:
-        """Certified actions (B, m) for a batch: actions (B, m), states (B, n), times (B,), pending (B, d, m)."""
+        """Certified actions (B, m) for a batch: actions (B, m), states (B, n), times (B,), pending (B, d, m);
+        ``brief``: the report's :data:`shields.certifier.BRIEF_KEYS` only."""
         x = self._states(x)
         B = x.shape[0]
         if pending is not None:
@@ -451,7 +468,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         norm = correction_norms(corr)
         h = self._h(x)
         x_next = self._predict(x, u)
-        return u, {
+        report = {
             "action_in": a,
             "action_out": u,
             "correction": corr,
@@ -468,6 +485,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
             "backup_active": lam > 0.0,
             "certified_margin": worst,
         }
+        return u, (brief_report(report) if brief else report)
 
     def _blend(
         self,
@@ -496,7 +514,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         lam_l, u_l = self._rollout.blend(
             np.ascontiguousarray(xb[live]), np.ascontiguousarray(a[idx]), np.ascontiguousarray(ub[live]), self._theta,
             self._pending_or_none(None if pre is None else pre[live], live.size), *self._rollout_args(self.tolerance),
-            self.blend_iterations, self.low, self.high, best_w,
+            self.blend_iterations, self.per_input, self.low, self.high, best_w,
         )  # fmt: skip
         u[idx], lam[idx], worst[idx] = u_l, lam_l, best_w - self.margin
         status[idx[lam_l < 1.0]] = "blended toward the backup action"
@@ -533,8 +551,8 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
 
 
 _ARGUMENTS = (
-    "backup", "backup_options", "horizon", "blend_iterations", "margin", "tolerance", "robust", "active_after",
-    "model", "barriers", "state_fn", "on_infeasible",
+    "backup", "backup_options", "horizon", "blend_iterations", "per_input", "margin", "tolerance", "robust",
+    "active_after", "model", "barriers", "state_fn", "on_infeasible",
 )  # fmt: skip
 
 

@@ -39,6 +39,8 @@ __all__ = [
     "ROUND_OFF",
     "check_action",
     "env_report",
+    "brief_report",
+    "BRIEF_KEYS",
     "check_period",
     "check_start",
 ]
@@ -46,6 +48,9 @@ __all__ = [
 #: a correction smaller than this fraction of the bounds' width (of 1 where a bound is infinite) is round-off
 #: of the projection, not an intervention: it is applied, but not counted
 ROUND_OFF = 1e-12
+
+#: the keys of a brief report (``certify_batch(..., brief=True)``): what a training loop counts
+BRIEF_KEYS = ("action_out", "intervened", "feasible", "correction_norm", "slack", "solver_status")
 
 
 def check_period(dt: float | None) -> float | None:
@@ -177,7 +182,9 @@ class Certifier:
             "condition": self.condition_name,
         }
 
-    def certify_batch(self, actions: npt.ArrayLike, x: npt.ArrayLike, t: npt.ArrayLike) -> tuple[Array, dict[str, Any]]:
+    def certify_batch(
+        self, actions: npt.ArrayLike, x: npt.ArrayLike, t: npt.ArrayLike, brief: bool = False
+    ) -> tuple[Array, dict[str, Any]]:
         """The certified actions of a batch of envs: actions (B, m), states (B, n), times (B,) in s.
 
         The rows, the check of the agent's action, the closed form and the next-sample
@@ -185,23 +192,39 @@ class Certifier:
         solution, all of them in one compiled loop: :mod:`shields.fused`); the QPs of
         the envs whose action breaks a row are solved by the solver's batch method,
         each as it would be alone, as are the sampling guard's second solves. The
-        report holds arrays with a leading batch axis.
+        report holds arrays with a leading batch axis; ``brief``: only its
+        :data:`BRIEF_KEYS` (the same values; for the fused loop, without building the rest).
         """
         x = state_rows(x, self.model.states, "model", self.model.name, batch=True)
         t = np.asarray(t, dtype=np.float64)
         t = t if t.shape == (x.shape[0],) else np.full(x.shape[0], t)
-        return self._certify_checked(check_actions(actions, x.shape[0], self.low.size), x, t)
+        a = check_actions(actions, x.shape[0], self.low.size)
+        if brief and self.fused is not None and self._activity(t)[1]:
+            u, feasible, status, slack, _, _, norm = self._fused_loop(a, x)
+            out = (u, np.greater(norm, self.round_off[0]), feasible, norm, slack, status)
+            return u, dict(zip(BRIEF_KEYS, out))
+        u, report = self._certify_checked(a, x, t)
+        return u, (brief_report(report) if brief else report)
+
+    def _fused_loop(self, a: Array, x: Array) -> tuple[Array, BoolArray, AnyArray, Array, Array, Array, Array]:
+        """:meth:`FusedCertifier.certify` of checked actions (B, 1), the certified actions as (B, 1)."""
+        assert self.fused is not None
+        u, feasible, status, slack, h, h_next, norm = self.fused.certify(np.ascontiguousarray(a[:, 0]), x)
+        return u[:, None], feasible, status, slack, h, h_next, norm
+
+    def _activity(self, t: Array) -> tuple[BoolArray, bool]:
+        """Which envs the conditions apply to at times ``t`` (B,), and whether all of them."""
+        if self.active_after == 0.0:  # (t >= 0: every env is on)
+            return all_on(len(t)), True
+        active = t >= self.active_after - 1e-12
+        return active, bool(active.all())
 
     def _certify_checked(self, a: Array, x: Array, t: Array) -> tuple[Array, dict[str, Any]]:
         """:meth:`certify_batch` on checked arrays: actions (B, m), states (B, n), times (B,)."""
-        if self.active_after == 0.0:  # (t >= 0: every env is on)
-            active, every = all_on(len(t)), True
-        else:
-            active = t >= self.active_after - 1e-12
-            every = bool(active.all())
+        active, every = self._activity(t)
         if self.fused is not None and every:  # the decisions below, in the compiled loop
-            uf, feasible, status, slack, h, h_next, norm = self.fused.certify(np.ascontiguousarray(a[:, 0]), x)
-            return uf[:, None], self._report(a, uf[:, None], active, h, feasible, h_next, slack, status, norm)
+            u, feasible, status, slack, h, h_next, norm = self._fused_loop(a, x)
+            return u, self._report(a, u, active, h, feasible, h_next, slack, status, norm)
         h = self.barrier_values(x)
         u, feasible, status, slack = self._project_active(a, x, t, active)
         finite = np.isfinite(u).all(axis=1)  # never NaN: fall back to the bounded agent action
@@ -369,6 +392,11 @@ def check_action(action: npt.ArrayLike, m: int) -> Array:
     if not (math.isfinite(a[0]) if m == 1 else np.isfinite(a).all()):
         raise ActionError(f"the agent's action must be finite, got {a.tolist()}")
     return a
+
+
+def brief_report(report: dict[str, Any]) -> dict[str, Any]:
+    """The :data:`BRIEF_KEYS` of a batch report."""
+    return {key: report[key] for key in BRIEF_KEYS}
 
 
 def env_report(report: dict[str, Any], i: int) -> dict[str, Any]:

@@ -119,8 +119,13 @@ def _kernels(
         "    for b in range(X.shape[0]):",
         "        ok[b], worst[b] = one(X[b], U[b], P, PRE[b], h, substeps, horizon, thr_h, thr_s)",
     ]
+
+    def mix(lam: str) -> str:  # input i of the blend (1 - lam) UA + lam UB, clipped to the bounds
+        return f"min(max((1.0 - {lam}) * UA[b, i] + {lam} * UB[b, i], low[i]), high[i])"
+
     blend_kernel = [  # the bisection on lambda of BackupShield, one row after another
-        "def blend(X, UA, UB, P, PRE, h, substeps, horizon, thr_h, thr_s, iterations, low, high, lam, U, worst):",
+        "def blend(X, UA, UB, P, PRE, h, substeps, horizon, thr_h, thr_s, iterations, per_input, low, high, lam, U,"
+        " worst):",
         "    cand = np.empty(UA.shape[1])",
         "    for b in range(X.shape[0]):",
         "        lo = 0.0",
@@ -128,17 +133,34 @@ def _kernels(
         "        for it in range(iterations):",
         "            mid = 0.5 * (lo + hi)",
         "            for i in range(cand.shape[0]):",
-        "                cand[i] = min(max((1.0 - mid) * UA[b, i] + mid * UB[b, i], low[i]), high[i])",
+        f"                cand[i] = {mix('mid')}",
         "            good, w = one(X[b], cand, P, PRE[b], h, substeps, horizon, thr_h, thr_s)",
         "            if good:",
         "                hi = mid",
         "                worst[b] = w",
         "            else:",
         "                lo = mid",
-        "        lam[b] = hi",
-        "        if hi < 1.0:",
-        "            for i in range(cand.shape[0]):",
-        "                U[b, i] = min(max((1.0 - hi) * UA[b, i] + hi * UB[b, i], low[i]), high[i])",
+        "        for i in range(cand.shape[0]):",  # the accepted candidate (the backup action itself for 1)
+        f"            cand[i] = UB[b, i] if hi == 1.0 else {mix('hi')}",
+        "        top = 0.0",
+        "        for i in range(cand.shape[0]):",  # then each input's own factor, the others held
+        "            lo_i = 0.0",
+        "            hi_i = hi",
+        "            if per_input and hi > 0.0 and cand.shape[0] > 1:",
+        "                for it in range(iterations):",
+        "                    mid = 0.5 * (lo_i + hi_i)",
+        "                    keep = cand[i]",
+        f"                    cand[i] = {mix('mid')}",
+        "                    good, w = one(X[b], cand, P, PRE[b], h, substeps, horizon, thr_h, thr_s)",
+        "                    if good:",
+        "                        hi_i = mid",
+        "                        worst[b] = w",
+        "                    else:",
+        "                        lo_i = mid",
+        "                        cand[i] = keep",
+        "            top = max(top, hi_i)",
+        "            U[b, i] = cand[i]",
+        "        lam[b] = top",
     ]
     one_fn = compile_kernel("\n".join(one), "one", f=f, pi=pi, hb=hb, sb=sb, np=np)
     return (
@@ -183,7 +205,7 @@ class RolloutCheck:
             n, m, p = (len(k) for k in self._key[1:4])
             X, U, P, PRE = np.empty((0, n)), np.empty((0, m)), np.zeros((1, p)), np.empty((0, 0, m))
             self.check(X, U, P, PRE, 1.0, 1, 1, 0.0, 0.0)
-            self.blend(X, U, U, P, PRE, 1.0, 1, 1, 0.0, 0.0, 1, np.zeros(m), np.zeros(m), np.empty(0))
+            self.blend(X, U, U, P, PRE, 1.0, 1, 1, 0.0, 0.0, 1, False, np.zeros(m), np.zeros(m), np.empty(0))
         return self._compiled
 
     def check(
@@ -218,17 +240,20 @@ class RolloutCheck:
         thr_h: float,
         thr_s: float,
         iterations: int,
+        per_input: bool,
         low: Array,
         high: Array,
         worst: Array,
     ) -> tuple[Array, Array]:
         """Bisection on lambda for rows whose backup action ``UB`` passes: ``(lam, U)``, lambda the smallest
         blend of ``(1 - lambda) UA + lambda UB`` found to pass (1: none), ``U`` that action (``UB`` for
-        lambda = 1); ``worst`` (B,) is updated to the accepted candidate's smallest barrier value."""
+        lambda = 1); ``per_input`` (several inputs): then each input's own factor, bisected below lambda in
+        turn with the others held, ``lam`` the largest of them; ``worst`` (B,) is updated to the accepted
+        candidate's smallest barrier value."""
         lam = np.empty(X.shape[0])
         U = UB.copy()
         self.kernels[1](
             X, UA, UB, P, PRE, float(h), int(substeps), int(horizon), float(thr_h), float(thr_s), int(iterations),
-            low, high, lam, U, worst,
+            bool(per_input), low, high, lam, U, worst,
         )  # fmt: skip
         return lam, U

@@ -72,15 +72,18 @@ class VectorShield(VectorWrapper):
         self._warned = False
         self._layout: dict[str, Any] | None = None
 
-    def certify(self, actions: npt.ArrayLike, rows: IntArray | None = None) -> tuple[Array, dict[str, Any]]:
-        """Certified actions for the envs ``rows`` (default all) at their current states, and the report."""
+    def certify(
+        self, actions: npt.ArrayLike, rows: IntArray | None = None, brief: bool = False
+    ) -> tuple[Array, dict[str, Any]]:
+        """Certified actions for the envs ``rows`` (default all) at their current states, and the report
+        (``brief``: only its :data:`shields.certifier.BRIEF_KEYS`, what a training loop counts)."""
         x, t = self.state_fn(self.base), self.base.t
         if rows is not None and len(rows) == self.num_envs:  # (every env, in order: no gathers)
             rows = None
         if rows is not None:
             x, t = x[rows], t[rows]
             actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)[rows]
-        kw = {}
+        kw: dict[str, Any] = {"brief": brief}
         if getattr(self.shield, "pending_fn", None) is not None:  # a backup shield on a plant with an input delay
             pending = self.shield.pending_batch(self.base)
             kw["pending"] = pending if rows is None else pending[rows]
@@ -113,9 +116,12 @@ class VectorShield(VectorWrapper):
         info["shield"], info["_shield"] = {**report, **self._layout}, all_on(self.num_envs)
         return obs, reward, terminated, truncated, info
 
-    def step_rows(self, actions: npt.ArrayLike, rows: IntArray) -> tuple[Array, BoolArray, dict[str, Any]]:
-        """Certify and advance only the envs ``rows`` (see :meth:`SafeControlVectorEnv.step_rows`)."""
-        u, report = self.certify(actions, rows)
+    def step_rows(
+        self, actions: npt.ArrayLike, rows: IntArray, brief: bool = False
+    ) -> tuple[Array, BoolArray, dict[str, Any]]:
+        """Certify and advance only the envs ``rows`` (see :meth:`SafeControlVectorEnv.step_rows`); ``brief``
+        as for :meth:`certify`."""
+        u, report = self.certify(actions, rows, brief)
         if len(u) == self.num_envs:  # (every env: u is already the full array)
             full = u
         else:

@@ -304,10 +304,12 @@ class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordC
         (:meth:`Certifier.certify`)."""
         return self.certifier.certify(action, x, t)
 
-    def certify_batch(self, actions: npt.ArrayLike, x: npt.ArrayLike, t: npt.ArrayLike) -> tuple[Array, dict[str, Any]]:
-        """The certified actions of a batch of envs: actions (B, m), states (B, n), times (B,) in s
-        (:meth:`Certifier.certify_batch`)."""
-        return self.certifier.certify_batch(actions, x, t)
+    def certify_batch(
+        self, actions: npt.ArrayLike, x: npt.ArrayLike, t: npt.ArrayLike, brief: bool = False
+    ) -> tuple[Array, dict[str, Any]]:
+        """The certified actions of a batch of envs: actions (B, m), states (B, n), times (B,) in s; ``brief``:
+        the report's :data:`shields.certifier.BRIEF_KEYS` only (:meth:`Certifier.certify_batch`)."""
+        return self.certifier.certify_batch(actions, x, t, brief)
 
     def barrier_values(self, x: Array) -> Array:
         """Values of the certified barriers at a batch of states (B, n), shape (B, n_barriers)."""

@@ -3,8 +3,9 @@
 env:
   id: safe_envs/Maglev-v0
   kwargs: {initial_state: random}
-# horizon 0.2 s: the maglev's default before it became 0.3 s; the 10 000 episodes of the README were run with it
-shield: {type: backup, robust: {mass: [1.0, 1.5]}, horizon: 0.2}
+# horizon 0.2 s and per_input false (one common blend factor for the three magnets): the maglev's defaults
+# before they became 0.3 s and the per-input blend; the 10 000 episodes of the docs were run with them
+shield: {type: backup, robust: {mass: [1.0, 1.5]}, horizon: 0.2, per_input: false}
 agents: [uniform, bang_bang, greedy]
 hold: 0.02
 mismatch: {mass: [1.5, 1.5]}

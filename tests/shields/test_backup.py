@@ -192,6 +192,50 @@ def test_check_env_and_the_spec_rebuild_the_shield() -> None:
     assert SHIELDS["backup"] is BackupShield
 
 
+@pytest.mark.parametrize("env_id", [MAGLEV, PEDALS])
+def test_the_per_input_blend_moves_only_the_inputs_the_rollout_needs(env_id: str) -> None:
+    """Several inputs: after the common factor lambda, each input's own factor lambda_i <= lambda is bisected.
+    From certified states, agents that push (the vertex of the bounds farthest from the backup action for
+    half the states, uniform for the others), step after step behind the per-input shield; at every state the
+    shield with the common factor alone is asked too: every input is corrected no more than by it
+    (|u_i - a_i| = lambda_i |pi_B,i - a_i|), often strictly less, and the next state stays certified."""
+    common = BackupShield(gym.make(env_id, initial_state="random"), per_input=False, on_infeasible="ignore")
+    sh = shield_of(env_id)
+    x, _ = certified_sample(env_id, 3, count=200)
+    rng = np.random.default_rng(4)
+    blended = less = 0
+    for _ in range(40):
+        a = sh.low + (sh.high - sh.low) * rng.random((len(x), sh.model.m))
+        push = np.where(sh.backup_action(x) > 0.5 * (sh.low + sh.high), sh.low, sh.high)
+        a[::2] = push[::2]
+        u, report = sh.certify_batch(a, x, np.zeros(len(x)))
+        u_c, report_c = common.certify_batch(a, x, np.zeros(len(x)))
+        assert report["feasible"].all() and report_c["feasible"].all()
+        assert np.all(np.abs(u - a) <= np.abs(u_c - a) + 1e-12)
+        assert np.all(report["blend"] <= report_c["blend"])
+        blended += int(report_c["intervened"].sum())
+        less += int(np.sum(np.linalg.norm(u - a, axis=1) < np.linalg.norm(u_c - a, axis=1) - 1e-9))
+        x = sh.model.rk4_batch(x, u, sh.dt / sh.substeps, sh.substeps)
+        assert sh.certified(x).all() and np.all(sh.barrier_values(x) >= 0.0)
+    assert blended > 50 and less >= 0.2 * blended, (blended, less)
+
+
+def test_one_input_is_not_blended_twice() -> None:
+    """With one input the per-input pass does not run: the same actions, bit for bit, along bang-bang
+    trajectories that reach the boundary."""
+    sh = shield_of(RWP)
+    common = BackupShield(gym.make(RWP), per_input=False)
+    x, _ = certified_sample(RWP, 5)
+    a = np.where(np.random.default_rng(6).random((len(x), 1)) < 0.5, sh.low, sh.high)
+    moved = 0
+    for _ in range(100):
+        u, _ = sh.certify_batch(a, x, np.zeros(len(x)))
+        assert np.array_equal(u, common.certify_batch(a, x, np.zeros(len(x)))[0])
+        moved += int(np.sum(u != a))
+        x = sh.model.rk4_batch(x, u, sh.dt / sh.substeps, sh.substeps)
+    assert moved > 0
+
+
 def test_bad_set_ups_raise_named_errors() -> None:
     env = gym.make(RWP)
     law = env.unwrapped.backup_law()
@@ -212,6 +256,8 @@ def test_bad_set_ups_raise_named_errors() -> None:
         BackupShield(gym.make(FURUTA), robust={"arm_mas": [1.0, 1.5]})
     with pytest.raises(ParameterError, match="blend_iterations"):
         BackupShield(env, blend_iterations=-1)
+    with pytest.raises(ParameterError, match="per_input must be true or false, got 'yes'"):
+        BackupShield(env, per_input="yes")
     with pytest.raises(ParameterError, match="leader_decel"):
         BackupShield(gym.make(ACC), backup_options={"leader_decel": -1.0})
     with pytest.raises(ParameterError, match="valid names"):

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 import safe_envs  # noqa: F401
 from shields import CBFShield, DCBFShield, ECBFShield
-from shields.certifier import env_report
+from shields.certifier import BRIEF_KEYS, env_report
 
 RWP, FURUTA, ACC = "safe_envs/ReactionWheelPendulum-v0", "safe_envs/FurutaPendulum-v0", "safe_envs/AdaptiveCruise-v0"
 CASES = {  # the shields of the verify configs (linear: the env's linear model), and the scale of the random states
@@ -83,3 +83,25 @@ def test_the_scalar_fused_report_is_the_batch_report_of_one_env(pair, seed: int)
     assert list(report) == list(expected)
     for key in report:
         assert _same(report[key], expected[key]), (key, report[key], expected[key])
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 40))
+def test_the_brief_report_is_the_full_reports_keys(pair, seed: int, B: int) -> None:
+    """``certify_batch(..., brief=True)`` (the native training loop's) builds :data:`BRIEF_KEYS` from the
+    compiled loop's outputs directly, and the separate steps select them from the full report: both are the
+    full report's values bit for bit, with their dtypes."""
+    fused, separate, scale = pair
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-1.0, 1.0, size=(B, scale.size)) * scale
+    if fused.model.states[0].name == "v_h":
+        x = np.abs(x)
+    a = np.clip(
+        rng.uniform(fused.low, fused.high, size=(B, 1)) * rng.choice([0.5, 1.0, 3.0]), 2 * fused.low, 2 * fused.high
+    )
+    for shield in (fused, separate):
+        u, full = shield.certify_batch(a, x, np.zeros(B))
+        ub, brief = shield.certify_batch(a, x, np.zeros(B), brief=True)
+        assert _same(u, ub) and list(brief) == list(BRIEF_KEYS)
+        for key in BRIEF_KEYS:
+            assert _same(brief[key], full[key]), key

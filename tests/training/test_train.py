@@ -109,13 +109,21 @@ def test_shipped_training_configs_load_and_build(path: Path) -> None:
     venv.close()
 
 
-@pytest.mark.parametrize("shielded", [True, False], ids=["shield", "no-shield"])
-def test_native_vector_env_trains_with_the_same_safety_counts(tmp_path: Path, shielded: bool) -> None:
+@pytest.mark.parametrize("shield", ["config", "explicit", None], ids=["shield", "fused-shield", "no-shield"])
+def test_native_vector_env_trains_with_the_same_safety_counts(tmp_path: Path, shield: str | None) -> None:
+    """The native vector env (brief reports; for the explicit ECBF, built from the compiled loop's outputs)
+    counts what DummyVecEnv's scalar wrappers count."""
     base = load_train_config(CONFIG)
+    shielded = shield is not None
+    given = {
+        "config": base.shield,
+        "explicit": {"type": "ecbf", "gains": [2000, 100], "solver": "explicit"},
+        None: None,
+    }
     counts = {}
     for vec_env in ("dummy", "native"):
         cfg = dataclasses.replace(
-            base, n_timesteps=1024, n_envs=2, eval_freq=10**6, vec_env=vec_env, shield=base.shield if shielded else None
+            base, n_timesteps=1024, n_envs=2, eval_freq=10**6, vec_env=vec_env, shield=given[shield]
         )
         summary = train(cfg, tmp_path / vec_env, progress_bar=False)
         t = summary["training"]

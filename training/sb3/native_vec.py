@@ -109,7 +109,7 @@ class NativeVecEnv(VecEnv):
                     break
                 sel = rows
             if self.shield is not None:
-                r, term, rep = self.shield.step_rows(u, rows)
+                r, term, rep = self.shield.step_rows(u, rows, brief=True)
                 r = r - self.coef * rep["correction_norm"] if self.coef else r
                 interventions[sel] += rep["intervened"]
                 infeasible[sel] += ~rep["feasible"]
