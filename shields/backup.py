@@ -82,7 +82,7 @@ from safe_envs.kernels import batch_function
 from safe_envs.model import ControlAffineModel, ParametricDynamics, state_rows, zoh
 from safe_envs.types import AnyArray, Array, BoolArray, IntArray
 from safe_envs.vector import barrier_values_batch, check_actions
-from shields.certifier import brief_report, check_action, correction_norms, env_report, intervened, round_off
+from shields.certifier import BRIEF_KEYS, all_on, check_action, correction_norms, env_report, intervened, round_off
 from shields.errors import ON_INFEASIBLE
 from shields.rollout import RolloutCheck
 from shields.wrapper import ShieldSteps, resolve_model
@@ -90,6 +90,9 @@ from shields.wrapper import ShieldSteps, resolve_model
 __all__ = ["BackupShield", "BackupSet", "lqr_level_set", "BACKUP_INFO_KEYS"]
 
 logger = logging.getLogger("shields")
+
+#: ``solver_status`` of an env whose agent action passed the rollout
+CERTIFIED = "agent's action certified"
 
 #: the keys ``info["shield"]`` of a backup shield adds to the other shields' keys
 BACKUP_INFO_KEYS = ("blend", "backup_active", "certified_margin")
@@ -448,44 +451,52 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         if pending is not None:
             pending = self._pending(float_array(pending, "pending inputs"), B)
         a = check_actions(actions, B, self.model.m)
-        t = np.broadcast_to(np.asarray(t, dtype=np.float64), (B,))
-        active = t >= self.active_after - 1e-12
+        active = self._active(t, B)
         a_in = np.clip(a, self.low, self.high)
         u = a_in.copy()
         lam = np.zeros(B)
         feasible = np.ones(B, dtype=bool)
-        worst = np.full(B, np.inf)
-        status = np.full(B, "inactive", dtype=object)
-        on = np.flatnonzero(active)
-        if on.size:
-            pre = None if pending is None else pending[on]
-            ok, w = self.check(x[on], a_in[on], pre)
-            worst[on], status[on] = w, "agent's action certified"
+        if active is None:  # (every env: no gathers)
+            ok, worst = self.check(x, a_in, pending)
+            status = np.full(B, CERTIFIED, dtype=object)
+            bad = np.flatnonzero(~ok)
+        else:
+            worst, status = np.full(B, np.inf), np.full(B, "inactive", dtype=object)
+            on = np.flatnonzero(active)
+            ok, worst[on] = self.check(x[on], a_in[on], None if pending is None else pending[on])
+            status[on] = CERTIFIED
             bad = on[~ok]
-            if bad.size:
-                self._blend(a_in, x, pending, bad, u, lam, feasible, worst, status)
+        if bad.size:
+            self._blend(a_in, x, pending, bad, u, lam, feasible, worst, status)
         corr = u - a
-        norm = correction_norms(corr)
-        h = self._h(x)
-        x_next = self._predict(x, u)
-        report = {
+        norm, hit = correction_norms(corr), intervened(corr, self.round_off)
+        slack = np.where(feasible, 0.0, np.maximum(-worst, 0.0))
+        if brief:  # (no prediction: what a training loop counts)
+            return u, dict(zip(BRIEF_KEYS, (u, hit, feasible, norm, slack, status)))
+        return u, {
             "action_in": a,
             "action_out": u,
             "correction": corr,
             "correction_norm": norm,
-            "intervened": intervened(corr, self.round_off),
-            "active": active,
-            "h": h,
+            "intervened": hit,
+            "active": all_on(B) if active is None else active,
+            "h": self._h(x),
             "feasible": feasible,
-            "predicted_h": self._h(x_next),
-            "slack": np.where(feasible, 0.0, np.maximum(-worst, 0.0)),
+            "predicted_h": self._h(self._predict(x, u)),
+            "slack": slack,
             "solver_status": status,
             "condition": self.condition_name,
             "blend": lam,
             "backup_active": lam > 0.0,
             "certified_margin": worst,
         }
-        return u, (brief_report(report) if brief else report)
+
+    def _active(self, t: npt.ArrayLike, B: int) -> BoolArray | None:
+        """Which of the B envs the shield acts on at times ``t`` (s); None: every one."""
+        if self.active_after == 0.0:
+            return None
+        active = np.broadcast_to(np.asarray(t, dtype=np.float64), (B,)) >= self.active_after - 1e-12
+        return None if active.all() else active
 
     def _blend(
         self,

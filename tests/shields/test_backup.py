@@ -19,6 +19,7 @@ from safe_envs.barrier import Barrier
 from safe_envs.errors import ParameterError
 from safe_envs.maglev import state_from_outputs
 from shields import SHIELDS, BackupShield, lqr_level_set
+from shields.certifier import BRIEF_KEYS
 from shields.errors import ShieldInfeasibleError
 from training.policies.adversaries import GreedyAdversary
 
@@ -234,6 +235,26 @@ def test_one_input_is_not_blended_twice() -> None:
         moved += int(np.sum(u != a))
         x = sh.model.rk4_batch(x, u, sh.dt / sh.substeps, sh.substeps)
     assert moved > 0
+
+
+@pytest.mark.parametrize("env_id", [RWP, PEDALS])
+def test_the_brief_report_is_the_full_reports_keys(env_id: str) -> None:
+    """``brief=True`` (the native training loop's) skips the prediction: the keys it keeps are the full
+    report's, bit for bit, on states where the shield blends, and before ``active_after`` too."""
+    for sh in (shield_of(env_id), BackupShield(gym.make(env_id), active_after=0.5, on_infeasible="ignore")):
+        x, _ = certified_sample(env_id, 7)
+        a = np.where(np.random.default_rng(8).random((len(x), sh.model.m)) < 0.5, sh.low, sh.high)
+        t = np.linspace(0.0, 1.0, len(x))
+        hit = inactive = 0
+        for _ in range(30):
+            u, full = sh.certify_batch(a, x, t)
+            hit, inactive = hit + full["intervened"].sum(), inactive + (~full["active"]).sum()
+            ub, brief = sh.certify_batch(a, x, t, brief=True)
+            assert np.array_equal(u, ub) and list(brief) == list(BRIEF_KEYS)
+            for key in BRIEF_KEYS:
+                assert np.array_equal(brief[key], full[key]) and brief[key].dtype == full[key].dtype, key
+            x = sh.model.rk4_batch(x, u, sh.dt / sh.substeps, sh.substeps)
+        assert hit > 0 and (inactive > 0) == (sh.active_after > 0)
 
 
 def test_bad_set_ups_raise_named_errors() -> None:
