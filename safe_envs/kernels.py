@@ -72,13 +72,16 @@ def row_function(exprs: Sequence[sp.Expr], args: Sequence[sp.Symbol]) -> Any:
     return compile_kernel("\n".join(lines), "row")
 
 
-def compile_kernel(source: str, name: str, **namespace: Any) -> Any:
-    """Compile the Python function ``name`` defined in ``source`` with Numba (``math`` and ``namespace`` in scope)."""
+def compile_kernel(source: str, name: str, parallel: bool = False, **namespace: Any) -> Any:
+    """Compile the Python function ``name`` defined in ``source`` with Numba (``math`` and ``namespace`` in scope).
+
+    ``prange`` in ``source`` is ``range``, or with ``parallel`` Numba's parallel loop (its iterations on
+    Numba's threads: ``numba.set_num_threads``, ``NUMBA_NUM_THREADS``); either compiles on its first call."""
     import math
 
-    ns: dict[str, Any] = {"math": math, **namespace}
+    ns: dict[str, Any] = {"math": math, "prange": numba.prange if parallel else range, **namespace}
     exec(compile(source, f"<shieldgym kernel {next(_counter)}>", "exec"), ns)
-    return numba.njit(ns[name])
+    return numba.njit(parallel=True)(ns[name]) if parallel else numba.njit(ns[name])
 
 
 @lru_cache(maxsize=256)

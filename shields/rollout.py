@@ -16,7 +16,8 @@ The candidate passes when every sample after each period has every barrier
 at every vertex ``P[v]`` of a parameter box (the parameters are arguments of
 the dynamics; a failure at one vertex ends the check). ``worst[b]`` is the
 smallest barrier value met. The bisection of the blend factor runs in the same
-compiled code (:meth:`RolloutCheck.blend`).
+compiled code (:meth:`RolloutCheck.blend`). A batch of :data:`PARALLEL_ROWS` rows or more
+runs its rows on Numba's threads (``NUMBA_NUM_THREADS``, ``numba.set_num_threads``).
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from collections.abc import Sequence
 from functools import lru_cache
 from typing import Any
 
+import numba
 import numpy as np
 import numpy.typing as npt
 import sympy as sp
@@ -32,7 +34,17 @@ import sympy as sp
 from safe_envs.kernels import compile_kernel, names, rk4_lines, row_function
 from safe_envs.types import Array
 
-__all__ = ["RolloutCheck"]
+__all__ = ["RolloutCheck", "PARALLEL_ROWS"]
+
+#: batches of at least this many rows are checked on Numba's threads (each row's rollout is independent, so
+#: the results are the same bit for bit); smaller ones, where starting the threads costs more, in one loop
+PARALLEL_ROWS = 64
+
+
+def _parallel(rows: int) -> bool:
+    """Whether a batch of ``rows`` rows runs on Numba's threads (at least :data:`PARALLEL_ROWS` and more than
+    one thread)."""
+    return rows >= PARALLEL_ROWS and numba.get_num_threads() > 1
 
 
 @lru_cache(maxsize=32)
@@ -44,8 +56,9 @@ def _kernels(
     law: tuple[sp.Expr, ...],
     barriers: tuple[sp.Expr, ...],
     terminal: tuple[sp.Expr, ...],
-) -> tuple[Any, Any]:
-    """The compiled ``(check, blend)`` batch kernels (see :func:`rollout_check`)."""
+) -> tuple[Any, ...]:
+    """The ``(check, blend)`` batch kernels and their parallel forms (``prange`` over the rows), each compiled
+    on its first call (see :func:`rollout_check`)."""
     n, m, p = len(states), len(inputs), len(params)
     f = row_function(xdot, [*states, *inputs, *params])
     pi = row_function(law, states)
@@ -116,7 +129,7 @@ def _kernels(
     ]
     check_kernel = [
         "def check(X, U, P, PRE, h, substeps, horizon, thr_h, thr_s, ok, worst):",
-        "    for b in range(X.shape[0]):",
+        "    for b in prange(X.shape[0]):",
         "        ok[b], worst[b] = one(X[b], U[b], P, PRE[b], h, substeps, horizon, thr_h, thr_s)",
     ]
 
@@ -126,8 +139,8 @@ def _kernels(
     blend_kernel = [  # the bisection on lambda of BackupShield, one row after another
         "def blend(X, UA, UB, P, PRE, h, substeps, horizon, thr_h, thr_s, iterations, per_input, low, high, lam, U,"
         " worst):",
-        "    cand = np.empty(UA.shape[1])",
-        "    for b in range(X.shape[0]):",
+        "    for b in prange(X.shape[0]):",
+        "        cand = np.empty(UA.shape[1])",
         "        lo = 0.0",
         "        hi = 1.0",
         "        for it in range(iterations):",
@@ -163,9 +176,10 @@ def _kernels(
         "        lam[b] = top",
     ]
     one_fn = compile_kernel("\n".join(one), "one", f=f, pi=pi, hb=hb, sb=sb, np=np)
-    return (
-        compile_kernel("\n".join(check_kernel), "check", one=one_fn),
-        compile_kernel("\n".join(blend_kernel), "blend", one=one_fn, np=np),
+    return tuple(
+        compile_kernel("\n".join(source), name, parallel, one=one_fn, np=np)
+        for parallel in (False, True)
+        for source, name in ((check_kernel, "check"), (blend_kernel, "blend"))
     )
 
 
@@ -194,12 +208,13 @@ class RolloutCheck:
             tuple(sp.sympify(e) for e in barriers),
             tuple(sp.sympify(e) for e in terminal),
         )
-        self._compiled: tuple[Any, Any] | None = None
+        self._compiled: tuple[Any, ...] | None = None
 
     @property
-    def kernels(self) -> tuple[Any, Any]:
-        """The ``(check, blend)`` kernels, both compiled on first use (on empty batches), so that no episode
-        pauses later to compile the blend."""
+    def kernels(self) -> tuple[Any, ...]:
+        """The ``(check, blend, parallel check, parallel blend)`` kernels; the first two compiled on first use
+        (on empty batches), so that no episode pauses later to compile the blend; the parallel ones on the
+        first batch of :data:`PARALLEL_ROWS` rows or more."""
         if self._compiled is None:
             self._compiled = _kernels(*self._key)
             n, m, p = (len(k) for k in self._key[1:4])
@@ -224,7 +239,8 @@ class RolloutCheck:
         vertex, and the smallest barrier value met (over the vertices checked)."""
         ok = np.empty(X.shape[0], dtype=np.bool_)
         worst = np.empty(X.shape[0])
-        self.kernels[0](X, U, P, PRE, float(h), int(substeps), int(horizon), float(thr_h), float(thr_s), ok, worst)
+        kernel = self.kernels[2 if _parallel(X.shape[0]) else 0]
+        kernel(X, U, P, PRE, float(h), int(substeps), int(horizon), float(thr_h), float(thr_s), ok, worst)
         return ok, worst
 
     def blend(
@@ -252,7 +268,7 @@ class RolloutCheck:
         candidate's smallest barrier value."""
         lam = np.empty(X.shape[0])
         U = UB.copy()
-        self.kernels[1](
+        self.kernels[3 if _parallel(X.shape[0]) else 1](
             X, UA, UB, P, PRE, float(h), int(substeps), int(horizon), float(thr_h), float(thr_s), int(iterations),
             bool(per_input), low, high, lam, U, worst,
         )  # fmt: skip

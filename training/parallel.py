@@ -2,7 +2,9 @@
 for the call, or an existing cluster at ``address``). Every job is a function of its arguments alone, so
 the results are the same wherever they ran; they come back in the jobs' order.
 
-Ray is optional (``pip install "shieldgym[ray]"``): only ``backend="ray"`` imports it.
+Ray is optional (``pip install "shieldgym[ray]"``): only ``backend="ray"`` imports it. A job in a worker
+process or on Ray runs its compiled loops on one thread (the processes are the parallelism); in this
+process, on Numba's threads.
 """
 
 from __future__ import annotations
@@ -74,9 +76,17 @@ def _finished(
     else:
         ctx = multiprocessing.get_context("spawn")
         with concurrent.futures.ProcessPoolExecutor(min(backend.workers, len(jobs)), mp_context=ctx) as pool:
-            futures = {pool.submit(fn, *jobs[i]): i for i in order}
+            futures = {pool.submit(_one_thread, fn, *jobs[i]): i for i in order}
             for f in concurrent.futures.as_completed(futures):
                 yield futures[f], f.result()
+
+
+def _one_thread(fn: Callable[..., R], *args: Any) -> R:
+    """``fn(*args)`` with Numba's parallel loops on one thread (in a worker: the processes share the cores)."""
+    import numba
+
+    numba.set_num_threads(1)
+    return fn(*args)
 
 
 @contextlib.contextmanager
@@ -101,8 +111,8 @@ def _on_ray(
     fn: Callable[..., R], jobs: Sequence[tuple[Any, ...]], address: str | None, order: list[int]
 ) -> Iterator[tuple[int, R]]:
     with ray_session(address) as ray:
-        remote = ray.remote(fn)
-        refs = {remote.remote(*jobs[i]): i for i in order}
+        remote = ray.remote(_one_thread)
+        refs = {remote.remote(fn, *jobs[i]): i for i in order}
         pending = list(refs)
         while pending:
             done, pending = ray.wait(pending, num_returns=1)

@@ -257,6 +257,27 @@ def test_the_brief_report_is_the_full_reports_keys(env_id: str) -> None:
         assert hit > 0 and (inactive > 0) == (sh.active_after > 0)
 
 
+@pytest.mark.parametrize("env_id", [RWP])
+def test_the_parallel_rollouts_give_the_serial_results(env_id: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A batch of PARALLEL_ROWS rows or more runs its rollouts and blends on Numba's threads: the same report,
+    bit for bit, as the one loop (forced either way, so that it holds on a one-core machine too)."""
+    import shields.rollout
+
+    sh = BackupShield(gym.make(env_id, initial_state="random"), on_infeasible="ignore")
+    rng = np.random.default_rng(9)
+    x = np.array([wide_state(env_id, rng.random(6)) for _ in range(2 * shields.rollout.PARALLEL_ROWS)])
+    a = sh.low + (sh.high - sh.low) * rng.random((len(x), sh.model.m))
+    pending = None if sh.pending_fn is None else rng.uniform(0, 100, size=(len(x), 1, 1))
+    reports = []
+    for parallel in (False, True):
+        monkeypatch.setattr(shields.rollout, "_parallel", lambda rows, on=parallel: on)
+        reports.append(sh.certify_batch(a, x, np.zeros(len(x)), pending)[1])
+    serial, threaded = reports
+    assert serial["intervened"].any() and serial["feasible"].any() and not serial["feasible"].all()
+    for key, value in serial.items():
+        assert np.array_equal(value, threaded[key]) if isinstance(value, np.ndarray) else value == threaded[key], key
+
+
 def test_bad_set_ups_raise_named_errors() -> None:
     env = gym.make(RWP)
     law = env.unwrapped.backup_law()
