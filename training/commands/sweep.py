@@ -131,8 +131,11 @@ def _finished(trial: Trial, out: Path, timesteps: int | None) -> bool:
     wanted = yaml.safe_load(yaml.safe_dump(trial_config(trial, timesteps).to_dict(), sort_keys=False))
     if yaml.safe_load((run / "config.yaml").read_text()) != wanted:
         return False
-    trial.summary, trial.error = json.loads((run / "summary.json").read_text()), None
-    return not trial.summary.get("interrupted", False)
+    summary = json.loads((run / "summary.json").read_text())
+    if summary.get("interrupted", False):
+        return False
+    trial.summary, trial.error = summary, None
+    return True
 
 
 def _read_trials(trials: list[Trial], out: Path) -> None:
