@@ -1,8 +1,7 @@
 # Off-policy learners behind the backup-set shield on every plant, five seeds: SAC and TD3 (rl-zoo3's
 # normal exploration noise, std 0.1 of the action range), each from the plant's PPO backup config with its
 # algo and hyperparams replaced; the replay buffer stores the certified action (replay_action: certified).
-# 30 k agent steps per trial; 50 trials. Run on the reaction wheel, ACC and delayed car (30 trials of 33-76 s
-# each on 2 cores; docs/training.md); the Furuta and maglev entries not yet.
+# 30 k agent steps per trial; 50 trials, 108-1229 s each on 2 cores (about 1 h in all); docs/training.md.
 configs:
   - {config: rwp_ppo_backup, name: rwp_sac_backup, algo: sac, replay_action: certified,
      hyperparams: &sac {learning_rate: 3.0e-4, buffer_size: 100000, batch_size: 256, gamma: 0.99,
