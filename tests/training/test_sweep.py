@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from training.cli import main
-from training.commands.sweep import Trial, trial_table
+from training.commands.sweep import Trial, _nominal_of, _nominal_rows, trial_table
 from training.configs import load_train_config, resolve_config
 from training.rollout import evaluate_baseline_episodes
 
@@ -121,3 +121,26 @@ def test_the_table_says_whether_the_learned_interval_beats_the_nominal_law_behin
     assert rows[0][7] == verdict
     assert [r[0] for r in rows] == ["rwp_ppo_ecbf", "nominal law", "nominal law + ecbf shield"]
     assert rows[2][3] == "-20"
+
+
+def test_two_configs_with_the_same_shield_type_get_their_own_nominal_rows() -> None:
+    """The nominal law behind a shield depends on the shield's parameters: two configs of one plant with the
+    same shield type and other parameters get two rows, the second named after its config, and each learned
+    row is compared with the law behind its own shield."""
+    path = resolve_config("rwp_ppo_backup", "train")
+    wide = {"shield": {"type": "backup", "horizon": 0.5}}
+    summary = {"training": {"violations": 0}, "evaluation": {"failure_rate": 0.0, "intervention_rate": 0.1}}
+    trials = [
+        Trial("rwp_ppo_backup", path, 0, "env", {**summary}),
+        Trial("rwp_ppo_backup_short", path, 0, "env", {**summary}, changes=wide),
+        Trial("rwp_ppo_backup_again", path, 0, "env", {**summary}),  # the first one's shield: its row
+    ]
+    rows = _nominal_rows(trials)
+    labels = [label for label, _, _ in rows.values()]
+    assert labels == [
+        "nominal law",
+        "nominal law + backup shield",
+        "nominal law + backup shield (rwp_ppo_backup_short)",
+    ]
+    assert [_nominal_of(trials, t.config) for t in trials] == [labels[1], labels[2], labels[1]]
+    assert next(cfg for label, cfg, on in rows.values() if label == labels[2]).shield == wide["shield"]

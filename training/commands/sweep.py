@@ -215,20 +215,44 @@ def _nominal_label(shield: dict[str, Any] | None) -> str:
     return f"{NOMINAL} + {shield['type']} shield" if shield else NOMINAL
 
 
-def nominal_summaries(trials: Sequence[Trial]) -> dict[str, dict[str, float]]:
-    """The evaluation of the nominal law (``baseline``) of a plant's configs, alone and behind each of their
-    shields, on the episodes of a trial's evaluation, by row label (``nominal law``, ``nominal law + backup
-    shield``, ...). Configs without a ``baseline`` add nothing."""
-    out: dict[str, dict[str, float]] = {}
+def _nominal_key(cfg: TrainConfig, shielded: bool) -> str:
+    """What the nominal law's evaluation depends on, as text: the plant, its episodes, the law and the
+    shield (none unless ``shielded``)."""
+    parts = [cfg.env_id, cfg.env_kwargs, cfg.max_episode_seconds, cfg.baseline, cfg.shield if shielded else None]
+    return json.dumps(parts, sort_keys=True, default=str)
+
+
+def _nominal_rows(trials: Sequence[Trial]) -> dict[str, tuple[str, TrainConfig, bool]]:
+    """For each config of a plant's trials and each of its nominal-law evaluations (alone, behind its
+    shield), keyed by :func:`_nominal_key`: the row's label and what to evaluate. Two evaluations that share
+    a label (the same shield type with other parameters, another law) are told apart by their first
+    config's name."""
+    rows: dict[str, tuple[str, TrainConfig, bool]] = {}
     for config in dict.fromkeys(t.config for t in trials):
         cfg = trial_config(next(t for t in trials if t.config == config), None)
         if not cfg.baseline:
             continue
         for shielded in (False, True) if cfg.shield else (False,):
-            label = _nominal_label(cfg.shield if shielded else None)
-            if label not in out:
-                out[label] = evaluate_baseline_episodes(cfg, shielded)
-    return out
+            key = _nominal_key(cfg, shielded)
+            if key not in rows:
+                label = _nominal_label(cfg.shield if shielded else None)
+                taken = {r[0] for r in rows.values()}
+                rows[key] = (label if label not in taken else f"{label} ({config})", cfg, shielded)
+    return rows
+
+
+def nominal_summaries(trials: Sequence[Trial]) -> dict[str, dict[str, float]]:
+    """The evaluation of the nominal law (``baseline``) of a plant's configs, alone and behind each of their
+    shields, on the episodes of a trial's evaluation, by row label (``nominal law``, ``nominal law + backup
+    shield``, ...; see :func:`_nominal_rows`). Configs without a ``baseline`` add nothing."""
+    return {label: evaluate_baseline_episodes(cfg, shielded) for label, cfg, shielded in _nominal_rows(trials).values()}
+
+
+def _nominal_of(trials: Sequence[Trial], config: str) -> str | None:
+    """The label of the nominal law behind the same shield as ``config``'s (None: no baseline)."""
+    cfg = trial_config(next(t for t in trials if t.config == config), None)
+    row = _nominal_rows(trials).get(_nominal_key(cfg, True)) if cfg.baseline else None
+    return None if row is None else row[0]
 
 
 def _against(learned: list[Interval], nominal: dict[str, float] | None) -> str:
@@ -264,14 +288,14 @@ def trial_table(trials: Sequence[Trial], nominal: dict[str, dict[str, float]] | 
         evals = [e for e in evals if isinstance(e, dict)]
         cells = [iqm_interval([e[m] for e in evals]) for m in METRICS]
         failed = [f"seed {t.seed}: {(t.error or 'no summary').splitlines()[-1]}" for t in mine if t not in done]
-        shield = trial_config(mine[0], None).shield
+        label = _nominal_of(trials, config)
         rows.append(
             [
                 config,
                 str(len(done)),
                 f"{sum(violations)}; {violations}" if done else "n/a",
                 *map(str, cells),
-                _against(cells, nominal.get(_nominal_label(shield))),
+                _against(cells, nominal.get(label) if label is not None else None),
                 "; ".join(failed) or "0",
             ]
         )
