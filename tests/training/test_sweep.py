@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from training.cli import main
-from training.commands.sweep import Trial, _nominal_of, _nominal_rows, trial_table
+from training.commands.sweep import Trial, _nominal_of, _nominal_rows, trial_config, trial_table
 from training.configs import load_train_config, resolve_config
 from training.rollout import evaluate_baseline_episodes
 
@@ -142,5 +142,5 @@ def test_two_configs_with_the_same_shield_type_get_their_own_nominal_rows() -> N
         "nominal law + backup shield",
         "nominal law + backup shield (rwp_ppo_backup_short)",
     ]
-    assert [_nominal_of(trials, t.config) for t in trials] == [labels[1], labels[2], labels[1]]
+    assert [_nominal_of(rows, trial_config(t, None)) for t in trials] == [labels[1], labels[2], labels[1]]
     assert next(cfg for label, cfg, on in rows.values() if label == labels[2]).shield == wide["shield"]

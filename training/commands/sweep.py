@@ -248,10 +248,10 @@ def nominal_summaries(trials: Sequence[Trial]) -> dict[str, dict[str, float]]:
     return {label: evaluate_baseline_episodes(cfg, shielded) for label, cfg, shielded in _nominal_rows(trials).values()}
 
 
-def _nominal_of(trials: Sequence[Trial], config: str) -> str | None:
-    """The label of the nominal law behind the same shield as ``config``'s (None: no baseline)."""
-    cfg = trial_config(next(t for t in trials if t.config == config), None)
-    row = _nominal_rows(trials).get(_nominal_key(cfg, True)) if cfg.baseline else None
+def _nominal_of(rows: dict[str, tuple[str, TrainConfig, bool]], cfg: TrainConfig) -> str | None:
+    """The label, among :func:`_nominal_rows` ``rows``, of the nominal law behind the same shield as ``cfg``'s
+    (None: no baseline)."""
+    row = rows.get(_nominal_key(cfg, True)) if cfg.baseline else None
     return None if row is None else row[0]
 
 
@@ -279,6 +279,7 @@ def trial_table(trials: Sequence[Trial], nominal: dict[str, dict[str, float]] | 
     """One row per method (config) of a plant's trials, then one per nominal-law evaluation of ``nominal``
     (:func:`nominal_summaries`); see :data:`SWEEP_HEADER`."""
     nominal = nominal or {}
+    labels = _nominal_rows(trials)  # (once: it reads every config)
     rows = []
     for config in dict.fromkeys(t.config for t in trials):
         mine = [t for t in trials if t.config == config]
@@ -288,7 +289,7 @@ def trial_table(trials: Sequence[Trial], nominal: dict[str, dict[str, float]] | 
         evals = [e for e in evals if isinstance(e, dict)]
         cells = [iqm_interval([e[m] for e in evals]) for m in METRICS]
         failed = [f"seed {t.seed}: {(t.error or 'no summary').splitlines()[-1]}" for t in mine if t not in done]
-        label = _nominal_of(trials, config)
+        label = _nominal_of(labels, trial_config(mine[0], None))
         rows.append(
             [
                 config,
