@@ -82,7 +82,7 @@ from safe_envs.kernels import batch_function
 from safe_envs.model import ControlAffineModel, ParametricDynamics, state_rows, zoh
 from safe_envs.types import AnyArray, Array, BoolArray, IntArray
 from safe_envs.vector import barrier_values_batch, check_actions
-from shields.certifier import BRIEF_KEYS, all_on, check_action, correction_norms, env_report, intervened, round_off
+from shields.certifier import BRIEF_KEYS, activity, check_action, correction_norms, env_report, intervened, round_off
 from shields.errors import ON_INFEASIBLE
 from shields.rollout import RolloutCheck
 from shields.wrapper import ShieldSteps, resolve_model
@@ -451,12 +451,12 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         if pending is not None:
             pending = self._pending(float_array(pending, "pending inputs"), B)
         a = check_actions(actions, B, self.model.m)
-        active = self._active(t, B)
+        active, every = activity(t, B, self.active_after)
         a_in = np.clip(a, self.low, self.high)
         u = a_in.copy()
         lam = np.zeros(B)
         feasible = np.ones(B, dtype=bool)
-        if active is None:  # (every env: no gathers)
+        if every:  # (no gathers)
             ok, worst = self.check(x, a_in, pending)
             status = np.full(B, CERTIFIED, dtype=object)
             bad = np.flatnonzero(~ok)
@@ -479,7 +479,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
             "correction": corr,
             "correction_norm": norm,
             "intervened": hit,
-            "active": all_on(B) if active is None else active,
+            "active": active,
             "h": self._h(x),
             "feasible": feasible,
             "predicted_h": self._h(self._predict(x, u)),
@@ -490,13 +490,6 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
             "backup_active": lam > 0.0,
             "certified_margin": worst,
         }
-
-    def _active(self, t: npt.ArrayLike, B: int) -> BoolArray | None:
-        """Which of the B envs the shield acts on at times ``t`` (s); None: every one."""
-        if self.active_after == 0.0:
-            return None
-        active = np.broadcast_to(np.asarray(t, dtype=np.float64), (B,)) >= self.active_after - 1e-12
-        return None if active.all() else active
 
     def _blend(
         self,

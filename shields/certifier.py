@@ -32,6 +32,7 @@ from shields.solvers import Solver
 
 __all__ = [
     "Certifier",
+    "activity",
     "all_on",
     "correction_norms",
     "intervened",
@@ -214,10 +215,7 @@ class Certifier:
 
     def _activity(self, t: Array) -> tuple[BoolArray, bool]:
         """Which envs the conditions apply to at times ``t`` (B,), and whether all of them."""
-        if self.active_after == 0.0:  # (t >= 0: every env is on)
-            return all_on(len(t)), True
-        active = t >= self.active_after - 1e-12
-        return active, bool(active.all())
+        return activity(t, len(t), self.active_after)
 
     def _certify_checked(self, a: Array, x: Array, t: Array) -> tuple[Array, dict[str, Any]]:
         """:meth:`certify_batch` on checked arrays: actions (B, m), states (B, n), times (B,)."""
@@ -343,6 +341,15 @@ class Certifier:
         return self.predict_barriers_batch(
             np.asarray(x, dtype=np.float64)[None], np.asarray(u, dtype=np.float64)[None]
         )[0]
+
+
+def activity(t: npt.ArrayLike, n: int, active_after: float) -> tuple[BoolArray, bool]:
+    """Which of ``n`` envs a shield acts on at times ``t`` (s; one for all, or (n,)): from ``active_after``
+    on (to 1e-12 s); and whether all of them."""
+    if active_after == 0.0:  # (t >= 0: every env is on)
+        return all_on(n), True
+    active = np.broadcast_to(np.asarray(t, dtype=np.float64), (n,)) >= active_after - 1e-12
+    return active, bool(active.all())
 
 
 @functools.lru_cache(maxsize=16)
