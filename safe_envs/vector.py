@@ -451,9 +451,19 @@ def check_actions(actions: npt.ArrayLike, n: int, m: int) -> Array:
     """The actions of ``n`` envs as an (n, m) float array; a wrong size or a non-finite action raises
     :class:`ActionError` naming the first bad env."""
     a = _action_rows(actions, n, m)
-    if np.isfinite(a).all():
+    if _first_non_finite(a) < 0:
         return a
     raise _non_finite(a)
+
+
+@numba.njit(cache=True)
+def _first_non_finite(a: Array) -> int:
+    """The first row of ``a`` (n, m) with an entry that is not finite; -1: none (one loop, no temporaries)."""
+    for b in range(a.shape[0]):
+        for j in range(a.shape[1]):
+            if not np.isfinite(a[b, j]):
+                return b
+    return -1
 
 
 def _action_rows(actions: npt.ArrayLike, n: int, m: int) -> Array:

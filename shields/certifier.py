@@ -166,20 +166,20 @@ class Certifier:
         """:meth:`certify` of one env by the compiled loop, its report built from the loop's outputs
         directly: ``env_report(self._certify_checked(...)[1], 0)``, without the batch report between."""
         assert self.fused is not None
-        u, feasible, status, slack, h, h_next, norm = self.fused.certify(a, x1)
-        corr = u - a
+        v, feasible, status, slack, h, h_next, norm, hit = self.fused.certify_one(float(a[0]), x1)
+        u = np.array([v])
         return u, {
             "action_in": a.copy(),
             "action_out": u.copy(),
-            "correction": corr,
-            "correction_norm": norm.item(),
-            "intervened": bool(abs(corr[0]) > self.round_off[0]),
+            "correction": u - a,
+            "correction_norm": norm,
+            "intervened": hit,
             "active": True,
-            "h": h[0],
-            "feasible": feasible.item(),
-            "predicted_h": h_next[0],
-            "slack": slack.item(),
-            "solver_status": status[0],
+            "h": h,
+            "feasible": feasible,
+            "predicted_h": h_next,
+            "slack": slack,
+            "solver_status": status,
             "condition": self.condition_name,
         }
 
@@ -201,17 +201,36 @@ class Certifier:
         t = t if t.shape == (x.shape[0],) else np.full(x.shape[0], t)
         a = check_actions(actions, x.shape[0], self.low.size)
         if brief and self.fused is not None and self._activity(t)[1]:
-            u, feasible, status, slack, _, _, norm = self._fused_loop(a, x)
-            out = (u, np.greater(norm, self.round_off[0]), feasible, norm, slack, status)
-            return u, dict(zip(BRIEF_KEYS, out))
+            return self._brief_fused(a, x)
         u, report = self._certify_checked(a, x, t)
         return u, (brief_report(report) if brief else report)
 
-    def _fused_loop(self, a: Array, x: Array) -> tuple[Array, BoolArray, AnyArray, Array, Array, Array, Array]:
-        """:meth:`FusedCertifier.certify` of checked actions (B, 1), the certified actions as (B, 1)."""
+    @property
+    def timeless(self) -> bool:
+        """Whether the compiled loop certifies every env at every time (a fused loop, active from t = 0), so
+        that :meth:`certify_brief` needs no times."""
+        return self.fused is not None and self.active_after == 0.0
+
+    def certify_brief(self, actions: npt.ArrayLike, x: npt.ArrayLike) -> tuple[Array, dict[str, Any]]:
+        """``certify_batch(actions, x, t, brief=True)`` of a :attr:`timeless` shield, without the times ``t``
+        (the training loop's call at every plant step: the compiled loop and the checks of its input only)."""
+        if not self.timeless:
+            raise ParameterError("certify_brief needs a shield whose compiled loop applies at every time")
+        x = state_rows(x, self.model.states, "model", self.model.name, batch=True)
+        return self._brief_fused(check_actions(actions, x.shape[0], self.low.size), x)
+
+    def _brief_fused(self, a: Array, x: Array) -> tuple[Array, dict[str, Any]]:
+        """The brief report (:data:`BRIEF_KEYS`) of the fused loop on checked actions (B, 1) and states."""
         assert self.fused is not None
-        u, feasible, status, slack, h, h_next, norm = self.fused.certify(np.ascontiguousarray(a[:, 0]), x)
-        return u[:, None], feasible, status, slack, h, h_next, norm
+        u, feasible, status, slack, _, _, norm, hit = self.fused.certify(a, x)
+        return u, {
+            "action_out": u,
+            "intervened": hit,
+            "feasible": feasible,
+            "correction_norm": norm,
+            "slack": slack,
+            "solver_status": status,
+        }
 
     def _activity(self, t: Array) -> tuple[BoolArray, bool]:
         """Which envs the conditions apply to at times ``t`` (B,), and whether all of them."""
@@ -221,8 +240,8 @@ class Certifier:
         """:meth:`certify_batch` on checked arrays: actions (B, m), states (B, n), times (B,)."""
         active, every = self._activity(t)
         if self.fused is not None and every:  # the decisions below, in the compiled loop
-            u, feasible, status, slack, h, h_next, norm = self._fused_loop(a, x)
-            return u, self._report(a, u, active, h, feasible, h_next, slack, status, norm)
+            u, feasible, status, slack, h, h_next, norm, hit = self.fused.certify(a, x)
+            return u, self._report(a, u, active, h, feasible, h_next, slack, status, norm, hit)
         h = self.barrier_values(x)
         u, feasible, status, slack = self._project_active(a, x, t, active)
         finite = np.isfinite(u).all(axis=1)  # never NaN: fall back to the bounded agent action
@@ -253,18 +272,21 @@ class Certifier:
         slack: Array,
         status: AnyArray,
         norm: Array | None = None,
+        hit: BoolArray | None = None,
     ) -> dict[str, Any]:
-        """``info["shield"]`` of a batch (see the module docstring); ``norm`` the correction's norms when
-        already computed (the fused loop)."""
+        """``info["shield"]`` of a batch (see the module docstring); ``norm`` and ``hit`` the corrections'
+        norms and which are interventions when already computed (the fused loop)."""
         corr = u - a
         if norm is None:
             norm = correction_norms(corr)
+        if hit is None:
+            hit = intervened(corr, self.round_off)
         return {
             "action_in": a,
             "action_out": u,
             "correction": corr,
             "correction_norm": norm,
-            "intervened": intervened(corr, self.round_off),
+            "intervened": hit,
             "active": active,
             "h": h,
             "feasible": feasible,
@@ -283,7 +305,15 @@ class Certifier:
             return None
         h_step, steps = (self.dt / self.substeps, self.substeps) if self.dt is not None else (0.0, 0)
         return FusedCertifier(
-            self.conditions[0], self.barriers, self.model, self.low[0], self.high[0], self.c_e, h_step, steps
+            self.conditions[0],
+            self.barriers,
+            self.model,
+            self.low[0],
+            self.high[0],
+            self.c_e,
+            h_step,
+            steps,
+            self.round_off[0],
         )
 
     def _project_active(

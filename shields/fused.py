@@ -41,7 +41,8 @@ def _fused_kernel(
     inputs: tuple[sp.Symbol, ...],
     transition: tuple[tuple[float, ...], ...] | None = None,
 ) -> Any:
-    """The compiled loop of :class:`FusedCertifier` for row ``a u >= b`` (cached per expressions).
+    """The compiled loops of :class:`FusedCertifier` for row ``a u >= b`` (cached per expressions): over a
+    batch of envs, and for one env (its scalars returned, no arrays to allocate but the barrier values).
 
     ``transition``: for an affine model, the rows ``[Phi_i, Gamma_i, c_i]`` of the prediction
     ``y = Phi x + Gamma v + c`` that RK4 computes (:func:`rk4_transition`), used instead of the stages."""
@@ -55,28 +56,42 @@ def _fused_kernel(
         y = [f"y{i}" for i in range(n)] if k is None else [f"y{i} + {shift} * {k}{i}" for i in range(n)]
         return f"f({', '.join(y + ['v'])})"
 
-    body = [
-        "def kernel(X, Ain, lo, hi, ce, h, steps, U, FEAS, CODE, SLACK, HX, HN, NORM):",
+    one = [  # one env, row b of X: writes HX[b], HN[b] and returns (v, ok, code, slack)
+        "def one(X, b, a, P, HX, HN):",
+        "    lo, hi, ce, h = P[0], P[1], P[2], P[3]",  # (one array of the scalars: a cheaper call)
+        "    steps = int(P[4])",
         "    h2 = h / 2",
         "    h6 = h / 6",
-        "    for b in range(X.shape[0]):",
-        *(f"        x{i} = X[b, {i}]" for i in range(n)),
-        f"        {names('g', nb)} = bar({xs})",
-        *(f"        HX[b, {j}] = g{j}" for j in range(nb)),
-        f"        aa, bb = row({xs})",
-        "        v, ok, code, slack = interval(Ain[b], aa, bb + ce, lo, hi)",
-        "        if not math.isfinite(v):",  # (infinite bounds): the bounded agent action
-        "            v, ok, code = min(max(Ain[b], lo), hi), False, code + 6",
-        *(_prediction_lines(n, call, transition)),
-        f"        {names('p', nb)} = bar({ys})",
-        *(f"        HN[b, {j}] = p{j}" for j in range(nb)),
-        f"        if ok and ({' or '.join(f'p{j} < 0.0' for j in range(nb))}):",
-        "            ok, code = False, code + 3",
-        "        U[b], FEAS[b], CODE[b], SLACK[b] = v, ok, code, slack",
-        "        d = v - Ain[b]",
-        "        NORM[b] = abs(d)",
+        *(f"    x{i} = X[b, {i}]" for i in range(n)),
+        f"    {names('g', nb)} = bar({xs})",
+        *(f"    HX[b, {j}] = g{j}" for j in range(nb)),
+        f"    aa, bb = row({xs})",
+        "    v, ok, code, slack = interval(a, aa, bb + ce, lo, hi)",
+        "    if not math.isfinite(v):",  # (infinite bounds): the bounded agent action
+        "        v, ok, code = min(max(a, lo), hi), False, code + 6",
+        *(line[4:] for line in _prediction_lines(n, call, transition)),
+        f"    {names('p', nb)} = bar({ys})",
+        *(f"    HN[b, {j}] = p{j}" for j in range(nb)),
+        f"    if ok and ({' or '.join(f'p{j} < 0.0' for j in range(nb))}):",
+        "        ok, code = False, code + 3",
+        "    return v, ok, code, slack",
     ]
-    return compile_kernel("\n".join(body), "kernel", row=row, bar=bar, f=f, interval=interval_projection_one)
+    body = [
+        "def kernel(X, Ain, P, U, FEAS, CODE, SLACK, HX, HN, NORM, HIT):",
+        "    for b in range(X.shape[0]):",
+        "        v, ok, code, slack = one(X, b, Ain[b, 0], P, HX, HN)",
+        "        U[b, 0], FEAS[b], CODE[b], SLACK[b] = v, ok, code, slack",
+        "        d = v - Ain[b, 0]",
+        "        NORM[b] = abs(d)",
+        "        HIT[b] = abs(d) > P[5]",
+        "def kernel_one(X, a, P, H):",  # one env (X (1, n)): H (2, nb) the barriers now and next; no arrays out
+        "    v, ok, code, slack = one(X, 0, a, P, H[0:1], H[1:2])",
+        "    d = v - a",
+        "    return v, ok, code, slack, abs(d), abs(d) > P[5]",
+    ]
+    helpers = {"row": row, "bar": bar, "f": f, "interval": interval_projection_one}
+    env = compile_kernel("\n".join(one), "one", **helpers)
+    return tuple(compile_kernel("\n".join(body), name, one=env) for name in ("kernel", "kernel_one"))
 
 
 #: ``solver_status`` by the fused loop's code: the closed form's (0 kept, 1 projected, 2 infeasible), + 3 when
@@ -119,15 +134,16 @@ def rk4_transition(model: ControlAffineModel, h: float, steps: int) -> tuple[tup
 
 
 class FusedCertifier:
-    """``certify(a, x) -> (u, feasible, status, slack, h, h_next, norm)`` for B envs, compiled on first use.
+    """``certify(a, x) -> (u, feasible, status, slack, h, h_next, norm, hit)`` for B envs, compiled on first use.
 
-    ``a`` (B,) agent actions, ``x`` (B, n) states; ``u`` (B,) the certified actions
+    ``a`` (B, 1) agent actions, ``x`` (B, n) states; ``u`` (B, 1) the certified actions
     (:func:`shields.solvers.interval_projection_one`), ``feasible`` (B,) whether every
     row and bound holds and the next sample is predicted safe, ``status`` (B,) the
     :data:`FUSED_STATUS` texts, ``slack`` (B,) the row violation of ``u``, ``h`` and
     ``h_next`` (B, n_barriers) the barriers now and at the next sample (RK4 of the
     nominal model over ``steps`` substeps of ``h_step`` s, the input held; ``steps``
-    0: now), ``norm`` (B,) ``|u - a|``. The same decisions as
+    0: now), ``norm`` (B,) ``|u - a|``, ``hit`` (B,) whether that is an intervention (larger than
+    ``tol``, :func:`shields.certifier.round_off`). The same decisions as
     :meth:`shields.Shield.certify_batch` makes around the separate steps.
     """
 
@@ -141,6 +157,7 @@ class FusedCertifier:
         c_e: float,
         h_step: float,
         steps: int,
+        tol: float,
     ) -> None:
         rows = condition.row_exprs()
         if rows is None or len(rows[1]) != 1 or model.m != 1:
@@ -148,27 +165,39 @@ class FusedCertifier:
         self._rows = rows
         self._barriers = tuple(barriers)
         self._model = model
-        self._args = (float(lo), float(hi), float(c_e), float(h_step), int(steps))
+        self._args = (float(lo), float(hi), float(c_e), float(h_step), int(steps), float(tol))
+        self._packed = np.array(self._args, dtype=np.float64)  # (the kernel's P; steps is a small integer)
         self._kernel: Any = None
 
     def _build(self) -> Any:
         (A,), (b,) = self._rows
         xdot = tuple(sp.Matrix(self._model.x_dot_expr))
         bars = tuple(br.h_expr for br in self._barriers)
-        _, _, _, h_step, steps = self._args
+        _, _, _, h_step, steps, _ = self._args
         transition = rk4_transition(self._model, h_step, steps) if steps and self._model.is_affine() else None
         return _fused_kernel(
             sp.sympify(A[0]), sp.sympify(b), bars, xdot, self._model.states, self._model.inputs, transition
         )
 
-    def certify(self, a: Array, x: Array) -> tuple[Array, BoolArray, AnyArray, Array, Array, Array, Array]:
-        """The certified actions of a batch and their report: ``(u, feasible, status, slack, h, h_next, norm)``."""
+    def certify(self, a: Array, x: Array) -> tuple[Array, BoolArray, AnyArray, Array, Array, Array, Array, BoolArray]:
+        """The certified actions (B, 1) of the actions ``a`` (B, 1) and their report: ``(u, feasible, status,
+        slack, h, h_next, norm, hit)``."""
+        B, nb = x.shape[0], len(self._barriers)
+        u, slack, norm = np.empty((B, 1)), np.empty(B), np.empty(B)  # (separate arrays: views cost more)
+        feasible, hit, code = np.empty(B, dtype=bool), np.empty(B, dtype=bool), np.empty(B, dtype=np.int8)
+        h, h_next = np.empty((B, nb)), np.empty((B, nb))
+        self._kernels()[0](x, a, self._packed, u, feasible, code, slack, h, h_next, norm, hit)
+        return u, feasible, FUSED_STATUS.take(code), slack, h, h_next, norm, hit
+
+    def certify_one(self, a: float, x: Array) -> tuple[float, bool, str, float, Array, Array, float, bool]:
+        """:meth:`certify` of one env, the agent action ``a`` and the state ``x`` (1, n), as Python scalars
+        (and the barrier values now and next, (n_barriers,) each): the scalar shield's step."""
+        H = np.empty((2, len(self._barriers)))
+        v, ok, code, slack, norm, hit = self._kernels()[1](x, a, self._packed, H)
+        return v, ok, FUSED_STATUS[code], slack, H[0], H[1], norm, hit
+
+    def _kernels(self) -> tuple[Any, Any]:
+        """The compiled loops (batch, one env), built on first use."""
         if self._kernel is None:
             self._kernel = self._build()
-        B, nb = x.shape[0], len(self._barriers)
-        u, slack, norm = np.empty((3, B))  # (one allocation: each a row of its own)
-        feasible, code = np.empty(B, dtype=bool), np.empty(B, dtype=np.int8)
-        h, h_next = np.empty((2, B, nb))
-        lo, hi, c_e, h_step, steps = self._args
-        self._kernel(x, a, lo, hi, c_e, h_step, steps, u, feasible, code, slack, h, h_next, norm)
-        return u, feasible, FUSED_STATUS.take(code), slack, h, h_next, norm
+        return self._kernel

@@ -71,23 +71,32 @@ class VectorShield(VectorWrapper):
         self.total_infeasible = 0
         self._warned = False
         self._layout: dict[str, Any] | None = None
+        #: a backup shield on a plant with an input delay: its rollouts first play the commands already sent
+        self._pending = getattr(self.shield, "pending_fn", None) is not None
+        #: a thesis shield whose compiled loop applies at every time: its brief certification needs no times
+        certifier = getattr(self.shield, "certifier", None)
+        self._timeless = certifier.certify_brief if certifier is not None and certifier.timeless else None
 
     def certify(
         self, actions: npt.ArrayLike, rows: IntArray | None = None, brief: bool = False
     ) -> tuple[Array, dict[str, Any]]:
         """Certified actions for the envs ``rows`` (default all) at their current states, and the report
         (``brief``: only its :data:`shields.certifier.BRIEF_KEYS`, what a training loop counts)."""
-        x, t = self.state_fn(self.base), self.base.t
+        x = self.state_fn(self.base)
         if rows is not None and len(rows) == self.num_envs:  # (every env, in order: no gathers)
             rows = None
         if rows is not None:
-            x, t = x[rows], t[rows]
+            x = x[rows]
             actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)[rows]
-        kw: dict[str, Any] = {"brief": brief}
-        if getattr(self.shield, "pending_fn", None) is not None:  # a backup shield on a plant with an input delay
-            pending = self.shield.pending_batch(self.base)
-            kw["pending"] = pending if rows is None else pending[rows]
-        u, report = self.shield.certify_batch(actions, x, t, **kw)
+        if brief and self._timeless is not None:  # (the compiled loop at every time: no times to read)
+            u, report = self._timeless(actions, x)
+        else:
+            t = self.base.t if rows is None else self.base.t[rows]
+            kw: dict[str, Any] = {"brief": brief}
+            if self._pending:
+                pending = self.shield.pending_batch(self.base)
+                kw["pending"] = pending if rows is None else pending[rows]
+            u, report = self.shield.certify_batch(actions, x, t, **kw)
         self.total_interventions += int(np.count_nonzero(report["intervened"]))
         n_bad = len(u) - int(np.count_nonzero(report["feasible"]))
         if n_bad:

@@ -24,13 +24,13 @@ from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
+import numba
 import numpy as np
 from gymnasium.wrappers.utils import rescale_box
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvObs, VecEnvStepReturn
 
-from safe_envs.barrier import margin
 from safe_envs.errors import ParameterError
-from safe_envs.types import Array
+from safe_envs.types import Array, BoolArray, IntArray
 from safe_envs.vector import SafeControlVectorEnv
 from shields import VectorShield
 
@@ -99,37 +99,22 @@ class NativeVecEnv(VecEnv):
         intervened, correction, certified = np.zeros(n, dtype=bool), np.zeros(n), u.copy()
         active = np.ones(n, dtype=bool)
         every = np.arange(n)
+        top = -1 if self.max_episode_steps is None else self.max_episode_steps
         for _ in range(self.k):
-            # rows: the envs still in this agent step; sel the same as a slice while they all are (views)
-            if active.all():
-                rows, sel = every, slice(None)
-            else:
-                rows = np.flatnonzero(active)
-                if rows.size == 0:
-                    break
-                sel = rows
+            rows = every if active.all() else np.flatnonzero(active)  # the envs still in this agent step
+            if rows.size == 0:
+                break
             if self.shield is not None:
                 r, term, rep = self.shield.step_rows(u, rows, brief=True)
                 r = r - self.coef * rep["correction_norm"] if self.coef else r
-                interventions[sel] += rep["intervened"]
-                infeasible[sel] += ~rep["feasible"]
-                intervened[sel], correction[sel] = rep["intervened"], rep["correction_norm"]
-                certified[sel] = rep["action_out"]
+                _tally_shield(
+                    rows, rep["intervened"], rep["feasible"], rep["correction_norm"], rep["action_out"],
+                    interventions, infeasible, intervened, correction, certified,
+                )  # fmt: skip
             else:
                 r, term = self.base.step_rows(u, rows)
-            cost = margin(self.base.barrier_values()[sel]) < 0.0
-            reward[sel] += r
-            cost_max[sel] = np.maximum(cost_max[sel], cost)
-            cost_sum[sel] += cost
-            steps[sel] += 1
-            ended = term.copy()
-            if self.max_episode_steps is not None:
-                trunc = self.base.elapsed_steps[sel] >= self.max_episode_steps
-                truncated[sel] |= trunc
-                ended |= trunc
-            terminated[sel] |= term
-            if ended.any():
-                active[rows[ended]] = False
+            _tally_period(rows, r, self.base.barrier_values(), reward, cost_max, cost_sum, steps)
+            _tally_ends(rows, term, self.base.elapsed_steps, top, terminated, truncated, active)
         self._episode_cost += cost_sum
         obs = self.base.observations()
         h, t = self.base.barrier_values(), self.base.t
@@ -182,3 +167,67 @@ class NativeVecEnv(VecEnv):
         if indices is None:
             return range(self.num_envs)
         return [indices] if isinstance(indices, int) else list(indices)
+
+
+@numba.njit(cache=True)
+def _tally_period(
+    rows: IntArray, r: Array, h: Array, reward: Array, cost_max: Array, cost_sum: Array, steps: IntArray
+) -> None:
+    """One plant step of the envs ``rows`` into the agent step's sums: ``reward[i] += r[j]``; the step's cost
+    1.0 where a barrier value ``h[i]`` (N, k) is negative or not a number (``margin(h) < 0``), its maximum
+    and its sum; one more step."""
+    for j in range(rows.size):
+        i = rows[j]
+        unsafe = False
+        for c in range(h.shape[1]):
+            unsafe |= not h[i, c] >= 0.0
+        cost = 1.0 if unsafe else 0.0
+        reward[i] += r[j]
+        cost_max[i] = max(cost_max[i], cost)
+        cost_sum[i] += cost
+        steps[i] += 1
+
+
+@numba.njit(cache=True)
+def _tally_ends(
+    rows: IntArray,
+    term: BoolArray,
+    elapsed: IntArray,
+    top: int,
+    terminated: BoolArray,
+    truncated: BoolArray,
+    active: BoolArray,
+) -> None:
+    """The envs ``rows`` whose episode ended at this plant step (``term[j]``, or ``elapsed[i]`` periods
+    reaching ``top``, -1: no limit) are marked terminated or truncated and leave the agent step."""
+    for j in range(rows.size):
+        i = rows[j]
+        trunc = top >= 0 and elapsed[i] >= top
+        terminated[i] |= term[j]
+        truncated[i] |= trunc
+        if term[j] or trunc:
+            active[i] = False
+
+
+@numba.njit(cache=True)
+def _tally_shield(
+    rows: IntArray,
+    rep_intervened: BoolArray,
+    rep_feasible: BoolArray,
+    rep_norm: Array,
+    rep_action: Array,
+    interventions: IntArray,
+    infeasible: IntArray,
+    intervened: BoolArray,
+    correction: Array,
+    certified: Array,
+) -> None:
+    """One plant step's brief shield report (row j: env ``rows[j]``) into the agent step's counts (the
+    interventions and infeasible steps) and its last values (intervened, correction norm, certified action)."""
+    for j in range(rows.size):
+        i = rows[j]
+        interventions[i] += rep_intervened[j]
+        infeasible[i] += not rep_feasible[j]
+        intervened[i], correction[i] = rep_intervened[j], rep_norm[j]
+        for c in range(certified.shape[1]):
+            certified[i, c] = rep_action[j, c]
