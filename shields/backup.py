@@ -239,6 +239,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
     """
 
     condition_name = "BACKUP"
+    dt: float  # (the env's control period, s: a backup shield needs one)
 
     def __init__(
         self,
@@ -313,10 +314,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         )  # fmt: skip
         self._h = barrier_values_batch(self.barriers, tuple(self.model.states))
         self._s = batch_function(self.backup_set.terminal, self.model.states)
-        self._steps = 0
-        self.episode_interventions = self.episode_infeasible = 0
-        self.total_interventions = self.total_infeasible = 0
-        self._warned = False
+        self._init_steps()
 
     # ----------------------------------------------------------- set-up
     def _backup_set(self) -> BackupSet:
@@ -365,11 +363,6 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         return self.model is not getattr(base, "action_model", getattr(base, "model", None))
 
     # --------------------------------------------------------- numerics
-    @property
-    def time(self) -> float:
-        t = getattr(self.env.unwrapped, "t", None)
-        return float(t) if is_real(t) else self._steps * self.dt
-
     def backup_action(self, x: npt.ArrayLike) -> Array:
         """:math:`\\pi_B(x)` at states (B, n) or one state (n,)."""
         x = np.asarray(x, dtype=np.float64)

@@ -143,13 +143,26 @@ class ShieldSteps:
     episode_interventions: int
     episode_infeasible: int
 
-    @property
-    def time(self) -> float:
-        """Seconds since reset (the shield's clock)."""
-        raise NotImplementedError
-
+    dt: float | None
     total_interventions: int
     total_infeasible: int
+
+    def _init_steps(self) -> None:
+        """The counters and what every step reads of the env (its plant, the action's shape), set once."""
+        self._plant: Any = self.env.unwrapped
+        self._action_shape = self.env.action_space.shape
+        self._steps = 0
+        self.episode_interventions = self.episode_infeasible = 0
+        self.total_interventions = self.total_infeasible = 0
+        self._warned = False
+
+    @property
+    def time(self) -> float:
+        """Seconds since reset: the env's ``t`` when it has one, else steps times ``dt``."""
+        t = getattr(self._plant, "t", None)
+        if type(t) is float:  # (a safe_envs plant)
+            return t
+        return float(t) if is_real(t) else self._steps * (self.dt or 0.0)
 
     def certify_now(self, action: npt.ArrayLike) -> tuple[Array, dict[str, Any]]:
         raise NotImplementedError
@@ -164,7 +177,7 @@ class ShieldSteps:
         if report["intervened"]:
             self.episode_interventions += 1
             self.total_interventions += 1
-        shape = self.action_space.shape
+        shape = self._action_shape
         obs, reward, terminated, truncated, info = self.env.step(u if u.shape == shape else u.reshape(shape))
         self._steps += 1
         info = dict(info)
@@ -274,12 +287,7 @@ class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordC
         )  # fmt: skip
         c = self.certifier
         self.solver, self.low, self.high, self.c_e, self.substeps = c.solver, c.low, c.high, c.c_e, c.substeps
-        self._steps = 0
-        self.episode_interventions = 0
-        self.episode_infeasible = 0
-        self.total_interventions = 0
-        self.total_infeasible = 0
-        self._warned = False
+        self._init_steps()
 
     # --------------------------------------------------------------- hooks
     def _make_condition(self, k: int, barrier: Barrier) -> Condition:
@@ -287,13 +295,6 @@ class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordC
         raise NotImplementedError
 
     # ----------------------------------------------------------- numerics
-    @property
-    def time(self) -> float:
-        """Seconds since reset: the env's ``t`` when it has one, else steps times ``dt``."""
-        t = getattr(self.env.unwrapped, "t", None)
-        if is_real(t):
-            return float(t)
-        return self._steps * (self.dt or 0.0)
 
     def rows(self, x: npt.ArrayLike, t: float | Array) -> tuple[Array, Array]:
         """Stacked rows ``A u >= b`` of every condition at state ``x`` and time ``t`` (with C_e)."""

@@ -9,6 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import safe_envs  # noqa: F401
+from safe_envs.errors import ParameterError
 from shields import CBFShield, DCBFShield, ECBFShield
 from shields.certifier import BRIEF_KEYS, env_report
 
@@ -105,3 +106,23 @@ def test_the_brief_report_is_the_full_reports_keys(pair, seed: int, B: int) -> N
         assert _same(u, ub) and list(brief) == list(BRIEF_KEYS)
         for key in BRIEF_KEYS:
             assert _same(brief[key], full[key]), key
+    # the vector shield's call, without the times: the same report as the fused loop's with them
+    ub, brief = fused.certify_batch(a, x, np.zeros(B), brief=True)
+    ut, timeless = fused.certifier.certify_brief(a, x)
+    assert _same(ut, ub) and list(timeless) == list(BRIEF_KEYS)
+    for key in BRIEF_KEYS:
+        assert _same(timeless[key], brief[key]), key
+
+
+def test_a_brief_report_without_times_needs_a_shield_that_acts_at_every_time() -> None:
+    """``certify_brief`` skips the times: a shield that starts later (``active_after``) or has no compiled loop
+    is refused with a named error, not certified as if it were on."""
+    env = gym.make(RWP)
+    x, a = np.zeros((2, 3)), np.zeros((2, 1))
+    later = ECBFShield(env, gains=[2000, 100], solver="explicit", active_after=0.5)
+    osqp = ECBFShield(gym.make(RWP), gains=[2000, 100], solver="osqp")
+    for shield in (later, osqp):
+        assert not shield.certifier.timeless
+        with pytest.raises(ParameterError, match="certify_brief needs a shield"):
+            shield.certifier.certify_brief(a, x)
+    assert ECBFShield(gym.make(RWP), gains=[2000, 100], solver="explicit").certifier.timeless

@@ -2,8 +2,8 @@
 
 The order is fixed and documented (``make_training_env``)::
 
-    plant env -> shield (physical units) -> InterventionPenalty -> ActionRepeat(k)
-      -> RescaleAction to [-1, 1] (CertifiedActionInfo) -> EpisodeCost -> Monitor -> VecEnv
+    plant env -> shield (physical units) -> InterventionPenalty (when its coefficient is not 0)
+      -> ActionRepeat(k) -> RescaleAction to [-1, 1] (CertifiedActionInfo) -> EpisodeCost -> Monitor -> VecEnv
 
 so the shield certifies at every plant step while the agent may act every k
 steps, and the agent sees normalized actions.
@@ -98,7 +98,8 @@ def make_training_env(
     env = make_plant()
     if make_shield is not None:
         env = make_shield(env)
-        env = InterventionPenalty(env, intervention_penalty)
+        if intervention_penalty:  # (a penalty of 0 changes nothing: no wrapper)
+            env = InterventionPenalty(env, intervention_penalty)
     env = ActionRepeat(env, action_repeat)
     env = CertifiedActionInfo(env)
     env = EpisodeCost(env)
