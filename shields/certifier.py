@@ -166,12 +166,13 @@ class Certifier:
         """:meth:`certify` of one env by the compiled loop, its report built from the loop's outputs
         directly: ``env_report(self._certify_checked(...)[1], 0)``, without the batch report between."""
         assert self.fused is not None
-        v, feasible, status, slack, h, h_next, norm, hit = self.fused.certify_one(float(a[0]), x1)
+        a0 = float(a[0])
+        v, feasible, status, slack, h, h_next, norm, hit = self.fused.certify_one(a0, x1)
         u = np.array([v])
         return u, {
             "action_in": a.copy(),
-            "action_out": u.copy(),
-            "correction": u - a,
+            "action_out": np.array([v]),
+            "correction": np.array([v - a0]),  # (the same double subtraction as u - a)
             "correction_norm": norm,
             "intervened": hit,
             "active": True,

@@ -331,7 +331,9 @@ class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordC
 
     def certify_now(self, action: npt.ArrayLike) -> tuple[Array, dict[str, Any]]:
         """The certified action for ``action`` at the env's current state and time."""
-        return self.certify(action, self.state_fn(self.env), self.time)
+        default = self.state_fn is measured_state  # (read from the plant, not through the wrappers)
+        x = self._plant.measured_state if default else self.state_fn(self.env)
+        return self.certify(action, x, self.time)
 
     def infeasible_message(self, report: dict[str, Any]) -> str:
         return (

@@ -33,6 +33,7 @@ from safe_envs.errors import ParameterError
 from safe_envs.types import Array, BoolArray, IntArray
 from safe_envs.vector import SafeControlVectorEnv
 from shields import VectorShield
+from training.sb3.wrappers import agent_scale
 
 __all__ = ["NativeVecEnv"]
 
@@ -60,7 +61,7 @@ class NativeVecEnv(VecEnv):
         box = venv.single_action_space
         scaled, _, self._to_plant = rescale_box(box, -1.0, 1.0)  # type: ignore[arg-type]
         self._lo = np.asarray(box.low, dtype=np.float64)  # type: ignore[attr-defined]
-        self._hi = np.asarray(box.high, dtype=np.float64)  # type: ignore[attr-defined]
+        self._width = np.asarray(box.high, dtype=np.float64) - self._lo  # type: ignore[attr-defined]
         super().__init__(venv.num_envs, venv.single_observation_space, scaled)
         self._actions: Array = np.zeros((venv.num_envs,) + box.shape)  # type: ignore[operator]
         self._episode_cost = np.zeros(venv.num_envs)
@@ -118,7 +119,7 @@ class NativeVecEnv(VecEnv):
         self._episode_cost += cost_sum
         obs = self.base.observations()
         h, t = self.base.barrier_values(), self.base.t
-        scaled = np.clip(2.0 * (certified - self._lo) / (self._hi - self._lo) - 1.0, -1.0, 1.0).astype(np.float32)
+        scaled = agent_scale(certified, self._lo, self._width)
         infos: list[dict[str, Any]] = []
         for i in range(n):
             info: dict[str, Any] = {

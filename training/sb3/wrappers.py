@@ -17,12 +17,20 @@ from typing import Any, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
+import numpy.typing as npt
 from stable_baselines3.common.monitor import Monitor
 
 from safe_envs.errors import ParameterError, is_real
 from shields import ActionRepeat
 
-__all__ = ["InterventionPenalty", "EpisodeCost", "CertifiedActionInfo", "make_training_env", "step_cost"]
+__all__ = [
+    "InterventionPenalty",
+    "EpisodeCost",
+    "CertifiedActionInfo",
+    "make_training_env",
+    "step_cost",
+    "agent_scale",
+]
 
 
 def step_cost(info: dict[str, Any]) -> float:
@@ -61,16 +69,22 @@ class CertifiedActionInfo(gym.wrappers.RescaleAction):
         box = env.action_space
         if not isinstance(box, gym.spaces.Box):
             raise ParameterError(f"the agent's actions are rescaled from a Box action space, got {box}")
-        self._lo, self._hi = np.asarray(box.low, dtype=np.float64), np.asarray(box.high, dtype=np.float64)
+        self._lo = np.asarray(box.low, dtype=np.float64)
+        self._width = np.asarray(box.high, dtype=np.float64) - self._lo
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = super().step(action)
         shield = info.get("shield")
         if shield is not None:
             u = np.asarray(shield["action_out"], dtype=np.float64)
-            scaled = 2.0 * (u - self._lo) / (self._hi - self._lo) - 1.0
-            info["certified_action_scaled"] = np.clip(scaled, -1.0, 1.0).astype(np.float32)
+            info["certified_action_scaled"] = agent_scale(u, self._lo, self._width)
         return obs, reward, terminated, truncated, info
+
+
+def agent_scale(u: npt.NDArray[np.float64], low: npt.NDArray[np.float64], width: npt.NDArray[np.float64]) -> Any:
+    """Plant actions ``u`` (..., m) in the agent's [-1, 1] (float32): the inverse of the rescaling from
+    [-1, 1] to ``[low, low + width]``, clipped to [-1, 1] (``np.clip``'s values; its call costs more)."""
+    return np.minimum(np.maximum(2.0 * (u - low) / width - 1.0, -1.0), 1.0).astype(np.float32)
 
 
 class EpisodeCost(gym.Wrapper[Any, Any, Any, Any]):
