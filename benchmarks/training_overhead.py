@@ -8,7 +8,7 @@ row) and with OSQP (the config's two linear barriers), and the backup-set shield
 in every repeat; printed: the median agent steps per second, and the ratios to the same path without a
 shield and to DummyVecEnv without a shield.
 
-    python benchmarks/training_overhead.py [--timesteps 4096] [--repeats 3] [--envs 4]
+    python benchmarks/training_overhead.py [--timesteps 4096] [--repeats 3] [--envs 4 [16 ...]]
 """
 
 from __future__ import annotations
@@ -53,22 +53,22 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--timesteps", type=int, default=4096)
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--envs", type=int, default=4)
+    parser.add_argument("--envs", type=int, nargs="+", default=[4], help="numbers of envs (default: 4, the config's)")
     args = parser.parse_args()
     warnings.simplefilter("ignore")
-    rows = [(path, name) for path in ("dummy", "native") for name in SHIELDS]
-    samples: dict[tuple[str, str], list[float]] = {r: [] for r in rows}
+    rows = [(envs, path, name) for envs in args.envs for path in ("dummy", "native") for name in SHIELDS]
+    samples: dict[tuple[int, str, str], list[float]] = {r: [] for r in rows}
     for _ in range(args.repeats):  # interleaved, so that machine noise hits every row alike
-        for path, name in rows:
-            samples[(path, name)].append(fps(path, SHIELDS[name], args.timesteps, args.envs))
+        for envs, path, name in rows:
+            samples[(envs, path, name)].append(fps(path, SHIELDS[name], args.timesteps, envs))
     med = {r: statistics.median(v) for r, v in samples.items()}
-    print(f"PPO on ReactionWheelPendulum-v0, 10 plant steps per agent step, {args.envs} envs, {args.repeats} repeats")
-    head = ("path", "shield", "agent steps/s", "x same path, no shield", "x dummy, no shield")
-    print(f"{head[0]:8s} {head[1]:15s} {head[2]:>14s} {head[3]:>23s} {head[4]:>19s}")
-    for path, name in rows:
-        v = med[(path, name)]
-        same, dummy = v / med[(path, "no shield")], v / med[("dummy", "no shield")]
-        print(f"{path:8s} {name:15s} {v:14.0f} {same:23.2f} {dummy:19.2f}")
+    print(f"PPO on ReactionWheelPendulum-v0, 10 plant steps per agent step, {args.repeats} repeats")
+    head = ("envs", "path", "shield", "agent steps/s", "x same path, no shield", "x dummy, no shield")
+    print(f"{head[0]:>4s} {head[1]:8s} {head[2]:15s} {head[3]:>14s} {head[4]:>23s} {head[5]:>19s}")
+    for envs, path, name in rows:
+        v = med[(envs, path, name)]
+        same, dummy = v / med[(envs, path, "no shield")], v / med[(envs, "dummy", "no shield")]
+        print(f"{envs:4d} {path:8s} {name:15s} {v:14.0f} {same:23.2f} {dummy:19.2f}")
 
 
 if __name__ == "__main__":
