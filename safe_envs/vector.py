@@ -42,7 +42,7 @@ from safe_envs.kernels import batch_function, rk4_function, stage_times
 from safe_envs.model import ParametricDynamics
 from safe_envs.types import AnyArray, Array, BoolArray, IntArray
 
-__all__ = ["SafeControlVectorEnv", "make_vector_env", "check_actions", "barrier_values_batch"]
+__all__ = ["SafeControlVectorEnv", "make_vector_env", "check_actions", "barrier_values_batch", "unsafe_row"]
 
 
 AUTORESET = {
@@ -440,11 +440,18 @@ def _cost(h: Array) -> Array:
     """``info["cost"]``: 1.0 where a barrier value of the row is negative or NaN (unsafe), else 0.0."""
     out = np.empty(h.shape[0])
     for b in range(h.shape[0]):
-        unsafe = False
-        for j in range(h.shape[1]):
-            unsafe |= not h[b, j] >= 0.0
-        out[b] = 1.0 if unsafe else 0.0
+        out[b] = 1.0 if unsafe_row(h, b) else 0.0
     return out
+
+
+@numba.njit(cache=True)
+def unsafe_row(h: Array, b: int) -> bool:
+    """Whether row ``b`` of barrier values ``h`` (B, k) has a value that is negative or not a number: the
+    state is unsafe (``safe_envs.barrier.margin(h[b]) < 0``). Compiled, for other compiled loops."""
+    unsafe = False
+    for j in range(h.shape[1]):
+        unsafe |= not h[b, j] >= 0.0
+    return unsafe
 
 
 def check_actions(actions: npt.ArrayLike, n: int, m: int) -> Array:

@@ -31,7 +31,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvObs, Vec
 
 from safe_envs.errors import ParameterError
 from safe_envs.types import Array, BoolArray, IntArray
-from safe_envs.vector import SafeControlVectorEnv
+from safe_envs.vector import SafeControlVectorEnv, unsafe_row
 from shields import VectorShield
 from training.sb3.wrappers import agent_scale
 
@@ -179,10 +179,7 @@ def _tally_period(
     and its sum; one more step."""
     for j in range(rows.size):
         i = rows[j]
-        unsafe = False
-        for c in range(h.shape[1]):
-            unsafe |= not h[i, c] >= 0.0
-        cost = 1.0 if unsafe else 0.0
+        cost = 1.0 if unsafe_row(h, i) else 0.0
         reward[i] += r[j]
         cost_max[i] = max(cost_max[i], cost)
         cost_sum[i] += cost
