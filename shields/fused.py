@@ -69,7 +69,7 @@ def _fused_kernel(
         "    v, ok, code, slack = interval(a, aa, bb + ce, lo, hi)",
         "    if not math.isfinite(v):",  # (infinite bounds): the bounded agent action
         "        v, ok, code = min(max(a, lo), hi), False, code + 6",
-        *(line[4:] for line in _prediction_lines(n, call, transition)),
+        *_prediction_lines(n, call, transition),
         f"    {names('p', nb)} = bar({ys})",
         *(f"    HN[b, {j}] = p{j}" for j in range(nb)),
         f"    if ok and ({' or '.join(f'p{j} < 0.0' for j in range(nb))}):",
@@ -108,14 +108,14 @@ def _prediction_lines(n: int, call: Any, transition: tuple[tuple[float, ...], ..
     map they amount to for an affine model (each row summed in a fixed order, constants in full)."""
     if transition is None:
         return [
-            *(f"        y{i} = x{i}" for i in range(n)),
-            "        for s in range(steps):",
-            *rk4_lines(n, call, "y", " " * 12),
+            *(f"    y{i} = x{i}" for i in range(n)),
+            "    for s in range(steps):",
+            *rk4_lines(n, call, "y", " " * 8),
         ]
     lines = []
     for i, row in enumerate(transition):
         terms = [f"{row[j]!r} * x{j}" for j in range(n)] + [f"{row[n]!r} * v"]
-        lines.append(f"        y{i} = ({' + '.join(terms)}) + {row[n + 1]!r}")
+        lines.append(f"    y{i} = ({' + '.join(terms)}) + {row[n + 1]!r}")
     return lines
 
 
@@ -165,15 +165,16 @@ class FusedCertifier:
         self._rows = rows
         self._barriers = tuple(barriers)
         self._model = model
-        self._args = (float(lo), float(hi), float(c_e), float(h_step), int(steps), float(tol))
-        self._packed = np.array(self._args, dtype=np.float64)  # (the kernel's P; steps is a small integer)
+        self._h_step, self._steps = float(h_step), int(steps)
+        #: the kernels' P: lo, hi, c_e, h_step, steps (a small integer, exact as a float), tol
+        self._packed = np.array([lo, hi, c_e, h_step, steps, tol], dtype=np.float64)
         self._kernel: Any = None
 
     def _build(self) -> Any:
         (A,), (b,) = self._rows
         xdot = tuple(sp.Matrix(self._model.x_dot_expr))
         bars = tuple(br.h_expr for br in self._barriers)
-        _, _, _, h_step, steps, _ = self._args
+        h_step, steps = self._h_step, self._steps
         transition = rk4_transition(self._model, h_step, steps) if steps and self._model.is_affine() else None
         return _fused_kernel(
             sp.sympify(A[0]), sp.sympify(b), bars, xdot, self._model.states, self._model.inputs, transition
