@@ -33,6 +33,7 @@ from shields.solvers import Solver
 __all__ = [
     "Certifier",
     "activity",
+    "acts_at",
     "all_on",
     "correction_norms",
     "intervened",
@@ -157,7 +158,7 @@ class Certifier:
         """
         a = check_action(action, self.low.size)
         x1 = state_rows(x, self.model.states, "model", self.model.name, batch=False)
-        if self.fused is not None and (self.active_after == 0.0 or t >= self.active_after - 1e-12):
+        if self.fused is not None and acts_at(t, self.active_after):
             return self._certify_fused_one(a, x1)
         u, report = self._certify_checked(a[None], x1, np.array([float(t)]))
         return u[0], env_report(report, 0)
@@ -374,13 +375,22 @@ class Certifier:
         )[0]
 
 
+#: a shield acts from ``active_after`` on, to this many seconds (the round-off of a clock of k * dt)
+START_TOL = 1e-12
+
+
 def activity(t: npt.ArrayLike, n: int, active_after: float) -> tuple[BoolArray, bool]:
     """Which of ``n`` envs a shield acts on at times ``t`` (s; one for all, or (n,)): from ``active_after``
-    on (to 1e-12 s); and whether all of them."""
+    on (to :data:`START_TOL`); and whether all of them."""
     if active_after == 0.0:  # (t >= 0: every env is on)
         return all_on(n), True
-    active = np.broadcast_to(np.asarray(t, dtype=np.float64), (n,)) >= active_after - 1e-12
+    active = np.broadcast_to(np.asarray(t, dtype=np.float64), (n,)) >= active_after - START_TOL
     return active, bool(active.all())
+
+
+def acts_at(t: float, active_after: float) -> bool:
+    """:func:`activity` of one env at time ``t`` (s), without arrays (the scalar shield's step)."""
+    return active_after == 0.0 or t >= active_after - START_TOL
 
 
 @functools.lru_cache(maxsize=16)

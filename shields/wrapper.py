@@ -295,7 +295,6 @@ class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordC
         raise NotImplementedError
 
     # ----------------------------------------------------------- numerics
-
     def rows(self, x: npt.ArrayLike, t: float | Array) -> tuple[Array, Array]:
         """Stacked rows ``A u >= b`` of every condition at state ``x`` and time ``t`` (with C_e)."""
         return self.certifier.rows(x, t)
