@@ -82,7 +82,15 @@ from safe_envs.kernels import batch_function
 from safe_envs.model import ControlAffineModel, ParametricDynamics, state_rows, zoh
 from safe_envs.types import AnyArray, Array, BoolArray, IntArray
 from safe_envs.vector import barrier_values_batch, check_actions
-from shields.certifier import BRIEF_KEYS, activity, check_action, correction_norms, env_report, intervened, round_off
+from shields.certifier import (
+    activity,
+    brief_of,
+    check_action,
+    correction_norms,
+    env_report,
+    intervened,
+    round_off,
+)
 from shields.errors import ON_INFEASIBLE
 from shields.rollout import RolloutCheck
 from shields.wrapper import ShieldSteps, resolve_model
@@ -465,7 +473,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         norm, hit = correction_norms(corr), intervened(corr, self.round_off)
         slack = np.where(feasible, 0.0, np.maximum(-worst, 0.0))
         if brief:  # (no prediction: what a training loop counts)
-            return u, dict(zip(BRIEF_KEYS, (u, hit, feasible, norm, slack, status)))
+            return u, brief_of(u, hit, feasible, norm, slack, status)
         return u, {
             "action_in": a,
             "action_out": u,

@@ -42,6 +42,7 @@ __all__ = [
     "check_action",
     "env_report",
     "brief_report",
+    "brief_of",
     "BRIEF_KEYS",
     "check_period",
     "check_start",
@@ -225,14 +226,7 @@ class Certifier:
         """The brief report (:data:`BRIEF_KEYS`) of the fused loop on checked actions (B, 1) and states."""
         assert self.fused is not None
         u, feasible, status, slack, _, _, norm, hit = self.fused.certify(a, x)
-        return u, {
-            "action_out": u,
-            "intervened": hit,
-            "feasible": feasible,
-            "correction_norm": norm,
-            "slack": slack,
-            "solver_status": status,
-        }
+        return u, brief_of(u, hit, feasible, norm, slack, status)
 
     def _activity(self, t: Array) -> tuple[BoolArray, bool]:
         """Which envs the conditions apply to at times ``t`` (B,), and whether all of them."""
@@ -445,6 +439,26 @@ def check_action(action: npt.ArrayLike, m: int) -> Array:
 def brief_report(report: dict[str, Any]) -> dict[str, Any]:
     """The :data:`BRIEF_KEYS` of a batch report."""
     return {key: report[key] for key in BRIEF_KEYS}
+
+
+def brief_of(
+    action_out: Array,
+    intervened: BoolArray,
+    feasible: BoolArray,
+    correction_norm: Array,
+    slack: Array,
+    status: AnyArray,
+) -> dict[str, Any]:
+    """A brief report (:data:`BRIEF_KEYS`, in their order) built from its values, for a shield that computes
+    them without the full report."""
+    return {
+        "action_out": action_out,
+        "intervened": intervened,
+        "feasible": feasible,
+        "correction_norm": correction_norm,
+        "slack": slack,
+        "solver_status": status,
+    }
 
 
 def env_report(report: dict[str, Any], i: int) -> dict[str, Any]:
