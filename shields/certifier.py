@@ -13,6 +13,7 @@ too. A one-row, one-input problem with the explicit solution runs as one compile
 
 from __future__ import annotations
 
+import copy
 import functools
 import math
 from collections.abc import Sequence
@@ -41,6 +42,7 @@ __all__ = [
     "ROUND_OFF",
     "check_action",
     "env_report",
+    "Report",
     "brief_report",
     "brief_of",
     "BRIEF_KEYS",
@@ -51,6 +53,39 @@ __all__ = [
 #: a correction smaller than this fraction of the bounds' width (of 1 where a bound is infinite) is round-off
 #: of the projection, not an intervention: it is applied, but not counted
 ROUND_OFF = 1e-12
+
+#: the types whose values a report shares with its deep copy (immutable)
+_SHARED = frozenset({str, float, int, bool, type(None), np.float64, np.bool_, np.int64})
+
+
+class Report(dict[str, Any]):
+    """One step's report of a shield (``info["shield"]``): a dict whose deep copy copies its arrays and
+    shares its immutable values.
+
+    Stable-Baselines3's ``DummyVecEnv`` deep-copies every env's info at every agent step, and
+    ``copy.deepcopy`` of a plain dict of a dozen scalars and small arrays walks its dispatch value by value
+    (about 7 us on 2 cores, where this copy takes 3). A value of another type (an object array, a list) is
+    deep-copied as ``copy.deepcopy`` does, and an array met twice is copied once, as there.
+    """
+
+    __slots__ = ()
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> Report:
+        out = Report()
+        memo[id(self)] = out
+        for key, v in self.items():
+            kind = type(v)
+            if kind in _SHARED:
+                out[key] = v
+            elif kind is np.ndarray and v.dtype != object:
+                c = memo.get(id(v))
+                if c is None:
+                    c = memo[id(v)] = v.copy()
+                out[key] = c
+            else:
+                out[key] = copy.deepcopy(v, memo)
+        return out
+
 
 #: the keys of a brief report (``certify_batch(..., brief=True)``): what a training loop counts
 BRIEF_KEYS = ("action_out", "intervened", "feasible", "correction_norm", "slack", "solver_status")
@@ -171,7 +206,7 @@ class Certifier:
         a0 = float(a[0])
         v, feasible, status, slack, h, h_next, norm, hit = self.fused.certify_one(a0, x1)
         u = np.array([v])
-        return u, {
+        return u, Report({
             "action_in": a.copy(),
             "action_out": np.array([v]),
             "correction": np.array([v - a0]),  # (the same double subtraction as u - a)
@@ -184,7 +219,7 @@ class Certifier:
             "slack": slack,
             "solver_status": status,
             "condition": self.condition_name,
-        }
+        })  # fmt: skip
 
     def certify_batch(
         self, actions: npt.ArrayLike, x: npt.ArrayLike, t: npt.ArrayLike, brief: bool = False
@@ -204,7 +239,7 @@ class Certifier:
         t = t if t.shape == (x.shape[0],) else np.full(x.shape[0], t)
         a = check_actions(actions, x.shape[0], self.low.size)
         if brief and self.fused is not None and self._activity(t)[1]:
-            return self._brief_fused(a, x)
+            return self._brief_fused(a, x)[:2]
         u, report = self._certify_checked(a, x, t)
         return u, (brief_report(report) if brief else report)
 
@@ -214,19 +249,21 @@ class Certifier:
         that :meth:`certify_brief` needs no times."""
         return self.fused is not None and self.active_after == 0.0
 
-    def certify_brief(self, actions: npt.ArrayLike, x: npt.ArrayLike) -> tuple[Array, dict[str, Any]]:
+    def certify_brief(self, actions: npt.ArrayLike, x: npt.ArrayLike) -> tuple[Array, dict[str, Any], int, int]:
         """``certify_batch(actions, x, t, brief=True)`` of a :attr:`timeless` shield, without the times ``t``
-        (the training loop's call at every plant step: the compiled loop and the checks of its input only)."""
+        (the training loop's call at every plant step: the compiled loop and the checks of its input only),
+        and the counts of its interventions and infeasible envs: ``(u, report, interventions, infeasible)``."""
         if not self.timeless:
             raise ParameterError("certify_brief needs a shield whose compiled loop applies at every time")
         x = state_rows(x, self.model.states, "model", self.model.name, batch=True)
         return self._brief_fused(check_actions(actions, x.shape[0], self.low.size), x)
 
-    def _brief_fused(self, a: Array, x: Array) -> tuple[Array, dict[str, Any]]:
-        """The brief report (:data:`BRIEF_KEYS`) of the fused loop on checked actions (B, 1) and states."""
+    def _brief_fused(self, a: Array, x: Array) -> tuple[Array, dict[str, Any], int, int]:
+        """The brief report (:data:`BRIEF_KEYS`) of the fused loop on checked actions (B, 1) and states, and
+        its counts of interventions and infeasible envs."""
         assert self.fused is not None
-        u, feasible, status, slack, _, _, norm, hit = self.fused.certify(a, x)
-        return u, brief_of(u, hit, feasible, norm, slack, status)
+        u, feasible, status, slack, norm, hit, hits, bad = self.fused.certify_brief(a, x)
+        return u, brief_of(u, hit, feasible, norm, slack, status), hits, bad
 
     def _activity(self, t: Array) -> tuple[BoolArray, bool]:
         """Which envs the conditions apply to at times ``t`` (B,), and whether all of them."""
@@ -463,7 +500,7 @@ def brief_of(
 
 def env_report(report: dict[str, Any], i: int) -> dict[str, Any]:
     """The report of env ``i`` of a batch report, with Python scalars where the scalar shield has them."""
-    out: dict[str, Any] = {}
+    out = Report()
     for key, v in report.items():
         if not isinstance(v, np.ndarray):
             out[key] = v

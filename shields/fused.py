@@ -56,42 +56,55 @@ def _fused_kernel(
         y = [f"y{i}" for i in range(n)] if k is None else [f"y{i} + {shift} * {k}{i}" for i in range(n)]
         return f"f({', '.join(y + ['v'])})"
 
-    one = [  # one env, row b of X: writes HX[b], HN[b] and returns (v, ok, code, slack)
-        "def one(X, b, a, P, HX, HN):",
+    one = [  # one env, row b of X: writes HX[r], HN[r] and returns (v, ok, code, slack)
+        "def one(X, b, a, P, HX, HN, r):",
         "    lo, hi, ce, h = P[0], P[1], P[2], P[3]",  # (one array of the scalars: a cheaper call)
         "    steps = int(P[4])",
         "    h2 = h / 2",
         "    h6 = h / 6",
         *(f"    x{i} = X[b, {i}]" for i in range(n)),
         f"    {names('g', nb)} = bar({xs})",
-        *(f"    HX[b, {j}] = g{j}" for j in range(nb)),
+        *(f"    HX[r, {j}] = g{j}" for j in range(nb)),
         f"    aa, bb = row({xs})",
         "    v, ok, code, slack = interval(a, aa, bb + ce, lo, hi)",
         "    if not math.isfinite(v):",  # (infinite bounds): the bounded agent action
         "        v, ok, code = min(max(a, lo), hi), False, code + 6",
         *_prediction_lines(n, call, transition),
         f"    {names('p', nb)} = bar({ys})",
-        *(f"    HN[b, {j}] = p{j}" for j in range(nb)),
+        *(f"    HN[r, {j}] = p{j}" for j in range(nb)),
         f"    if ok and ({' or '.join(f'p{j} < 0.0' for j in range(nb))}):",
         "        ok, code = False, code + 3",
         "    return v, ok, code, slack",
     ]
+
+    def loop(name: str, barriers_out: str, at: str) -> list[str]:  # over the batch; the barriers into HX, HN
+        return [
+            f"def {name}(X, Ain, P, U, FEAS, CODE, SLACK, {barriers_out}, NORM, HIT):",
+            "    hits, bad = 0, 0",
+            "    for b in range(X.shape[0]):",
+            f"        v, ok, code, slack = one(X, b, Ain[b, 0], P, {at})",
+            "        U[b, 0], FEAS[b], CODE[b], SLACK[b] = v, ok, code, slack",
+            "        d = v - Ain[b, 0]",
+            "        NORM[b] = abs(d)",
+            "        HIT[b] = abs(d) > P[5]",
+            "        hits += HIT[b]",
+            "        bad += not ok",
+            "    return hits, bad",
+        ]
+
     body = [
-        "def kernel(X, Ain, P, U, FEAS, CODE, SLACK, HX, HN, NORM, HIT):",
-        "    for b in range(X.shape[0]):",
-        "        v, ok, code, slack = one(X, b, Ain[b, 0], P, HX, HN)",
-        "        U[b, 0], FEAS[b], CODE[b], SLACK[b] = v, ok, code, slack",
-        "        d = v - Ain[b, 0]",
-        "        NORM[b] = abs(d)",
-        "        HIT[b] = abs(d) > P[5]",
+        *loop("kernel", "HX, HN", "HX, HN, b"),
+        # the brief report's: the barrier values of every env into one scratch H (2, nb), not returned
+        *loop("kernel_brief", "H", "H[0:1], H[1:2], 0"),
         "def kernel_one(X, a, P, H):",  # one env (X (1, n)): H (2, nb) the barriers now and next; no arrays out
-        "    v, ok, code, slack = one(X, 0, a, P, H[0:1], H[1:2])",
+        "    v, ok, code, slack = one(X, 0, a, P, H[0:1], H[1:2], 0)",
         "    d = v - a",
         "    return v, ok, code, slack, abs(d), abs(d) > P[5]",
     ]
     helpers = {"row": row, "bar": bar, "f": f, "interval": interval_projection_one}
     env = compile_kernel("\n".join(one), "one", **helpers)
-    return tuple(compile_kernel("\n".join(body), name, one=env) for name in ("kernel", "kernel_one"))
+    source = "\n".join(body)
+    return tuple(compile_kernel(source, name, one=env) for name in ("kernel", "kernel_one", "kernel_brief"))
 
 
 #: ``solver_status`` by the fused loop's code: the closed form's (0 kept, 1 projected, 2 infeasible), + 3 when
@@ -169,6 +182,8 @@ class FusedCertifier:
         #: the kernels' P: lo, hi, c_e, h_step, steps (a small integer, exact as a float), tol
         self._packed = np.array([lo, hi, c_e, h_step, steps, tol], dtype=np.float64)
         self._kernel: Any = None
+        #: the brief loop's barrier values, written and not read (its report has none)
+        self._scratch = np.empty((2, len(self._barriers)))
 
     def _build(self) -> Any:
         (A,), (b,) = self._rows
@@ -190,6 +205,15 @@ class FusedCertifier:
         self._kernels()[0](x, a, self._packed, u, feasible, code, slack, h, h_next, norm, hit)
         return u, feasible, FUSED_STATUS.take(code), slack, h, h_next, norm, hit
 
+    def certify_brief(self, a: Array, x: Array) -> tuple[Array, BoolArray, AnyArray, Array, Array, BoolArray, int, int]:
+        """:meth:`certify` without the barrier values (what a brief report holds), and the counts of the
+        interventions and of the infeasible envs: ``(u, feasible, status, slack, norm, hit, hits, bad)``."""
+        B = x.shape[0]
+        u, slack, norm = np.empty((B, 1)), np.empty(B), np.empty(B)
+        feasible, hit, code = np.empty(B, dtype=bool), np.empty(B, dtype=bool), np.empty(B, dtype=np.int8)
+        hits, bad = self._kernels()[2](x, a, self._packed, u, feasible, code, slack, self._scratch, norm, hit)
+        return u, feasible, FUSED_STATUS.take(code), slack, norm, hit, hits, bad
+
     def certify_one(self, a: float, x: Array) -> tuple[float, bool, str, float, Array, Array, float, bool]:
         """:meth:`certify` of one env, the agent action ``a`` and the state ``x`` (1, n), as Python scalars
         (and the barrier values now and next, (n_barriers,) each): the scalar shield's step."""
@@ -197,8 +221,8 @@ class FusedCertifier:
         v, ok, code, slack, norm, hit = self._kernels()[1](x, a, self._packed, H)
         return v, ok, FUSED_STATUS[code], slack, H[0], H[1], norm, hit
 
-    def _kernels(self) -> tuple[Any, Any]:
-        """The compiled loops (batch, one env), built on first use."""
+    def _kernels(self) -> tuple[Any, Any, Any]:
+        """The compiled loops (batch, one env, brief batch), built on first use."""
         if self._kernel is None:
             self._kernel = self._build()
         return self._kernel

@@ -498,12 +498,31 @@ OSQP_INFINITY = 1e30
 OSQP_REFUSED = "not solved (data non-finite or beyond 1e30, which OSQP refuses)"
 
 
-def _osqp_accepts(P: Array, q: Array, C: Array, lower: Array, upper: Array) -> bool:
-    """Whether OSQP takes the problem ``lower <= C z <= upper``: finite P, q and C, bounds not NaN, no lower
-    bound at or beyond :data:`OSQP_INFINITY` and no upper bound at or below its negative. (OSQP raises at
-    set-up on such data, and an update it refuses leaves the last problem's data in place.)"""
-    finite = np.isfinite(P).all() and np.isfinite(q).all() and np.isfinite(C).all()
-    return bool(finite and np.all(lower < OSQP_INFINITY) and np.all(upper > -OSQP_INFINITY))
+@numba.njit(cache=True)
+def _osqp_data(P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, Array, Array, bool]:
+    """OSQP's form ``lower <= C z <= upper`` of ``A z >= b``, ``lo <= z <= hi``: ``C = [A; I]`` as its
+    entries column by column (every entry stored: the pattern of :meth:`OSQPSolver._dense_csc`), the bounds
+    clipped to :data:`OSQP_INFINITY` (as OSQP's interface clips them), and whether OSQP takes the problem:
+    finite P, q and A, bounds not NaN, no lower bound at or beyond OSQP's infinity and no upper bound at or
+    below its negative. (OSQP raises at set-up on such data, and an update it refuses leaves the last
+    problem's data in place.) One loop, for the solve of every step."""
+    k, n = A.shape
+    rows = k + n
+    Cx, lower, upper = np.zeros(n * rows), np.empty(rows), np.empty(rows)
+    ok = True
+    for j in range(n):
+        for i in range(k):
+            Cx[j * rows + i] = A[i, j]
+            ok = ok and math.isfinite(A[i, j])
+        Cx[j * rows + k + j] = 1.0
+        ok = ok and math.isfinite(q[j])
+        for i in range(n):
+            ok = ok and math.isfinite(P[i, j])
+    for i in range(rows):
+        low, up = (b[i], math.inf) if i < k else (lo[i - k], hi[i - k])
+        ok = ok and low < OSQP_INFINITY and up > -OSQP_INFINITY  # (False for NaN as well)
+        lower[i], upper[i] = max(low, -OSQP_INFINITY), min(up, OSQP_INFINITY)
+    return Cx, lower, upper, ok
 
 
 class OSQPSolver(Solver):
@@ -538,7 +557,7 @@ class OSQPSolver(Solver):
         )
         self.setup_every_step = setup_every_step
         self._work: dict[tuple[int, int], Any] = {}  # (OSQP workspaces)
-        self._P: dict[tuple[int, int], Array] = {}
+        self._P: dict[tuple[int, int], bytes] = {}  # (the bytes of each workspace's P)
         self.setups = 0
 
     def __getstate__(self) -> dict[str, Any]:
@@ -575,41 +594,73 @@ class OSQPSolver(Solver):
     def _solve_qp(self, P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, str, bool, int]:
         n = q.size
         k = A.shape[0]
-        C = np.concatenate([A, np.eye(n)], axis=0)
-        lower = np.concatenate([b, lo])
-        upper = np.concatenate([np.full(k, np.inf), hi])
-        if not _osqp_accepts(P, q, C, lower, upper):  # (a diverged state): OSQP would raise, or keep the last data
+        Cx, lower, upper, accepted = _osqp_data(_f64(P), _f64(q), _f64(A), _f64(b), _f64(lo), _f64(hi))
+        if not accepted:  # (a diverged state): OSQP would raise, or keep the last data
             return np.clip(np.zeros(n), lo, hi), OSQP_REFUSED, False, 0
         key = (n, k)
         work = None if self.setup_every_step else self._work.get(key)
+        P_bytes = P.tobytes()  # (what tells a new P: a comparison of arrays costs more than the solve's update)
         if work is None:
             work = self._osqp.OSQP()
+            C = Cx.reshape(n, k + n).T
             work.setup(self._upper_csc(P), q, self._dense_csc(C), lower, upper, **self.settings)
             self._work[key] = work
-            self._P[key] = P.copy()
+            self._P[key] = P_bytes
             self.setups += 1
-        elif np.array_equal(P, self._P[key]):
-            work.update(q=q, l=lower, u=upper, Ax=C.T.reshape(-1))
+            z, status, code, iters = self._solve(work)
         else:
-            self._P[key] = P.copy()
-            work.update(q=q, l=lower, u=upper, Ax=C.T.reshape(-1), Px=self._upper_csc(P).data)
-        res = work.solve(raise_error=False)
-        status = str(res.info.status)
-        z = np.asarray(res.x, dtype=np.float64)
+            Px = None
+            if P_bytes != self._P[key]:
+                self._P[key] = P_bytes
+                Px = self._upper_csc(P).data
+            z, status, code, iters = self._update_and_solve(work, q, lower, upper, Cx, Px)
         S = self._osqp.SolverStatus
-        if res.info.status_val in (int(S.OSQP_PRIMAL_INFEASIBLE), int(S.OSQP_PRIMAL_INFEASIBLE_INACCURATE)):
-            return np.clip(np.nan_to_num(z), lo, hi), status, False, int(res.info.iter)
+        if code in (int(S.OSQP_PRIMAL_INFEASIBLE), int(S.OSQP_PRIMAL_INFEASIBLE_INACCURATE)):
+            return np.clip(np.nan_to_num(z), lo, hi), status, False, iters
         if not np.all(np.isfinite(z)):
-            return np.clip(np.zeros(n), lo, hi), status, False, int(res.info.iter)
+            return np.clip(np.zeros(n), lo, hi), status, False, iters
         # OSQP stops at tolerances on its residuals: with nearly parallel rows that leaves the action
         # up to 1e-5 off the optimum (its polish included), and an inaccurate or unfinished solve
         # further. The exact dual active-set solve (a few microseconds) finishes it.
         z_ex, st, ok, _ = solve_exact(P, q, A, b, lo, hi)
         if ok:
             z = z_ex
-            if res.info.status_val != int(S.OSQP_SOLVED):
+            if code != int(S.OSQP_SOLVED):
                 status = f"{status}; {st}"
-        return z, status, _feasible(z, A, b, lo, hi), int(res.info.iter)
+        return z, status, _feasible(z, A, b, lo, hi), iters
+
+    @staticmethod
+    def _compiled(work: Any) -> Any:
+        """OSQP's compiled solver under its Python interface (``OSQP._solver``, osqp >= 1.0), or None."""
+        ext = getattr(work, "_solver", None)
+        return ext if hasattr(ext, "update_data_vec") and hasattr(ext, "solution") else None
+
+    def _solve(self, work: Any) -> tuple[Array, str, int, int]:
+        """Solve the workspace's problem as it stands: ``(x, status, status code, iterations)``."""
+        ext = self._compiled(work)
+        if ext is None:
+            res = work.solve(raise_error=False)
+            return np.array(res.x, dtype=np.float64), str(res.info.status), int(res.info.status_val), int(res.info.iter)
+        ext.solve()
+        info = ext.info
+        return np.array(ext.solution.x, dtype=np.float64), str(info.status), int(info.status_val), int(info.iter)
+
+    def _update_and_solve(
+        self, work: Any, q: Array, lower: Array, upper: Array, Ax: Array, Px: Array | None
+    ) -> tuple[Array, str, int, int]:
+        """Give the workspace new data (``Px`` None: P unchanged) and solve it (see :meth:`_solve`).
+
+        Through OSQP's compiled solver where :meth:`_compiled` finds it: the Python interface's ``update`` and
+        ``solve`` cost about 13 us more per problem on 2 cores (twice OSQP's solve of a shield's problem) for
+        what a shield does not use (a cache for derivatives, a namespace of the info). Its one step on the
+        data, the bounds clipped to OSQP's infinity, :func:`_osqp_data` has done."""
+        ext = self._compiled(work)
+        if ext is None:
+            work.update(q=q, l=lower, u=upper, Ax=Ax, **({} if Px is None else {"Px": Px}))
+        else:
+            ext.update_data_vec(q=q, l=lower, u=upper)
+            ext.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
+        return self._solve(work)
 
 
 class HildrethSolver(Solver):

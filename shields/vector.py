@@ -89,7 +89,7 @@ class VectorShield(VectorWrapper):
             x = x[rows]
             actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)[rows]
         if brief and self._timeless is not None:  # (the compiled loop at every time: no times to read)
-            u, report = self._timeless(actions, x)
+            u, report, hits, n_bad = self._timeless(actions, x)
         else:
             t = self.base.t if rows is None else self.base.t[rows]
             kw: dict[str, Any] = {"brief": brief}
@@ -97,8 +97,9 @@ class VectorShield(VectorWrapper):
                 pending = self.shield.pending_batch(self.base)
                 kw["pending"] = pending if rows is None else pending[rows]
             u, report = self.shield.certify_batch(actions, x, t, **kw)
-        self.total_interventions += int(np.count_nonzero(report["intervened"]))
-        n_bad = len(u) - int(np.count_nonzero(report["feasible"]))
+            hits = int(np.count_nonzero(report["intervened"]))
+            n_bad = len(u) - int(np.count_nonzero(report["feasible"]))
+        self.total_interventions += hits
         if n_bad:
             self.total_infeasible += n_bad
             self._infeasible(report, rows)

@@ -108,10 +108,12 @@ def test_the_brief_report_is_the_full_reports_keys(pair, seed: int, B: int) -> N
             assert _same(brief[key], full[key]), key
     # the vector shield's call, without the times: the same report as the fused loop's with them
     ub, brief = fused.certify_batch(a, x, np.zeros(B), brief=True)
-    ut, timeless = fused.certifier.certify_brief(a, x)
+    ut, timeless, hits, bad = fused.certifier.certify_brief(a, x)
     assert _same(ut, ub) and list(timeless) == list(BRIEF_KEYS)
     for key in BRIEF_KEYS:
         assert _same(timeless[key], brief[key]), key
+    assert (hits, bad) == (np.count_nonzero(brief["intervened"]), np.count_nonzero(~brief["feasible"]))
+    assert type(hits) is int and type(bad) is int
 
 
 def test_a_brief_report_without_times_needs_a_shield_that_acts_at_every_time() -> None:

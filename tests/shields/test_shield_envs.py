@@ -311,6 +311,40 @@ def test_a_deep_copy_of_a_shielded_env_goes_on_as_the_original(solver: str) -> N
         assert a[4]["shield"]["feasible"] == b[4]["shield"]["feasible"]
 
 
+
+@pytest.mark.parametrize("solver", ["osqp", "explicit", "backup"])
+def test_a_report_deep_copies_as_copy_deepcopy_does(solver: str) -> None:
+    """SB3's DummyVecEnv deep-copies every info at every step: a shield's report (``shields.Report``) copies
+    its arrays (new arrays, the same bits and dtypes), shares its immutable scalars, copies an array met
+    twice once and deep-copies any other value, as ``copy.deepcopy`` of a plain dict does; it pickles."""
+    import copy
+    import pickle
+
+    from shields import BackupShield
+    from shields.certifier import Report
+
+    plant = gym.make(RWP, initial_state="random")
+    env = BackupShield(plant) if solver == "backup" else ECBFShield(plant, gains=[2000, 100], solver=solver)
+    env.reset(seed=1)
+    for _ in range(30):
+        report = env.step(np.array([1.0]))[4]["shield"]
+        twin, plain = copy.deepcopy(report), copy.deepcopy(dict(report))
+        assert type(twin) is Report and list(twin) == list(plain)
+        for key, v in report.items():
+            if isinstance(v, np.ndarray):
+                assert twin[key] is not v and twin[key].dtype == v.dtype and twin[key].tobytes() == v.tobytes()
+            else:
+                assert twin[key] == plain[key] and type(twin[key]) is type(plain[key])
+        assert pickle.loads(pickle.dumps(report)) == report
+    shared = np.ones(2)
+    odd = Report(x=shared, y=shared, z=[np.zeros(1)], w=np.array(["a"], dtype=object))
+    twin = copy.deepcopy(odd)
+    assert twin["x"] is twin["y"] and twin["x"] is not shared
+    assert twin["z"][0] is not odd["z"][0] and twin["w"] is not odd["w"]
+    twin["x"][0] = 5.0
+    assert shared[0] == 1.0
+
+
 SPEC_CASES: list[Callable[[], gym.Env]] = [
     lambda: CBFShield(gym.make(ACC), gamma=2.0, margin=0.5),
     lambda: ECBFShield(gym.make(FURUTA, initial_state="random"), gains=[1100, 50], solver="explicit"),

@@ -243,3 +243,20 @@ def test_a_row_that_is_not_finite_is_never_certified(p, name: str, data) -> None
         assert not sol.feasible, sol
     batch = make_solver(name).project_batch(u_ref[None], A[None], b[None], lo, hi)
     assert np.isfinite(batch[0]).all() and batch[1][0] == sol.feasible
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(problems(), min_size=2, max_size=6))
+def test_osqp_through_its_compiled_solver_is_its_python_interface(ps) -> None:
+    """The OSQP solver updates and solves through OSQP's compiled solver (``OSQP._solver``) and falls back to
+    the Python interface without it: over a sequence of problems on the warm workspaces, both give the same
+    actions bit for bit, the same statuses and iteration counts."""
+    direct, interface = OSQPSolver(), OSQPSolver()
+    interface._compiled = lambda work: None  # type: ignore[method-assign]
+    one_row = [(np.zeros(1), np.ones((1, 1)), np.array([c]), -np.ones(1), np.ones(1)) for c in (0.5, 0.7)]
+    for u, A, b, lo, hi in one_row + ps:  # (the first two need the solver: a setup, then an update)
+        one, two = direct.project(u, A, b, lo, hi), interface.project(u, A, b, lo, hi)
+        assert one.u.tobytes() == two.u.tobytes(), (one.u, two.u)
+        assert (one.status, one.feasible, one.iterations) == (two.status, two.feasible, two.iterations)
+    assert direct.setups == interface.setups >= 1
+    assert all(direct._compiled(w) is not None for w in direct._work.values())  # (the direct path was taken)
