@@ -7,9 +7,13 @@
    itself (what a shield of one-step rows into that set would allow).
 2. The thesis experiments of ``configs/thesis`` that have a shield, under
    nominal dynamics, run with the thesis's shield and again with the backup
-   shield in its place (same law, same activation time): peak of the limited
-   quantity over its bound, tracking RMSE (and its ratio to the thesis
-   shield's), the intervention rate and the mean correction of the shield.
+   shield in its place (same law, same activation time), and with both: the
+   thesis shield in front of the backup shield (the agent's action goes through
+   the thesis shield, its output through the backup shield, whose guarantee
+   holds: it acts last): peak of the limited quantity over its bound, tracking
+   RMSE (and its ratio to the thesis shield's), the intervention rate and the
+   mean correction of the shield that takes the agent's action (in the stacked
+   row also the backup shield's intervention rate).
 
     python benchmarks/backup_permissiveness.py [--samples 20000] [--plants ID ...] [--only NAME ...] [--quick]
         [--no-fractions] [--no-experiments]
@@ -30,6 +34,7 @@ import safe_envs  # noqa: F401
 from safe_envs.maglev import state_from_outputs
 from safe_envs.registration import ENVS
 from shields import BackupShield
+from training.builders import experiment_env, make_shield
 from training.commands.reproduce import run_experiment
 from training.configs import load_experiments, shipped_configs
 
@@ -104,7 +109,11 @@ def thesis_rows(only: list[str] | None, quick: bool) -> None:
     for e in exps:
         backup = {"type": "backup", "active_after": float(e.shield.get("active_after", 0.0))}
         thesis, ours = (run_experiment(x, quick=quick) for x in (e, dataclasses.replace(e, shield=backup)))
-        for label, r in (("thesis " + e.shield["type"].upper(), thesis), ("backup", ours)):
+        behind = experiment_env(dataclasses.replace(e, shield=backup))  # the plant behind the backup shield
+        both = run_experiment(e, quick=quick, env=make_shield(e.shield, behind))
+        name = "thesis " + e.shield["type"].upper()
+        last = f"{name}, then backup (backup: {behind.total_interventions / len(both.t):.3f})"
+        for label, r in ((name, thesis), ("backup", ours), (last, both)):
             ratio = r.tracking_rmse / thesis.tracking_rmse
             print(
                 f"| {e.name} | {label} | {r.outcome} | {r.peak_ratio:.6f} | {r.tracking_rmse:.4g} | {ratio:.3f} | "

@@ -110,3 +110,24 @@ def test_every_panel_names_its_quantity_with_units_and_draws_the_bounds(name: st
     assert {b.name for b in env.barriers} <= {line.get_label() for line in axes[2].get_lines()}
     if exp.evaluate_after > 0:
         assert any("shield on" in line.get_label() for line in axes[0].get_lines())
+
+
+def test_a_thesis_shield_in_front_of_the_backup_shield_runs_as_the_thesis_shield() -> None:
+    """``run_experiment(exp, env=...)`` runs the experiment on another env: here the Furuta SMCBF experiment with
+    the SMCBF in front of the backup-set shield (the backup shield acts last, so its guarantee holds). Under
+    the nominal law the backup shield never acts: the run is the thesis shield's, step for step."""
+    import dataclasses
+
+    import numpy as np
+
+    from training.builders import experiment_env, make_shield
+
+    exp = EXPERIMENTS["furuta-smcbf-nominal"]
+    behind = experiment_env(dataclasses.replace(exp, shield={"type": "backup"}))
+    both = run_experiment(exp, quick=True, env=make_shield(exp.shield, behind))
+    alone = run_experiment(exp, quick=True)
+    assert behind.total_interventions == 0 and behind.total_infeasible == 0
+    assert both.outcome == alone.outcome == "held"
+    np.testing.assert_array_equal(both.u, alone.u)
+    np.testing.assert_array_equal(both.h, alone.h)
+    assert both.tracking_rmse == alone.tracking_rmse

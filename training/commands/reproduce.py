@@ -83,9 +83,11 @@ class Result:
         return self.status != "NO"
 
 
-def run_experiment(exp: Experiment, quick: bool = False) -> Result:
-    """Run one experiment (its quick horizon with ``quick``) and judge the outcome."""
-    env = experiment_env(exp)
+def run_experiment(exp: Experiment, quick: bool = False, env: gym.Env | None = None) -> Result:
+    """Run one experiment (its quick horizon with ``quick``) and judge the outcome; ``env``: run it on this env
+    instead of the experiment's own (:func:`training.builders.experiment_env`), e.g. its plant behind
+    another shield or behind two."""
+    env = experiment_env(exp) if env is None else env
     base = plant_of(env)
     actor = policy_actor(*make_policy(exp.policy, env))
     horizon = exp.quick_horizon if (quick and exp.quick_horizon) else exp.horizon
