@@ -311,7 +311,6 @@ def test_a_deep_copy_of_a_shielded_env_goes_on_as_the_original(solver: str) -> N
         assert a[4]["shield"]["feasible"] == b[4]["shield"]["feasible"]
 
 
-
 @pytest.mark.parametrize("solver", ["osqp", "explicit", "backup"])
 def test_a_report_deep_copies_as_copy_deepcopy_does(solver: str) -> None:
     """SB3's DummyVecEnv deep-copies every info at every step: a shield's report (``shields.Report``) copies
