@@ -22,7 +22,8 @@ When rows and bounds cannot all hold, the shield returns the bounded action that
 (:class:`ShieldInfeasibleWarning`); with ``on_infeasible="raise"`` it raises
 :class:`ShieldInfeasibleError` instead. It never returns NaN.
 
-Each step adds ``info["shield"]``:
+Each step adds ``info["shield"]``, a :class:`shields.certifier.Report` (a dict whose deep copy, which
+Stable-Baselines3's ``DummyVecEnv`` makes of every info, is cheap):
 
 =================  ==========================================================
 ``action_in``      the action received (agent's units)
