@@ -80,7 +80,7 @@ from safe_envs.barrier import Barrier
 from safe_envs.errors import ParameterError, float_array, is_integer, is_real, unknown_names
 from safe_envs.kernels import batch_function
 from safe_envs.model import ControlAffineModel, ParametricDynamics, state_rows, zoh
-from safe_envs.types import AnyArray, Array, BoolArray, IntArray
+from safe_envs.types import Array, BoolArray, IntArray
 from safe_envs.vector import barrier_values_batch, check_actions
 from shields.certifier import (
     activity,
@@ -101,6 +101,19 @@ logger = logging.getLogger("shields")
 
 #: ``solver_status`` of an env whose agent action passed the rollout
 CERTIFIED = "agent's action certified"
+#: ``solver_status`` by code (the batch keeps codes and builds the texts once, by ``take``: assigning texts
+#: into an array of objects costs more than a rollout's check on a batch of a thousand envs)
+STATUS = np.array(
+    [
+        CERTIFIED,
+        "inactive",
+        "backup action",
+        "not certified: outside the certified set; backup action",
+        "blended toward the backup action",
+    ],
+    dtype=object,
+)
+_CERTIFIED, _INACTIVE, _BACKUP, _OUTSIDE, _BLENDED = range(len(STATUS))
 
 #: the keys ``info["shield"]`` of a backup shield adds to the other shields' keys
 BACKUP_INFO_KEYS = ("blend", "backup_active", "certified_margin")
@@ -459,16 +472,17 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         feasible = np.ones(B, dtype=bool)
         if every:  # (no gathers)
             ok, worst = self.check(x, a_in, pending)
-            status = np.full(B, CERTIFIED, dtype=object)
+            code = np.full(B, _CERTIFIED, dtype=np.int8)
             bad = np.flatnonzero(~ok)
         else:
-            worst, status = np.full(B, np.inf), np.full(B, "inactive", dtype=object)
+            worst, code = np.full(B, np.inf), np.full(B, _INACTIVE, dtype=np.int8)
             on = np.flatnonzero(active)
             ok, worst[on] = self.check(x[on], a_in[on], None if pending is None else pending[on])
-            status[on] = CERTIFIED
+            code[on] = _CERTIFIED
             bad = on[~ok]
         if bad.size:
-            self._blend(a_in, x, pending, bad, u, lam, feasible, worst, status)
+            self._blend(a_in, x, pending, bad, u, lam, feasible, worst, code)
+        status = STATUS.take(code)
         corr = u - a
         norm, hit = correction_norms(corr), intervened(corr, self.round_off)
         slack = np.where(feasible, 0.0, np.maximum(-worst, 0.0))
@@ -502,15 +516,16 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         lam: Array,
         feasible: BoolArray,
         worst: Array,
-        status: AnyArray,
+        code: npt.NDArray[np.int8],
     ) -> None:
-        """For the envs ``rows`` whose agent action failed: the smallest blend toward the backup that passes."""
+        """For the envs ``rows`` whose agent action failed: the smallest blend toward the backup that passes
+        (``code``: their :data:`STATUS` codes)."""
         xb = x[rows]
         pre = None if pending is None else pending[rows]
         ub = self.backup_action(xb)
         ok_b, w_b = self.check(xb, ub, pre, strict=False)
         u[rows], lam[rows], feasible[rows], worst[rows] = ub, 1.0, ok_b, w_b
-        status[rows] = np.where(ok_b, "backup action", "not certified: outside the certified set; backup action")
+        code[rows] = np.where(ok_b, _BACKUP, _OUTSIDE)
         live = np.flatnonzero(ok_b)
         if not live.size or not self.blend_iterations:
             return
@@ -522,7 +537,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
             self.blend_iterations, self.per_input, self.low, self.high, best_w,
         )  # fmt: skip
         u[idx], lam[idx], worst[idx] = u_l, lam_l, best_w - self.margin
-        status[idx[lam_l < 1.0]] = "blended toward the backup action"
+        code[idx[lam_l < 1.0]] = _BLENDED
 
     def _rollout_args(self, tol: float) -> tuple[float, int, int, float, float]:
         """(RK4 step, substeps, horizon periods, barrier threshold, backup-set threshold) of a rollout."""
