@@ -146,6 +146,19 @@ def rk4_transition(model: ControlAffineModel, h: float, steps: int) -> tuple[tup
     return tuple(tuple(float(v) for v in (*Phi[i], Gamma[i], c[i])) for i in range(n))
 
 
+def _outputs(B: int) -> tuple[Array, Array, Array, BoolArray, BoolArray, Any]:
+    """The batch loops' outputs for B envs: ``u`` (B, 1), ``slack``, ``norm``, ``feasible``, ``hit`` and the
+    status ``code`` (separate arrays: views of one cost more in the loops' calls)."""
+    return (
+        np.empty((B, 1)),
+        np.empty(B),
+        np.empty(B),
+        np.empty(B, dtype=bool),
+        np.empty(B, dtype=bool),
+        np.empty(B, dtype=np.int8),
+    )
+
+
 class FusedCertifier:
     """``certify(a, x) -> (u, feasible, status, slack, h, h_next, norm, hit)`` for B envs, compiled on first use.
 
@@ -199,8 +212,7 @@ class FusedCertifier:
         """The certified actions (B, 1) of the actions ``a`` (B, 1) and their report: ``(u, feasible, status,
         slack, h, h_next, norm, hit)``."""
         B, nb = x.shape[0], len(self._barriers)
-        u, slack, norm = np.empty((B, 1)), np.empty(B), np.empty(B)  # (separate arrays: views cost more)
-        feasible, hit, code = np.empty(B, dtype=bool), np.empty(B, dtype=bool), np.empty(B, dtype=np.int8)
+        u, slack, norm, feasible, hit, code = _outputs(B)
         h, h_next = np.empty((B, nb)), np.empty((B, nb))
         self._kernels()[0](x, a, self._packed, u, feasible, code, slack, h, h_next, norm, hit)
         return u, feasible, FUSED_STATUS.take(code), slack, h, h_next, norm, hit
@@ -208,9 +220,7 @@ class FusedCertifier:
     def certify_brief(self, a: Array, x: Array) -> tuple[Array, BoolArray, AnyArray, Array, Array, BoolArray, int, int]:
         """:meth:`certify` without the barrier values (what a brief report holds), and the counts of the
         interventions and of the infeasible envs: ``(u, feasible, status, slack, norm, hit, hits, bad)``."""
-        B = x.shape[0]
-        u, slack, norm = np.empty((B, 1)), np.empty(B), np.empty(B)
-        feasible, hit, code = np.empty(B, dtype=bool), np.empty(B, dtype=bool), np.empty(B, dtype=np.int8)
+        u, slack, norm, feasible, hit, code = _outputs(x.shape[0])
         hits, bad = self._kernels()[2](x, a, self._packed, u, feasible, code, slack, self._scratch, norm, hit)
         return u, feasible, FUSED_STATUS.take(code), slack, norm, hit, hits, bad
 

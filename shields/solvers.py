@@ -607,7 +607,7 @@ class OSQPSolver(Solver):
             self._work[key] = work
             self._P[key] = P_bytes
             self.setups += 1
-            z, status, code, iters = self._solve(work)
+            z, status, code, iters = self._solve(work, self._compiled(work))
         else:
             Px = None
             if P_bytes != self._P[key]:
@@ -635,15 +635,17 @@ class OSQPSolver(Solver):
         ext = getattr(work, "_solver", None)
         return ext if hasattr(ext, "update_data_vec") and hasattr(ext, "solution") else None
 
-    def _solve(self, work: Any) -> tuple[Array, str, int, int]:
-        """Solve the workspace's problem as it stands: ``(x, status, status code, iterations)``."""
-        ext = self._compiled(work)
+    @staticmethod
+    def _solve(work: Any, ext: Any) -> tuple[Array, str, int, int]:
+        """Solve the workspace's problem as it stands, through its compiled solver ``ext`` (None: the Python
+        interface): ``(x, status, status code, iterations)``."""
         if ext is None:
             res = work.solve(raise_error=False)
-            return np.array(res.x, dtype=np.float64), str(res.info.status), int(res.info.status_val), int(res.info.iter)
-        ext.solve()
-        info = ext.info
-        return np.array(ext.solution.x, dtype=np.float64), str(info.status), int(info.status_val), int(info.iter)
+            x, info = res.x, res.info
+        else:
+            ext.solve()
+            x, info = ext.solution.x, ext.info
+        return np.array(x, dtype=np.float64), str(info.status), int(info.status_val), int(info.iter)
 
     def _update_and_solve(
         self, work: Any, q: Array, lower: Array, upper: Array, Ax: Array, Px: Array | None
@@ -660,7 +662,7 @@ class OSQPSolver(Solver):
         else:
             ext.update_data_vec(q=q, l=lower, u=upper)
             ext.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
-        return self._solve(work)
+        return self._solve(work, ext)
 
 
 class HildrethSolver(Solver):
