@@ -13,7 +13,10 @@
    holds: it acts last): peak of the limited quantity over its bound, tracking
    RMSE (and its ratio to the thesis shield's), the intervention rate and the
    mean correction of the shield that takes the agent's action (in the stacked
-   row also the backup shield's intervention rate).
+   row also the backup shield's intervention rate). In place of a robust thesis
+   shield (SMCBF, RECBF: built to keep a margin from the bound) the backup
+   shield runs a second time with a margin of its own: the limited quantity kept
+   within ``SPARE`` (95 %) of its bound.
 
     python benchmarks/backup_permissiveness.py [--samples 20000] [--plants ID ...] [--only NAME ...] [--quick]
         [--no-fractions] [--no-experiments]
@@ -51,6 +54,17 @@ def backup_plants() -> tuple[str, ...]:
 
 
 PLANTS = backup_plants()
+ROBUST_THESIS_SHIELDS = ("smcbf", "recbf")
+SPARE = 0.95  # in place of a robust thesis shield, the backup shield keeps |q| <= SPARE q_max
+
+
+def spare_margin(env_id: str, spare: float = SPARE) -> float:
+    """The backup shield's ``margin`` (units of h) that keeps ``|q| <= spare q_max`` for the env's one quadratic
+    barrier ``q_max^2 - q^2``: ``h(0) (1 - spare^2)``."""
+    env = gym.make(env_id).unwrapped
+    if len(env.barriers) != 1 or "limit" not in env.barriers[0].name:
+        raise ValueError(f"{env_id}: spare_margin needs one quadratic limit barrier, got {env.barriers}")
+    return float(env.barriers[0].value(np.zeros(len(env.model.states)))) * (1.0 - spare**2)
 
 
 def safe_states(env_id: str, count: int, rng: np.random.Generator) -> np.ndarray:
@@ -113,7 +127,11 @@ def thesis_rows(only: list[str] | None, quick: bool) -> None:
         both = run_experiment(e, quick=quick, env=make_shield(e.shield, behind))
         name = "thesis " + e.shield["type"].upper()
         last = f"{name}, then backup (backup: {behind.total_interventions / len(both.t):.3f})"
-        for label, r in ((name, thesis), ("backup", ours), (last, both)):
+        rows = [(name, thesis), ("backup", ours), (last, both)]
+        if e.shield["type"] in ROBUST_THESIS_SHIELDS:
+            spare = dataclasses.replace(e, shield={**backup, "margin": spare_margin(e.env_id)})
+            rows.append((f"backup, margin: peak <= {SPARE:g}", run_experiment(spare, quick=quick)))
+        for label, r in rows:
             ratio = r.tracking_rmse / thesis.tracking_rmse
             print(
                 f"| {e.name} | {label} | {r.outcome} | {r.peak_ratio:.6f} | {r.tracking_rmse:.4g} | {ratio:.3f} | "

@@ -131,3 +131,19 @@ def test_a_thesis_shield_in_front_of_the_backup_shield_runs_as_the_thesis_shield
     np.testing.assert_array_equal(both.u, alone.u)
     np.testing.assert_array_equal(both.h, alone.h)
     assert both.tracking_rmse == alone.tracking_rmse
+
+
+def test_the_backup_shield_with_a_margin_in_place_of_the_smcbf_tracks_within_ten_percent() -> None:
+    """In place of the Furuta's robust thesis shield (SMCBF, which keeps its peak at 0.86 of the bound), the
+    backup-set shield with a margin that keeps ``|theta_1| <= 0.95 theta_1,max`` holds that peak and tracks
+    within 10 % of the SMCBF's row; without the margin it acts only at the bound and tracks as the LQR does
+    (about 1.1x: the issue's 10 % is not met by the shield alone, docs/shields.md)."""
+    import dataclasses
+
+    exp = EXPERIMENTS["furuta-smcbf-nominal"]
+    theta_max = gym.make(exp.env_id).unwrapped.nominal_params.theta1_max
+    spare = {"type": "backup", "margin": theta_max**2 * (1.0 - 0.95**2)}  # h = theta_max^2 - theta_1^2 (rad^2)
+    thesis = run_experiment(exp, quick=True)
+    ours = run_experiment(dataclasses.replace(exp, shield=spare), quick=True)
+    assert ours.outcome == "held" and ours.peak_ratio <= 0.95 + 1e-9
+    assert ours.tracking_rmse <= 1.10 * thesis.tracking_rmse
