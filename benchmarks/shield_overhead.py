@@ -22,12 +22,13 @@ import numpy as np
 import safe_envs  # noqa: F401
 from shields import BackupShield, CBFShield, DCBFShield, ECBFShield, OSQPSolver, RECBFShield, SMCBFShield
 
-RWP, FUR, MAG, ACC, PED = (
+RWP, FUR, MAG, ACC, PED, DEL = (
     "safe_envs/ReactionWheelPendulum-v0",
     "safe_envs/FurutaPendulum-v0",
     "safe_envs/Maglev-v0",
     "safe_envs/AdaptiveCruise-v0",
     "safe_envs/AdaptiveCruisePedals-v0",
+    "safe_envs/CruiseDelay-v0",
 )
 MAG_GAINS = [[2000, 200], [2000, 200], [2000, 500]]
 BASE = {
@@ -36,12 +37,13 @@ BASE = {
     "Maglev": "Maglev-v0 (no shield)",
     "ACC": "AdaptiveCruise-v0 (no shield)",
     "Pedals": "AdaptiveCruisePedals-v0 (no shield)",
+    "Delay": "CruiseDelay-v0 (no shield)",
 }
 
 
 def configs() -> dict[str, Callable[[], gym.Env]]:
     c: dict[str, Callable[[], gym.Env]] = {"Pendulum-v1": lambda: gym.make("Pendulum-v1")}
-    for env_id in (RWP, FUR, MAG, ACC, PED):
+    for env_id in (RWP, FUR, MAG, ACC, PED, DEL):
         c[f"{env_id.split('/')[1]} (no shield)"] = lambda e=env_id: gym.make(e, initial_state="random")
     for solver in ("osqp", "hildreth", "explicit"):
         c[f"RWP CBF (6.14) {solver}"] = lambda s=solver: CBFShield(
@@ -70,7 +72,7 @@ def configs() -> dict[str, Callable[[], gym.Env]]:
         c[f"Maglev RECBF x3 {solver}"] = lambda s=solver: RECBFShield(
             gym.make(MAG, initial_state="random"), gains=MAG_GAINS, delta1_max=0.05, delta2_max=0.9, solver=s
         )
-    for name, env_id in (("RWP", RWP), ("Furuta", FUR), ("Maglev", MAG), ("ACC", ACC), ("Pedals", PED)):
+    for name, env_id in (("RWP", RWP), ("Furuta", FUR), ("Maglev", MAG), ("ACC", ACC), ("Pedals", PED), ("Delay", DEL)):
         c[f"{name} backup-set shield"] = lambda e=env_id: BackupShield(gym.make(e, initial_state="random"))
     return c
 

@@ -80,7 +80,7 @@ from safe_envs.barrier import Barrier
 from safe_envs.errors import ParameterError, float_array, is_integer, is_real, unknown_names
 from safe_envs.kernels import batch_function
 from safe_envs.model import ControlAffineModel, ParametricDynamics, state_rows, zoh
-from safe_envs.types import Array, BoolArray, IntArray
+from safe_envs.types import Array, BoolArray
 from safe_envs.vector import barrier_values_batch, check_actions
 from shields.certifier import (
     activity,
@@ -92,7 +92,7 @@ from shields.certifier import (
     round_off,
 )
 from shields.errors import ON_INFEASIBLE
-from shields.rollout import RolloutCheck
+from shields.rollout import CODE_BACKUP, CODE_BLENDED, CODE_CERTIFIED, CODE_INACTIVE, CODE_OUTSIDE, RolloutCheck
 from shields.wrapper import ShieldSteps, resolve_model
 
 __all__ = ["BackupShield", "BackupSet", "lqr_level_set", "BACKUP_INFO_KEYS"]
@@ -113,7 +113,7 @@ STATUS = np.array(
     ],
     dtype=object,
 )
-_CERTIFIED, _INACTIVE, _BACKUP, _OUTSIDE, _BLENDED = range(len(STATUS))
+assert (CODE_CERTIFIED, CODE_INACTIVE, CODE_BACKUP, CODE_OUTSIDE, CODE_BLENDED) == tuple(range(len(STATUS)))
 
 #: the keys ``info["shield"]`` of a backup shield adds to the other shields' keys
 BACKUP_INFO_KEYS = ("blend", "backup_active", "certified_margin")
@@ -467,21 +467,15 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         a = check_actions(actions, B, self.model.m)
         active, every = activity(t, B, self.active_after)
         a_in = np.clip(a, self.low, self.high)
-        u = a_in.copy()
-        lam = np.zeros(B)
-        feasible = np.ones(B, dtype=bool)
         if every:  # (no gathers)
-            ok, worst = self.check(x, a_in, pending)
-            code = np.full(B, _CERTIFIED, dtype=np.int8)
-            bad = np.flatnonzero(~ok)
+            u, lam, feasible, worst, code = self._decide(x, a_in, pending)
         else:
-            worst, code = np.full(B, np.inf), np.full(B, _INACTIVE, dtype=np.int8)
+            u, lam, feasible = a_in.copy(), np.zeros(B), np.ones(B, dtype=bool)
+            worst, code = np.full(B, np.inf), np.full(B, CODE_INACTIVE, dtype=np.int8)
             on = np.flatnonzero(active)
-            ok, worst[on] = self.check(x[on], a_in[on], None if pending is None else pending[on])
-            code[on] = _CERTIFIED
-            bad = on[~ok]
-        if bad.size:
-            self._blend(a_in, x, pending, bad, u, lam, feasible, worst, code)
+            u[on], lam[on], feasible[on], worst[on], code[on] = self._decide(
+                x[on], a_in[on], None if pending is None else pending[on]
+            )
         status = STATUS.take(code)
         corr = u - a
         norm, hit = correction_norms(corr), intervened(corr, self.round_off)
@@ -506,38 +500,16 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
             "certified_margin": worst,
         }
 
-    def _blend(
-        self,
-        a: Array,
-        x: Array,
-        pending: Array | None,
-        rows: IntArray,
-        u: Array,
-        lam: Array,
-        feasible: BoolArray,
-        worst: Array,
-        code: npt.NDArray[np.int8],
-    ) -> None:
-        """For the envs ``rows`` whose agent action failed: the smallest blend toward the backup that passes
-        (``code``: their :data:`STATUS` codes)."""
-        xb = x[rows]
-        pre = None if pending is None else pending[rows]
-        ub = self.backup_action(xb)
-        ok_b, w_b = self.check(xb, ub, pre, strict=False)
-        u[rows], lam[rows], feasible[rows], worst[rows] = ub, 1.0, ok_b, w_b
-        code[rows] = np.where(ok_b, _BACKUP, _OUTSIDE)
-        live = np.flatnonzero(ok_b)
-        if not live.size or not self.blend_iterations:
-            return
-        idx = rows[live]
-        best_w = w_b[live] + self.margin  # (the kernel's values are barrier values; check's are margins)
-        lam_l, u_l = self._rollout.blend(
-            np.ascontiguousarray(xb[live]), np.ascontiguousarray(a[idx]), np.ascontiguousarray(ub[live]), self._theta,
-            self._pending_or_none(None if pre is None else pre[live], live.size), *self._rollout_args(self.tolerance),
-            self.blend_iterations, self.per_input, self.low, self.high, best_w,
+    def _decide(
+        self, x: Array, a: Array, pending: Array | None
+    ) -> tuple[Array, Array, BoolArray, Array, npt.NDArray[np.int8]]:
+        """``(u, lam, feasible, worst, code)`` of the bounded agent actions ``a`` at the states ``x``
+        (:meth:`shields.rollout.RolloutCheck.decide`; ``code``: the :data:`STATUS` codes)."""
+        return self._rollout.decide(
+            x, a, self._theta, self._pending_or_none(pending, x.shape[0]), self.dt / self.substeps, self.substeps,
+            self.horizon_steps, self.margin, self.tolerance, self.blend_iterations, self.per_input, self.low,
+            self.high,
         )  # fmt: skip
-        u[idx], lam[idx], worst[idx] = u_l, lam_l, best_w - self.margin
-        code[idx[lam_l < 1.0]] = _BLENDED
 
     def _rollout_args(self, tol: float) -> tuple[float, int, int, float, float]:
         """(RK4 step, substeps, horizon periods, barrier threshold, backup-set threshold) of a rollout."""

@@ -15,8 +15,9 @@ The candidate passes when every sample after each period has every barrier
 :math:`h_i \\ge \\text{thr}_h` and the rollout ends in the backup set (NaN fails),
 at every vertex ``P[v]`` of a parameter box (the parameters are arguments of
 the dynamics; a failure at one vertex ends the check). ``worst[b]`` is the
-smallest barrier value met. The bisection of the blend factor runs in the same
-compiled code (:meth:`RolloutCheck.blend`). A batch of :data:`PARALLEL_ROWS` rows or more
+smallest barrier value met. The backup shield's whole decision (the agent's
+action, else the backup action and the bisection of the blend factor) runs in
+the same compiled code (:meth:`RolloutCheck.decide`). A batch of :data:`PARALLEL_ROWS` rows or more
 runs its rows on Numba's threads (``NUMBA_NUM_THREADS``, ``numba.set_num_threads``).
 """
 
@@ -34,7 +35,19 @@ import sympy as sp
 from safe_envs.kernels import compile_kernel, names, rk4_lines, row_function
 from safe_envs.types import Array
 
-__all__ = ["RolloutCheck", "PARALLEL_ROWS"]
+__all__ = [
+    "RolloutCheck",
+    "PARALLEL_ROWS",
+    "CODE_CERTIFIED",
+    "CODE_INACTIVE",
+    "CODE_BACKUP",
+    "CODE_OUTSIDE",
+    "CODE_BLENDED",
+]
+
+#: :meth:`RolloutCheck.decide`'s ``code`` of a row: the agent's action certified, the shield not active yet (set
+#: by the caller), the backup action, the backup action outside the certified set, a blend
+CODE_CERTIFIED, CODE_INACTIVE, CODE_BACKUP, CODE_OUTSIDE, CODE_BLENDED = range(5)
 
 #: batches of at least this many rows are checked on Numba's threads (each row's rollout is independent, so
 #: the results are the same bit for bit); smaller ones, where starting the threads costs more, in one loop
@@ -57,7 +70,7 @@ def _kernels(
     barriers: tuple[sp.Expr, ...],
     terminal: tuple[sp.Expr, ...],
 ) -> tuple[Any, ...]:
-    """The ``(check, blend)`` batch kernels and their parallel forms (``prange`` over the rows), each compiled
+    """The ``(check, decide)`` batch kernels and their parallel forms (``prange`` over the rows), each compiled
     on its first call (see :func:`rollout_check`)."""
     n, m, p = len(states), len(inputs), len(params)
     f = row_function(xdot, [*states, *inputs, *params])
@@ -133,53 +146,75 @@ def _kernels(
         "        ok[b], worst[b] = one(X[b], U[b], P, PRE[b], h, substeps, horizon, thr_h, thr_s)",
     ]
 
-    def mix(lam: str) -> str:  # input i of the blend (1 - lam) UA + lam UB, clipped to the bounds
-        return f"min(max((1.0 - {lam}) * UA[b, i] + {lam} * UB[b, i], low[i]), high[i])"
+    def mix(lam: str) -> str:  # input i of the blend (1 - lam) ua + lam ub, clipped to the bounds
+        return f"min(max((1.0 - {lam}) * ua[i] + {lam} * ub[i], low[i]), high[i])"
 
-    blend_kernel = [  # the bisection on lambda of BackupShield, one row after another
-        "def blend(X, UA, UB, P, PRE, h, substeps, horizon, thr_h, thr_s, iterations, per_input, low, high, lam, U,"
-        " worst):",
-        "    for b in prange(X.shape[0]):",
-        "        cand = np.empty(UA.shape[1])",
-        "        lo = 0.0",
-        "        hi = 1.0",
-        "        for it in range(iterations):",
-        "            mid = 0.5 * (lo + hi)",
-        "            for i in range(cand.shape[0]):",
+    blend_one = [  # the bisection on lambda of BackupShield for one row; u receives the accepted candidate
+        "def blend_one(x, ua, ub, P, pre, h, substeps, horizon, thr_h, thr_s, iterations, per_input, low, high,"
+        " best, u):",
+        "    cand = np.empty(ua.shape[0])",
+        "    lo = 0.0",
+        "    hi = 1.0",
+        "    for it in range(iterations):",
+        "        mid = 0.5 * (lo + hi)",
+        "        for i in range(cand.shape[0]):",
+        f"            cand[i] = {mix('mid')}",
+        "        good, w = one(x, cand, P, pre, h, substeps, horizon, thr_h, thr_s)",
+        "        if good:",
+        "            hi = mid",
+        "            best = w",
+        "        else:",
+        "            lo = mid",
+        "    for i in range(cand.shape[0]):",  # the accepted candidate (the backup action itself for 1)
+        f"        cand[i] = ub[i] if hi == 1.0 else {mix('hi')}",
+        "    top = 0.0",
+        "    for i in range(cand.shape[0]):",  # then each input's own factor, the others held
+        "        lo_i = 0.0",
+        "        hi_i = hi",
+        "        if per_input and hi > 0.0 and cand.shape[0] > 1:",
+        "            for it in range(iterations):",
+        "                mid = 0.5 * (lo_i + hi_i)",
+        "                keep = cand[i]",
         f"                cand[i] = {mix('mid')}",
-        "            good, w = one(X[b], cand, P, PRE[b], h, substeps, horizon, thr_h, thr_s)",
-        "            if good:",
-        "                hi = mid",
-        "                worst[b] = w",
-        "            else:",
-        "                lo = mid",
-        "        for i in range(cand.shape[0]):",  # the accepted candidate (the backup action itself for 1)
-        f"            cand[i] = UB[b, i] if hi == 1.0 else {mix('hi')}",
-        "        top = 0.0",
-        "        for i in range(cand.shape[0]):",  # then each input's own factor, the others held
-        "            lo_i = 0.0",
-        "            hi_i = hi",
-        "            if per_input and hi > 0.0 and cand.shape[0] > 1:",
-        "                for it in range(iterations):",
-        "                    mid = 0.5 * (lo_i + hi_i)",
-        "                    keep = cand[i]",
-        f"                    cand[i] = {mix('mid')}",
-        "                    good, w = one(X[b], cand, P, PRE[b], h, substeps, horizon, thr_h, thr_s)",
-        "                    if good:",
-        "                        hi_i = mid",
-        "                        worst[b] = w",
-        "                    else:",
-        "                        lo_i = mid",
-        "                        cand[i] = keep",
-        "            top = max(top, hi_i)",
-        "            U[b, i] = cand[i]",
-        "        lam[b] = top",
+        "                good, w = one(x, cand, P, pre, h, substeps, horizon, thr_h, thr_s)",
+        "                if good:",
+        "                    hi_i = mid",
+        "                    best = w",
+        "                else:",
+        "                    lo_i = mid",
+        "                    cand[i] = keep",
+        "        top = max(top, hi_i)",
+        "        u[i] = cand[i]",
+        "    return top, best",
+    ]
+    decide_kernel = [  # BackupShield's decision for each row: the agent's action, else the backup's blend
+        "def decide(X, A, P, PRE, h, substeps, horizon, margin, tol, iterations, per_input, low, high, U, lam,"
+        " feasible, worst, code):",
+        "    for b in prange(X.shape[0]):",
+        "        x = X[b]",
+        "        good, w = one(x, A[b], P, PRE[b], h, substeps, horizon, margin + tol, tol)",
+        "        if good:",
+        "            U[b, :] = A[b]",
+        "            lam[b], feasible[b], worst[b], code[b] = 0.0, True, w - margin, CERTIFIED",
+        "            continue",
+        f"        ub = np.array(pi({', '.join(f'x[{i}]' for i in range(n))}))",
+        "        good, w = one(x, ub, P, PRE[b], h, substeps, horizon, margin, 0.0)",
+        "        U[b, :] = ub",
+        "        lam[b], feasible[b], worst[b], code[b] = 1.0, good, w - margin, BACKUP if good else OUTSIDE",
+        "        if good and iterations:",
+        "            top, best = blend_one(x, A[b], ub, P, PRE[b], h, substeps, horizon, margin + tol, tol, iterations,"
+        " per_input, low, high, worst[b] + margin, U[b])",
+        "            lam[b], worst[b] = top, best - margin",
+        "            if top < 1.0:",
+        "                code[b] = BLENDED",
     ]
     one_fn = compile_kernel("\n".join(one), "one", f=f, pi=pi, hb=hb, sb=sb, np=np)
+    blend_fn = compile_kernel("\n".join(blend_one), "blend_one", one=one_fn, np=np)
+    codes = {"CERTIFIED": CODE_CERTIFIED, "BACKUP": CODE_BACKUP, "OUTSIDE": CODE_OUTSIDE, "BLENDED": CODE_BLENDED}
     return tuple(
-        compile_kernel("\n".join(source), name, parallel, one=one_fn, np=np)
+        compile_kernel("\n".join(source), name, parallel, one=one_fn, blend_one=blend_fn, pi=pi, np=np, **codes)
         for parallel in (False, True)
-        for source, name in ((check_kernel, "check"), (blend_kernel, "blend"))
+        for source, name in ((check_kernel, "check"), (decide_kernel, "decide"))
     )
 
 
@@ -212,7 +247,7 @@ class RolloutCheck:
 
     @property
     def kernels(self) -> tuple[Any, ...]:
-        """The ``(check, blend, parallel check, parallel blend)`` kernels; the first two compiled on first use
+        """The ``(check, decide, parallel check, parallel decide)`` kernels; the first two compiled on first use
         (on empty batches), so that no episode pauses later to compile the blend; the parallel ones on the
         first batch of :data:`PARALLEL_ROWS` rows or more."""
         if self._compiled is None:
@@ -220,7 +255,7 @@ class RolloutCheck:
             n, m, p = (len(k) for k in self._key[1:4])
             X, U, P, PRE = np.empty((0, n)), np.empty((0, m)), np.zeros((1, p)), np.empty((0, 0, m))
             self.check(X, U, P, PRE, 1.0, 1, 1, 0.0, 0.0)
-            self.blend(X, U, U, P, PRE, 1.0, 1, 1, 0.0, 0.0, 1, False, np.zeros(m), np.zeros(m), np.empty(0))
+            self.decide(X, U, P, PRE, 1.0, 1, 1, 0.0, 0.0, 1, False, np.zeros(m), np.zeros(m))
         return self._compiled
 
     def check(
@@ -243,33 +278,39 @@ class RolloutCheck:
         kernel(X, U, P, PRE, float(h), int(substeps), int(horizon), float(thr_h), float(thr_s), ok, worst)
         return ok, worst
 
-    def blend(
+    def decide(
         self,
         X: Array,
-        UA: Array,
-        UB: Array,
+        A: Array,
         P: Array,
         PRE: Array,
         h: float,
         substeps: int,
         horizon: int,
-        thr_h: float,
-        thr_s: float,
+        margin: float,
+        tol: float,
         iterations: int,
         per_input: bool,
         low: Array,
         high: Array,
-        worst: Array,
-    ) -> tuple[Array, Array]:
-        """Bisection on lambda for rows whose backup action ``UB`` passes: ``(lam, U)``, lambda the smallest
-        blend of ``(1 - lambda) UA + lambda UB`` found to pass (1: none), ``U`` that action (``UB`` for
-        lambda = 1); ``per_input`` (several inputs): then each input's own factor, bisected below lambda in
-        turn with the others held, ``lam`` the largest of them; ``worst`` (B,) is updated to the accepted
-        candidate's smallest barrier value."""
-        lam = np.empty(X.shape[0])
-        U = UB.copy()
-        self.kernels[3 if _parallel(X.shape[0]) else 1](
-            X, UA, UB, P, PRE, float(h), int(substeps), int(horizon), float(thr_h), float(thr_s), int(iterations),
-            bool(per_input), low, high, lam, U, worst,
+    ) -> tuple[Array, Array, npt.NDArray[np.bool_], Array, npt.NDArray[np.int8]]:
+        """:class:`shields.BackupShield`'s decision for the agent actions ``A`` (B, m, in the bounds) at the
+        states ``X`` (B, n): ``(U, lam, feasible, worst, code)``.
+
+        A row whose action passes with ``tol`` to spare (every barrier >= ``margin + tol``, the backup set
+        entered with ``tol``) keeps it (``code`` :data:`CODE_CERTIFIED`, lambda 0). Otherwise the backup action
+        :math:`\\pi_B(x)` is checked without the spare (``feasible``; :data:`CODE_BACKUP`, or
+        :data:`CODE_OUTSIDE` when it fails: the state is outside the certified set), and where it passes the
+        blend factor lambda of ``(1 - lambda) A + lambda pi_B`` is bisected ``iterations`` times, the smallest
+        found to pass with the spare kept (:data:`CODE_BLENDED` when below 1); ``per_input`` (several inputs):
+        then each input's own factor, bisected below lambda in turn with the others held, ``lam`` the largest
+        of them. ``worst``: the smallest barrier value along the accepted candidate's rollout, minus ``margin``.
+        """
+        B = X.shape[0]
+        U, lam, worst = np.empty_like(A), np.empty(B), np.empty(B)
+        feasible, code = np.empty(B, dtype=np.bool_), np.empty(B, dtype=np.int8)
+        self.kernels[3 if _parallel(B) else 1](
+            X, A, P, PRE, float(h), int(substeps), int(horizon), float(margin), float(tol), int(iterations),
+            bool(per_input), low, high, U, lam, feasible, worst, code,
         )  # fmt: skip
-        return lam, U
+        return U, lam, feasible, worst, code
