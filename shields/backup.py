@@ -83,11 +83,12 @@ from safe_envs.model import ControlAffineModel, ParametricDynamics, state_rows, 
 from safe_envs.types import Array, BoolArray
 from safe_envs.vector import barrier_values_batch, check_actions
 from shields.certifier import (
+    Report,
     activity,
+    acts_at,
     brief_of,
     check_action,
     correction_norms,
-    env_report,
     intervened,
     round_off,
 )
@@ -444,11 +445,33 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
     def certify(
         self, action: npt.ArrayLike, x: npt.ArrayLike, t: float, pending: npt.ArrayLike | None = None
     ) -> tuple[Array, dict[str, Any]]:
-        """The certified action for ``action`` at state ``x``, time ``t`` (s), and its report."""
+        """The certified action for ``action`` at state ``x``, time ``t`` (s), and its report: the batch of one
+        env of :meth:`certify_batch`, its report with Python scalars (``env_report(report, 0)``), built from
+        the decision's outputs directly."""
         a = check_action(action, self.model.m)[None]
-        pre = None if pending is None else np.asarray(pending, dtype=np.float64).reshape(1, -1, self.model.m)
-        u, report = self.certify_batch(a, self._states(x, batch=False), np.array([float(t)]), pre)
-        return u[0], env_report(report, 0)
+        xs = self._states(x, batch=False)
+        pre = (
+            None
+            if pending is None
+            else self._pending(np.reshape(float_array(pending, "pending inputs"), (1, -1, self.model.m)), 1)
+        )
+        a_in = np.clip(a, self.low, self.high)
+        active = acts_at(float(t), self.active_after)
+        if active:
+            u, lam, ok, worst, code = self._decide(xs, a_in, pre)
+            lam_0, feasible, worst_0, status = lam.item(), ok.item(), worst.item(), STATUS[code[0]]
+        else:
+            u, lam_0, feasible, worst_0, status = a_in, 0.0, True, math.inf, STATUS[CODE_INACTIVE]
+        corr = u - a
+        slack = 0.0 if feasible else float(np.maximum(-worst_0, 0.0))
+        h, h_next = self._barriers_now_and_next(xs, u)
+        return u[0], Report(
+            self._report(
+                a[0].copy(), u[0].copy(), corr[0], correction_norms(corr).item(),
+                intervened(corr, self.round_off).item(), active, h[0], feasible, h_next[0], slack, status, lam_0,
+                worst_0,
+            )
+        )  # fmt: skip
 
     def certify_batch(
         self,
@@ -482,16 +505,36 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         slack = np.where(feasible, 0.0, np.maximum(-worst, 0.0))
         if brief:  # (no prediction: what a training loop counts)
             return u, brief_of(u, hit, feasible, norm, slack, status)
-        return u, {
+        h, h_next = self._barriers_now_and_next(x, u)
+        return u, self._report(a, u, corr, norm, hit, active, h, feasible, h_next, slack, status, lam, worst)
+
+    def _report(
+        self,
+        a: Any,
+        u: Any,
+        corr: Any,
+        norm: Any,
+        hit: Any,
+        active: Any,
+        h: Array,
+        feasible: Any,
+        h_next: Array,
+        slack: Any,
+        status: Any,
+        lam: Any,
+        worst: Any,
+    ) -> dict[str, Any]:
+        """The report of :meth:`certify_batch` (arrays over the batch) or :meth:`certify` (one env's values)."""
+        return {
             "action_in": a,
             "action_out": u,
             "correction": corr,
             "correction_norm": norm,
             "intervened": hit,
             "active": active,
-            "h": self._h(x),
+            "h": h,
             "feasible": feasible,
-            "predicted_h": self._h(self._predict(x, u)),
+            "predicted_h": h_next,
             "slack": slack,
             "solver_status": status,
             "condition": self.condition_name,
@@ -499,6 +542,11 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
             "backup_active": lam > 0.0,
             "certified_margin": worst,
         }
+
+    def _barriers_now_and_next(self, x: Array, u: Array) -> tuple[Array, Array]:
+        """The barriers (B, n_barriers) at the states ``x`` (B, n) and at the nominal model's next sample under
+        the actions ``u`` (B, m)."""
+        return self._h(x), self._h(self._predict(x, u))
 
     def _decide(
         self, x: Array, a: Array, pending: Array | None
