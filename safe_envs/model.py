@@ -78,6 +78,14 @@ def state_rows(x: npt.ArrayLike, states: Sequence[sp.Symbol], owner: str, name: 
     """``x`` as a C-contiguous (B, n) float array for a compiled loop: a batch (B, n) when ``batch``, else one
     state (n,) (returned as (1, n)). Any other shape raises :class:`ParameterError` naming the states: the
     compiled loops read exactly n entries per row, so a shorter row would be read past its end."""
+    if (  # (the usual case, a plant's own state array: nothing to convert or to format)
+        type(x) is np.ndarray
+        and x.dtype == np.float64
+        and x.ndim == (2 if batch else 1)
+        and x.shape[-1] == len(states)
+        and x.flags.c_contiguous
+    ):
+        return x if batch else x[None]
     a = state_array(x, states, owner, name)
     if a.ndim != (2 if batch else 1):
         n = len(states)

@@ -457,7 +457,10 @@ def unsafe_row(h: Array, b: int) -> bool:
 def check_actions(actions: npt.ArrayLike, n: int, m: int) -> Array:
     """The actions of ``n`` envs as an (n, m) float array; a wrong size or a non-finite action raises
     :class:`ActionError` naming the first bad env."""
-    a = _action_rows(actions, n, m)
+    if type(actions) is np.ndarray and actions.dtype == np.float64 and actions.shape == (n, m):
+        a = actions  # (the usual case: nothing to convert or reshape)
+    else:
+        a = _action_rows(actions, n, m)
     if _first_non_finite(a) < 0:
         return a
     raise _non_finite(a)

@@ -168,3 +168,55 @@ def test_bad_models_and_barriers_raise_clear_errors() -> None:
             evaluate([0.5])  # a TypeError from the compiled function before
     with pytest.raises(ParameterError, match="must be numbers"):
         wall.value("up")
+
+
+LAYOUTS = ("c", "fortran", "strided", "float32", "list")
+
+
+def _laid_out(a: np.ndarray, layout: str) -> object:
+    """``a`` (C-contiguous float64) as another array layout or a list, with the same values."""
+    if layout == "strided":  # a view of every other column of a wider array
+        wide = np.zeros(a.shape[:-1] + (2 * a.shape[-1],))
+        wide[..., ::2] = a
+        return wide[..., ::2]
+    return {"c": a, "fortran": np.asfortranarray(a), "float32": a.astype(np.float32), "list": a.tolist()}[layout]
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    rows=st.integers(1, 3),
+    width=st.integers(1, 4),
+    batch=st.booleans(),
+    layout=st.sampled_from(LAYOUTS),
+    bad=st.sampled_from([None, np.nan, np.inf]),
+)
+def test_the_input_checks_take_a_plant_array_as_it_is_and_anything_else_as_before(
+    rows: int, width: int, batch: bool, layout: str, bad: float | None
+) -> None:
+    """``state_rows`` and ``check_actions`` return C-contiguous float64 arrays of the asked shape: a plant's own
+    array as it is (no copy), every other layout converted to the same values; a wrong width raises, and so
+    does a non-finite action, whatever the layout."""
+    from safe_envs.errors import ActionError
+    from safe_envs.model import state_rows
+    from safe_envs.vector import check_actions
+
+    states = sp.symbols(f"x0:{width}")
+    values = np.arange(rows * width, dtype=np.float64).reshape(rows, width) * 0.5  # (exact in float32 too)
+    x = values if batch else values[0]
+    out = state_rows(_laid_out(x, layout), states, "model", "m", batch)
+    assert out.dtype == np.float64 and out.flags.c_contiguous
+    np.testing.assert_array_equal(out, values if batch else values[:1])
+    if layout == "c":
+        assert np.shares_memory(out, x)
+    with pytest.raises(ParameterError, match=f"{width + 1} entries"):
+        state_rows(_laid_out(x, layout), (*states, sp.Symbol("z")), "model", "m", batch)
+    actions = values.copy()
+    if bad is not None:
+        actions[-1, -1] = bad
+    if bad is None:
+        np.testing.assert_array_equal(check_actions(_laid_out(actions, layout), rows, width), actions)
+    else:
+        with pytest.raises(ActionError, match=f"env {rows - 1}"):
+            check_actions(_laid_out(actions, layout), rows, width)
+    with pytest.raises(ActionError, match="shape"):
+        check_actions(_laid_out(actions, layout), rows + 1, width)
