@@ -102,19 +102,17 @@ logger = logging.getLogger("shields")
 
 #: ``solver_status`` of an env whose agent action passed the rollout
 CERTIFIED = "agent's action certified"
-#: ``solver_status`` by code (the batch keeps codes and builds the texts once, by ``take``: assigning texts
-#: into an array of objects costs more than a rollout's check on a batch of a thousand envs)
-STATUS = np.array(
-    [
-        CERTIFIED,
-        "inactive",
-        "backup action",
-        "not certified: outside the certified set; backup action",
-        "blended toward the backup action",
-    ],
-    dtype=object,
-)
-assert (CODE_CERTIFIED, CODE_INACTIVE, CODE_BACKUP, CODE_OUTSIDE, CODE_BLENDED) == tuple(range(len(STATUS)))
+_TEXTS = {
+    CODE_CERTIFIED: CERTIFIED,
+    CODE_INACTIVE: "inactive",
+    CODE_BACKUP: "backup action",
+    CODE_OUTSIDE: "not certified: outside the certified set; backup action",
+    CODE_BLENDED: "blended toward the backup action",
+}
+#: ``solver_status`` by code (:data:`shields.rollout.CODE_CERTIFIED`...; the batch keeps codes and builds the
+#: texts once, by ``take``: assigning texts into an array of objects costs more than a rollout's check on a
+#: batch of a thousand envs)
+STATUS = np.array([_TEXTS[code] for code in range(len(_TEXTS))], dtype=object)
 
 #: the keys ``info["shield"]`` of a backup shield adds to the other shields' keys
 BACKUP_INFO_KEYS = ("blend", "backup_active", "certified_margin")
