@@ -9,8 +9,8 @@ import pytest
 import yaml
 
 from training.cli import main
-from training.commands.sweep import Trial, _nominal_of, _nominal_rows, trial_config, trial_table
-from training.configs import load_train_config, resolve_config
+from training.commands.sweep import Trial, _nominal_of, _nominal_rows, _trials, trial_config, trial_table
+from training.configs import SweepConfig, load_train_config, resolve_config, shipped_configs
 from training.rollout import evaluate_baseline_episodes
 
 ray = pytest.importorskip("ray")  # a dev dependency ("shieldgym[ray]")
@@ -144,3 +144,20 @@ def test_two_configs_with_the_same_shield_type_get_their_own_nominal_rows() -> N
     ]
     assert [_nominal_of(rows, trial_config(t, None)) for t in trials] == [labels[1], labels[2], labels[1]]
     assert next(cfg for label, cfg, on in rows.values() if label == labels[2]).shield == wide["shield"]
+
+
+@pytest.mark.parametrize("path", sorted(shipped_configs("sweep").glob("*.yaml")), ids=lambda p: p.stem)
+def test_every_shipped_sweep_config_gives_valid_trials_with_one_name_per_method(path: Path) -> None:
+    """A shipped sweep's entries resolve to training configs that validate with the sweep's budget and each
+    seed (before any Ray starts), and no two methods share a name (their run folders would collide)."""
+    spec = SweepConfig.load(path)
+    trials = _trials(spec, path.parent)
+    assert len(trials) == len(spec.configs) * len(spec.seeds)
+    methods = [t.config for t in trials[:: len(spec.seeds)]]
+    assert len(set(methods)) == len(methods), methods
+    for t in trials:
+        cfg = trial_config(t, spec.n_timesteps)
+        assert cfg.seed == t.seed and cfg.env_id == t.env_id
+        assert cfg.n_timesteps == (spec.n_timesteps or load_train_config(t.path).n_timesteps)
+        for key, value in t.changes.items():  # what the entry replaces is what the trial runs
+            assert getattr(cfg, key) == value, key
