@@ -27,8 +27,10 @@ $(NUMBA_STAMP): $(SOURCES) | $(STAMP)
 	find safe_envs shields training \( -name '*.nbi' -o -name '*.nbc' \) -delete
 	touch $(NUMBA_STAMP)
 
+# The suite on the machine's cores (pytest-xdist; at most 4 workers, each imports torch and compiles the
+# kernels it needs): 2 cores take about 0.7x the time of one process.
 test: venv $(NUMBA_STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --maxprocesses 4
 
 demo: venv $(NUMBA_STAMP)
 	$(BIN)/shieldgym reproduce
