@@ -420,24 +420,24 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         :class:`ParameterError`; the compiled rollout reads exactly n entries per row)."""
         return state_rows(x, self.model.states, "model", self.model.name, batch)
 
-    def _pending(self, pending: Array, B: int) -> Array:
-        """The pending inputs as a contiguous (B, d, m) array; any other shape raises :class:`ParameterError`."""
-        if pending.ndim != 3 or pending.shape[0] != B or pending.shape[2] != self.model.m:
-            raise ParameterError(f"pending inputs must have shape ({B}, d, {self.model.m}), got {pending.shape}")
-        return np.ascontiguousarray(pending)
+    def _pending(self, pending: npt.ArrayLike | None, B: int, rows: bool = False) -> Array | None:
+        """The pending inputs as a contiguous (B, d, m) array (``None`` stays ``None``); ``rows``: any shape
+        holding B x d x m values is read as B rows of d commands first. Another shape raises
+        :class:`ParameterError`."""
+        if pending is None:
+            return None
+        p = float_array(pending, "pending inputs")
+        if rows:
+            p = np.reshape(p, (B, -1, self.model.m))
+        if p.ndim != 3 or p.shape[0] != B or p.shape[2] != self.model.m:
+            raise ParameterError(f"pending inputs must have shape ({B}, d, {self.model.m}), got {p.shape}")
+        return np.ascontiguousarray(p)
 
     def certified(self, x: npt.ArrayLike, pending: npt.ArrayLike | None = None) -> BoolArray:
         """Whether states (B, n) (or one state) lie in the certified set: the backup action's rollout passes."""
         xa = float_array(x, "states")
         xs = self._states(xa, batch=xa.ndim > 1)
-        pre = (
-            None
-            if pending is None
-            else self._pending(
-                np.reshape(float_array(pending, "pending inputs"), (xs.shape[0], -1, self.model.m)), xs.shape[0]
-            )
-        )
-        ok, _ = self.check(xs, self.backup_action(xs), pre, strict=False)
+        ok, _ = self.check(xs, self.backup_action(xs), self._pending(pending, xs.shape[0], rows=True), strict=False)
         return ok if xa.ndim > 1 else ok[:1]
 
     def certify(
@@ -448,11 +448,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         the decision's outputs directly."""
         a = check_action(action, self.model.m)[None]
         xs = self._states(x, batch=False)
-        pre = (
-            None
-            if pending is None
-            else self._pending(np.reshape(float_array(pending, "pending inputs"), (1, -1, self.model.m)), 1)
-        )
+        pre = self._pending(pending, 1, rows=True)
         a_in = np.clip(a, self.low, self.high)
         active = acts_at(float(t), self.active_after)
         if active:
@@ -483,8 +479,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         ``brief``: the report's :data:`shields.certifier.BRIEF_KEYS` only."""
         x = self._states(x)
         B = x.shape[0]
-        if pending is not None:
-            pending = self._pending(float_array(pending, "pending inputs"), B)
+        pending = self._pending(pending, B)
         a = check_actions(actions, B, self.model.m)
         active, every = activity(t, B, self.active_after)
         a_in = np.clip(a, self.low, self.high)
