@@ -1,5 +1,5 @@
 # The intervention penalty behind the backup-set shield on the maglev, where the learned policies lean on the
-# shield at every step (intervention rate 1 in configs/sweep/plants.yaml, return about -2100 an episode of
+# shield at every step (intervention rate 1 in configs/sweep/plants.yaml, return about -5850 an episode of
 # 2000 plant steps against -5.4 for the sliding mode law behind the same shield): its backup-shield PPO at
 # that sweep's budget (50 k agent steps), three seeds, with r - c ||w_certified - w_agent|| at every plant step
 # (w the squared magnet voltages, in [0, 1e4] V^2), c = 0 (the shipped config), 1e-4 and 1e-3. 9 trials,

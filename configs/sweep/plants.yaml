@@ -2,7 +2,9 @@
 # maglev and the Furuta pendulum; the quick ones first), five seeds: PPO without a shield, behind the
 # thesis's shield, behind the backup-set shield, and the Lagrangian baseline, at a quarter of the configs'
 # budget: 50 k agent steps (500 k plant steps on the ACC, the maglev and the pendulum; 50 k on the delayed
-# car, which has no action repeat). 80 trials; the Furuta pendulum behind the backup shield is the slowest
+# car, which has no action repeat). On the maglev, the one plant here with several inputs, the backup shield
+# also with one blend factor for the three magnets (per_input: false) beside its default, each input's own
+# factor. 85 trials; the Furuta pendulum behind the backup shield is the slowest
 # (6.5-14 min a trial on a shared core). The full budget: shieldgym sweep all (about 5-8 h on 2 cores, or a
 # Ray cluster with --address).
 configs:
@@ -18,6 +20,7 @@ configs:
   - maglev_ppo_ecbf
   - maglev_ppo_backup
   - maglev_ppo_lagrangian
+  - {config: maglev_ppo_backup, name: maglev_ppo_backup_common_blend, shield: {type: backup, per_input: false}}
   - furuta_ppo_noshield
   - furuta_ppo_ecbf
   - furuta_ppo_backup
