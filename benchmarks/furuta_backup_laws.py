@@ -17,12 +17,15 @@ Printed for each law:
   repeats, medians);
 - the certified fraction of states drawn uniformly from the safe set (those of
   ``benchmarks/backup_permissiveness.py``);
-- the violations and infeasible steps of short runs of uniform and bang-bang agents.
+- the violations and infeasible steps of short runs of uniform and bang-bang agents;
+- the native vector env's env-steps per second at N = ``--n`` behind the shield, as a multiple of
+  ``CartPoleVectorEnv``'s (``benchmarks/vector_throughput.py``'s measure, medians of ``--rounds``).
 
 This is a measurement, not a shipped option: the issue that specifies the backup laws fixes the full-state
 LQR (docs/speed.md).
 
     python benchmarks/furuta_backup_laws.py [--steps 400] [--repeats 3] [--samples 20000] [--episodes 20]
+        [--barrier-fraction 0.5] [--n 1024] [--rounds 3]
 """
 
 from __future__ import annotations
@@ -36,11 +39,12 @@ import gymnasium as gym
 import numpy as np
 from backup_permissiveness import safe_states
 from shield_overhead import time_steps
+from vector_throughput import rate
 
 import safe_envs  # noqa: F401
 from safe_envs import ControlAffineModel
 from safe_envs.backup import BackupLaw
-from shields import BackupShield
+from shields import BackupShield, VectorShield
 from shields.backup import lqr_level_set
 
 FUR = "safe_envs/FurutaPendulum-v0"
@@ -98,6 +102,16 @@ def safety_runs(make: Callable[[], gym.Env], episodes: int, steps: int) -> tuple
     return violations, infeasible, total
 
 
+def vector_ratio(law: BackupLaw | None, n: int, rounds: int, seconds: float = 0.3) -> float:
+    """Env-steps per second of ``n`` Furuta pendulums behind the backup shield (``law``; None: the shipped
+    one) over CartPoleVectorEnv's, the median of ``rounds`` interleaved rounds."""
+    kwargs = {} if law is None else {"backup": law}
+    venv = gym.make_vec(FUR, num_envs=n, vectorization_mode="vector_entry_point", initial_state="random")
+    shielded = VectorShield(venv, "backup", on_infeasible="ignore", **kwargs)
+    cart = gym.make_vec("CartPole-v1", num_envs=n, vectorization_mode="vector_entry_point")
+    return statistics.median(rate(shielded, seconds, r) / rate(cart, seconds, r) for r in range(rounds))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=400)
@@ -105,6 +119,8 @@ def main() -> None:
     parser.add_argument("--samples", type=int, default=20000)
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--episode-steps", type=int, default=1000)
+    parser.add_argument("--n", type=int, default=1024, help="vector envs")
+    parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--barrier-fraction", type=float, default=0.5, help="of the reduced level set (lqr_level_set)")
     args = parser.parse_args()
     warnings.simplefilter("ignore")
@@ -125,7 +141,8 @@ def main() -> None:
     print(f"Furuta backup laws, {args.repeats} repeats of {args.steps} steps; Pendulum-v1 {base * 1e6:.1f} us")
     print(f"the reduced law's backup set: {source}")
     head = ("slowest pole 1/s", "step us", "x Pendulum-v1", "certified", "violations", "infeasible", "steps")
-    widths = (16, 8, 13, 9, 10, 10, 7)
+    head += (f"N={args.n} x CartPole",)
+    widths = (16, 8, 13, 9, 10, 10, 7, 18)
     print(f"{'law':<22} " + " ".join(f"{h:>{w}}" for h, w in zip(head, widths)))
     for name in list(makes)[1:]:
         shield = makes[name]()
@@ -134,9 +151,10 @@ def main() -> None:
         step = statistics.median(samples[name])
         certified = float(shield.certified(x).mean())
         bad, infeasible, total = safety_runs(makes[name], args.episodes, args.episode_steps)
+        vec = vector_ratio(None if name.endswith("shipped") else law, args.n, args.rounds)
         print(
             f"{name:<22} {pole:>16.3f} {step * 1e6:>8.1f} {step / base:>13.1f} {certified:>9.3f} {bad:>10d}"
-            f" {infeasible:>10d} {total:>7d}",
+            f" {infeasible:>10d} {total:>7d} {vec:>18.4f}",
             flush=True,
         )
 
