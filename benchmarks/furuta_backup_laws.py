@@ -50,42 +50,47 @@ from shields.backup import lqr_level_set
 FUR = "safe_envs/FurutaPendulum-v0"
 
 
-def cyclic_law(env: gym.Env, barrier_fraction: float = 0.5) -> tuple[BackupLaw, str]:
-    """The plant's backup law without the term of its first state (the arm angle), with the cylinder level
-    set of the reduced model as its backup set (``barrier_fraction`` of :func:`lqr_level_set`), and that
-    set's source."""
-    base = env.unwrapped
-    model, law = base.model, base.backup_law()
+def cyclic_law(shield: BackupShield, barrier_fraction: float = 0.5) -> tuple[BackupLaw, str]:
+    """The shield's backup law without the term of its first state (the arm angle), with the cylinder level
+    set of the reduced model as its backup set (``barrier_fraction`` of :func:`lqr_level_set`, on the
+    shield's bounds, period and substeps), and that set's source."""
+    model, law = shield.model, shield.backup
     arm = model.states[0]
-    exprs = [*model.f_expr, *model.g_expr, *(b.h_expr for b in base.barriers)]
+    exprs = [*model.f_expr, *model.g_expr, *(b.h_expr for b in shield.barriers)]
     if any(arm in e.free_symbols for e in exprs):
         raise ValueError(f"{arm} appears in the dynamics or the barriers: it is not cyclic")
     reduced = ControlAffineModel(model.states[1:], model.inputs, model.f_expr[1:, :], model.g_expr[1:, :])
-    gain = tuple(row[1:] for row in law.gain)
+    gain = tuple(row[1:] for row in law.K.tolist())
     weights = None if law.weights is None else law.weights[1:]
-    low, high = (np.asarray(b, dtype=np.float64).reshape(-1) for b in (env.action_space.low, env.action_space.high))
     sub = BackupLaw(law.x_eq[1:], law.u_eq, gain, law.horizon, weights=weights)
-    substeps = int(getattr(base, "substeps", 1) or 1)
-    level = lqr_level_set(reduced, sub, base.barriers, low, high, base.dt, substeps, barrier_fraction=barrier_fraction)
+    level = lqr_level_set(
+        reduced,
+        sub,
+        shield.barriers,
+        shield.low,
+        shield.high,
+        shield.dt,
+        shield.substeps,
+        barrier_fraction=barrier_fraction,
+    )
     full_gain = tuple((0.0, *row) for row in gain)
     source = f"{level.source} of the reduced model (theta_1 and the rates; c = {level.c:.4g}): a cylinder over theta_0"
     return BackupLaw(law.x_eq, law.u_eq, full_gain, law.horizon, level.terminal, source=source), source
 
 
-def slowest_pole(env: gym.Env, law: BackupLaw) -> float:
-    """The largest real part (1/s) of the closed loop's poles of the linearization, the arm angle's mode
-    (a pole at 0 when the law leaves it free) left out."""
-    model = env.unwrapped.model
-    A, B = model.linearize(np.asarray(law.x_eq), np.asarray(law.u_eq))
+def slowest_pole(shield: BackupShield) -> float:
+    """The largest real part (1/s) of the poles of the shield's backup loop, linearized, the arm angle's
+    mode (a pole at 0 when the law leaves it free) left out."""
+    law = shield.backup
+    A, B = shield.model.linearize(np.asarray(law.x_eq), np.asarray(law.u_eq))
     poles = np.linalg.eigvals(A - B @ law.K)
     moving = poles[np.abs(poles) > 1e-9]
     return float(np.max(moving.real))
 
 
-def safety_runs(make: Callable[[], gym.Env], episodes: int, steps: int) -> tuple[int, int, int]:
+def safety_runs(env: gym.Env, episodes: int, steps: int) -> tuple[int, int, int]:
     """Violating steps, infeasible steps and plant steps of ``episodes`` episodes of ``steps`` steps each
-    of uniform and of bang-bang agents (half each), from the env's random initial states."""
-    env = make()
+    of uniform and of bang-bang agents (half each) in the shielded ``env``, from its random initial states."""
     rng = np.random.default_rng(1)
     low, high = env.action_space.low, env.action_space.high
     violations = infeasible = total = 0
@@ -102,12 +107,11 @@ def safety_runs(make: Callable[[], gym.Env], episodes: int, steps: int) -> tuple
     return violations, infeasible, total
 
 
-def vector_ratio(law: BackupLaw | None, n: int, rounds: int, seconds: float = 0.3) -> float:
-    """Env-steps per second of ``n`` Furuta pendulums behind the backup shield (``law``; None: the shipped
-    one) over CartPoleVectorEnv's, the median of ``rounds`` interleaved rounds."""
-    kwargs = {} if law is None else {"backup": law}
+def vector_ratio(options: dict[str, BackupLaw], n: int, rounds: int, seconds: float = 0.3) -> float:
+    """Env-steps per second of ``n`` Furuta pendulums behind the backup shield (``options``: its keyword
+    arguments) over CartPoleVectorEnv's, the median of ``rounds`` interleaved rounds."""
     venv = gym.make_vec(FUR, num_envs=n, vectorization_mode="vector_entry_point", initial_state="random")
-    shielded = VectorShield(venv, "backup", on_infeasible="ignore", **kwargs)
+    shielded = VectorShield(venv, "backup", on_infeasible="ignore", **options)
     cart = gym.make_vec("CartPole-v1", num_envs=n, vectorization_mode="vector_entry_point")
     return statistics.median(rate(shielded, seconds, r) / rate(cart, seconds, r) for r in range(rounds))
 
@@ -124,12 +128,11 @@ def main() -> None:
     parser.add_argument("--barrier-fraction", type=float, default=0.5, help="of the reduced level set (lqr_level_set)")
     args = parser.parse_args()
     warnings.simplefilter("ignore")
-    law, source = cyclic_law(gym.make(FUR), args.barrier_fraction)
-    makes: dict[str, Callable[[], gym.Env]] = {
-        "Pendulum-v1": lambda: gym.make("Pendulum-v1"),
-        "LQR (6.39), shipped": lambda: BackupShield(gym.make(FUR, initial_state="random")),
-        "without theta_0 term": lambda: BackupShield(gym.make(FUR, initial_state="random"), backup=law),
-    }
+    law, source = cyclic_law(BackupShield(gym.make(FUR)), args.barrier_fraction)
+    options: dict[str, dict[str, BackupLaw]] = {"LQR (6.39), shipped": {}, "without theta_0 term": {"backup": law}}
+    makes: dict[str, Callable[[], gym.Env]] = {"Pendulum-v1": lambda: gym.make("Pendulum-v1")}
+    for name, kw in options.items():
+        makes[name] = lambda kw=kw: BackupShield(gym.make(FUR, initial_state="random"), **kw)
     samples: dict[str, list[float]] = {name: [] for name in makes}
     for make in makes.values():  # (warm-up: compiled kernels)
         time_steps(make, 20)
@@ -144,14 +147,13 @@ def main() -> None:
     head += (f"N={args.n} x CartPole",)
     widths = (16, 8, 13, 9, 10, 10, 7, 18)
     print(f"{'law':<22} " + " ".join(f"{h:>{w}}" for h, w in zip(head, widths)))
-    for name in list(makes)[1:]:
+    for name, kw in options.items():
         shield = makes[name]()
         assert isinstance(shield, BackupShield)
-        pole = slowest_pole(shield.env, shield.backup)
-        step = statistics.median(samples[name])
+        step, pole = statistics.median(samples[name]), slowest_pole(shield)
         certified = float(shield.certified(x).mean())
-        bad, infeasible, total = safety_runs(makes[name], args.episodes, args.episode_steps)
-        vec = vector_ratio(None if name.endswith("shipped") else law, args.n, args.rounds)
+        bad, infeasible, total = safety_runs(shield, args.episodes, args.episode_steps)
+        vec = vector_ratio(kw, args.n, args.rounds)
         print(
             f"{name:<22} {pole:>16.3f} {step * 1e6:>8.1f} {step / base:>13.1f} {certified:>9.3f} {bad:>10d}"
             f" {infeasible:>10d} {total:>7d} {vec:>18.4f}",
