@@ -25,7 +25,7 @@ import numpy.typing as npt
 from safe_envs.barrier import Barrier
 from safe_envs.errors import ActionError, ParameterError, action_array, is_real
 from safe_envs.model import ControlAffineModel, state_rows
-from safe_envs.types import AnyArray, Array, BoolArray
+from safe_envs.types import AnyArray, Array, BoolArray, IntArray
 from safe_envs.vector import barrier_values_batch, check_actions
 from shields.conditions import Condition, DCBFCondition
 from shields.fused import FusedCertifier
@@ -257,6 +257,25 @@ class Certifier:
             raise ParameterError("certify_brief needs a shield whose compiled loop applies at every time")
         x = state_rows(x, self.model.states, "model", self.model.name, batch=True)
         return self._brief_fused(check_actions(actions, x.shape[0], self.low.size), x)
+
+    def certify_tally(self, x: npt.ArrayLike, rows: IntArray, tally: Any) -> tuple[int, int]:
+        """:meth:`certify_brief` of the envs ``rows`` (indices into the N states ``x``) with the actions that
+        ``tally`` holds (a :class:`shields.vector.ShieldTally` of N envs, its actions checked when it was
+        made), the outcomes tallied env by env into it (the certified actions, the interventions, the
+        correction norms, the counts) instead of a report: a training loop's plant step. Returns this
+        call's counts ``(interventions, infeasible)``."""
+        if not self.timeless:
+            raise ParameterError("certify_tally needs a shield whose compiled loop applies at every time")
+        assert self.fused is not None
+        x = state_rows(x, self.model.states, "model", self.model.name, batch=True)
+        if tally.actions.shape != (x.shape[0], self.low.size):
+            raise ParameterError(f"a tally of actions {tally.actions.shape} cannot hold {x.shape[0]} envs' actions")
+        if type(rows) is not np.ndarray or rows.dtype != np.int64 or rows.ndim != 1:
+            raise ParameterError(f"rows must be a 1-D int64 array of env indices, got {rows!r}")
+        hits, bad = self.fused.certify_tally(x, rows, tally)
+        if hits < 0:
+            raise ParameterError(f"rows must index the {x.shape[0]} envs, got {int(rows[bad])} at position {bad}")
+        return hits, bad
 
     def _brief_fused(self, a: Array, x: Array) -> tuple[Array, dict[str, Any], int, int]:
         """The brief report (:data:`BRIEF_KEYS`) of the fused loop on checked actions (B, 1) and states, and

@@ -24,7 +24,7 @@ import sympy as sp
 from safe_envs.barrier import Barrier
 from safe_envs.kernels import compile_kernel, names, rk4_lines, row_function
 from safe_envs.model import ControlAffineModel
-from safe_envs.types import AnyArray, Array, BoolArray
+from safe_envs.types import AnyArray, Array, BoolArray, IntArray
 from shields.conditions import Condition
 from shields.solvers import INTERVAL_STATUS, interval_projection_one
 
@@ -96,6 +96,22 @@ def _fused_kernel(
         *loop("kernel", "HX, HN", "HX, HN, b"),
         # the brief report's: the barrier values of every env into one scratch H (2, nb), not returned
         *loop("kernel_brief", "H", "H[0:1], H[1:2], 0"),
+        # a training loop's plant step: the envs ROWS of the full arrays, their outcomes tallied per env
+        "def kernel_tally(X, Ain, ROWS, P, H, U, HIT, NORM, HITS, BAD):",
+        "    for j in range(ROWS.size):",  # (indices out of range: refused before anything is written)
+        "        if ROWS[j] < 0 or ROWS[j] >= X.shape[0]:",
+        "            return -1, j",
+        "    hits, bad = 0, 0",
+        "    for j in range(ROWS.size):",
+        "        b = ROWS[j]",
+        "        v, ok, code, slack = one(X, b, Ain[b, 0], P, H[0:1], H[1:2], 0)",
+        "        d = v - Ain[b, 0]",
+        "        U[b, 0], NORM[b], HIT[b] = v, abs(d), abs(d) > P[5]",
+        "        HITS[b] += HIT[b]",
+        "        BAD[b] += not ok",
+        "        hits += HIT[b]",
+        "        bad += not ok",
+        "    return hits, bad",
         "def kernel_one(X, a, P, H):",  # one env (X (1, n)): H (2, nb) the barriers now and next; no arrays out
         "    v, ok, code, slack = one(X, 0, a, P, H[0:1], H[1:2], 0)",
         "    d = v - a",
@@ -104,7 +120,8 @@ def _fused_kernel(
     helpers = {"row": row, "bar": bar, "f": f, "interval": interval_projection_one}
     env = compile_kernel("\n".join(one), "one", **helpers)
     source = "\n".join(body)
-    return tuple(compile_kernel(source, name, one=env) for name in ("kernel", "kernel_one", "kernel_brief"))
+    loops = ("kernel", "kernel_one", "kernel_brief", "kernel_tally")
+    return tuple(compile_kernel(source, name, one=env) for name in loops)
 
 
 #: ``solver_status`` by the fused loop's code: the closed form's (0 kept, 1 projected, 2 infeasible), + 3 when
@@ -231,8 +248,18 @@ class FusedCertifier:
         v, ok, code, slack, norm, hit = self._kernels()[1](x, a, self._packed, H)
         return v, ok, FUSED_STATUS[code], slack, H[0], H[1], norm, hit
 
-    def _kernels(self) -> tuple[Any, Any, Any]:
-        """The compiled loops (batch, one env, brief batch), built on first use."""
+    def certify_tally(self, x: Array, rows: IntArray, tally: Any) -> tuple[int, int]:
+        """:meth:`certify_brief` of the envs ``rows`` of the states ``x`` (N, n) with the actions (N, 1) that
+        ``tally`` holds (a :class:`shields.vector.ShieldTally`), tallied into it: each env's certified action,
+        whether it was an intervention and its correction norm, and its counts of interventions and
+        infeasible steps. Returns the counts of this call ``(interventions, infeasible)``, or ``(-1, j)``
+        when ``rows[j]`` is not an env index (nothing written)."""
+        k = self._kernels()[3]
+        return k(x, tally.actions, rows, self._packed, self._scratch, tally.certified, tally.intervened,
+                 tally.correction, tally.interventions, tally.infeasible)  # fmt: skip
+
+    def _kernels(self) -> tuple[Any, Any, Any, Any]:
+        """The compiled loops (batch, one env, brief batch, tallied rows), built on first use."""
         if self._kernel is None:
             self._kernel = self._build()
         return self._kernel

@@ -13,22 +13,24 @@ arrays with a leading batch axis, each with its ``_key`` mask, and
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import operator
 from typing import Any
 
+import numba
 import numpy as np
 import numpy.typing as npt
 from gymnasium.vector import VectorEnv, VectorWrapper
 
 from safe_envs.errors import ParameterError
 from safe_envs.types import Array, BoolArray, IntArray
-from safe_envs.vector import SafeControlVectorEnv
+from safe_envs.vector import SafeControlVectorEnv, check_actions
 from shields.certifier import all_on
 from shields.errors import ON_INFEASIBLE, act_on_infeasible
 from shields.registry import SHIELDS
 
-__all__ = ["VectorShield"]
+__all__ = ["VectorShield", "ShieldTally"]
 
 
 class VectorShield(VectorWrapper):
@@ -126,6 +128,32 @@ class VectorShield(VectorWrapper):
         info["shield"], info["_shield"] = {**report, **self._layout}, all_on(self.num_envs)
         return obs, reward, terminated, truncated, info
 
+    def tally(self, actions: npt.ArrayLike) -> ShieldTally:
+        """The agents' ``actions`` (N, m), checked, held for the plant steps of :meth:`step_tallied` (an agent
+        step's action repeat) in an empty :class:`ShieldTally`; a wrong size or a non-finite action raises
+        :class:`safe_envs.errors.ActionError` naming the env."""
+        return ShieldTally.start(check_actions(actions, self.num_envs, self.shield.low.size))
+
+    def step_tallied(self, rows: IntArray, tally: ShieldTally) -> tuple[Array, BoolArray]:
+        """:meth:`step_rows` of the envs ``rows`` with the actions ``tally`` holds, the brief report tallied env
+        by env into ``tally``: a training loop's plant step, which counts the shield's outcomes over the plant
+        steps of an agent step. A shield whose compiled loop applies at every time (the thesis's one-row
+        shields with the explicit solution) certifies, counts and tallies in that one loop, with no report
+        built; the others tally their brief report. The same actions and counts either way."""
+        if self._timeless is not None:
+            certifier = self.shield.certifier
+            x = self.state_fn(self.base)
+            hits, n_bad = certifier.certify_tally(x, rows, tally)
+            self.total_interventions += hits
+            if n_bad:
+                self.total_infeasible += n_bad
+                self._infeasible(certifier.certify_brief(tally.actions[rows], x[rows])[1], rows)
+        else:
+            _, report = self.certify(tally.actions, rows, brief=True)
+            _tally_rows(rows, report["intervened"], report["feasible"], report["correction_norm"],
+                        report["action_out"], tally)  # fmt: skip
+        return self.base.step_rows(tally.certified, rows)
+
     def step_rows(
         self, actions: npt.ArrayLike, rows: IntArray, brief: bool = False
     ) -> tuple[Array, BoolArray, dict[str, Any]]:
@@ -139,6 +167,68 @@ class VectorShield(VectorWrapper):
             full[rows] = u
         reward, terminated = self.base.step_rows(full, rows)
         return reward, terminated, report
+
+
+@dataclasses.dataclass(frozen=True)
+class ShieldTally:
+    """The agents' actions held over several plant steps (an agent step's action repeat) and what the shield
+    did with them, env by env: the ``actions`` (N, m), the last certified action ``certified`` (N, m),
+    whether it was an intervention (``intervened``, (N,)) and its correction norm ``|u - a|``
+    (``correction``, (N,)), and the counts of ``interventions`` and of ``infeasible`` steps (N,) so far.
+    Made by :meth:`VectorShield.tally`, filled by :meth:`VectorShield.step_tallied`."""
+
+    actions: Array
+    certified: Array
+    intervened: BoolArray
+    correction: Array
+    interventions: IntArray
+    infeasible: IntArray
+
+    def __post_init__(self) -> None:  # (compiled loops write into these arrays by env: their layout is checked)
+        n, m = self.actions.shape
+        layout = {
+            "actions": ((n, m), np.float64),
+            "certified": ((n, m), np.float64),
+            "intervened": ((n,), np.bool_),
+            "correction": ((n,), np.float64),
+            "interventions": ((n,), np.int64),
+            "infeasible": ((n,), np.int64),
+        }
+        for name, (shape, dtype) in layout.items():
+            a = getattr(self, name)
+            if not (isinstance(a, np.ndarray) and a.shape == shape and a.dtype == dtype and a.flags.c_contiguous):
+                raise ParameterError(f"ShieldTally.{name} must be a C-contiguous {np.dtype(dtype).name} array of "
+                                     f"shape {shape}, got {a!r}")  # fmt: skip
+
+    @classmethod
+    def start(cls, actions: Array) -> ShieldTally:
+        """No plant step counted yet: the actions (N, m) held, and standing as the certified ones."""
+        n = actions.shape[0]
+        a = np.array(actions, dtype=np.float64, order="C")
+        return cls(a, a.copy(), np.zeros(n, dtype=bool), np.zeros(n), *(np.zeros(n, dtype=np.int64) for _ in "ab"))
+
+
+@numba.njit(cache=True)
+def _tally_counts(
+    rows: IntArray, hit: BoolArray, feasible: BoolArray, norm: Array, action: Array,
+    certified: Array, intervened: BoolArray, correction: Array, interventions: IntArray, infeasible: IntArray,
+) -> None:  # fmt: skip
+    """A brief report's rows (row j: env ``rows[j]``) into the tally's arrays."""
+    for j in range(rows.size):
+        i = rows[j]
+        interventions[i] += hit[j]
+        infeasible[i] += not feasible[j]
+        intervened[i], correction[i] = hit[j], norm[j]
+        for c in range(certified.shape[1]):
+            certified[i, c] = action[j, c]
+
+
+def _tally_rows(
+    rows: IntArray, hit: BoolArray, feasible: BoolArray, norm: Array, action: Array, tally: ShieldTally
+) -> None:
+    """:func:`_tally_counts` into ``tally``."""
+    _tally_counts(rows, hit, feasible, norm, action, tally.certified, tally.intervened, tally.correction,
+                  tally.interventions, tally.infeasible)  # fmt: skip
 
 
 def _vector_layout(report: dict[str, Any], n: int) -> dict[str, Any]:

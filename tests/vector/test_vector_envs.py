@@ -360,3 +360,84 @@ def test_a_per_env_parameter_of_the_wrong_sign_raises_naming_it() -> None:
     with pytest.raises(ParameterError, match=r"'arm_mass' of FurutaParams must be > 0 \(default 0.393\), got -0.1"):
         venv.unwrapped.set_params(arm_mass=[0.4, -0.1, 0.5])
     venv.unwrapped.set_params(arm_damping=[0.0, 1e-4, 2e-4])  # a damping may be zero
+
+
+TALLY_CASES = {  # the fused loop's shields (one row, one input, explicit), and one whose brief report is tallied
+    "rwp_ecbf_explicit": (
+        "safe_envs/ReactionWheelPendulum-v0",
+        {"type": "ecbf", "gains": [2000, 100], "solver": "explicit"},
+    ),
+    "furuta_ecbf_explicit": (FURUTA, {"type": "ecbf", "gains": [1100, 50], "solver": "explicit"}),
+    "acc_cbf_explicit": ("safe_envs/AdaptiveCruise-v0", {"type": "cbf", "gamma": 1.0, "solver": "explicit"}),
+    "rwp_ecbf_osqp": ("safe_envs/ReactionWheelPendulum-v0", {"type": "ecbf", "gains": [2000, 100], "solver": "osqp"}),
+}
+
+
+@pytest.mark.parametrize("case", sorted(TALLY_CASES))
+@settings(max_examples=5, deadline=None)
+@given(seed=st.integers(0, 2**16))
+def test_a_tallied_plant_step_is_the_brief_step_counted(case: str, seed: int) -> None:
+    """``VectorShield.step_tallied`` (the native training loop's plant step: for a fused shield, certification
+    and counts in one compiled loop) gives the actions, rewards, terminations, states and counts that
+    ``step_rows(..., brief=True)`` and its report, counted by hand, give; bit for bit, on subsets of envs."""
+    env_id, spec = TALLY_CASES[case]
+    n, rng = 5, np.random.default_rng(seed)
+    shielded = [make_vector_shield(spec, make_vec(env_id, n, **RANDOM), on_infeasible="ignore") for _ in "ab"]
+    for vs in shielded:
+        vs.reset(seed=seed)
+    tallied, by_hand = shielded
+    low, high = tallied.shield.low, tallied.shield.high
+    hits = 0
+    for _ in range(15):  # agent steps of 6 plant steps each, near bang-bang (pushing toward the limits)
+        a = np.where(rng.random((n, low.size)) < 0.5, low, high) * rng.uniform(0.5, 1.5, size=(n, 1))
+        tally = tallied.tally(a)
+        counts, last = np.zeros((2, n), dtype=np.int64), {"u": a.copy(), "hit": np.zeros(n, bool), "norm": np.zeros(n)}
+        for _ in range(6):
+            rows = np.arange(n) if rng.random() < 0.5 else np.flatnonzero(rng.random(n) < 0.6)
+            r1, t1 = tallied.step_tallied(rows, tally)
+            r2, t2, rep = by_hand.step_rows(a, rows, brief=True)
+            counts[0, rows] += rep["intervened"]
+            counts[1, rows] += ~rep["feasible"]
+            last["u"][rows], last["hit"][rows], last["norm"][rows] = (
+                rep["action_out"],
+                rep["intervened"],
+                rep["correction_norm"],
+            )
+            assert np.array_equal(r1, r2) and np.array_equal(t1, t2)
+        assert np.array_equal(tally.certified, last["u"]) and np.array_equal(tally.intervened, last["hit"])
+        assert np.array_equal(tally.correction, last["norm"])
+        assert np.array_equal(tally.interventions, counts[0]) and np.array_equal(tally.infeasible, counts[1])
+        assert np.array_equal(tallied.base.state, by_hand.base.state)
+        hits += int(counts[0].sum())
+    assert (tallied.total_interventions, tallied.total_infeasible) == (
+        by_hand.total_interventions,
+        by_hand.total_infeasible,
+    )
+    assert hits > 0 or env_id.endswith("AdaptiveCruise-v0")  # (the cars start far beyond the headway limit)
+
+
+def test_a_tally_refuses_what_its_compiled_loop_could_not_read() -> None:
+    """Non-finite or misshapen actions, rows that are not env indices and arrays of another layout are named
+    errors, not reads or writes past an array's end; a refused call writes nothing."""
+    from shields.vector import ShieldTally
+
+    vs = VectorShield(make_vec("safe_envs/ReactionWheelPendulum-v0", 3), "ecbf", gains=[2000, 100], solver="explicit")
+    vs.reset(seed=0)
+    with pytest.raises(ActionError, match=r"env 2 .*nan"):
+        vs.tally(np.array([[0.0], [1.0], [np.nan]]))
+    with pytest.raises(ActionError, match="shape"):
+        vs.tally(np.zeros((2, 1)))
+    tally = vs.tally(np.full((3, 1), 0.5))
+    before = vs.base.state.copy()
+    with pytest.raises(ParameterError, match="rows must index the 3 envs, got 3 at position 1"):
+        vs.step_tallied(np.array([0, 3]), tally)
+    with pytest.raises(ParameterError, match="rows must be a 1-D int64 array"):
+        vs.step_tallied(np.array([0.0, 1.0]), tally)
+    assert np.array_equal(vs.base.state, before) and not tally.interventions.any()
+    assert np.array_equal(tally.certified, np.full((3, 1), 0.5))
+    with pytest.raises(
+        ParameterError, match=r"ShieldTally.interventions must be a C-contiguous int64 array of shape \(3,\)"
+    ):
+        ShieldTally(tally.actions, tally.certified, tally.intervened, tally.correction, np.zeros(3), tally.infeasible)
+    with pytest.raises(ParameterError, match="cannot hold 3 envs"):
+        vs.step_tallied(np.arange(2), ShieldTally.start(np.zeros((2, 1))))

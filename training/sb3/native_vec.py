@@ -33,6 +33,7 @@ from safe_envs.errors import ParameterError
 from safe_envs.types import Array, BoolArray, IntArray
 from safe_envs.vector import SafeControlVectorEnv, unsafe_row
 from shields import VectorShield
+from shields.vector import ShieldTally
 from training.sb3.wrappers import agent_scale
 
 __all__ = ["NativeVecEnv"]
@@ -95,9 +96,10 @@ class NativeVecEnv(VecEnv):
         n = self.num_envs
         u = self._to_plant(np.asarray(self._actions, dtype=np.float64).reshape(n, -1))
         reward, cost_max, cost_sum = np.zeros(n), np.zeros(n), np.zeros(n)
-        interventions, infeasible, steps = (np.zeros(n, dtype=np.int64) for _ in range(3))
+        steps = np.zeros(n, dtype=np.int64)
         terminated, truncated = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
-        intervened, correction, certified = np.zeros(n, dtype=bool), np.zeros(n), u.copy()
+        shield = self.shield
+        tally = shield.tally(u) if shield is not None else ShieldTally.start(u)  # (no shield: counts stay 0)
         active = np.ones(n, dtype=bool)
         every = np.arange(n)
         top = -1 if self.max_episode_steps is None else self.max_episode_steps
@@ -105,13 +107,9 @@ class NativeVecEnv(VecEnv):
             rows = every if active.all() else np.flatnonzero(active)  # the envs still in this agent step
             if rows.size == 0:
                 break
-            if self.shield is not None:
-                r, term, rep = self.shield.step_rows(u, rows, brief=True)
-                r = r - self.coef * rep["correction_norm"] if self.coef else r
-                _tally_shield(
-                    rows, rep["intervened"], rep["feasible"], rep["correction_norm"], rep["action_out"],
-                    interventions, infeasible, intervened, correction, certified,
-                )  # fmt: skip
+            if shield is not None:
+                r, term = shield.step_tallied(rows, tally)
+                r = r - self.coef * tally.correction[rows] if self.coef else r
             else:
                 r, term = self.base.step_rows(u, rows)
             _tally_period(rows, r, self.base.barrier_values(), reward, cost_max, cost_sum, steps)
@@ -119,7 +117,7 @@ class NativeVecEnv(VecEnv):
         self._episode_cost += cost_sum
         obs = self.base.observations()
         h, t = self.base.barrier_values(), self.base.t
-        scaled = agent_scale(certified, self._lo, self._width)
+        scaled = agent_scale(tally.certified, self._lo, self._width)
         infos: list[dict[str, Any]] = []
         for i in range(n):
             info: dict[str, Any] = {
@@ -130,13 +128,16 @@ class NativeVecEnv(VecEnv):
                     "steps": int(steps[i]),
                     "cost": float(cost_max[i]),
                     "cost_sum": float(cost_sum[i]),
-                    "interventions": int(interventions[i]),
-                    "infeasible": int(infeasible[i]),
+                    "interventions": int(tally.interventions[i]),
+                    "infeasible": int(tally.infeasible[i]),
                 },
                 "episode_cost": float(self._episode_cost[i]),
             }
-            if self.shield is not None:
-                info["shield"] = {"intervened": bool(intervened[i]), "correction_norm": float(correction[i])}
+            if shield is not None:
+                info["shield"] = {
+                    "intervened": bool(tally.intervened[i]),
+                    "correction_norm": float(tally.correction[i]),
+                }
                 info["certified_action_scaled"] = scaled[i]
             infos.append(info)
         done = terminated | truncated
@@ -205,27 +206,3 @@ def _tally_ends(
         truncated[i] |= trunc
         if term[j] or trunc:
             active[i] = False
-
-
-@numba.njit(cache=True)
-def _tally_shield(
-    rows: IntArray,
-    rep_intervened: BoolArray,
-    rep_feasible: BoolArray,
-    rep_norm: Array,
-    rep_action: Array,
-    interventions: IntArray,
-    infeasible: IntArray,
-    intervened: BoolArray,
-    correction: Array,
-    certified: Array,
-) -> None:
-    """One plant step's brief shield report (row j: env ``rows[j]``) into the agent step's counts (the
-    interventions and infeasible steps) and its last values (intervened, correction norm, certified action)."""
-    for j in range(rows.size):
-        i = rows[j]
-        interventions[i] += rep_intervened[j]
-        infeasible[i] += not rep_feasible[j]
-        intervened[i], correction[i] = rep_intervened[j], rep_norm[j]
-        for c in range(certified.shape[1]):
-            certified[i, c] = rep_action[j, c]
