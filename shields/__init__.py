@@ -39,9 +39,9 @@ from shields.registry import SHIELDS  # noqa: E402
 
 __all__ += ["BackupShield", "lqr_level_set"]
 
-from shields.vector import VectorShield  # noqa: E402
+from shields.vector import ShieldTally, VectorShield  # noqa: E402
 
-__all__ += ["VectorShield"]
+__all__ += ["ShieldTally", "VectorShield"]
 
 from shields.action_repeat import ActionRepeat  # noqa: E402
 

@@ -13,7 +13,6 @@ arrays with a leading batch axis, each with its ``_key`` mask, and
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import operator
 from typing import Any
@@ -132,7 +131,7 @@ class VectorShield(VectorWrapper):
         """The agents' ``actions`` (N, m), checked, held for the plant steps of :meth:`step_tallied` (an agent
         step's action repeat) in an empty :class:`ShieldTally`; a wrong size or a non-finite action raises
         :class:`safe_envs.errors.ActionError` naming the env."""
-        return ShieldTally.start(check_actions(actions, self.num_envs, self.shield.low.size))
+        return ShieldTally(check_actions(actions, self.num_envs, self.shield.low.size))
 
     def step_tallied(self, rows: IntArray, tally: ShieldTally) -> tuple[Array, BoolArray]:
         """:meth:`step_rows` of the envs ``rows`` with the actions ``tally`` holds, the brief report tallied env
@@ -169,43 +168,34 @@ class VectorShield(VectorWrapper):
         return reward, terminated, report
 
 
-@dataclasses.dataclass(frozen=True)
 class ShieldTally:
     """The agents' actions held over several plant steps (an agent step's action repeat) and what the shield
     did with them, env by env: the ``actions`` (N, m), the last certified action ``certified`` (N, m),
     whether it was an intervention (``intervened``, (N,)) and its correction norm ``|u - a|``
     (``correction``, (N,)), and the counts of ``interventions`` and of ``infeasible`` steps (N,) so far.
-    Made by :meth:`VectorShield.tally`, filled by :meth:`VectorShield.step_tallied`."""
+    Made by :meth:`VectorShield.tally` (which checks the actions), filled by :meth:`VectorShield.step_tallied`.
 
-    actions: Array
-    certified: Array
-    intervened: BoolArray
-    correction: Array
-    interventions: IntArray
-    infeasible: IntArray
+    ``ShieldTally(actions)``: a copy of the actions (N, m) held, standing as the certified ones, nothing
+    counted yet. The arrays are read-only attributes (compiled loops write into them by env index, so their
+    layout is fixed when the tally is made); their values may be read and written."""
 
-    def __post_init__(self) -> None:  # (compiled loops write into these arrays by env: their layout is checked)
-        n, m = self.actions.shape
-        layout = {
-            "actions": ((n, m), np.float64),
-            "certified": ((n, m), np.float64),
-            "intervened": ((n,), np.bool_),
-            "correction": ((n,), np.float64),
-            "interventions": ((n,), np.int64),
-            "infeasible": ((n,), np.int64),
-        }
-        for name, (shape, dtype) in layout.items():
-            a = getattr(self, name)
-            if not (isinstance(a, np.ndarray) and a.shape == shape and a.dtype == dtype and a.flags.c_contiguous):
-                raise ParameterError(f"ShieldTally.{name} must be a C-contiguous {np.dtype(dtype).name} array of "
-                                     f"shape {shape}, got {a!r}")  # fmt: skip
+    __slots__ = ("_actions", "_certified", "_intervened", "_correction", "_interventions", "_infeasible")
 
-    @classmethod
-    def start(cls, actions: Array) -> ShieldTally:
-        """No plant step counted yet: the actions (N, m) held, and standing as the certified ones."""
-        n = actions.shape[0]
+    def __init__(self, actions: npt.ArrayLike) -> None:
         a = np.array(actions, dtype=np.float64, order="C")
-        return cls(a, a.copy(), np.zeros(n, dtype=bool), np.zeros(n), *(np.zeros(n, dtype=np.int64) for _ in "ab"))
+        if a.ndim != 2:
+            raise ParameterError(f"a tally holds the actions of N envs as an (N, m) array, got shape {a.shape}")
+        n = a.shape[0]
+        self._actions, self._certified = a, a.copy()
+        self._intervened, self._correction = np.zeros(n, dtype=bool), np.zeros(n)
+        self._interventions, self._infeasible = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
+
+    actions = property(operator.attrgetter("_actions"), doc="the agents' actions (N, m), held")
+    certified = property(operator.attrgetter("_certified"), doc="each env's last certified action (N, m)")
+    intervened = property(operator.attrgetter("_intervened"), doc="whether it was an intervention (N,)")
+    correction = property(operator.attrgetter("_correction"), doc="its correction norm |u - a| (N,)")
+    interventions = property(operator.attrgetter("_interventions"), doc="interventions counted (N,)")
+    infeasible = property(operator.attrgetter("_infeasible"), doc="infeasible steps counted (N,)")
 
 
 @numba.njit(cache=True)

@@ -417,8 +417,9 @@ def test_a_tallied_plant_step_is_the_brief_step_counted(case: str, seed: int) ->
 
 
 def test_a_tally_refuses_what_its_compiled_loop_could_not_read() -> None:
-    """Non-finite or misshapen actions, rows that are not env indices and arrays of another layout are named
-    errors, not reads or writes past an array's end; a refused call writes nothing."""
+    """Non-finite or misshapen actions, rows that are not env indices and a tally of other envs are named
+    errors, not reads or writes past an array's end; a refused call writes nothing; the tally's arrays
+    cannot be replaced."""
     from shields.vector import ShieldTally
 
     vs = VectorShield(make_vec("safe_envs/ReactionWheelPendulum-v0", 3), "ecbf", gains=[2000, 100], solver="explicit")
@@ -435,9 +436,9 @@ def test_a_tally_refuses_what_its_compiled_loop_could_not_read() -> None:
         vs.step_tallied(np.array([0.0, 1.0]), tally)
     assert np.array_equal(vs.base.state, before) and not tally.interventions.any()
     assert np.array_equal(tally.certified, np.full((3, 1), 0.5))
-    with pytest.raises(
-        ParameterError, match=r"ShieldTally.interventions must be a C-contiguous int64 array of shape \(3,\)"
-    ):
-        ShieldTally(tally.actions, tally.certified, tally.intervened, tally.correction, np.zeros(3), tally.infeasible)
+    with pytest.raises(AttributeError):  # (the arrays the compiled loop writes into by env index stay)
+        tally.interventions = np.zeros(5)  # type: ignore[misc]
+    with pytest.raises(ParameterError, match=r"an \(N, m\) array, got shape \(3,\)"):
+        ShieldTally(np.zeros(3))
     with pytest.raises(ParameterError, match="cannot hold 3 envs"):
-        vs.step_tallied(np.arange(2), ShieldTally.start(np.zeros((2, 1))))
+        vs.step_tallied(np.arange(2), ShieldTally(np.zeros((2, 1))))

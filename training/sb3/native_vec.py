@@ -99,7 +99,7 @@ class NativeVecEnv(VecEnv):
         steps = np.zeros(n, dtype=np.int64)
         terminated, truncated = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
         shield = self.shield
-        tally = shield.tally(u) if shield is not None else ShieldTally.start(u)  # (no shield: counts stay 0)
+        tally = shield.tally(u) if shield is not None else ShieldTally(u)  # (no shield: counts stay 0)
         active = np.ones(n, dtype=bool)
         every = np.arange(n)
         top = -1 if self.max_episode_steps is None else self.max_episode_steps
