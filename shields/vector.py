@@ -193,7 +193,7 @@ class ShieldTally:
     actions = property(operator.attrgetter("_actions"), doc="the agents' actions (N, m), held")
     certified = property(operator.attrgetter("_certified"), doc="each env's last certified action (N, m)")
     intervened = property(operator.attrgetter("_intervened"), doc="whether it was an intervention (N,)")
-    correction = property(operator.attrgetter("_correction"), doc="its correction norm |u - a| (N,)")
+    correction = property(operator.attrgetter("_correction"), doc="its correction norm, the norm of u - a (N,)")
     interventions = property(operator.attrgetter("_interventions"), doc="interventions counted (N,)")
     infeasible = property(operator.attrgetter("_infeasible"), doc="infeasible steps counted (N,)")
 
