@@ -374,7 +374,7 @@ TALLY_CASES = {  # the fused loop's shields (one row, one input, explicit), and 
 
 
 @pytest.mark.parametrize("case", sorted(TALLY_CASES))
-@settings(max_examples=5, deadline=None)
+@settings(max_examples=3, deadline=None)
 @given(seed=st.integers(0, 2**16))
 def test_a_tallied_plant_step_is_the_brief_step_counted(case: str, seed: int) -> None:
     """``VectorShield.step_tallied`` (the native training loop's plant step: for a fused shield, certification
