@@ -11,6 +11,7 @@ import gymnasium as gym
 import numpy as np
 
 from safe_envs.errors import ParameterError, is_integer
+from shields.wrapper import ShieldSteps
 
 __all__ = ["ActionRepeat"]
 
@@ -31,8 +32,15 @@ class ActionRepeat(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorA
         gym.utils.RecordConstructorArgs.__init__(self, k=k)  # env.spec names the wrapper with k
         gym.Wrapper.__init__(self, env)
         self.k = k
+        #: a shield directly inside, stepped through its held steps: the action checked once, and the report
+        #: built for the step returned only (the same trajectory, counts and last report as its plain steps)
+        self._shield: ShieldSteps | None = (
+            env if isinstance(env, ShieldSteps) and type(env).step is ShieldSteps.step else None
+        )
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        shield = self._shield
+        held = action if shield is None else shield.hold(action)
         total = 0.0
         costs: list[float] = []
         interventions = infeasible = 0
@@ -41,13 +49,16 @@ class ActionRepeat(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorA
         n = 0
         while n < self.k and not (terminated or truncated):
             n += 1
-            obs, reward, terminated, truncated, info = self.env.step(action)
+            if shield is None:
+                obs, reward, terminated, truncated, info = self.env.step(action)
+                report = info.get("shield")
+                hit, ok = (False, True) if report is None else (report["intervened"], report["feasible"])
+            else:
+                obs, reward, terminated, truncated, info, hit, ok = shield.step_held(held, n == self.k)
             total += float(reward)
             costs.append(float(info.get("cost", 0.0)))
-            shield = info.get("shield")
-            if shield is not None:
-                interventions += int(shield["intervened"])
-                infeasible += int(not shield["feasible"])
+            interventions += int(hit)
+            infeasible += int(not ok)
         info = dict(info)
         info["cost"] = max(costs)
         info["action_repeat"] = {

@@ -28,7 +28,7 @@ from safe_envs.model import ControlAffineModel, state_rows
 from safe_envs.types import AnyArray, Array, BoolArray, IntArray
 from safe_envs.vector import barrier_values_batch, check_actions
 from shields.conditions import Condition, DCBFCondition
-from shields.fused import FusedCertifier
+from shields.fused import FUSED_STATUS, FusedCertifier
 from shields.solvers import Solver
 
 __all__ = [
@@ -192,32 +192,39 @@ class Certifier:
 
         :meth:`certify_batch` on one env: the scalar and the batched shield are one computation.
         """
-        a = check_action(action, self.low.size)
+        u, _, _, parts = self.certify_parts(check_action(action, self.low.size), x, t)
+        return u, self.report_of(parts)
+
+    def certify_parts(self, a: Array, x: npt.ArrayLike, t: float) -> tuple[Array, bool, bool, Any]:
+        """:meth:`certify` of an action already checked (:func:`check_action`), its report not yet built:
+        ``(u, intervened, feasible, parts)``, and :meth:`report_of` builds the report from ``parts`` when it is
+        wanted. A step whose report nobody reads (an action repeat's steps before its last) skips it."""
         x1 = state_rows(x, self.model.states, "model", self.model.name, batch=False)
         if self.fused is not None and acts_at(t, self.active_after):
-            return self._certify_fused_one(a, x1)
+            out = self.fused.certify_one(float(a[0]), x1)
+            return np.array([out[0]]), out[6], out[1], (a, out)
         u, report = self._certify_checked(a[None], x1, np.array([float(t)]))
-        return u[0], env_report(report, 0)
+        one = env_report(report, 0)
+        return u[0], one["intervened"], one["feasible"], one
 
-    def _certify_fused_one(self, a: Array, x1: Array) -> tuple[Array, dict[str, Any]]:
-        """:meth:`certify` of one env by the compiled loop, its report built from the loop's outputs
-        directly: ``env_report(self._certify_checked(...)[1], 0)``, without the batch report between."""
-        assert self.fused is not None
+    def report_of(self, parts: Any) -> dict[str, Any]:
+        """The report of a step from the ``parts`` that :meth:`certify_parts` returned."""
+        if type(parts) is not tuple:  # (the separate steps: their report is already built)
+            return parts
+        a, (v, feasible, code, slack, H, norm, hit) = parts
         a0 = float(a[0])
-        v, feasible, status, slack, h, h_next, norm, hit = self.fused.certify_one(a0, x1)
-        u = np.array([v])
-        return u, Report({
+        return Report({
             "action_in": a.copy(),
             "action_out": np.array([v]),
             "correction": np.array([v - a0]),  # (the same double subtraction as u - a)
             "correction_norm": norm,
             "intervened": hit,
             "active": True,
-            "h": h,
+            "h": H[0],
             "feasible": feasible,
-            "predicted_h": h_next,
+            "predicted_h": H[1],
             "slack": slack,
-            "solver_status": status,
+            "solver_status": FUSED_STATUS[code],
             "condition": self.condition_name,
         })  # fmt: skip
 

@@ -241,12 +241,14 @@ class FusedCertifier:
         hits, bad = self._kernels()[2](x, a, self._packed, u, feasible, code, slack, self._scratch, norm, hit)
         return u, feasible, FUSED_STATUS.take(code), slack, norm, hit, hits, bad
 
-    def certify_one(self, a: float, x: Array) -> tuple[float, bool, str, float, Array, Array, float, bool]:
-        """:meth:`certify` of one env, the agent action ``a`` and the state ``x`` (1, n), as Python scalars
-        (and the barrier values now and next, (n_barriers,) each): the scalar shield's step."""
+    def certify_one(self, a: float, x: Array) -> tuple[float, bool, int, float, Array, float, bool]:
+        """:meth:`certify` of one env, the agent action ``a`` and the state ``x`` (1, n), as Python scalars: the
+        scalar shield's step, ``(v, ok, code, slack, H, norm, hit)`` with ``code`` the index of its
+        :data:`FUSED_STATUS` text and ``H`` (2, n_barriers) the barrier values now and next (the texts and
+        the rows of ``H`` are looked up only for the steps that report them)."""
         H = np.empty((2, len(self._barriers)))
         v, ok, code, slack, norm, hit = self._kernels()[1](x, a, self._packed, H)
-        return v, ok, FUSED_STATUS[code], slack, H[0], H[1], norm, hit
+        return v, ok, code, slack, H, norm, hit
 
     def certify_tally(self, x: Array, rows: IntArray, tally: Any) -> tuple[int, int]:
         """:meth:`certify_brief` of the envs ``rows`` of the states ``x`` (N, n) with the actions (N, 1) that

@@ -57,7 +57,7 @@ from safe_envs.barrier import Barrier
 from safe_envs.errors import ParameterError, is_real, unknown_names
 from safe_envs.model import ControlAffineModel
 from safe_envs.types import Array
-from shields.certifier import Certifier, check_period, check_start
+from shields.certifier import Certifier, check_action, check_period, check_start
 from shields.conditions import (
     CBFCondition,
     Condition,
@@ -171,24 +171,50 @@ class ShieldSteps:
     def infeasible_message(self, report: dict[str, Any]) -> str:
         raise NotImplementedError
 
+    def hold(self, action: npt.ArrayLike) -> Any:
+        """The agent's action made ready for the steps that repeat it (:meth:`step_held`). Here the action
+        itself: it is checked at each step."""
+        return action
+
+    def certify_held(self, held: Any) -> tuple[Array, bool, bool, Any]:
+        """``(u, intervened, feasible, parts)`` of the held action at the env's current state:
+        :meth:`held_report` makes ``parts`` the step's report. Here the report itself (:meth:`certify_now`)."""
+        u, report = self.certify_now(held)
+        return u, report["intervened"], report["feasible"], report
+
+    def held_report(self, parts: Any) -> dict[str, Any]:
+        """The step's report from the ``parts`` of :meth:`certify_held`."""
+        return parts
+
     def step(self, action: npt.ArrayLike) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
-        u, report = self.certify_now(action)
-        if not report["feasible"]:
-            self._infeasible(report)
-        if report["intervened"]:
+        obs, reward, terminated, truncated, info, _, _ = self.step_held(self.hold(action), True)
+        return obs, reward, terminated, truncated, info
+
+    def step_held(self, held: Any, report: bool) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any], bool, bool]:
+        """:meth:`step` with an action from :meth:`hold`, and whether the shield intervened and whether it
+        certified. ``info["shield"]`` holds the report when ``report`` or when the episode ends; otherwise
+        ``info`` is the env's own and no report is built (:class:`shields.ActionRepeat` reports its last
+        step's). An infeasible step builds its report for its warning either way."""
+        u, hit, ok, parts = self.certify_held(held)
+        if not ok:
+            self._infeasible(lambda: self.infeasible_message(self.held_report(parts)))
+        if hit:
             self.episode_interventions += 1
             self.total_interventions += 1
         shape = self._action_shape
         obs, reward, terminated, truncated, info = self.env.step(u if u.shape == shape else u.reshape(shape))
         self._steps += 1
-        info = dict(info)
-        info["shield"] = report
-        return obs, reward, terminated, truncated, info
+        if report or terminated or truncated:
+            info = dict(info)
+            info["shield"] = self.held_report(parts)
+        return obs, reward, terminated, truncated, info, hit, ok
 
-    def _infeasible(self, report: dict[str, Any]) -> None:
+    def _infeasible(self, message: Callable[[], str]) -> None:
+        """Count an infeasible step and act on it (``on_infeasible``); ``message`` is called only when it is
+        used (the warning's frame: the caller of :meth:`step` or of :class:`shields.ActionRepeat`'s)."""
         self.episode_infeasible += 1
         self.total_infeasible += 1
-        self._warned = act_on_infeasible(self.on_infeasible, self._warned, lambda: self.infeasible_message(report))
+        self._warned = act_on_infeasible(self.on_infeasible, self._warned, message, stacklevel=5)
 
 
 class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordConstructorArgs):
@@ -289,6 +315,8 @@ class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordC
         c = self.certifier
         self.solver, self.low, self.high, self.c_e, self.substeps = c.solver, c.low, c.high, c.c_e, c.substeps
         self._init_steps()
+        cls = type(self)
+        self._overridden = cls.certify is not Shield.certify or cls.certify_now is not Shield.certify_now
 
     # --------------------------------------------------------------- hooks
     def _make_condition(self, k: int, barrier: Barrier) -> Condition:
@@ -331,9 +359,27 @@ class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordC
 
     def certify_now(self, action: npt.ArrayLike) -> tuple[Array, dict[str, Any]]:
         """The certified action for ``action`` at the env's current state and time."""
-        default = self.state_fn is measured_state  # (read from the plant, not through the wrappers)
-        x = self._plant.measured_state if default else self.state_fn(self.env)
-        return self.certify(action, x, self.time)
+        return self.certify(action, self._state_now(), self.time)
+
+    def _state_now(self) -> Any:
+        """The state the shield reads now (``state_fn``; the plant's measured state without the wrappers
+        between by default)."""
+        return self._plant.measured_state if self.state_fn is measured_state else self.state_fn(self.env)
+
+    def hold(self, action: npt.ArrayLike) -> Array:
+        """The agent's action checked once (:func:`shields.certifier.check_action`) for the steps that repeat
+        it."""
+        return check_action(action, self.low.size)
+
+    def certify_held(self, held: Array) -> tuple[Array, bool, bool, Any]:
+        """:meth:`Certifier.certify_parts` at the env's current state and time: the certifier's report is
+        built only for the steps that report it."""
+        if self._overridden:  # (a subclass's own certify or certify_now is what it certifies with)
+            return ShieldSteps.certify_held(self, held)
+        return self.certifier.certify_parts(held, self._state_now(), self.time)
+
+    def held_report(self, parts: Any) -> dict[str, Any]:
+        return self.certifier.report_of(parts)
 
     def infeasible_message(self, report: dict[str, Any]) -> str:
         return (

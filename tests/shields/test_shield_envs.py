@@ -4,16 +4,20 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Callable
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import pytest
 import sympy as sp
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import safe_envs  # noqa: F401
 from safe_envs import ActionError, Barrier, ControlAffineModel, ParameterError, RelativeDegreeError
 from shields import (
     ActionRepeat,
+    BackupShield,
     CBFShield,
     DCBFShield,
     ECBFShield,
@@ -238,6 +242,72 @@ def test_action_repeat_sums_rewards_and_counts_shield_work() -> None:
     assert info["action_repeat"]["interventions"] == interventions
     with pytest.raises(ParameterError, match="k must be an integer"):
         ActionRepeat(gym.make(RWP), 0)
+
+
+class _Between(gym.Wrapper[Any, Any, Any, Any]):
+    """A wrapper between ActionRepeat and its shield: ActionRepeat then steps the shield's plain steps."""
+
+
+HELD_CASES: dict[str, Callable[[], gym.Env]] = {
+    "ECBF explicit (the compiled loop)": lambda: ECBFShield(
+        gym.make(RWP, initial_state="random", max_episode_steps=97), gains=[2000, 100], margin=0.001, solver="explicit"
+    ),
+    "ECBF osqp, two rows": lambda: ECBFShield(
+        gym.make(RWP, initial_state="random"), barriers="linear_pair", gains=[2000, 100], solver="osqp"
+    ),
+    "ECBF explicit, on after 0.05 s": lambda: ECBFShield(
+        gym.make(RWP, initial_state="random"), gains=[2000, 100], solver="explicit", active_after=0.05
+    ),
+    "backup-set": lambda: BackupShield(gym.make(RWP, initial_state="random", max_episode_steps=97)),
+    "infeasible from the start": lambda: CBFShield(Integrator1D(x_max=1.0, dt=0.01, x0=2.0), gamma=2.0),
+}
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Equal values of the same types, arrays bit for bit (dicts and reports key by key, in order)."""
+    if type(a) is not type(b):
+        return False
+    if isinstance(a, dict):
+        return list(a) == list(b) and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, np.ndarray):
+        return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+    return bool(a == b) or (a != a and b != b)  # (NaN is NaN)
+
+
+@pytest.mark.parametrize("case", list(HELD_CASES))
+@settings(max_examples=3, deadline=None)
+@given(seed=st.integers(0, 2**16), k=st.sampled_from([1, 3, 10]))
+def test_an_action_repeat_steps_its_shield_held_with_the_plain_steps_results(case: str, seed: int, k: int) -> None:
+    """ActionRepeat checks the agent's action once and has the shield directly inside build its report for the
+    step it returns only: the observations, rewards, ends, infos (the last report, the counts), warnings
+    and the shield's counters are those of the shield's plain steps, bit for bit, near bang-bang actions
+    that make it intervene, through episode ends in the middle of a repeat."""
+    held, plain = ActionRepeat(HELD_CASES[case](), k), ActionRepeat(_Between(HELD_CASES[case]()), k)
+    assert held._shield is held.env and plain._shield is None  # (the two paths under test)
+    rng = np.random.default_rng(seed)
+    high = held.action_space.high
+    for env in (held, plain):
+        env.reset(seed=seed)
+    worked, sign = 0, 1.0
+    for i in range(-(-300 // k)):  # (300 plant steps: long enough for a push to reach the limit)
+        sign = -sign if rng.uniform() < 0.05 else sign
+        a = (sign * rng.uniform(0.7, 1.0) * high).astype(np.float32)
+        outs, caught = [], []
+        for env in (held, plain):
+            with warnings.catch_warnings(record=True) as rec:
+                warnings.simplefilter("always")
+                outs.append(env.step(a))
+            caught.append([(w.category, str(w.message)) for w in rec])
+        assert all(_same(x, y) for x, y in zip(*outs, strict=True)), f"step {i}"
+        assert caught[0] == caught[1]
+        info = outs[0][4]
+        worked += info["action_repeat"]["interventions"] + info["action_repeat"]["infeasible"]
+        if outs[0][2] or outs[0][3]:
+            for env in (held, plain):
+                env.reset(seed=seed + i + 1)
+    names = ("episode_interventions", "total_interventions", "episode_infeasible", "total_infeasible", "_steps")
+    assert [getattr(held.env, n) for n in names] == [getattr(plain.env.env, n) for n in names]
+    assert worked > 0  # (the shield acted: the comparison covers its work)
 
 
 class _NoModel(gym.Env):
