@@ -8,6 +8,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import numpy.typing as npt
 import pytest
 import sympy as sp
 from hypothesis import given, settings
@@ -308,6 +309,34 @@ def test_an_action_repeat_steps_its_shield_held_with_the_plain_steps_results(cas
     names = ("episode_interventions", "total_interventions", "episode_infeasible", "total_infeasible", "_steps")
     assert [getattr(held.env, n) for n in names] == [getattr(plain.env.env, n) for n in names]
     assert worked > 0  # (the shield acted: the comparison covers its work)
+
+
+class _LoggedECBF(ECBFShield):
+    """A user's shield that overrides ``certify`` (to log what it certified): each plant step must call it."""
+
+    def __init__(self, env: gym.Env, **kwargs: Any) -> None:
+        super().__init__(env, **kwargs)
+        self.certified: list[float] = []
+
+    def certify(self, action: npt.ArrayLike, x: npt.ArrayLike, t: float) -> tuple[np.ndarray, dict[str, Any]]:
+        u, report = super().certify(action, x, t)
+        self.certified.append(float(u[0]))
+        return u, report
+
+
+def test_an_action_repeat_steps_a_shield_whose_certify_is_overridden_through_it() -> None:
+    """The held path skips ``Shield.certify``; a subclass that overrides it is certified through its own
+    override at every plant step, with the same trajectory as the base shield's."""
+    logged = ActionRepeat(_LoggedECBF(gym.make(RWP), gains=[2000, 100], solver="explicit"), 10)
+    base = ActionRepeat(ECBFShield(gym.make(RWP), gains=[2000, 100], solver="explicit"), 10)
+    for env in (logged, base):
+        env.reset(seed=0)
+    for _ in range(5):
+        outs = [env.step(np.array([1.0])) for env in (logged, base)]
+        assert _same(outs[0][0], outs[1][0]) and _same(outs[0][4]["shield"], outs[1][4]["shield"])
+    assert len(logged.env.certified) == 50
+    assert logged.env.certified[-1] == float(outs[0][4]["shield"]["action_out"][0])
+    assert base.env.episode_interventions == logged.env.episode_interventions > 0
 
 
 class _NoModel(gym.Env):
