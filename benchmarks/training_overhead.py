@@ -100,23 +100,23 @@ def main() -> None:
     for envs, path, name in rows:
         r, bare = (envs, path, name), (envs, path, "no shield")
         same, dummy = ratio(r, bare), ratio(r, (envs, "dummy", "no shield"))
-        best = max(samples[r]) / max(samples[bare])  # (the rounds least disturbed by the host)
-        fast = statistics.median(samples[r])
-        print(f"{envs:4d} {path:8s} {name:15s} {fast:14.0f} {same:23.2f} {best:15.2f} {dummy:19.2f}")
+        best_rounds = max(samples[r]) / max(samples[bare])  # (the rounds least disturbed by the host)
+        rate = statistics.median(samples[r])
+        print(f"{envs:4d} {path:8s} {name:15s} {rate:14.0f} {same:23.2f} {best_rounds:15.2f} {dummy:19.2f}")
 
     # The envs alone, random actions: what the shield costs without the learner's share of the noise. The best
     # of many short interleaved runs (the run least disturbed by the host), as timeit reports.
     rng = np.random.default_rng(0)
-    best = dict.fromkeys(rows, np.inf)
+    best_us = dict.fromkeys(rows, np.inf)
     for _ in range(args.env_runs):
         for r in rows:
             a = rng.uniform(-1.0, 1.0, size=(20, r[0], 1)).astype(np.float32)
-            best[r] = min(best[r], env_steps(models[r].get_env(), a))
+            best_us[r] = min(best_us[r], env_steps(models[r].get_env(), a))
     print(f"The envs alone (random actions), best of {args.env_runs} runs of 20 agent steps")
     print(f"{'envs':>4s} {'path':8s} {'shield':15s} {'us/agent step':>14s} {'x same path, no shield':>23s}")
     for envs, path, name in rows:
-        us = best[(envs, path, name)]
-        print(f"{envs:4d} {path:8s} {name:15s} {us:14.0f} {best[(envs, path, 'no shield')] / us:23.2f}")
+        us = best_us[(envs, path, name)]
+        print(f"{envs:4d} {path:8s} {name:15s} {us:14.0f} {best_us[(envs, path, 'no shield')] / us:23.2f}")
 
 
 if __name__ == "__main__":

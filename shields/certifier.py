@@ -202,7 +202,8 @@ class Certifier:
         x1 = state_rows(x, self.model.states, "model", self.model.name, batch=False)
         if self.fused is not None and acts_at(t, self.active_after):
             out = self.fused.certify_one(float(a[0]), x1)
-            return np.array([out[0]]), out[6], out[1], (a, out)
+            v, feasible, _, _, _, _, hit = out
+            return np.array([v]), hit, feasible, (a, out)
         u, report = self._certify_checked(a[None], x1, np.array([float(t)]))
         one = env_report(report, 0)
         return u[0], one["intervened"], one["feasible"], one
