@@ -98,7 +98,7 @@ def _batch_kernel(exprs: tuple[sp.Expr, ...], groups: tuple[tuple[sp.Symbol, ...
     return compile_kernel("\n".join(body), "kernel", row=row)
 
 
-def batch_function(exprs: Sequence[sp.Expr], *groups: Sequence[sp.Symbol]) -> Callable[..., Array]:
+def batch_function(exprs: Sequence[sp.Expr], *groups: Sequence[sp.Symbol]) -> BatchFunction:
     """``fn(Z_0, Z_1, ...) -> (B, len(exprs))``: the expressions on B rows, one compiled loop.
 
     Each ``Z_j`` is a (B, len(groups[j])) array whose columns are the symbols of
@@ -120,9 +120,16 @@ class BatchFunction:
     def __reduce__(self) -> tuple[Any, ...]:
         return (type(self), (self.exprs, self.groups))
 
-    def __call__(self, *zs: Array) -> Array:
+    @property
+    def kernel(self) -> Any:
+        """The compiled loop ``kernel(Z_0, ..., out)`` itself (compiled on first use), for a compiled function
+        that calls it: no checks of the shapes, which the caller owns."""
         if self._kernel is None:
             self._kernel = _batch_kernel(self.exprs, self.groups)
+        return self._kernel
+
+    def __call__(self, *zs: Array) -> Array:
+        kernel = self.kernel
         w = self._widths
         if len(zs) == 1 and len(w) == 1:  # (the usual call: one array of states)
             bad = zs[0].ndim != 2 or zs[0].shape[1] != w[0]
@@ -135,7 +142,7 @@ class BatchFunction:
                 f"{[[str(s) for s in g] for g in self.groups]}), got {[np.shape(z) for z in zs]}"
             )
         out = np.empty((zs[0].shape[0], len(self.exprs)))
-        self._kernel(*zs, out)
+        kernel(*zs, out)
         return out
 
 
@@ -239,7 +246,7 @@ def rk4_function(
     inputs: Sequence[sp.Symbol],
     params: Sequence[sp.Symbol] = (),
     signals: Sequence[sp.Symbol] = (),
-) -> Callable[..., Array]:
+) -> RK4Function:
     """``fn(X, U, P, h, steps, W=None) -> X_next``: ``steps`` RK4 steps of ``h`` (s), input held, on every row.
 
     ``X`` (B, n) states, ``U`` (B, m) inputs, ``P`` (B, p) parameters (columns
@@ -265,9 +272,16 @@ class RK4Function:
     def __reduce__(self) -> tuple[Any, ...]:
         return (type(self), (self.key,))
 
-    def __call__(self, X: Array, U: Array, P: Array, h: float, steps: int, W: Array | None = None) -> Array:
+    @property
+    def kernel(self) -> Any:
+        """The compiled loop ``kernel(X, U, P, W, h, steps, out)`` itself (compiled on first use), for a compiled
+        function that calls it: no checks, which the caller owns."""
         if self._kernel is None:
             self._kernel = _rk4_kernel(*self.key)
+        return self._kernel
+
+    def __call__(self, X: Array, U: Array, P: Array, h: float, steps: int, W: Array | None = None) -> Array:
+        kernel = self.kernel
         if W is None:
             if self.key[4]:
                 raise ParameterError(
@@ -275,7 +289,7 @@ class RK4Function:
                 )
             W = np.empty((X.shape[0], 3 * int(steps), 0))
         out = np.empty(X.shape)
-        self._kernel(X, U, P, W, float(h), int(steps), out)
+        kernel(X, U, P, W, float(h), int(steps), out)
         return out
 
 

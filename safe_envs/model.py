@@ -390,6 +390,13 @@ class ControlAffineModel:
                 )
         return self._rk4(x, u, np.empty((x.shape[0], 0)), h, steps)
 
+    @property
+    def rk4_function(self) -> Any:
+        """The :func:`safe_envs.kernels.rk4_function` under :meth:`rk4_batch` (its ``kernel(X, U, P, W, h, steps,
+        out)`` called with ``P`` (B, 0) and ``W`` (B, 3 steps, 0) empty), for a compiled function that calls
+        it."""
+        return self._rk4
+
     def x_dot_fast(self, x: Sequence[float], u: Sequence[float]) -> tuple[float, ...]:
         """Scalar hot path: floats in, tuple of floats out (no validation)."""
         return self._c.x_dot_scalar(*x, *u)

@@ -29,6 +29,7 @@ from safe_envs.types import AnyArray, Array, BoolArray, IntArray
 from safe_envs.vector import barrier_values_batch, check_actions
 from shields.conditions import Condition, DCBFCondition
 from shields.fused import FUSED_STATUS, FusedCertifier
+from shields.one_env import OneEnvKernels
 from shields.solvers import Solver
 
 __all__ = [
@@ -172,6 +173,13 @@ class Certifier:
         #: the one-loop certification when the problem admits it (compiled on its first use; None: the
         #: separate steps)
         self.fused = self._fused_certifier()
+        #: one env's rows and prediction, compiled (:mod:`shields.one_env`), where the fused loop does not apply
+        #: and every condition's rows are time-invariant; None: evaluated in Python
+        self._one = (
+            OneEnvKernels(self.barriers, self.conditions, model, *self._prediction_steps(), self.c_e)
+            if self.fused is None and OneEnvKernels.usable(self.conditions)
+            else None
+        )
 
     def reset(self) -> None:
         """Forget the conditions' memory (a new episode)."""
@@ -204,9 +212,53 @@ class Certifier:
             out = self.fused.certify_one(float(a[0]), x1)
             v, feasible, _, _, _, _, hit = out
             return np.array([v]), hit, feasible, (a, out)
-        u, report = self._certify_checked(a[None], x1, np.array([float(t)]))
-        one = env_report(report, 0)
-        return u[0], one["intervened"], one["feasible"], one
+        return self._certify_one(a, x1, float(t))
+
+    def _certify_one(self, a: Array, x1: Array, t: float) -> tuple[Array, bool, bool, dict[str, Any]]:
+        """:meth:`_certify_checked` of one env, its checked action ``a`` (m,) and state ``x1`` (1, n) at time
+        ``t`` (s), as :meth:`certify_parts` returns it (the report built): the same decisions on the same
+        arithmetic, the problem projected by the solver's :meth:`~shields.solvers.Solver.project_one` and the
+        report made of the env's own values, not taken out of a batch's."""
+        active = acts_at(t, self.active_after)
+        one = self._one
+        if one is not None:
+            h, A, b = one.now(x1)
+        else:
+            h = self.barrier_values(x1)
+            if active:
+                A, b = (v[0] for v in self.rows(x1, np.array([t])))
+        if active:
+            u, feasible, status, slack = self.solver.project_one(a, A, b, self.low, self.high)
+        else:
+            u, feasible, status, slack = a.copy(), True, "inactive", 0.0
+        if not np.isfinite(u).all():  # never NaN: fall back to the bounded agent action
+            u = np.clip(np.nan_to_num(a), self.low, self.high)
+            feasible, status = False, status + "; non-finite"
+        h_next = one.next(x1, u) if one is not None else self.predict_barriers_batch(x1, u[None])
+        unsafe = active and feasible and bool((h_next < 0.0).any())
+        if self._guards and unsafe:
+            g = self._guarded(a[None], x1, np.array([t]), np.array([status], dtype=object))
+            u, feasible, status, slack, h_next = g[0][0], bool(g[1][0]), g[2][0], float(g[3][0]), g[4]
+            unsafe = feasible and bool((h_next < 0.0).any())
+        if unsafe:
+            feasible, status = False, status + "; next sample predicted unsafe"
+        corr = u - a
+        hit = bool(intervened(corr[None], self.round_off)[0])
+        report = Report({
+            "action_in": a.copy(),
+            "action_out": u.copy(),
+            "correction": corr,
+            "correction_norm": float(correction_norms(corr[None])[0]),
+            "intervened": hit,
+            "active": active,
+            "h": h[0],
+            "feasible": feasible,
+            "predicted_h": h_next[0],
+            "slack": slack,
+            "solver_status": status,
+            "condition": self.condition_name,
+        })  # fmt: skip
+        return u, hit, feasible, report
 
     def report_of(self, parts: Any) -> dict[str, Any]:
         """The report of a step from the ``parts`` that :meth:`certify_parts` returned."""
@@ -363,7 +415,7 @@ class Certifier:
             return None
         if self.conditions[0].row_exprs() is None:
             return None
-        h_step, steps = (self.dt / self.substeps, self.substeps) if self.dt is not None else (0.0, 0)
+        h_step, steps = self._prediction_steps()
         return FusedCertifier(
             self.conditions[0],
             self.barriers,
@@ -375,6 +427,10 @@ class Certifier:
             steps,
             self.round_off[0],
         )
+
+    def _prediction_steps(self) -> tuple[float, int]:
+        """The next-sample prediction's RK4 step (s) and number of steps (``(0.0, 0)``: no prediction)."""
+        return (self.dt / self.substeps, self.substeps) if self.dt is not None else (0.0, 0)
 
     def _project_active(
         self, a: Array, x: Array, t: Array, active: BoolArray

@@ -87,12 +87,7 @@ class Condition:
 
     def _rows_from_exprs(self, x: Array) -> tuple[Array, Array]:
         """:meth:`rows` from :meth:`row_exprs`: one compiled function for a state, one kernel for a batch."""
-        if self._row_fns is None:
-            A_e, b_e = self.row_exprs()  # type: ignore[misc]
-            flat = [e for row in A_e for e in row] + list(b_e)
-            states = self.barrier.states
-            self._row_fns = (compile_scalar_tuple(flat, states), batch_function(flat, states), len(b_e))
-        scalar, batch, k = self._row_fns
+        scalar, batch, k = self._row_functions()
         m = self.model.m
         if x.ndim == 1:
             v = np.array(scalar(*x.tolist()), dtype=np.float64)
@@ -103,6 +98,22 @@ class Condition:
         return v[:, : k * m].reshape(lead + (k, m)), v[:, k * m :].reshape(lead + (k,))
 
     _row_fns: tuple[Any, Any, int] | None = None
+
+    def _row_functions(self) -> tuple[Any, Any, int]:
+        """The compiled rows of :meth:`row_exprs` (built on first use): for one state, for a batch (a
+        :func:`safe_envs.kernels.batch_function` of the entries of ``A`` row by row, then ``b``, on the
+        barrier's states), and the number of rows."""
+        if self._row_fns is None:
+            A_e, b_e = self.row_exprs()  # type: ignore[misc]
+            flat = [e for row in A_e for e in row] + list(b_e)
+            states = self.barrier.states
+            self._row_fns = (compile_scalar_tuple(flat, states), batch_function(flat, states), len(b_e))
+        return self._row_fns
+
+    def batch_rows(self) -> Any:
+        """The batch function of :meth:`_row_functions` (columns: ``A`` row by row, then ``b``) of a
+        time-invariant condition, for a compiled function that evaluates the rows; None for another."""
+        return None if self.row_exprs() is None else self._row_functions()[1]
 
     def __getstate__(self) -> dict[str, Any]:
         """Without the compiled rows (a cache: rebuilt from :meth:`row_exprs` on first use after loading)."""

@@ -14,7 +14,7 @@ import numpy as np
 
 from safe_envs.types import Array, BoolArray
 
-__all__ = ["held", "held_batch", "scaled", "feasible", "out_of_reach", "row_violations", "row_violations_batch"]
+__all__ = ["held", "held_batch", "scaled", "feasible", "out_of_reach", "row_violations", "row_violations_batch", "snap"]
 
 
 @numba.njit(cache=True)
@@ -151,3 +151,36 @@ def held_batch(u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> BoolAr
     for i in range(u_ref.shape[0]):
         out[i] = held(u_ref[i], A[i], b[i], lo, hi)
     return out
+
+
+@numba.njit(cache=True)
+def snap(u: Array, A: Array, b: Array, lo: Array, hi: Array, tol: float, eps: float) -> tuple[bool, float]:
+    r"""One solved action ``u`` (m,) moved in place onto its rows ``A u >= b`` (k, m) that it misses by at most
+    ``tol`` of their scale (:math:`|b| + \|a\| \|u\| + 1`: round-off of the scaled coordinates), each by the
+    closed form's step :math:`u \leftarrow u + \max(0, b - a u)/\|a\|^2 a^T`, then the bounds (see
+    :func:`shields.solvers.snap_to_rows`). Returns whether it moved and then its largest row violation
+    (:func:`row_violations`' units; rows of norm below ``eps`` count ``max(0, b)``), else 0."""
+    k, m = A.shape
+    moved = False
+    for i in range(k):
+        au, nrm2, uu = 0.0, 0.0, 0.0
+        for j in range(m):
+            au += A[i, j] * u[j]
+            nrm2 += A[i, j] * A[i, j]
+            uu += u[j] * u[j]
+        gap = b[i] - au
+        if gap > 0.0 and nrm2 > 0.0 and gap <= tol * (abs(b[i]) + np.sqrt(nrm2) * np.sqrt(uu) + 1.0):
+            for j in range(m):
+                u[j] = min(max(u[j] + gap / nrm2 * A[i, j], lo[j]), hi[j])
+            moved = True
+    slack = 0.0
+    if moved:
+        for i in range(k):
+            au, nrm2 = 0.0, 0.0
+            for j in range(m):
+                au += A[i, j] * u[j]
+                nrm2 += A[i, j] * A[i, j]
+            nrm = np.sqrt(nrm2)
+            v = max(0.0, b[i] - au) / nrm if nrm >= eps else max(0.0, b[i])
+            slack = max(slack, v)
+    return moved, slack

@@ -56,12 +56,13 @@ import scipy.sparse as sps
 
 from safe_envs.errors import ParameterError, is_integer, is_real
 from safe_envs.types import AnyArray, Array, BoolArray, IntArray
+from shields import osqp_steps
 from shields.active_set import STATUS as ACTIVE_SET_STATUS
-from shields.active_set import restore_qp_batch, solve_qp, solve_qp_batch
+from shields.active_set import restore_qp_batch, solve_qp_batch
 from shields.hildreth import PROJECT_STATUS, hildreth
 from shields.hildreth import project_batch as hildreth_project
 from shields.hildreth import qp as hildreth_qp
-from shields.problem import feasible, held_batch, row_violations, row_violations_batch, scaled
+from shields.problem import feasible, held_batch, row_violations, row_violations_batch, scaled, snap
 
 __all__ = [
     "Solution",
@@ -133,6 +134,8 @@ class _BoundScaling:
     zlo: Array
     zhi: Array
     Pinv: Array
+    #: the rows ``lo, hi, c, s, zlo, zhi`` (6, m), as :func:`shields.osqp_steps.prepare` reads them
+    packed: Array
 
 
 def _bound_scaling(lo: Array, hi: Array) -> _BoundScaling:
@@ -144,7 +147,8 @@ def _bound_scaling(lo: Array, hi: Array) -> _BoundScaling:
     zlo = np.where(np.isfinite(lo), (lo - c) / s, -np.inf)
     zhi = np.where(np.isfinite(hi), (hi - c) / s, np.inf)
     P = np.diag(2.0 * w)
-    return _BoundScaling(c, s, w, P, zlo, zhi, np.linalg.inv(P))
+    packed = np.ascontiguousarray(np.vstack([lo, hi, c, s, zlo, zhi]), dtype=np.float64)
+    return _BoundScaling(c, s, w, P, zlo, zhi, np.linalg.inv(P), packed)
 
 
 def row_violation(u: Array, A: Array, b: Array) -> Array:
@@ -197,32 +201,14 @@ def _clip_rows(u: Array, lo: Array, hi: Array) -> tuple[Array, npt.NDArray[np.bo
 def _snap_rows(
     u: Array, A: Array, b: Array, lo: Array, hi: Array, tol: float, eps: float
 ) -> tuple[npt.NDArray[np.bool_], Array]:
-    """:func:`snap_to_rows` in place, one compiled loop over the problems and their rows; returns which moved
-    and, for those, the largest row violation after the step (:func:`row_violation`'s units)."""
-    B, k, m = A.shape
+    """:func:`snap_to_rows` in place, one compiled loop over the problems (:func:`shields.problem.snap`);
+    returns which moved and, for those, the largest row violation after the step (:func:`row_violation`'s
+    units)."""
+    B = A.shape[0]
     moved = np.zeros(B, dtype=np.bool_)
     slack = np.zeros(B)
     for p in range(B):
-        for i in range(k):
-            au, nrm2, uu = 0.0, 0.0, 0.0
-            for j in range(m):
-                au += A[p, i, j] * u[p, j]
-                nrm2 += A[p, i, j] * A[p, i, j]
-                uu += u[p, j] * u[p, j]
-            gap = b[p, i] - au
-            if gap > 0.0 and nrm2 > 0.0 and gap <= tol * (abs(b[p, i]) + np.sqrt(nrm2) * np.sqrt(uu) + 1.0):
-                for j in range(m):
-                    u[p, j] = min(max(u[p, j] + gap / nrm2 * A[p, i, j], lo[j]), hi[j])
-                moved[p] = True
-        if moved[p]:
-            for i in range(k):
-                au, nrm2 = 0.0, 0.0
-                for j in range(m):
-                    au += A[p, i, j] * u[p, j]
-                    nrm2 += A[p, i, j] * A[p, i, j]
-                nrm = np.sqrt(nrm2)
-                v = max(0.0, b[p, i] - au) / nrm if nrm >= eps else max(0.0, b[p, i])
-                slack[p] = max(slack[p], v)
+        moved[p], slack[p] = snap(u[p], A[p], b[p], lo, hi, tol, eps)
     return moved, slack
 
 
@@ -327,6 +313,12 @@ class Solver:
                 status = status.copy()
                 status[moved] = "solved"
         return u, feasible, status, slack
+
+    def project_one(self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, bool, str, float]:
+        """:meth:`project_batch` of one problem, float arrays ``u_ref`` (m,), ``A`` (k, m), ``b`` (k,), bounds
+        (m,): ``(u, feasible, status, slack)`` (a solver may do it without the batch's arrays)."""
+        u, feasible, status, slack = self.project_batch(u_ref[None], A[None], b[None], lo, hi)
+        return u[0], bool(feasible[0]), status[0], float(slack[0])
 
     def _project_batch(
         self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array
@@ -471,18 +463,6 @@ def restore(P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tup
     return z[0], bool(ok[0]), int(steps[0])
 
 
-def solve_exact(P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, str, bool, int]:
-    r""":math:`\min \tfrac12 z^TPz + q^Tz` s.t. :math:`Az \ge b`, :math:`lo \le z \le hi`, exactly.
-
-    The dual active-set method of :mod:`shields.active_set`. Returns ``(z, status, solved, steps)``;
-    ``solved`` is False when the problem is infeasible (certified) or the method ran out of steps.
-    """
-    z, code, steps = solve_qp(P, q, A, b, lo, hi)
-    z = np.clip(z, lo, hi)
-    ok = code == 0 and bool(np.all(np.isfinite(z)))
-    return z, f"exact ({ACTIVE_SET_STATUS[code]})", ok, steps
-
-
 def _f64(v: npt.ArrayLike) -> Array:
     return np.ascontiguousarray(v, dtype=np.float64)
 
@@ -492,37 +472,10 @@ def _feasible(z: Array, A: Array, b: Array, lo: Array, hi: Array) -> bool:
     return bool(feasible(_f64(z), _f64(A), _f64(b), _f64(lo), _f64(hi), FEASIBILITY_TOL))
 
 
-#: OSQP's infinity: a bound beyond it is infinite, and a lower bound beyond it is refused
-OSQP_INFINITY = 1e30
+#: the tolerances of :func:`shields.osqp_steps.prepare` and :func:`~shields.osqp_steps.finish`, in their order
+_OSQP_TOLERANCES = np.array([ROW_NORM_EPS, INPUT_FREE_TOL, FEASIBILITY_TOL, SLACK_WEIGHT, SNAP_TOL])
 #: the status of a problem whose data OSQP does not accept (non-finite, or a row beyond OSQP's infinity)
 OSQP_REFUSED = "not solved (data non-finite or beyond 1e30, which OSQP refuses)"
-
-
-@numba.njit(cache=True)
-def _osqp_data(P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, Array, Array, bool]:
-    """OSQP's form ``lower <= C z <= upper`` of ``A z >= b``, ``lo <= z <= hi``: ``C = [A; I]`` as its
-    entries column by column (every entry stored: the pattern of :meth:`OSQPSolver._dense_csc`), the bounds
-    clipped to :data:`OSQP_INFINITY` (as OSQP's interface clips them), and whether OSQP takes the problem:
-    finite P, q and A, bounds not NaN, no lower bound at or beyond OSQP's infinity and no upper bound at or
-    below its negative. (OSQP raises at set-up on such data, and an update it refuses leaves the last
-    problem's data in place.) One loop, for the solve of every step."""
-    k, n = A.shape
-    rows = k + n
-    Cx, lower, upper = np.zeros(n * rows), np.empty(rows), np.empty(rows)
-    ok = True
-    for j in range(n):
-        for i in range(k):
-            Cx[j * rows + i] = A[i, j]
-            ok = ok and math.isfinite(A[i, j])
-        Cx[j * rows + k + j] = 1.0
-        ok = ok and math.isfinite(q[j])
-        for i in range(n):
-            ok = ok and math.isfinite(P[i, j])
-    for i in range(rows):
-        low, up = (b[i], math.inf) if i < k else (lo[i - k], hi[i - k])
-        ok = ok and low < OSQP_INFINITY and up > -OSQP_INFINITY  # (False for NaN as well)
-        lower[i], upper[i] = max(low, -OSQP_INFINITY), min(up, OSQP_INFINITY)
-    return Cx, lower, upper, ok
 
 
 class OSQPSolver(Solver):
@@ -556,7 +509,12 @@ class OSQPSolver(Solver):
             eps_abs=eps_abs, eps_rel=eps_rel, max_iter=max_iter, polishing=polishing, verbose=False, warm_starting=True
         )
         self.setup_every_step = setup_every_step
-        self._work: dict[tuple[int, int], Any] = {}  # (OSQP workspaces)
+        S = osqp.SolverStatus
+        #: OSQP's status codes: solved, and the two that call the problem infeasible
+        self._solved = int(S.OSQP_SOLVED)
+        self._infeasible = (int(S.OSQP_PRIMAL_INFEASIBLE), int(S.OSQP_PRIMAL_INFEASIBLE_INACCURATE))
+        self._work: dict[tuple[int, int], Any] = {}  # (OSQP workspaces, each with its compiled solver)
+        self._buffers: dict[tuple[int, int], Array] = {}  # (osqp_steps' buffer per problem shape)
         self._P: dict[tuple[int, int], bytes] = {}  # (the bytes of each workspace's P)
         self.setups = 0
 
@@ -565,7 +523,7 @@ class OSQPSolver(Solver):
         copy); a copy sets up its own on its first problems."""
         state = dict(self.__dict__)
         state.pop("_osqp")
-        state["_work"], state["_P"] = {}, {}
+        state["_work"], state["_P"], state["_buffers"] = {}, {}, {}
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -592,42 +550,93 @@ class OSQPSolver(Solver):
         return sps.csc_matrix((data, indices, indptr), shape=(n, n))
 
     def _solve_qp(self, P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, str, bool, int]:
-        n = q.size
-        k = A.shape[0]
-        Cx, lower, upper, accepted = _osqp_data(_f64(P), _f64(q), _f64(A), _f64(b), _f64(lo), _f64(hi))
+        P, q, A, b, lo, hi = (_f64(v) for v in (P, q, A, b, lo, hi))
+        Cx, lower, upper, accepted = osqp_steps.osqp_data(P, q, A, b, lo, hi)
         if not accepted:  # (a diverged state): OSQP would raise, or keep the last data
-            return np.clip(np.zeros(n), lo, hi), OSQP_REFUSED, False, 0
+            return np.clip(np.zeros(q.size), lo, hi), OSQP_REFUSED, False, 0
+        x, status, code, iters = self._run(P, q, Cx, lower, upper, A.shape[0])
+        z, exact, solved = osqp_steps.answer(x, code in self._infeasible, P, q, A, b, lo, hi, FEASIBILITY_TOL)
+        return z, self._exact_status(status, code, exact), solved, iters
+
+    def _exact_status(self, status: str, code: int, exact: bool) -> str:
+        """OSQP's status, with the exact solve's when that replaced an answer OSQP did not call solved."""
+        return f"{status}; exact ({ACTIVE_SET_STATUS[0]})" if exact and code != self._solved else status
+
+    def project_batch(
+        self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array
+    ) -> tuple[Array, BoolArray, AnyArray, Array]:
+        """:meth:`Solver.project_batch`: the vectorized check of the agents' actions, then each problem that
+        needs more through :meth:`project_one` (the same arithmetic, in two compiled calls around OSQP's)."""
+        clipped, outside = in_bounds(u_ref, lo, hi)
+        out = BatchSolution.unchanged(clipped)
+        out.status[outside] = "solved"  # (a clipped action that holds: a bound was active; the rest is replaced)
+        u_ref, A, b, lo, hi = _f64(u_ref), _f64(A), _f64(b), _f64(lo), _f64(hi)
+        for i in np.flatnonzero(~held_batch(clipped, A, b, lo, hi)):
+            out.u[i], out.feasible[i], out.status[i], out.slack[i] = self.project_one(u_ref[i], A[i], b[i], lo, hi)
+        return out.u, out.feasible, out.status, out.slack
+
+    def project_one(self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, bool, str, float]:
+        """:meth:`project_batch` of one problem, float arrays ``u_ref`` (m,), ``A`` (k, m), ``b`` (k,), bounds
+        (m,): ``(u, feasible, status, slack)``. One compiled call before OSQP's update and solve and one after
+        (:mod:`shields.osqp_steps`), through a buffer kept per problem shape."""
+        bs = self._scaling_of(lo, hi)
+        k, m = A.shape
+        D = self._buffers.get((k, m))
+        if D is None:
+            D = self._buffers[(k, m)] = np.empty(osqp_steps.layout(m, k)[-1])
+        clipped = np.empty(m)
+        tol = _OSQP_TOLERANCES
+        stage, kept, outside, impossible = osqp_steps.prepare(u_ref, A, b, bs.packed, bs.P, tol, D, clipped)
+        if stage == osqp_steps.HELD:
+            return clipped, True, "solved" if outside else NO_ACTIVE_ROW, 0.0
+        x, status, code = D, OSQP_REFUSED if stage == osqp_steps.REFUSED else NO_ACTIVE_ROW, self._solved
+        if stage == osqp_steps.BY_OSQP:
+            q, _, _, _, cx, lower, upper, end = osqp_steps.layout(m, kept)
+            x, status, code, _ = self._run(bs.P, D[q : q + m], D[cx:lower], D[lower:upper], D[upper:end], kept)
+        u = np.empty(m)
+        feasible, exact, restore, slack = osqp_steps.finish(
+            stage, x, code in self._infeasible, A, b, bs.packed, bs.P, tol, D, kept, impossible, u
+        )
+        status = self._exact_status(status, code, exact)
+        if restore:
+            status = restored(status, restore == 1)
+        elif outside and status == NO_ACTIVE_ROW:
+            status = "solved"
+        return u, feasible, status, slack
+
+    def _run(self, P: Array, q: Array, Cx: Array, lower: Array, upper: Array, k: int) -> tuple[Array, str, int, int]:
+        """OSQP on the problem of ``P``, ``q`` and :func:`shields.osqp_steps.osqp_data`'s ``Cx``, ``lower``,
+        ``upper`` (``k`` rows beside the bounds), in the workspace of its shape (set up on its first problem,
+        updated after): ``(x, status, status code, iterations)``.
+
+        The update and the solve go through OSQP's compiled solver where :meth:`_compiled` finds it: the
+        Python interface's ``update`` and ``solve`` cost about 13 us more per problem on 2 cores (twice OSQP's
+        solve of a shield's problem) for what a shield does not use (a cache for derivatives, a namespace of
+        the info). Its one step on the data, the bounds clipped to OSQP's infinity, ``osqp_data`` has done."""
+        n = q.size
         key = (n, k)
-        work = None if self.setup_every_step else self._work.get(key)
+        entry = None if self.setup_every_step else self._work.get(key)
         P_bytes = P.tobytes()  # (what tells a new P: a comparison of arrays costs more than the solve's update)
-        if work is None:
+        if entry is None:
             work = self._osqp.OSQP()
             C = Cx.reshape(n, k + n).T
             work.setup(self._upper_csc(P), q, self._dense_csc(C), lower, upper, **self.settings)
-            self._work[key] = work
+            ext = self._compiled(work)
+            self._work[key] = (work, ext)
             self._P[key] = P_bytes
             self.setups += 1
-            z, status, code, iters = self._solve(work, self._compiled(work))
+            return self._solve(work, ext)
+        work, ext = entry
+        Px = None
+        if P_bytes != self._P[key]:
+            self._P[key] = P_bytes
+            Px = self._upper_csc(P).data
+        if ext is None:
+            work.update(q=q, l=lower, u=upper, Ax=Cx, **({} if Px is None else {"Px": Px}))
         else:
-            Px = None
-            if P_bytes != self._P[key]:
-                self._P[key] = P_bytes
-                Px = self._upper_csc(P).data
-            z, status, code, iters = self._update_and_solve(work, q, lower, upper, Cx, Px)
-        S = self._osqp.SolverStatus
-        if code in (int(S.OSQP_PRIMAL_INFEASIBLE), int(S.OSQP_PRIMAL_INFEASIBLE_INACCURATE)):
-            return np.clip(np.nan_to_num(z), lo, hi), status, False, iters
-        if not np.all(np.isfinite(z)):
-            return np.clip(np.zeros(n), lo, hi), status, False, iters
-        # OSQP stops at tolerances on its residuals: with nearly parallel rows that leaves the action
-        # up to 1e-5 off the optimum (its polish included), and an inaccurate or unfinished solve
-        # further. The exact dual active-set solve (a few microseconds) finishes it.
-        z_ex, st, ok, _ = solve_exact(P, q, A, b, lo, hi)
-        if ok:
-            z = z_ex
-            if code != int(S.OSQP_SOLVED):
-                status = f"{status}; {st}"
-        return z, status, _feasible(z, A, b, lo, hi), iters
+            ext.update_data_vec(q=q, l=lower, u=upper)
+            ext.update_data_mat(P_x=Px, P_i=None, A_x=Cx, A_i=None)
+        return self._solve(work, ext)
 
     @staticmethod
     def _compiled(work: Any) -> Any:
@@ -646,23 +655,6 @@ class OSQPSolver(Solver):
             ext.solve()
             x, info = ext.solution.x, ext.info
         return np.array(x, dtype=np.float64), str(info.status), int(info.status_val), int(info.iter)
-
-    def _update_and_solve(
-        self, work: Any, q: Array, lower: Array, upper: Array, Ax: Array, Px: Array | None
-    ) -> tuple[Array, str, int, int]:
-        """Give the workspace new data (``Px`` None: P unchanged) and solve it (see :meth:`_solve`).
-
-        Through OSQP's compiled solver where :meth:`_compiled` finds it: the Python interface's ``update`` and
-        ``solve`` cost about 13 us more per problem on 2 cores (twice OSQP's solve of a shield's problem) for
-        what a shield does not use (a cache for derivatives, a namespace of the info). Its one step on the
-        data, the bounds clipped to OSQP's infinity, :func:`_osqp_data` has done."""
-        ext = self._compiled(work)
-        if ext is None:
-            work.update(q=q, l=lower, u=upper, Ax=Ax, **({} if Px is None else {"Px": Px}))
-        else:
-            ext.update_data_vec(q=q, l=lower, u=upper)
-            ext.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
-        return self._solve(work, ext)
 
 
 class HildrethSolver(Solver):

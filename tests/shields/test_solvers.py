@@ -12,6 +12,7 @@ from shields.solvers import (
     ExplicitSolver,
     HildrethSolver,
     OSQPSolver,
+    Solver,
     explicit_projection,
     hildreth,
     make_solver,
@@ -259,4 +260,46 @@ def test_osqp_through_its_compiled_solver_is_its_python_interface(ps) -> None:
         assert one.u.tobytes() == two.u.tobytes(), (one.u, two.u)
         assert (one.status, one.feasible, one.iterations) == (two.status, two.feasible, two.iterations)
     assert direct.setups == interface.setups >= 1
-    assert all(direct._compiled(w) is not None for w in direct._work.values())  # (the direct path was taken)
+    assert all(ext is not None for _, ext in direct._work.values())  # (the direct path was taken)
+
+
+@st.composite
+def hard_problems(draw: st.DrawFn):
+    """:func:`problems`, sometimes made hard: nearly parallel rows, a row without input, a row out of reach,
+    a row that is not finite, an agent action far outside the bounds."""
+    u, A, b, lo, hi = draw(problems())
+    A, b, u = A.copy(), b.copy(), u.copy()
+    kind = draw(st.sampled_from(["plain", "parallel", "no input", "out of reach", "not finite", "far"]))
+    if kind == "parallel" and len(b) > 1:
+        A[1] = A[0] * (1 + 1e-9)
+        b[1] = b[0] + draw(st.floats(-1e-6, 1e-6))
+    elif kind == "no input":
+        A[0] = 0.0
+    elif kind == "out of reach":
+        b[0] = 1e3 * (1 + np.abs(A[0]).sum())
+    elif kind == "not finite":
+        b[0] = draw(st.sampled_from([np.nan, np.inf, 1e40]))
+    elif kind == "far":
+        u *= 1e6
+    return u, A, b, lo, hi
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(hard_problems(), min_size=1, max_size=8))
+def test_osqps_compiled_steps_are_the_separate_steps(ps) -> None:
+    """The OSQP solver's projection of a problem (:meth:`OSQPSolver.project_one`: one compiled call before
+    OSQP's update and solve, one after, shields.osqp_steps) gives what the separate steps give (the base
+    :meth:`Solver.project_batch`: the check, the scaling, OSQP through ``solve_qp``, the exact finish, the
+    restoration, the snap), bit for bit with the same statuses, over a sequence of problems on the warm
+    workspaces of two solvers, singly and as a batch."""
+    compiled, separate = OSQPSolver(), OSQPSolver()
+    for u, A, b, lo, hi in ps:
+        for B in (1, 3):  # (a batch: the same problem with the action moved, some kept, some solved)
+            U = u[None] + np.linspace(0.0, 1.0, B)[:, None] * (hi - lo)[None]
+            AA, bb = np.repeat(A[None], B, axis=0), np.repeat(b[None], B, axis=0)
+            one = compiled.project_batch(U, AA, bb, lo, hi)
+            two = Solver.project_batch(separate, U, AA, bb, lo, hi)
+            for x, y in zip(one, two):
+                assert x.dtype == y.dtype and x.shape == y.shape, (x, y)
+                assert (list(x) == list(y)) if x.dtype == object else x.tobytes() == y.tobytes(), (x, y)
+    assert compiled.setups == separate.setups

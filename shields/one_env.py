@@ -1,0 +1,133 @@
+r"""The compiled evaluations of one env's certification around its projection: two calls a step.
+
+The certifier of one env (the scalar shield's step, :meth:`shields.Certifier.certify`) needs, before the
+projection, the barrier values and the rows ``A u >= b`` of every condition at the state, and after it
+the barrier values at the next sample predicted with the nominal model (RK4 over ``dt``). Each is a
+compiled batch loop of its own (:func:`safe_envs.kernels.batch_function`, the model's
+:attr:`~safe_envs.model.ControlAffineModel.rk4_kernel`); here those same loops are called from one compiled
+function before the projection and one after, on arrays made once, so one env's step pays two calls
+instead of five, with the same arithmetic (the loops themselves are shared, not rewritten).
+
+It applies to a certifier whose conditions all have time-invariant rows
+(:meth:`shields.conditions.Condition.row_exprs`); the others evaluate their rows in Python.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+
+from safe_envs.barrier import Barrier
+from safe_envs.kernels import batch_function, compile_kernel, rk4_function
+from safe_envs.model import ControlAffineModel
+from safe_envs.types import Array
+from safe_envs.vector import barrier_values_batch
+from shields.conditions import Condition
+
+__all__ = ["OneEnvKernels"]
+
+
+@lru_cache(maxsize=64)
+def _compiled(
+    bars: tuple[Any, Any], rows: tuple[tuple[Any, Any], ...], rk4: tuple[Any, ...], predicts: bool
+) -> tuple[Any, Any]:
+    """The two compiled calls of :class:`OneEnvKernels` (cached per expressions): ``now(X, HX, R0, ...)`` the
+    barriers into ``HX`` and each condition's rows into its ``R``; ``after(X, U, P, W, h, steps, Y, HN)``
+    the prediction into ``Y`` (RK4, or ``X`` itself when not ``predicts``) and its barriers into ``HN``. The
+    loops they call are those of :func:`safe_envs.kernels.batch_function` and
+    :func:`~safe_envs.kernels.rk4_function` for the same expressions (cached there too)."""
+    bar = batch_function(bars[0], *bars[1]).kernel
+    kernels = {f"rows{i}": batch_function(exprs, *groups).kernel for i, (exprs, groups) in enumerate(rows)}
+    outs = ", ".join(f"R{i}" for i in range(len(rows)))
+    now = [f"def now(X, HX, {outs}):", "    bar(X, HX)", *(f"    rows{i}(X, R{i})" for i in range(len(rows)))]
+    after = [
+        "def after(X, U, P, W, h, steps, Y, HN):",
+        "    rk4(X, U, P, W, h, steps, Y)" if predicts else "    Y[:] = X",
+        "    bar(Y, HN)",
+    ]
+    return (
+        compile_kernel("\n".join(now), "now", bar=bar, **kernels),
+        compile_kernel("\n".join(after), "after", bar=bar, rk4=rk4_function(*rk4).kernel),
+    )
+
+
+class OneEnvKernels:
+    """``now(x) -> (h, A, b)`` and ``next(x, u) -> h_next`` of one env, each one compiled call.
+
+    Parameters
+    ----------
+    barriers, conditions : the certifier's (every condition with time-invariant rows: :meth:`usable`).
+    model : the nominal model of the prediction.
+    h_step, steps : the prediction's RK4 step (s) and their number (0: no prediction, the barriers now).
+    c_e : the design offset added to every row's right-hand side.
+    """
+
+    def __init__(
+        self,
+        barriers: Sequence[Barrier],
+        conditions: Sequence[Condition],
+        model: ControlAffineModel,
+        h_step: float,
+        steps: int,
+        c_e: float,
+    ) -> None:
+        rows = [c.batch_rows() for c in conditions]
+        if any(r is None for r in rows):
+            raise ValueError("one-env kernels need conditions whose rows are time-invariant")
+        self._bars = barrier_values_batch(tuple(barriers))
+        self._rows = rows
+        self._model = model
+        self._m, self._c_e = model.m, float(c_e)
+        self._h_step, self._steps = float(h_step), int(steps)
+        self._k = [c.n_rows for c in conditions]
+        self._nb = len(barriers)
+        #: the rows' outputs, written by each call (what is handed out of them is copied)
+        self._R = [np.empty((1, k * (self._m + 1))) for k in self._k]
+        #: the prediction's (empty) parameters and signals
+        self._P, self._W = np.empty((1, 0)), np.empty((1, 3 * self._steps, 0))
+        self._now: Any = None
+        self._next: Any = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        """For copies and pickles: without the compiled calls (rebuilt from the cache on first use)."""
+        state = dict(self.__dict__)
+        state["_now"] = state["_next"] = None
+        return state
+
+    @staticmethod
+    def usable(conditions: Sequence[Condition]) -> bool:
+        """Whether every condition has time-invariant rows (:meth:`Condition.batch_rows`)."""
+        return all(c.row_exprs() is not None for c in conditions)
+
+    def _build(self) -> None:
+        rows = tuple((r.exprs, r.groups) for r in self._rows)
+        bars = (self._bars.exprs, self._bars.groups)
+        self._now, self._next = _compiled(bars, rows, self._model.rk4_function.key, self._steps > 0)
+
+    def now(self, x1: Array) -> tuple[Array, Array, Array]:
+        """At the state ``x1`` (1, n): the barrier values (1, n_barriers) and the stacked rows ``A`` (k, m),
+        ``b`` (k,) with C_e, as :meth:`shields.Certifier.barrier_values` and :meth:`~shields.Certifier.rows`
+        give them for that batch of one."""
+        if self._now is None:
+            self._build()
+        h = np.empty((1, self._nb))
+        self._now(x1, h, *self._R)
+        m = self._m
+        parts = [(R[0, : k * m].reshape(k, m), R[0, k * m :]) for R, k in zip(self._R, self._k)]
+        if len(parts) == 1:
+            A, b = parts[0][0].copy(), parts[0][1].copy()
+        else:
+            A, b = np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+        return h, A, (b + self._c_e if self._c_e else b)
+
+    def next(self, x1: Array, u: Array) -> Array:
+        """The barrier values (1, n_barriers) at the next sample from ``x1`` (1, n) with the action ``u`` (m,)
+        held (:meth:`shields.Certifier.predict_barriers_batch` of that batch of one)."""
+        if self._next is None:
+            self._build()
+        h = np.empty((1, self._nb))
+        self._next(x1, u.reshape(1, -1), self._P, self._W, self._h_step, self._steps, np.empty_like(x1), h)
+        return h
