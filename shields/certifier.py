@@ -198,7 +198,9 @@ class Certifier:
     def certify(self, action: npt.ArrayLike, x: npt.ArrayLike, t: float) -> tuple[Array, dict[str, Any]]:
         """The certified action for ``action`` at state ``x`` and time ``t`` (s), and its report.
 
-        :meth:`certify_batch` on one env: the scalar and the batched shield are one computation.
+        :meth:`certify_batch` on one env, bit for bit (the scalar and the batched shield are one computation): a
+        one-row, one-input shield with the explicit solution runs the fused loop's one-env form, another the
+        one-env path of :meth:`_certify_one`.
         """
         u, _, _, parts = self.certify_parts(check_action(action, self.low.size), x, t)
         return u, self.report_of(parts)
@@ -234,8 +236,12 @@ class Certifier:
         if not np.isfinite(u).all():  # never NaN: fall back to the bounded agent action
             u = np.clip(np.nan_to_num(a), self.low, self.high)
             feasible, status = False, status + "; non-finite"
-        h_next = one.next(x1, u) if one is not None else self.predict_barriers_batch(x1, u[None])
-        unsafe = active and feasible and bool((h_next < 0.0).any())
+        if one is not None:
+            h_next, below = one.next(x1, u)
+        else:
+            h_next = self.predict_barriers_batch(x1, u[None])
+            below = bool((h_next < 0.0).any())
+        unsafe = active and feasible and below
         if self._guards and unsafe:
             g = self._guarded(a[None], x1, np.array([t]), np.array([status], dtype=object))
             u, feasible, status, slack, h_next = g[0][0], bool(g[1][0]), g[2][0], float(g[3][0]), g[4]

@@ -36,7 +36,8 @@ def _compiled(
 ) -> tuple[Any, Any]:
     """The two compiled calls of :class:`OneEnvKernels` (cached per expressions): ``now(X, HX, R0, ...)`` the
     barriers into ``HX`` and each condition's rows into its ``R``; ``after(X, U, P, W, h, steps, Y, HN)``
-    the prediction into ``Y`` (RK4, or ``X`` itself when not ``predicts``) and its barriers into ``HN``. The
+    the prediction into ``Y`` (RK4, or ``X`` itself when not ``predicts``), its barriers into ``HN``, and
+    whether one of them is negative. The
     loops they call are those of :func:`safe_envs.kernels.batch_function` and
     :func:`~safe_envs.kernels.rk4_function` for the same expressions (cached there too)."""
     bar = batch_function(bars[0], *bars[1]).kernel
@@ -47,6 +48,10 @@ def _compiled(
         "def after(X, U, P, W, h, steps, Y, HN):",
         "    rk4(X, U, P, W, h, steps, Y)" if predicts else "    Y[:] = X",
         "    bar(Y, HN)",
+        "    for j in range(HN.shape[1]):",
+        "        if HN[0, j] < 0.0:",
+        "            return True",
+        "    return False",
     ]
     return (
         compile_kernel("\n".join(now), "now", bar=bar, **kernels),
@@ -55,7 +60,7 @@ def _compiled(
 
 
 class OneEnvKernels:
-    """``now(x) -> (h, A, b)`` and ``next(x, u) -> h_next`` of one env, each one compiled call.
+    """``now(x) -> (h, A, b)`` and ``next(x, u) -> (h_next, below)`` of one env, each one compiled call.
 
     Parameters
     ----------
@@ -123,11 +128,12 @@ class OneEnvKernels:
             A, b = np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
         return h, A, (b + self._c_e if self._c_e else b)
 
-    def next(self, x1: Array, u: Array) -> Array:
+    def next(self, x1: Array, u: Array) -> tuple[Array, bool]:
         """The barrier values (1, n_barriers) at the next sample from ``x1`` (1, n) with the action ``u`` (m,)
-        held (:meth:`shields.Certifier.predict_barriers_batch` of that batch of one)."""
+        held (:meth:`shields.Certifier.predict_barriers_batch` of that batch of one), and whether one of
+        them is negative."""
         if self._next is None:
             self._build()
         h = np.empty((1, self._nb))
-        self._next(x1, u.reshape(1, -1), self._P, self._W, self._h_step, self._steps, np.empty_like(x1), h)
-        return h
+        below = self._next(x1, u.reshape(1, -1), self._P, self._W, self._h_step, self._steps, np.empty_like(x1), h)
+        return h, below
