@@ -173,13 +173,9 @@ class Certifier:
         #: the one-loop certification when the problem admits it (compiled on its first use; None: the
         #: separate steps)
         self.fused = self._fused_certifier()
-        #: one env's rows and prediction, compiled (:mod:`shields.one_env`), where the fused loop does not apply
-        #: and every condition's rows are time-invariant; None: evaluated in Python
-        self._one = (
-            OneEnvKernels(self.barriers, self.conditions, model, *self._prediction_steps(), self.c_e)
-            if self.fused is None and OneEnvKernels.usable(self.conditions)
-            else None
-        )
+        #: one env's barriers, rows and prediction, compiled (:mod:`shields.one_env`), where the fused loop does
+        #: not apply (made on the first such step)
+        self._one: OneEnvKernels | None = None
 
     def reset(self) -> None:
         """Forget the conditions' memory (a new episode)."""
@@ -223,24 +219,21 @@ class Certifier:
         report made of the env's own values, not taken out of a batch's."""
         active = acts_at(t, self.active_after)
         one = self._one
-        if one is not None:
-            h, A, b = one.now(x1)
-        else:
-            h = self.barrier_values(x1)
-            if active:
-                A, b = (v[0] for v in self.rows(x1, np.array([t])))
+        if one is None:
+            one = self._one = OneEnvKernels(
+                self.barriers, self.conditions, self.model, *self._prediction_steps(), self.c_e
+            )
+        h, A, b = one.now(x1)
         if active:
+            if A is None or b is None:  # (rows in Python)
+                A, b = (v[0] for v in self.rows(x1, np.array([t])))
             u, feasible, status, slack = self.solver.project_one(a, A, b, self.low, self.high)
         else:
             u, feasible, status, slack = a.copy(), True, "inactive", 0.0
         if not np.isfinite(u).all():  # never NaN: fall back to the bounded agent action
             u = np.clip(np.nan_to_num(a), self.low, self.high)
             feasible, status = False, status + "; non-finite"
-        if one is not None:
-            h_next, below = one.next(x1, u)
-        else:
-            h_next = self.predict_barriers_batch(x1, u[None])
-            below = bool((h_next < 0.0).any())
+        h_next, below = one.next(x1, u)
         unsafe = active and feasible and below
         if self._guards and unsafe:
             g = self._guarded(a[None], x1, np.array([t]), np.array([status], dtype=object))

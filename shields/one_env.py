@@ -8,8 +8,9 @@ compiled batch loop of its own (:func:`safe_envs.kernels.batch_function`, the mo
 function before the projection and one after, on arrays made once, so one env's step pays two calls
 instead of five, with the same arithmetic (the loops themselves are shared, not rewritten).
 
-It applies to a certifier whose conditions all have time-invariant rows
-(:meth:`shields.conditions.Condition.row_exprs`); the others evaluate their rows in Python.
+The rows are compiled for a certifier whose conditions all have time-invariant rows
+(:meth:`shields.conditions.Condition.row_exprs`); the others evaluate their rows in Python (the SMCBF's
+desired value may be any function of time), the barriers and the prediction compiled all the same.
 """
 
 from __future__ import annotations
@@ -42,8 +43,8 @@ def _compiled(
     :func:`~safe_envs.kernels.rk4_function` for the same expressions (cached there too)."""
     bar = batch_function(bars[0], *bars[1]).kernel
     kernels = {f"rows{i}": batch_function(exprs, *groups).kernel for i, (exprs, groups) in enumerate(rows)}
-    outs = ", ".join(f"R{i}" for i in range(len(rows)))
-    now = [f"def now(X, HX, {outs}):", "    bar(X, HX)", *(f"    rows{i}(X, R{i})" for i in range(len(rows)))]
+    outs = "".join(f", R{i}" for i in range(len(rows)))
+    now = [f"def now(X, HX{outs}):", "    bar(X, HX)", *(f"    rows{i}(X, R{i})" for i in range(len(rows)))]
     after = [
         "def after(X, U, P, W, h, steps, Y, HN):",
         "    rk4(X, U, P, W, h, steps, Y)" if predicts else "    Y[:] = X",
@@ -64,7 +65,8 @@ class OneEnvKernels:
 
     Parameters
     ----------
-    barriers, conditions : the certifier's (every condition with time-invariant rows: :meth:`usable`).
+    barriers, conditions : the certifier's; the rows are compiled when every condition's are time-invariant
+        (:meth:`shields.conditions.Condition.batch_rows`), else only the barriers and the prediction.
     model : the nominal model of the prediction.
     h_step, steps : the prediction's RK4 step (s) and their number (0: no prediction, the barriers now).
     c_e : the design offset added to every row's right-hand side.
@@ -80,14 +82,14 @@ class OneEnvKernels:
         c_e: float,
     ) -> None:
         rows = [c.batch_rows() for c in conditions]
-        if any(r is None for r in rows):
-            raise ValueError("one-env kernels need conditions whose rows are time-invariant")
+        #: whether the rows are compiled too (every condition's rows time-invariant); else the barriers only
+        self.rows = all(r is not None for r in rows)
         self._bars = barrier_values_batch(tuple(barriers))
-        self._rows = rows
+        self._rows = rows if self.rows else []
         self._model = model
         self._m, self._c_e = model.m, float(c_e)
         self._h_step, self._steps = float(h_step), int(steps)
-        self._k = [c.n_rows for c in conditions]
+        self._k = [c.n_rows for c in conditions] if self.rows else []
         self._nb = len(barriers)
         #: the rows' outputs, written by each call (what is handed out of them is copied)
         self._R = [np.empty((1, k * (self._m + 1))) for k in self._k]
@@ -102,24 +104,21 @@ class OneEnvKernels:
         state["_now"] = state["_next"] = None
         return state
 
-    @staticmethod
-    def usable(conditions: Sequence[Condition]) -> bool:
-        """Whether every condition has time-invariant rows (:meth:`Condition.batch_rows`)."""
-        return all(c.row_exprs() is not None for c in conditions)
-
     def _build(self) -> None:
         rows = tuple((r.exprs, r.groups) for r in self._rows)
         bars = (self._bars.exprs, self._bars.groups)
         self._now, self._next = _compiled(bars, rows, self._model.rk4_function.key, self._steps > 0)
 
-    def now(self, x1: Array) -> tuple[Array, Array, Array]:
+    def now(self, x1: Array) -> tuple[Array, Array | None, Array | None]:
         """At the state ``x1`` (1, n): the barrier values (1, n_barriers) and the stacked rows ``A`` (k, m),
         ``b`` (k,) with C_e, as :meth:`shields.Certifier.barrier_values` and :meth:`~shields.Certifier.rows`
-        give them for that batch of one."""
+        give them for that batch of one (``A``, ``b`` None when the rows are not compiled: :attr:`rows`)."""
         if self._now is None:
             self._build()
         h = np.empty((1, self._nb))
         self._now(x1, h, *self._R)
+        if not self.rows:
+            return h, None, None
         m = self._m
         parts = [(R[0, : k * m].reshape(k, m), R[0, k * m :]) for R, k in zip(self._R, self._k)]
         if len(parts) == 1:

@@ -77,7 +77,6 @@ def test_one_envs_certification_is_certify_batch_of_one(name: str, seed: int) ->
     type. The compiled rows are used where the conditions allow them, and not where they do not."""
     one, batch = _shield(name), _shield(name)
     one.reset(seed=0)
-    assert (one.certifier._one is not None) == CASES[name][-1]
     c1, cb = one.certifier, batch.certifier
     rng = np.random.default_rng(seed)
     scale = np.array(CASES[name][3])
@@ -94,6 +93,7 @@ def test_one_envs_certification_is_certify_batch_of_one(name: str, seed: int) ->
             assert list(report) == list(expected)
             for key in report:
                 assert _same(report[key], expected[key]), (i, key, report[key], expected[key])
+    assert c1._one is not None and c1._one.rows == CASES[name][-1]  # (compiled rows where they apply)
 
 
 def test_the_comparison_meets_every_branch() -> None:

@@ -290,8 +290,8 @@ def test_an_action_repeat_steps_its_shield_held_with_the_plain_steps_results(cas
     for env in (held, plain):
         env.reset(seed=seed)
     worked, sign = 0, 1.0
-    for i in range(-(-300 // k)):  # (300 plant steps: long enough for a push to reach the limit)
-        sign = -sign if rng.uniform() < 0.05 else sign
+    for i in range(-(-300 // k)):  # (300 plant steps: the first 100 one push, which reaches the limit)
+        sign = -sign if i * k >= 100 and rng.uniform() < 0.05 else sign
         a = (sign * rng.uniform(0.7, 1.0) * high).astype(np.float32)
         outs, caught = [], []
         for env in (held, plain):
