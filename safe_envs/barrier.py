@@ -25,7 +25,7 @@ import numpy.typing as npt
 import sympy as sp
 
 from safe_envs.errors import ParameterError, RelativeDegreeError, is_real
-from safe_envs.kernels import batch_function
+from safe_envs.kernels import BatchFunction, batch_function
 from safe_envs.model import ControlAffineModel, compile_scalar_tuple, compile_vector, state_array
 from safe_envs.types import Array
 
@@ -90,7 +90,7 @@ class BarrierDerivatives:
     #: one state as floats -> (eta_0, ..., eta_{r-1}, L_f^r h, L_g L_f^{r-1} h ...) as floats
     viol_fast: Callable[..., tuple[float, ...]]
     #: states (B, n) -> the same r + 1 + m columns, one compiled loop (the batched shields)
-    viol_batch: Callable[[Array], Array]
+    viol_batch: BatchFunction
 
 
 class Barrier:

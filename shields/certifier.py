@@ -223,7 +223,7 @@ class Certifier:
             one = self._one = OneEnvKernels(
                 self.barriers, self.conditions, self.model, *self._prediction_steps(), self.c_e
             )
-        h, A, b = one.now(x1)
+        h, A, b = one.now(x1, t)
         if active:
             if A is None or b is None:  # (rows in Python)
                 A, b = (v[0] for v in self.rows(x1, np.array([t])))

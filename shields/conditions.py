@@ -21,6 +21,7 @@ DCBF       :math:`\nabla h\,H\,u \ge (1-\gamma_d)h(x_k) - h(\bar x_{k+1})`      
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -31,7 +32,7 @@ import sympy as sp
 
 from safe_envs.barrier import Barrier
 from safe_envs.errors import ParameterError, RelativeDegreeError, float_array, is_real
-from safe_envs.kernels import affine_map, batch_function
+from safe_envs.kernels import affine_map, batch_function, compile_kernel
 from safe_envs.model import ControlAffineModel, compile_scalar_tuple, compile_vector, zoh
 from safe_envs.types import AnyArray, Array
 
@@ -110,10 +111,13 @@ class Condition:
             self._row_fns = (compile_scalar_tuple(flat, states), batch_function(flat, states), len(b_e))
         return self._row_fns
 
-    def batch_rows(self) -> Any:
-        """The batch function of :meth:`_row_functions` (columns: ``A`` row by row, then ``b``) of a
-        time-invariant condition, for a compiled function that evaluates the rows; None for another."""
-        return None if self.row_exprs() is None else self._row_functions()[1]
+    def one_env_rows(self) -> tuple[Any, Callable[[float], Array] | None] | None:
+        """How :mod:`shields.one_env` evaluates this condition's rows for one env, compiled: ``(kernel,
+        params)`` with ``kernel(X, R)`` writing the rows at the state ``X`` (1, n) into ``R`` (1, k (m + 1)),
+        ``A`` row by row then ``b``, with the arithmetic of :meth:`rows`; or, when ``params`` (a function of
+        the time t, s) is given, ``kernel(X, params(t), R)``. None: :meth:`rows` evaluates them. Here the
+        compiled batch loop of :meth:`row_exprs`, for a time-invariant condition."""
+        return None if self.row_exprs() is None else (self._row_functions()[1].kernel, None)
 
     def __getstate__(self) -> dict[str, Any]:
         """Without the compiled rows (a cache: rebuilt from :meth:`row_exprs` on first use after loading)."""
@@ -340,6 +344,19 @@ class SMCBFCondition(Condition):
         """s (4.10) from eta and the desired-value derivatives."""
         return (eta - hd[..., : self.r]) @ self._c
 
+    def one_env_rows(self) -> tuple[Any, Callable[[float], Array] | None] | None:
+        """The row (4.19)-(4.20) of one env compiled (see :meth:`Condition.one_env_rows`): the compiled
+        ``eta, L_f^r h, L_g L_f^{r-1} h`` of :meth:`_viol`, then the arithmetic of :meth:`rows` on them and on
+        the parameters ``h_d(t)``, the weights of s, ``phi`` and ``k_smc``. For relative degree 1 or 2 only:
+        the weighted sums of s and O then have one or two terms, which a compiled sum adds as NumPy's
+        product of a (1, r) and an (r,) array does; a longer sum may be added in another order."""
+        if self.r > 2:
+            return None
+        d = self.barrier.derivatives(self.model)
+        consts = np.array([*self._c, self.phi, self.k_smc])
+        kernel = _smcbf_rows_kernel(d.viol_batch.kernel, self.r, self.model.m)
+        return kernel, lambda t: np.concatenate([self.h_d(t), consts])
+
     def rows(self, x: npt.ArrayLike, t: float | Array = 0.0) -> tuple[Array, Array]:
         x = np.asarray(x, dtype=np.float64)
         eta, lf, lg = self._viol(x)
@@ -352,6 +369,32 @@ class SMCBFCondition(Condition):
         mu_eq = hd[..., self.r] - O
         sat = np.clip(s / self.phi, -1.0, 1.0)
         return lg[..., None, :], (mu_eq - self.k_smc * sat - lf)[..., None]
+
+
+@functools.lru_cache(maxsize=32)
+def _smcbf_rows_kernel(viol: Any, r: int, m: int) -> Any:
+    """``rows(X, P, R)`` of :meth:`SMCBFCondition.one_env_rows` (cached per ``viol`` kernel, relative degree
+    r in (1, 2) and m inputs): ``viol(X, V)`` writes ``eta (r), L_f^r h, L_g L_f^{r-1} h (m)``; ``P`` holds
+    ``h_d, ..., h_d^(r)``, the weights ``c`` of s, ``phi`` and ``k_smc``; ``R`` gets ``A`` then ``b``."""
+    c, phi, k = r + 1, 2 * r + 1, 2 * r + 2
+    ht = [f"    ht{i} = V[0, {i}] - P[{i}]" for i in range(r)]
+    lines = [
+        "def rows(X, P, R):",
+        f"    V = np.empty((1, {r + 1 + m}))",
+        "    viol(X, V)",
+        *ht,
+        f"    O = ht1 * P[{c}]" if r == 2 else "    O = 0.0",  # (ht[1:] @ c[:-1])
+        f"    s = ht0 * P[{c}] + ht1 * P[{c + 1}]" if r == 2 else f"    s = ht0 * P[{c}]",  # (ht @ c)
+        f"    mu = P[{r}] - O",
+        f"    v = s / P[{phi}]",
+        "    if v == v:",  # (np.clip: NaN stays NaN)
+        "        v = v if v > -1.0 else -1.0",
+        "        v = v if v < 1.0 else 1.0",
+        f"    for j in range({m}):",
+        f"        R[0, j] = V[0, {r + 1} + j]",
+        f"    R[0, {m}] = mu - P[{k}] * v - V[0, {r}]",
+    ]
+    return compile_kernel("\n".join(lines), "rows", np=np, viol=viol)
 
 
 class DCBFCondition(Condition):

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from safe_envs.barrier import Barrier
-from safe_envs.kernels import batch_function, compile_kernel, rk4_function
+from safe_envs.kernels import compile_kernel
 from safe_envs.model import ControlAffineModel
 from safe_envs.types import Array
 from safe_envs.vector import barrier_values_batch
@@ -32,19 +32,17 @@ __all__ = ["OneEnvKernels"]
 
 
 @lru_cache(maxsize=64)
-def _compiled(
-    bars: tuple[Any, Any], rows: tuple[tuple[Any, Any], ...], rk4: tuple[Any, ...], predicts: bool
-) -> tuple[Any, Any]:
-    """The two compiled calls of :class:`OneEnvKernels` (cached per expressions): ``now(X, HX, R0, ...)`` the
-    barriers into ``HX`` and each condition's rows into its ``R``; ``after(X, U, P, W, h, steps, Y, HN)``
-    the prediction into ``Y`` (RK4, or ``X`` itself when not ``predicts``), its barriers into ``HN``, and
-    whether one of them is negative. The
-    loops they call are those of :func:`safe_envs.kernels.batch_function` and
-    :func:`~safe_envs.kernels.rk4_function` for the same expressions (cached there too)."""
-    bar = batch_function(bars[0], *bars[1]).kernel
-    kernels = {f"rows{i}": batch_function(exprs, *groups).kernel for i, (exprs, groups) in enumerate(rows)}
-    outs = "".join(f", R{i}" for i in range(len(rows)))
-    now = [f"def now(X, HX{outs}):", "    bar(X, HX)", *(f"    rows{i}(X, R{i})" for i in range(len(rows)))]
+def _compiled(bar: Any, rows: tuple[tuple[Any, bool], ...], rk4: Any, predicts: bool) -> tuple[Any, Any]:
+    """The two compiled calls of :class:`OneEnvKernels` (cached per kernels, which their own builders cache
+    per expressions): ``now(X, HX, R0, ...)`` (a parametric condition's ``P_i`` before its ``R_i``) the
+    barriers into ``HX`` (``bar``) and each condition's rows into its ``R`` (``rows``: its kernel and whether
+    it takes parameters, :meth:`shields.conditions.Condition.one_env_rows`); ``after(X, U, P, W, h, steps,
+    Y, HN)`` the prediction into ``Y`` (``rk4``, or ``X`` itself when not ``predicts``), its barriers into
+    ``HN``, and whether one of them is negative."""
+    args = "".join(f", P{i}, R{i}" if params else f", R{i}" for i, (_, params) in enumerate(rows))
+    calls = [f"    rows{i}(X, P{i}, R{i})" if params else f"    rows{i}(X, R{i})" for i, (_, params) in enumerate(rows)]
+    now = [f"def now(X, HX{args}):", "    bar(X, HX)", *calls]
+    kernels = {f"rows{i}": kernel for i, (kernel, _) in enumerate(rows)}
     after = [
         "def after(X, U, P, W, h, steps, Y, HN):",
         "    rk4(X, U, P, W, h, steps, Y)" if predicts else "    Y[:] = X",
@@ -56,17 +54,17 @@ def _compiled(
     ]
     return (
         compile_kernel("\n".join(now), "now", bar=bar, **kernels),
-        compile_kernel("\n".join(after), "after", bar=bar, rk4=rk4_function(*rk4).kernel),
+        compile_kernel("\n".join(after), "after", bar=bar, rk4=rk4),
     )
 
 
 class OneEnvKernels:
-    """``now(x) -> (h, A, b)`` and ``next(x, u) -> (h_next, below)`` of one env, each one compiled call.
+    """``now(x, t) -> (h, A, b)`` and ``next(x, u) -> (h_next, below)`` of one env, each one compiled call.
 
     Parameters
     ----------
-    barriers, conditions : the certifier's; the rows are compiled when every condition's are time-invariant
-        (:meth:`shields.conditions.Condition.batch_rows`), else only the barriers and the prediction.
+    barriers, conditions : the certifier's; the rows are compiled when every condition says how
+        (:meth:`shields.conditions.Condition.one_env_rows`), else only the barriers and the prediction.
     model : the nominal model of the prediction.
     h_step, steps : the prediction's RK4 step (s) and their number (0: no prediction, the barriers now).
     c_e : the design offset added to every row's right-hand side.
@@ -81,42 +79,48 @@ class OneEnvKernels:
         steps: int,
         c_e: float,
     ) -> None:
-        rows = [c.batch_rows() for c in conditions]
-        #: whether the rows are compiled too (every condition's rows time-invariant); else the barriers only
-        self.rows = all(r is not None for r in rows)
+        self._conditions = tuple(conditions)
         self._bars = barrier_values_batch(tuple(barriers))
-        self._rows = rows if self.rows else []
         self._model = model
         self._m, self._c_e = model.m, float(c_e)
         self._h_step, self._steps = float(h_step), int(steps)
-        self._k = [c.n_rows for c in conditions] if self.rows else []
         self._nb = len(barriers)
-        #: the rows' outputs, written by each call (what is handed out of them is copied)
-        self._R = [np.empty((1, k * (self._m + 1))) for k in self._k]
         #: the prediction's (empty) parameters and signals
         self._P, self._W = np.empty((1, 0)), np.empty((1, 3 * self._steps, 0))
-        self._now: Any = None
-        self._next: Any = None
-
-    def __getstate__(self) -> dict[str, Any]:
-        """For copies and pickles: without the compiled calls (rebuilt from the cache on first use)."""
-        state = dict(self.__dict__)
-        state["_now"] = state["_next"] = None
-        return state
+        self._built = False
 
     def _build(self) -> None:
-        rows = tuple((r.exprs, r.groups) for r in self._rows)
-        bars = (self._bars.exprs, self._bars.groups)
-        self._now, self._next = _compiled(bars, rows, self._model.rk4_function.key, self._steps > 0)
+        """The compiled calls, the conditions' parameters and the rows' outputs (written by each call: what
+        is handed out of them is copied)."""
+        specs = [c.one_env_rows() for c in self._conditions]
+        #: whether the rows are compiled too; else the barriers only
+        self.rows = all(spec is not None for spec in specs)
+        ready = [spec for spec in specs if spec is not None] if self.rows else []
+        self._params = [params for _, params in ready]
+        self._k = [c.n_rows for c in self._conditions] if self.rows else []
+        self._R = [np.empty((1, k * (self._m + 1))) for k in self._k]
+        rows = tuple((kernel, params is not None) for kernel, params in ready)
+        self._now, self._next = _compiled(self._bars.kernel, rows, self._model.rk4_function.kernel, self._steps > 0)
+        self._built = True
 
-    def now(self, x1: Array) -> tuple[Array, Array | None, Array | None]:
-        """At the state ``x1`` (1, n): the barrier values (1, n_barriers) and the stacked rows ``A`` (k, m),
-        ``b`` (k,) with C_e, as :meth:`shields.Certifier.barrier_values` and :meth:`~shields.Certifier.rows`
-        give them for that batch of one (``A``, ``b`` None when the rows are not compiled: :attr:`rows`)."""
-        if self._now is None:
+    def __getstate__(self) -> dict[str, Any]:
+        """For copies and pickles: without what :meth:`_build` makes (rebuilt on first use, from caches)."""
+        state = {k: v for k, v in self.__dict__.items() if k in _KEPT}
+        state["_built"] = False
+        return state
+
+    def now(self, x1: Array, t: float) -> tuple[Array, Array | None, Array | None]:
+        """At the state ``x1`` (1, n) and time ``t`` (s): the barrier values (1, n_barriers) and the stacked rows
+        ``A`` (k, m), ``b`` (k,) with C_e, as :meth:`shields.Certifier.barrier_values` and
+        :meth:`~shields.Certifier.rows` give them for that batch of one (``A``, ``b`` None when the rows are
+        not compiled: :attr:`rows`)."""
+        if not self._built:
             self._build()
         h = np.empty((1, self._nb))
-        self._now(x1, h, *self._R)
+        args: list[Array] = []
+        for params, R in zip(self._params, self._R):
+            args += [R] if params is None else [params(t), R]
+        self._now(x1, h, *args)
         if not self.rows:
             return h, None, None
         m = self._m
@@ -131,8 +135,12 @@ class OneEnvKernels:
         """The barrier values (1, n_barriers) at the next sample from ``x1`` (1, n) with the action ``u`` (m,)
         held (:meth:`shields.Certifier.predict_barriers_batch` of that batch of one), and whether one of
         them is negative."""
-        if self._next is None:
+        if not self._built:
             self._build()
         h = np.empty((1, self._nb))
         below = self._next(x1, u.reshape(1, -1), self._P, self._W, self._h_step, self._steps, np.empty_like(x1), h)
         return h, below
+
+
+#: what a copy or a pickle of :class:`OneEnvKernels` keeps
+_KEPT = ("_conditions", "_bars", "_model", "_m", "_c_e", "_h_step", "_steps", "_nb", "_P", "_W")

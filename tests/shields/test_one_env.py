@@ -30,7 +30,20 @@ CASES = {  # (env, shield, arguments, scale of the random states, compiled rows)
         SMCBFShield,
         {"lam": 10, "eta": 5, "phi": 0.1, "delta_max": 1},
         FURUTA_SCALE,
-        False,
+        True,
+    ),
+    "furuta_smcbf_tracking_osqp": (  # (h_d a function of time: the rows' parameters change every step)
+        FURUTA,
+        SMCBFShield,
+        {
+            "lam": 10,
+            "eta": 5,
+            "phi": 0.1,
+            "delta_max": 1,
+            "h_d": lambda t: [0.02 + 0.01 * np.sin(t), 0.01 * np.cos(t), -0.01 * np.sin(t)],
+        },
+        FURUTA_SCALE,
+        True,
     ),
     "maglev_recbf_osqp": (
         MAGLEV,
