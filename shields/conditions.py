@@ -88,28 +88,31 @@ class Condition:
 
     def _rows_from_exprs(self, x: Array) -> tuple[Array, Array]:
         """:meth:`rows` from :meth:`row_exprs`: one compiled function for a state, one kernel for a batch."""
-        scalar, batch, k = self._row_functions()
-        m = self.model.m
+        k, m = self.n_rows, self.model.m
         if x.ndim == 1:
-            v = np.array(scalar(*x.tolist()), dtype=np.float64)
+            if self._row_scalar is None:
+                self._row_scalar = compile_scalar_tuple(self._flat_rows(), self.barrier.states)
+            v = np.array(self._row_scalar(*x.tolist()), dtype=np.float64)
             return v[: k * m].reshape(k, m), v[k * m :]
         xs = x.reshape(-1, x.shape[-1])
-        v = batch(xs)
+        v = self._row_batch()(xs)
         lead = x.shape[:-1]
         return v[:, : k * m].reshape(lead + (k, m)), v[:, k * m :].reshape(lead + (k,))
 
-    _row_fns: tuple[Any, Any, int] | None = None
+    #: the compiled rows of :meth:`row_exprs`, each built on first use: for one state, for a batch
+    _row_scalar: Any = None
+    _row_fn: Any = None
 
-    def _row_functions(self) -> tuple[Any, Any, int]:
-        """The compiled rows of :meth:`row_exprs` (built on first use): for one state, for a batch (a
-        :func:`safe_envs.kernels.batch_function` of the entries of ``A`` row by row, then ``b``, on the
-        barrier's states), and the number of rows."""
-        if self._row_fns is None:
-            A_e, b_e = self.row_exprs()  # type: ignore[misc]
-            flat = [e for row in A_e for e in row] + list(b_e)
-            states = self.barrier.states
-            self._row_fns = (compile_scalar_tuple(flat, states), batch_function(flat, states), len(b_e))
-        return self._row_fns
+    def _flat_rows(self) -> list[sp.Expr]:
+        """The entries of :meth:`row_exprs`' ``A`` row by row, then its ``b``."""
+        A_e, b_e = self.row_exprs()  # type: ignore[misc]
+        return [e for row in A_e for e in row] + list(b_e)
+
+    def _row_batch(self) -> Any:
+        """The :func:`safe_envs.kernels.batch_function` of :meth:`_flat_rows` on the barrier's states."""
+        if self._row_fn is None:
+            self._row_fn = batch_function(self._flat_rows(), self.barrier.states)
+        return self._row_fn
 
     def one_env_rows(self) -> tuple[Any, Callable[[float], Array] | None] | None:
         """How :mod:`shields.one_env` evaluates this condition's rows for one env, compiled: ``(kernel,
@@ -117,12 +120,13 @@ class Condition:
         ``A`` row by row then ``b``, with the arithmetic of :meth:`rows`; or, when ``params`` (a function of
         the time t, s) is given, ``kernel(X, params(t), R)``. None: :meth:`rows` evaluates them. Here the
         compiled batch loop of :meth:`row_exprs`, for a time-invariant condition."""
-        return None if self.row_exprs() is None else (self._row_functions()[1].kernel, None)
+        return None if self.row_exprs() is None else (self._row_batch().kernel, None)
 
     def __getstate__(self) -> dict[str, Any]:
         """Without the compiled rows (a cache: rebuilt from :meth:`row_exprs` on first use after loading)."""
         state = dict(self.__dict__)
-        state.pop("_row_fns", None)
+        state.pop("_row_scalar", None)
+        state.pop("_row_fn", None)
         return state
 
     def _viol(self, x: Array) -> tuple[Array, Array, Array]:
