@@ -4,13 +4,13 @@ The certifier of one env (the scalar shield's step, :meth:`shields.Certifier.cer
 projection, the barrier values and the rows ``A u >= b`` of every condition at the state, and after it
 the barrier values at the next sample predicted with the nominal model (RK4 over ``dt``). Each is a
 compiled batch loop of its own (:func:`safe_envs.kernels.batch_function`, the model's
-:attr:`~safe_envs.model.ControlAffineModel.rk4_kernel`); here those same loops are called from one compiled
-function before the projection and one after, on arrays made once, so one env's step pays two calls
-instead of five, with the same arithmetic (the loops themselves are shared, not rewritten).
+:attr:`~safe_envs.model.ControlAffineModel.rk4_function`); here those same loops are called from one
+compiled function before the projection and one after, so one env's step pays two calls instead of five,
+with the same arithmetic (the loops themselves are shared, not rewritten).
 
-The rows are compiled for a certifier whose conditions all have time-invariant rows
-(:meth:`shields.conditions.Condition.row_exprs`); the others evaluate their rows in Python (the SMCBF's
-desired value may be any function of time), the barriers and the prediction compiled all the same.
+The rows are compiled where every condition says how (:meth:`shields.conditions.Condition.one_env_rows`:
+the loop of its time-invariant rows, or the SMCBF's row with its ``h_d(t)`` handed over at each step);
+otherwise the rows are evaluated in Python, the barriers and the prediction compiled all the same.
 """
 
 from __future__ import annotations
