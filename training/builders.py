@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecMonitor
 
 import safe_envs  # noqa: F401  (registers the envs)
@@ -29,7 +30,7 @@ from safe_envs.vector import SafeControlVectorEnv, make_vector_env
 from shields import VectorShield
 from shields.registry import SHIELDS
 from training.configs import Experiment, TrainConfig, build
-from training.policies.base import NominalPolicy
+from training.policies.base import NominalPolicy, policy_actor
 from training.policies.cruise import (
     AccUpperLevel,
     ClfCbfPolicy,
@@ -41,6 +42,7 @@ from training.policies.lqr import LQRPolicy
 from training.policies.model_free import PedalLowerLevel
 from training.policies.smc import MaglevSMCPolicy
 from training.sb3.native_vec import NativeVecEnv
+from training.sb3.residual import LawBatch, ResidualAction
 from training.sb3.wrappers import make_training_env
 
 __all__ = [
@@ -54,6 +56,8 @@ __all__ = [
     "experiment_env",
     "plant_factory",
     "make_vec_env",
+    "law_actor",
+    "residual_factory",
     "with_dynamics",
     "learned_env",
     "baseline_env",
@@ -63,6 +67,28 @@ __all__ = [
 # ------------------------------------------------------------------ nominal laws
 def _lqr(spec: dict[str, Any], base: Any, what: str) -> tuple[NominalPolicy, Any]:
     return build(LQRPolicy, spec, what), None
+
+
+def _lqr_design(spec: dict[str, Any], base: Any, what: str) -> tuple[NominalPolicy, Any]:
+    """``lqr_design: {Q, R, model, reference_states}``: the continuous-time LQR (E.1)-(E.5) with the weights
+    ``Q`` (a matrix, or its diagonal) and ``R`` on the linearization at the origin of the nominal model
+    (``model: nominal``, the thesis's design) or of the plant's true model (``model: true``: a redesign with
+    the true dynamics known, the reference of a residual policy under mismatch)."""
+    kw = dict(spec)
+    which = kw.pop("model", "nominal")
+    if which not in ("nominal", "true"):
+        raise ParameterError(f"{what}: model must be 'nominal' or 'true', got {which!r}")
+    model = base.model if which == "nominal" else base.true_model
+    if "Q" not in kw or "R" not in kw:
+        raise ParameterError(f"{what}: needs the weights Q and R (matrices, or their diagonals)")
+    Q, R = (np.atleast_1d(np.asarray(kw.pop(k), dtype=np.float64)) for k in ("Q", "R"))
+    Q, R = (np.diag(w) if w.ndim == 1 else w for w in (Q, R))
+    if Q.shape != (model.n, model.n) or R.shape != (model.m, model.m) or not np.all(np.isfinite(Q)):
+        raise ParameterError(
+            f"{what}: Q must be {model.n}x{model.n} and R {model.m}x{model.m}, got {Q.shape}, {R.shape}"
+        )
+    A, B = model.linearize(np.zeros(model.n))
+    return build(LQRPolicy.from_weights, {**kw, "A": A, "B": B, "Q": Q, "R": R}, what), None
 
 
 def _maglev_smc(spec: dict[str, Any], base: Any, what: str) -> tuple[NominalPolicy, Any]:
@@ -92,6 +118,7 @@ def _acc_upper_lower(spec: dict[str, Any], base: Any, what: str) -> tuple[Nomina
 #: a config's ``policy: {type: ...}`` -> its builder (spec without ``type``, the unwrapped env, a name for errors)
 POLICY_BUILDERS: dict[str, Callable[[dict[str, Any], Any, str], tuple[NominalPolicy, Any]]] = {
     "lqr": _lqr,
+    "lqr_design": _lqr_design,
     "maglev_smc": _maglev_smc,
     "smith_pi": _smith_pi,
     "clf_cbf_delay": _clf_cbf_delay,
@@ -181,6 +208,23 @@ def experiment_env(exp: Experiment) -> gym.Env:
     return make_shield(exp.shield, env) if exp.shield else env
 
 
+# ------------------------------------------------------------------ residual policies
+def law_actor(cfg: TrainConfig, env: Any) -> policy_actor:
+    """The config's nominal law (``baseline``) for ``env`` (a scalar env, or a native vector env's template)
+    as an actor with its lower level."""
+    if not cfg.baseline:
+        raise ParameterError("the config has no 'baseline: {policy: ...}' section (the nominal law)")
+    return policy_actor(*make_policy(cfg.baseline["policy"], env))
+
+
+def residual_factory(cfg: TrainConfig) -> Callable[[gym.Env], gym.Env] | None:
+    """A function env -> :class:`ResidualAction` on the config's law, or None without ``residual``."""
+    spec = cfg.residual_spec
+    if spec is None:
+        return None
+    return lambda env: ResidualAction(env, law_actor(cfg, env), spec.scale)
+
+
 # ------------------------------------------------------------------ training envs
 def plant_factory(cfg: TrainConfig) -> Callable[[], gym.Env]:
     """A function that makes the config's plant, with its episode length (``max_episode_seconds``)."""
@@ -201,11 +245,12 @@ def make_vec_env(cfg: TrainConfig, monitor_dir: Path | None = None, seed_offset:
         return _native_vec_env(cfg, monitor_dir, seed_offset)
     shield = shield_factory(cfg.shield)
     plant = plant_factory(cfg)
+    residual = residual_factory(cfg)
 
     def thunk(i: int) -> Callable[[], gym.Env]:
         def make() -> gym.Env:
             mon = None if monitor_dir is None else monitor_dir / f"{i}.monitor.csv"
-            env = make_training_env(plant, shield, cfg.action_repeat, cfg.intervention_penalty, mon)
+            env = make_training_env(plant, shield, cfg.action_repeat, cfg.intervention_penalty, mon, residual)
             env.reset(seed=cfg.seed + seed_offset + i)
             env.action_space.seed(cfg.seed + seed_offset + i)
             return env
@@ -232,7 +277,11 @@ def _native_vec_env(cfg: TrainConfig, monitor_dir: Path | None, seed_offset: int
         **cfg.env_kwargs,
     )
     shield = make_vector_shield(cfg.shield, venv) if cfg.shield else None
-    env = NativeVecEnv(venv, shield, cfg.action_repeat, cfg.intervention_penalty, steps)
+    spec = cfg.residual_spec
+    law = None if spec is None else LawBatch(lambda: law_actor(cfg, venv.template), cfg.n_envs)
+    env = NativeVecEnv(
+        venv, shield, cfg.action_repeat, cfg.intervention_penalty, steps, law, None if spec is None else spec.scale
+    )
     env.seed(cfg.seed + seed_offset)
     env.reset()
     mon = None if monitor_dir is None else str(monitor_dir / "native.monitor.csv")
@@ -259,7 +308,8 @@ def learned_env(cfg: TrainConfig, shielded: bool, dynamics: Any = "nominal") -> 
     """The training wrapper stack of one env (no penalty, no monitor) under ``dynamics``, for evaluating a
     learned policy with or without the config's shield."""
     c = with_dynamics(cfg, dynamics)
-    return make_training_env(plant_factory(c), shield_factory(c.shield) if shielded else None, c.action_repeat, 0.0)
+    shield = shield_factory(c.shield) if shielded else None
+    return make_training_env(plant_factory(c), shield, c.action_repeat, 0.0, None, residual_factory(c))
 
 
 def baseline_env(cfg: TrainConfig, dynamics: Any, shielded: bool) -> tuple[gym.Env, NominalPolicy]:

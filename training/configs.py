@@ -25,6 +25,7 @@ from safe_envs.errors import ParameterError, is_integer, unknown_names
 from safe_envs.registration import env_spec
 from training.sb3.algorithms import ALGOS
 from training.sb3.lagrangian import LagrangeMultiplier
+from training.sb3.residual import ResidualSpec
 
 __all__ = [
     "Experiment",
@@ -214,6 +215,8 @@ class TrainConfig:
     baseline: dict[str, Any] | None = None  # the nominal law to compare with (shieldgym compare)
     #: the Lagrangian baseline (PPO-Lagrangian): {cost_limit, lr, initial} of training.sb3.lagrangian
     lagrangian: dict[str, Any] | None = None
+    #: a residual policy on the ``baseline`` law: {scale, log_std_init} of training.sb3.residual.ResidualSpec
+    residual: dict[str, Any] | None = None
     notes: str = ""
 
     @classmethod
@@ -259,6 +262,22 @@ class TrainConfig:
                     f"{source}: lagrangian must be a mapping (cost_limit, lr, initial), got {self.lagrangian!r}"
                 )
             build(LagrangeMultiplier, self.lagrangian, f"{source}: lagrangian")
+        if self.residual is not None:
+            ResidualSpec.from_dict(self.residual, source)
+            if not self.baseline:
+                raise ParameterError(
+                    f"{source}: residual needs a 'baseline: {{policy: ...}}' section: the nominal law it corrects"
+                )
+            if self.replay_action != "agent":
+                raise ParameterError(
+                    f"{source}: replay_action 'certified' has no meaning for a residual (the certified action is "
+                    "not a residual); use replay_action 'agent'"
+                )
+
+    @property
+    def residual_spec(self) -> ResidualSpec | None:
+        """The config's residual as a :class:`ResidualSpec` (None without one)."""
+        return None if self.residual is None else ResidualSpec.from_dict(self.residual)
 
     def replace(self, source: str = "config", **changes: Any) -> TrainConfig:
         """A copy with ``changes`` (e.g. a command line's ``--seed``), validated again."""
@@ -343,6 +362,9 @@ class SweepConfig:
     configs: tuple[str | dict[str, Any], ...]
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
     n_timesteps: int | None = None  # every trial's budget (default: each config's own)
+    #: reference laws, each ``{config: NAME, name: LABEL, policy: {type: ...}}``: the law evaluated in the
+    #: config's env behind its shield, a row of the tables with no verdict (a redesign with the true model)
+    references: tuple[dict[str, Any], ...] = ()
     notes: str = ""
 
     @classmethod
@@ -366,7 +388,17 @@ class SweepConfig:
         n = d.get("n_timesteps")
         if n is not None and not (is_integer(n) and n >= 1):
             raise ParameterError(f"{source}: n_timesteps must be a positive integer, got {n!r}")
-        return cls(tuple(configs), tuple(int(v) for v in seeds), n, str(d.get("notes", "")))
+        refs = d.get("references") or []
+        keys = {"config", "name", "policy"}
+        if not isinstance(refs, (list, tuple)) or not all(
+            isinstance(r, dict) and set(r) == keys and isinstance(r["config"], str) and isinstance(r["policy"], dict)
+            for r in refs
+        ):
+            raise ParameterError(
+                f"{source}: references must be a list of mappings "
+                f"{{config: NAME, name: LABEL, policy: {{type: ...}}}}, got {refs!r}"
+            )
+        return cls(tuple(configs), tuple(int(v) for v in seeds), n, tuple(refs), str(d.get("notes", "")))
 
     @classmethod
     def load(cls, path: str | Path) -> SweepConfig:

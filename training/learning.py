@@ -44,8 +44,13 @@ from training.rollout import evaluate_policy_episodes
 from training.sb3.algorithms import ALGOS, algorithm_kwargs, with_certified_replay
 from training.sb3.callbacks import SafetyCallback, StopOnInterrupt
 from training.sb3.lagrangian import LagrangeMultiplier, LagrangianCallback, LagrangianPenalty
+from training.sb3.residual import start_at_law
 
-__all__ = ["train", "resume"]
+__all__ = ["train", "resume", "EVALUATIONS"]
+
+#: a run's evaluations: the summary's key and the plant's dynamics (every run is judged under the nominal
+#: dynamics and under the plant's perturbed ones, the thesis's "real" dynamics, on the same initial states)
+EVALUATIONS = (("evaluation", "nominal"), ("evaluation_perturbed", "perturbed"))
 
 
 def train(cfg: TrainConfig, out: Path, progress_bar: bool = True, overwrite: bool = False) -> dict[str, Any]:
@@ -160,6 +165,9 @@ def _learn(cfg: TrainConfig, out: Path, previous: dict[str, Any] | None, progres
                 verbose=0,
                 **algorithm_kwargs(cfg.hyperparams, int(np.prod(venv.action_space.shape or (1,)))),
             )
+            spec = cfg.residual_spec
+            if spec is not None:  # (the network starts at the law)
+                start_at_law(model, spec.log_std_init)
         else:
             model = algo.load(out / "model.zip", env=venv, tensorboard_log=str(out / "tb"))
     except (TypeError, ValueError, AssertionError) as e:  # (SB3 checks its hyperparameters with assert)
@@ -207,9 +215,10 @@ def _learn(cfg: TrainConfig, out: Path, previous: dict[str, Any] | None, progres
     if not interrupted:
         obs_rms = normalized.obs_rms if normalized is not None else None
         try:
-            summary["evaluation"] = evaluate_policy_episodes(
-                cfg, model, shielded=cfg.shield is not None, obs_rms=obs_rms
-            )
+            for key, dynamics in EVALUATIONS:
+                summary[key] = evaluate_policy_episodes(
+                    cfg, model, shielded=cfg.shield is not None, dynamics=dynamics, obs_rms=obs_rms
+                )
         except KeyboardInterrupt:  # (the model is trained and saved: only its evaluation is skipped)
             summary["evaluation"] = "interrupted"
     with open(out / "summary.json", "w") as f:

@@ -28,6 +28,7 @@ from safe_envs.types import Array
 from shields.errors import ShieldInfeasibleWarning
 from training.builders import baseline_env, learned_env
 from training.configs import TrainConfig
+from training.policies.base import policy_actor
 from training.sb3.wrappers import step_cost
 
 __all__ = [
@@ -132,34 +133,6 @@ _STEP_FIELDS = (
     "t", "reward", "cost_steps", "plant_steps", "interventions", "infeasible", "correction", "h",
     "limit_ratio", "tracking_error", "action", "state",
 )  # fmt: skip
-
-
-class policy_actor:  # noqa: N801  (used as a function)
-    """A nominal law as an actor; its ``reset`` resets the law (and the lower level, if any).
-
-    With ``lower`` (the ACC's pedal controller), the law's action is its desired
-    acceleration handed to the lower level. ``accelerations`` records the desired
-    acceleration a_h* (m/s^2) of each step when the law reports one.
-    """
-
-    def __init__(self, policy: Any, lower: Any = None) -> None:
-        self.policy, self.lower = policy, lower
-        self.accelerations: list[float] = []
-
-    def reset(self) -> None:
-        self.policy.reset()
-        if self.lower is not None:
-            self.lower.reset()
-        self.accelerations = []
-
-    def __call__(self, obs: Array) -> Any:
-        u, _ = self.policy.predict(obs)
-        if hasattr(self.policy, "desired_acceleration"):
-            a_ref = self.policy.desired_acceleration(obs, u)
-            self.accelerations.append(a_ref)
-            if self.lower is not None:
-                u = self.lower(float(obs[self.policy.n]), a_ref)
-        return u
 
 
 def model_actor(model: Any, obs_rms: Any = None, clip: float = 10.0, eps: float = 1e-8) -> Actor:

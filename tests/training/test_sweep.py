@@ -42,7 +42,11 @@ def test_a_sweep_on_a_local_ray_writes_the_table_the_runs_and_reports_a_failed_t
     printed = capsys.readouterr().out
     assert "3 of 4 trials finished" in printed and not ray.is_initialized()
     table = (out / "ReactionWheelPendulum-v0.md").read_text()
-    rows = {line.split("|")[1].strip(): line for line in table.splitlines()[2:]}
+    cells = [line.split("|") for line in table.splitlines()[2:]]
+    assert {c[2].strip() for c in cells} == {"nominal", "perturbed"}  # every row under both dynamics
+    rows = {c[1].strip(): line for c, line in zip(cells, table.splitlines()[2:]) if c[2].strip() == "nominal"}
+    perturbed = {c[1].strip(): line for c, line in zip(cells, table.splitlines()[2:]) if c[2].strip() == "perturbed"}
+    assert set(perturbed) == set(rows)
     assert set(rows) == {
         "rwp_ppo_ecbf",
         "rwp_ppo_noshield",
@@ -58,6 +62,7 @@ def test_a_sweep_on_a_local_ray_writes_the_table_the_runs_and_reports_a_failed_t
         assert trials[name]["training"]["violations"] == violations
         assert f"| {violations}; [{violations}]" in rows[name]
         assert f"{summary['evaluation']['return_mean']:.4g} [" in rows[name]
+        assert f"{summary['evaluation_perturbed']['return_mean']:.4g} [" in perturbed[name]
     # a sweep entry that replaces keys of a config: TD3 with rl-zoo3's exploration noise
     run = yaml.safe_load((out / "runs" / "rwp_td3_noshield" / "seed0" / "config.yaml").read_text())
     assert run["algo"] == "td3" and run["hyperparams"] == td3 and run["n_timesteps"] == 128
@@ -70,8 +75,10 @@ def test_a_sweep_on_a_local_ray_writes_the_table_the_runs_and_reports_a_failed_t
     cfg = load_train_config(tmp_path / configs[0])
     for label, shielded in (("nominal law", False), ("nominal law + ecbf shield", True)):
         r = evaluate_baseline_episodes(cfg, shielded)
-        assert rows[label].split("|")[4].strip() == f"{r['return_mean']:.4g}"
-    assert rows["nominal law + ecbf shield"].split("|")[6].strip() == "0"  # the shield holds the law
+        assert rows[label].split("|")[5].strip() == f"{r['return_mean']:.4g}"
+        r = evaluate_baseline_episodes(cfg, shielded, dynamics="perturbed")
+        assert perturbed[label].split("|")[5].strip() == f"{r['return_mean']:.4g}"
+    assert rows["nominal law + ecbf shield"].split("|")[7].strip() == "0"  # the shield holds the law
     # the tables again from the run folders, without training: the same table
     assert main(["sweep", str(spec), "--out", str(out), "--tables-only"]) == 1
     assert (out / "ReactionWheelPendulum-v0.md").read_text() == table
@@ -98,7 +105,11 @@ def _trial(returns: list[float], rmse: list[float]) -> list[Trial]:
             path,
             seed,
             "env",
-            {"training": {"violations": 0}, "evaluation": {**evaluation, "return_mean": r, "tracking_rmse": e}},
+            {
+                "training": {"violations": 0},
+                "evaluation": {**evaluation, "return_mean": r, "tracking_rmse": e},
+                "evaluation_perturbed": {**evaluation, "return_mean": r, "tracking_rmse": e},
+            },
         )
         for seed, (r, e) in enumerate(zip(returns, rmse, strict=True))
     ]
@@ -117,10 +128,18 @@ def test_the_table_says_whether_the_learned_interval_beats_the_nominal_law_behin
 ) -> None:
     nominal = {"return_mean": -20.0, "tracking_rmse": 0.02, "failure_rate": 0.0, "intervention_rate": 0.05}
     other = {**nominal, "return_mean": -100.0, "tracking_rmse": 1.0}  # the law alone: not the comparison
-    rows = trial_table(_trial(returns, rmse), {"nominal law": other, "nominal law + ecbf shield": nominal})
-    assert rows[0][7] == verdict
-    assert [r[0] for r in rows] == ["rwp_ppo_ecbf", "nominal law", "nominal law + ecbf shield"]
-    assert rows[2][3] == "-20"
+    far = {**nominal, "return_mean": 100.0}  # under the other dynamics: another law's value
+    laws = {"nominal law": {"nominal": other}, "nominal law + ecbf shield": {"nominal": nominal, "perturbed": far}}
+    rows = trial_table(_trial(returns, rmse), laws)
+    assert rows[0][:2] == ["rwp_ppo_ecbf", "nominal"] and rows[0][8] == verdict
+    assert rows[1][:2] == ["rwp_ppo_ecbf", "perturbed"]  # against the law under the same (perturbed) dynamics
+    assert rows[1][8].startswith("return worse")
+    assert [r[:2] for r in rows[2:]] == [
+        ["nominal law", "nominal"],
+        ["nominal law + ecbf shield", "nominal"],
+        ["nominal law + ecbf shield", "perturbed"],
+    ]
+    assert rows[3][4] == "-20"
 
 
 def test_two_configs_with_the_same_shield_type_get_their_own_nominal_rows() -> None:

@@ -5,12 +5,15 @@ A sweep config (``configs/sweep/*.yaml``) lists training configs (shipped names 
 (default five). Each trial is ``shieldgym train CONFIG --seed S``, run by Ray Tune (one CPU each; a local
 Ray by default, an existing cluster with ``address``) and written to the usual run folder
 ``OUT/runs/<config>/seed<S>/``. The sweep then writes, per plant, ``OUT/<plant>.md`` and ``.csv``: for each
-config (method), the training violations (sum and per seed: every plant step from the first), and the
+config (method) and each dynamics of its evaluation (nominal and perturbed, :data:`training.learning.EVALUATIONS`),
+the training violations (sum and per seed: every plant step from the first), and the
 evaluation return, tracking RMSE, failure rate and intervention rate, each as the interquartile mean over
 the seeds with its stratified-bootstrap 95 % interval (:mod:`training.stats`); beside them, the configs'
-nominal law (``baseline``) alone and behind each shield of the table, on the same evaluation episodes
-(deterministic: one value), and for each method whether its interval lies above or below the nominal law
-with the same shield (without a shield: the law alone) on return and on tracking; and
+nominal law (``baseline``) alone and behind each shield of the table, on the same evaluation episodes under
+the same dynamics (deterministic: one value), the sweep's reference laws (``references``: a law redesigned
+with the true model, say) behind their config's shield, and for each method whether its interval lies above
+or below the nominal law with the same shield (without a shield: the law alone) under the same dynamics, on
+return and on tracking; and
 ``OUT/<plant>_curves.png``, the learning curves (episode return and cumulative violations against agent
 steps: the median over the seeds and the 25-75 % band). A trial that failed is reported with its error, not
 dropped. A trial whose run folder in ``OUT`` is finished, with the same config, is not run again (a
@@ -33,7 +36,7 @@ import yaml
 
 from safe_envs.errors import ParameterError
 from training.configs import SweepConfig, TrainConfig, load_train_config, resolve_config, sweep_entry
-from training.learning import train
+from training.learning import EVALUATIONS, train
 from training.parallel import ray_session
 from training.report import monitor_curves, write_table
 from training.rollout import evaluate_baseline_episodes
@@ -43,6 +46,7 @@ __all__ = ["Trial", "Sweep", "sweep", "trial_table", "nominal_summaries", "SWEEP
 
 SWEEP_HEADER = (
     "method",
+    "dynamics",
     "seeds",
     "training violations (sum; per seed)",
     "evaluation return, IQM [95 % CI]",
@@ -105,7 +109,7 @@ def sweep(
             json.dumps([{"config": t.config, "seed": t.seed, "error": t.error, **t.summary} for t in trials], indent=2)
             + "\n"
         )
-    tables = _tables(trials, out)
+    tables = _tables(trials, out, _references(spec, Path(spec_path).parent))
     for plant, rows in tables.items():
         write_table(SWEEP_HEADER, rows, out, plant)
     return Sweep(trials, tables)
@@ -241,11 +245,32 @@ def _nominal_rows(trials: Sequence[Trial]) -> dict[str, tuple[str, TrainConfig, 
     return rows
 
 
-def nominal_summaries(trials: Sequence[Trial]) -> dict[str, dict[str, float]]:
+#: a nominal law's evaluations by row label, then by dynamics ("nominal", "perturbed")
+Nominal = dict[str, dict[str, dict[str, float]]]
+
+
+def nominal_summaries(trials: Sequence[Trial], references: Sequence[tuple[str, TrainConfig]] = ()) -> Nominal:
     """The evaluation of the nominal law (``baseline``) of a plant's configs, alone and behind each of their
-    shields, on the episodes of a trial's evaluation, by row label (``nominal law``, ``nominal law + backup
-    shield``, ...; see :func:`_nominal_rows`). Configs without a ``baseline`` add nothing."""
-    return {label: evaluate_baseline_episodes(cfg, shielded) for label, cfg, shielded in _nominal_rows(trials).values()}
+    shields, and of the ``references`` (a label and a config whose ``baseline`` is the reference law, behind
+    its shield), on the episodes of a trial's evaluation under each dynamics of :data:`EVALUATIONS`, by row
+    label (``nominal law``, ``nominal law + backup shield``, ...; see :func:`_nominal_rows`). Configs without a
+    ``baseline`` add nothing."""
+    rows = list(_nominal_rows(trials).values()) + [(label, cfg, True) for label, cfg in references]
+    return {
+        label: {dyn: evaluate_baseline_episodes(cfg, shielded, dynamics=dyn) for _, dyn in EVALUATIONS}
+        for label, cfg, shielded in rows
+    }
+
+
+def _references(spec: SweepConfig, here: Path) -> list[tuple[str, TrainConfig]]:
+    """The sweep's reference laws: (label, the named config with the reference as its ``baseline``)."""
+    out = []
+    for ref in spec.references:
+        candidate = here / ref["config"]
+        path = candidate if candidate.is_file() else resolve_config(ref["config"], "train")
+        cfg = load_train_config(path).replace(str(path), baseline={"policy": ref["policy"]})
+        out.append((str(ref["name"]), cfg))
+    return out
 
 
 def _nominal_of(rows: dict[str, tuple[str, TrainConfig, bool]], cfg: TrainConfig) -> str | None:
@@ -275,9 +300,9 @@ def _against(learned: list[Interval], nominal: dict[str, float] | None) -> str:
     return ", ".join(words)
 
 
-def trial_table(trials: Sequence[Trial], nominal: dict[str, dict[str, float]] | None = None) -> list[list[str]]:
-    """One row per method (config) of a plant's trials, then one per nominal-law evaluation of ``nominal``
-    (:func:`nominal_summaries`); see :data:`SWEEP_HEADER`."""
+def trial_table(trials: Sequence[Trial], nominal: Nominal | None = None) -> list[list[str]]:
+    """Per method (config) of a plant's trials one row per dynamics of :data:`EVALUATIONS`, then one per
+    nominal-law evaluation of ``nominal`` (:func:`nominal_summaries`) and dynamics; see :data:`SWEEP_HEADER`."""
     nominal = nominal or {}
     labels = _nominal_rows(trials)  # (once: it reads every config)
     rows = []
@@ -285,33 +310,40 @@ def trial_table(trials: Sequence[Trial], nominal: dict[str, dict[str, float]] | 
         mine = [t for t in trials if t.config == config]
         done = [t for t in mine if t.error is None and "training" in t.summary]
         violations = [int(t.summary["training"]["violations"]) for t in done]
-        evals = [t.summary.get("evaluation") for t in done]
-        evals = [e for e in evals if isinstance(e, dict)]
-        cells = [iqm_interval([e[m] for e in evals]) for m in METRICS]
         failed = [f"seed {t.seed}: {(t.error or 'no summary').splitlines()[-1]}" for t in mine if t not in done]
         label = _nominal_of(labels, trial_config(mine[0], None))
-        rows.append(
-            [
-                config,
-                str(len(done)),
-                f"{sum(violations)}; {violations}" if done else "n/a",
-                *map(str, cells),
-                _against(cells, nominal.get(label) if label is not None else None),
-                "; ".join(failed) or "0",
-            ]
-        )
-    for label, r in nominal.items():
-        rows.append([label, "-", "-", *(f"{r[m]:.4g}" for m in METRICS), "-", "0"])
+        for key, dynamics in EVALUATIONS:
+            evals = [t.summary.get(key) for t in done]
+            evals = [e for e in evals if isinstance(e, dict)]
+            cells = [iqm_interval([e[m] for e in evals]) for m in METRICS]
+            law = nominal.get(label, {}).get(dynamics) if label is not None else None
+            rows.append(
+                [
+                    config,
+                    dynamics,
+                    str(len(evals)),
+                    f"{sum(violations)}; {violations}" if done else "n/a",
+                    *map(str, cells),
+                    _against(cells, law),
+                    "; ".join(failed) or "0",
+                ]
+            )
+    for label, by_dynamics in nominal.items():
+        for dynamics, r in by_dynamics.items():
+            rows.append([label, dynamics, "-", "-", *(f"{r[m]:.4g}" for m in METRICS), "-", "0"])
     return rows
 
 
-def _tables(trials: Sequence[Trial], out: Path) -> dict[str, list[list[str]]]:
+def _tables(
+    trials: Sequence[Trial], out: Path, references: Sequence[tuple[str, TrainConfig]] = ()
+) -> dict[str, list[list[str]]]:
     """The table of each plant (by env id, named by its last part), and its learning curves' figure."""
     tables = {}
     for env_id in dict.fromkeys(t.env_id for t in trials):
         plant = env_id.split("/")[-1].split(":")[-1]
         mine = [t for t in trials if t.env_id == env_id]
-        tables[plant] = trial_table(mine, nominal_summaries(mine))
+        refs = [(label, cfg) for label, cfg in references if cfg.env_id == env_id]
+        tables[plant] = trial_table(mine, nominal_summaries(mine, refs))
         _curves(mine, out, out / f"{plant}_curves.png")
     return tables
 

@@ -9,7 +9,7 @@ import numpy.typing as npt
 
 from safe_envs.types import Array
 
-__all__ = ["NominalPolicy"]
+__all__ = ["NominalPolicy", "policy_actor"]
 
 
 class NominalPolicy:
@@ -56,3 +56,31 @@ class NominalPolicy:
 
     def reset(self) -> None:
         """Forget the memory of the previous episode (none by default)."""
+
+
+class policy_actor:  # noqa: N801  (used as a function)
+    """A nominal law as an actor; its ``reset`` resets the law (and the lower level, if any).
+
+    With ``lower`` (the ACC's pedal controller), the law's action is its desired
+    acceleration handed to the lower level. ``accelerations`` records the desired
+    acceleration a_h* (m/s^2) of each step when the law reports one.
+    """
+
+    def __init__(self, policy: Any, lower: Any = None) -> None:
+        self.policy, self.lower = policy, lower
+        self.accelerations: list[float] = []
+
+    def reset(self) -> None:
+        self.policy.reset()
+        if self.lower is not None:
+            self.lower.reset()
+        self.accelerations = []
+
+    def __call__(self, obs: Array) -> Any:
+        u, _ = self.policy.predict(obs)
+        if hasattr(self.policy, "desired_acceleration"):
+            a_ref = self.policy.desired_acceleration(obs, u)
+            self.accelerations.append(a_ref)
+            if self.lower is not None:
+                u = self.lower(float(obs[self.policy.n]), a_ref)
+        return u

@@ -7,6 +7,8 @@ DummyVecEnv path does with its scalar wrappers (``training.wrappers``):
 
 * the agent's action in [-1, 1] is rescaled to the plant's bounds as
   ``gymnasium.wrappers.RescaleAction`` does;
+* with a residual (``law``, ``residual_scale``: :mod:`training.sb3.residual`) the action is instead a
+  residual on the nominal law, which acts at every plant step on each env's observation;
 * it is held for ``action_repeat`` plant steps (an env whose episode ends
   meanwhile waits for the others), the rewards summed, minus the intervention
   penalty times the correction norm at every plant step;
@@ -34,6 +36,7 @@ from safe_envs.types import Array, BoolArray, IntArray
 from safe_envs.vector import SafeControlVectorEnv, unsafe_row
 from shields import VectorShield
 from shields.vector import ShieldTally
+from training.sb3.residual import MAX_SCALE, LawBatch, residual_action
 from training.sb3.wrappers import agent_scale
 
 __all__ = ["NativeVecEnv"]
@@ -49,11 +52,20 @@ class NativeVecEnv(VecEnv):
         action_repeat: int = 1,
         intervention_penalty: float = 0.0,
         max_episode_steps: int | None = None,
+        law: LawBatch | None = None,
+        residual_scale: float | None = None,
     ) -> None:
         if isinstance(action_repeat, bool) or not isinstance(action_repeat, int) or action_repeat < 1:
             raise ParameterError(f"action_repeat must be an integer >= 1, got {action_repeat!r}")
         if not (isinstance(intervention_penalty, (int, float)) and intervention_penalty >= 0):
             raise ParameterError(f"intervention_penalty must be a non-negative number, got {intervention_penalty!r}")
+        if (law is None) != (residual_scale is None):
+            raise ParameterError("a residual needs both the law and residual_scale, or neither")
+        if residual_scale is not None and not (
+            isinstance(residual_scale, (int, float)) and 0 < residual_scale <= MAX_SCALE
+        ):
+            raise ParameterError(f"residual_scale must be a number in (0, {MAX_SCALE:g}], got {residual_scale!r}")
+        self.law, self.scale = law, None if residual_scale is None else float(residual_scale)
         self.base = venv
         self.shield = shield
         self.k = action_repeat
@@ -63,6 +75,7 @@ class NativeVecEnv(VecEnv):
         scaled, _, self._to_plant = rescale_box(box, -1.0, 1.0)  # type: ignore[arg-type]
         self._lo = np.asarray(box.low, dtype=np.float64)  # type: ignore[attr-defined]
         self._width = np.asarray(box.high, dtype=np.float64) - self._lo  # type: ignore[attr-defined]
+        self._hi = self._lo + self._width
         super().__init__(venv.num_envs, venv.single_observation_space, scaled)
         self._actions: Array = np.zeros((venv.num_envs,) + box.shape)  # type: ignore[operator]
         self._episode_cost = np.zeros(venv.num_envs)
@@ -87,6 +100,8 @@ class NativeVecEnv(VecEnv):
         self._reset_seeds()
         self._reset_options()
         self._episode_cost[:] = 0.0
+        if self.law is not None:
+            self.law.reset()
         return self.base.observations()
 
     def step_async(self, actions: np.ndarray) -> None:
@@ -94,19 +109,23 @@ class NativeVecEnv(VecEnv):
 
     def step_wait(self) -> VecEnvStepReturn:
         n = self.num_envs
-        u = self._to_plant(np.asarray(self._actions, dtype=np.float64).reshape(n, -1))
+        a = np.asarray(self._actions, dtype=np.float64).reshape(n, -1)
+        every = np.arange(n)
+        u = self._to_plant(a) if self.law is None else self._residual(np.clip(a, -1.0, 1.0), every)
         reward, cost_max, cost_sum = np.zeros(n), np.zeros(n), np.zeros(n)
         steps = np.zeros(n, dtype=np.int64)
         terminated, truncated = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
         shield = self.shield
         tally = shield.tally(u) if shield is not None else ShieldTally(u)  # (no shield: counts stay 0)
         active = np.ones(n, dtype=bool)
-        every = np.arange(n)
         top = -1 if self.max_episode_steps is None else self.max_episode_steps
-        for _ in range(self.k):
+        for j in range(self.k):
             rows = every if active.all() else np.flatnonzero(active)  # the envs still in this agent step
             if rows.size == 0:
                 break
+            if j and self.law is not None:  # (the law acts at every plant step: its action at step 0 is u)
+                held = tally.actions if shield is not None else u
+                held[rows] = self._residual(np.clip(a[rows], -1.0, 1.0), rows)
             if shield is not None:
                 r, term = shield.step_tallied(rows, tally)
                 r = r - self.coef * tally.correction[rows] if self.coef else r
@@ -138,7 +157,8 @@ class NativeVecEnv(VecEnv):
                     "intervened": bool(tally.intervened[i]),
                     "correction_norm": float(tally.correction[i]),
                 }
-                info["certified_action_scaled"] = scaled[i]
+                if self.law is None:  # (a residual's certified action has no agent scale)
+                    info["certified_action_scaled"] = scaled[i]
             infos.append(info)
         done = terminated | truncated
         if np.any(done):
@@ -147,8 +167,17 @@ class NativeVecEnv(VecEnv):
                 infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
             self.base.reset(options={"reset_mask": done})
             self._episode_cost[done] = 0.0
+            if self.law is not None:
+                self.law.reset(done)
             obs = self.base.observations()
         return obs, reward.astype(np.float32), done, infos
+
+    def _residual(self, a: Array, rows: IntArray) -> Array:
+        """The actions sent to the shield by the envs ``rows``: the residuals ``a`` (len(rows), m) on the law's
+        actions at their current observations."""
+        assert self.law is not None and self.scale is not None
+        law = self.law(self.base.observations(), rows)
+        return residual_action(law, a, self._lo, self._hi, self.scale)
 
     def close(self) -> None:
         return None

@@ -3,10 +3,12 @@
 The order is fixed and documented (``make_training_env``)::
 
     plant env -> shield (physical units) -> InterventionPenalty (when its coefficient is not 0)
+      -> ResidualAction (a residual on the nominal law, when the config has ``residual``)
       -> ActionRepeat(k) -> RescaleAction to [-1, 1] (CertifiedActionInfo) -> EpisodeCost -> Monitor -> VecEnv
 
 so the shield certifies at every plant step while the agent may act every k
-steps, and the agent sees normalized actions.
+steps, the nominal law of a residual acts at every plant step, and the agent
+sees normalized actions.
 """
 
 from __future__ import annotations
@@ -107,13 +109,17 @@ def make_training_env(
     action_repeat: int = 1,
     intervention_penalty: float = 0.0,
     monitor_file: Path | None = None,
+    make_residual: Callable[[gym.Env], gym.Env] | None = None,
 ) -> gym.Env:
-    """One training env in the documented order (see the module docstring)."""
+    """One training env in the documented order (see the module docstring); ``make_residual`` wraps the
+    (shielded) plant in its :class:`training.sb3.residual.ResidualAction`."""
     env = make_plant()
     if make_shield is not None:
         env = make_shield(env)
         if intervention_penalty:  # (a penalty of 0 changes nothing: no wrapper)
             env = InterventionPenalty(env, intervention_penalty)
+    if make_residual is not None:
+        env = make_residual(env)
     env = ActionRepeat(env, action_repeat)
     env = CertifiedActionInfo(env)
     env = EpisodeCost(env)
