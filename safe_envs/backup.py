@@ -23,7 +23,7 @@ import numpy.typing as npt
 import scipy.linalg
 import sympy as sp
 
-from safe_envs.errors import ParameterError
+from safe_envs.errors import ParameterError, checked_number
 from safe_envs.types import Array
 
 __all__ = ["BackupLaw", "lqr_gain", "dlqr_gain"]
@@ -68,13 +68,27 @@ class BackupLaw:
     weights: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
-        n, m = len(self.x_eq), len(self.u_eq)
-        if not (isinstance(self.horizon, (int, float)) and np.isfinite(self.horizon) and self.horizon > 0):
-            raise ParameterError(f"the backup horizon must be a positive number of seconds, got {self.horizon!r}")
+        # (the law is a key of the shields' caches: sequences and arrays become tuples of floats)
+        x_eq, u_eq = _floats(self.x_eq, "the backup law's x_eq"), _floats(self.u_eq, "the backup law's u_eq")
+        n, m = len(x_eq), len(u_eq)
+        object.__setattr__(self, "x_eq", x_eq)
+        object.__setattr__(self, "u_eq", u_eq)
+        object.__setattr__(
+            self, "horizon", checked_number(self.horizon, "the backup horizon (s)", low=0.0, open_low=True)
+        )
         if self.gain is not None:
-            K = np.asarray(self.gain, dtype=np.float64)
+            try:
+                K = np.asarray(self.gain, dtype=np.float64)
+            except (TypeError, ValueError):
+                K = np.full((0,), np.nan)
             if K.shape != (m, n) or not np.all(np.isfinite(K)):
-                raise ParameterError(f"the backup gain must be finite with shape ({m}, {n}), got {self.gain!r}")
+                raise ParameterError(f"the backup gain must be finite numbers with shape ({m}, {n}), got {self.gain!r}")
+            object.__setattr__(self, "gain", tuple(tuple(float(k) for k in row) for row in K))
+        if self.weights is not None:
+            w = _floats(self.weights, "the backup law's weights")
+            if len(w) != n or min(w) <= 0:
+                raise ParameterError(f"the backup law's weights must be {n} positive numbers, got {self.weights!r}")
+            object.__setattr__(self, "weights", w)
 
     @property
     def K(self) -> Array:
@@ -97,6 +111,17 @@ class BackupLaw:
                 v = sp.Min(v, sp.Float(hi))
             out.append(v)
         return out
+
+
+def _floats(v: object, what: str) -> tuple[float, ...]:
+    """A non-empty sequence of finite numbers as a tuple of floats; otherwise a :class:`ParameterError`."""
+    try:
+        a = np.asarray(v, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        a = np.full(0, np.nan)
+    if a.size == 0 or not np.all(np.isfinite(a)) or np.asarray(v, dtype=object).ndim > 1:
+        raise ParameterError(f"{what} must be a sequence of finite numbers, got {v!r}")
+    return tuple(float(e) for e in a)
 
 
 def lqr_gain(A: npt.ArrayLike, B: npt.ArrayLike, Q: npt.ArrayLike, R: npt.ArrayLike) -> Array:

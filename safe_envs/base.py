@@ -31,7 +31,15 @@ import numpy.typing as npt
 import sympy as sp
 
 from safe_envs.barrier import Barrier
-from safe_envs.errors import ActionError, ParameterError, action_array, is_integer, is_real, unknown_names
+from safe_envs.errors import (
+    ActionError,
+    ParameterError,
+    action_array,
+    float_array,
+    is_integer,
+    is_real,
+    unknown_names,
+)
 from safe_envs.integrators import rk4
 from safe_envs.kernels import batch_function
 from safe_envs.model import ControlAffineModel, Dynamics, compile_scalar_tuple
@@ -521,7 +529,7 @@ def initial_states_option(
     """
     n = len(rngs)
     if "state" in options:
-        x0 = np.asarray(options["state"], dtype=np.float64)
+        x0 = float_array(options["state"], "options['state']", f"must be a finite array of shape {default.shape}")
         if x0.shape != default.shape or not np.all(np.isfinite(x0)):
             raise ParameterError(f"options['state'] must be a finite array of shape {default.shape}, got {x0!r}")
         return np.tile(x0, (n, 1))

@@ -7,6 +7,7 @@ specific class or the builtin (``except ValueError`` catches a
 
 from __future__ import annotations
 
+import math
 import numbers
 from typing import TypeGuard
 
@@ -22,6 +23,8 @@ __all__ = [
     "RelativeDegreeError",
     "action_array",
     "float_array",
+    "checked_number",
+    "checked_factors",
 ]
 
 
@@ -52,6 +55,49 @@ def is_real(v: object) -> TypeGuard[float]:
 def is_integer(v: object) -> TypeGuard[int]:
     """An integer given as a Python or NumPy scalar (``np.int64`` included), not a bool."""
     return isinstance(v, numbers.Integral) and not isinstance(v, (bool, np.bool_))
+
+
+def checked_number(
+    v: object,
+    what: str,
+    *,
+    integer: bool = False,
+    low: float = -math.inf,
+    high: float = math.inf,
+    open_low: bool = False,
+) -> float:
+    """The one rule for a number given by a user (an argument, a config value): a Python or NumPy real (an
+    integer where ``integer``), never a bool or a string, finite, at least ``low`` (above it when
+    ``open_low``) and at most ``high``. Returns it as a float (an int where ``integer``); otherwise raises
+    :class:`ParameterError`: "``what`` must be <the rule>, got <v>"."""
+    kind = "an integer" if integer else "a finite number"
+    try:
+        x = float(v) if (is_integer(v) if integer else is_real(v)) else math.nan  # type: ignore[arg-type]
+    except OverflowError:  # (an int beyond the floats)
+        x = math.nan
+    if not (math.isfinite(x) and (x > low if open_low else x >= low) and x <= high):
+        parts = []
+        if low > -math.inf:
+            parts.append(f"{'>' if open_low else '>='} {_bound(low)}")
+        if high < math.inf:
+            parts.append(f"<= {_bound(high)}")
+        given = repr(v) if len(repr(v)) <= 80 else repr(v)[:77] + "..."
+        raise ParameterError(f"{what} must be {kind}{' ' + ' and '.join(parts) if parts else ''}, got {given}")
+    return int(v) if integer else x  # type: ignore[call-overload]
+
+
+def checked_factors(v: object, what: str) -> tuple[float, float]:
+    """Factors of a nominal parameter as ``[low, high]``: two finite numbers with ``0 < low <= high``;
+    otherwise a :class:`ParameterError` naming ``what``."""
+    if isinstance(v, (str, bytes)) or not hasattr(v, "__len__") or len(v) != 2:
+        raise ParameterError(f"{what} must be factors [low, high] with 0 < low <= high, got {v!r}")
+    lo = checked_number(v[0], f"{what}: low", low=0.0, open_low=True)  # type: ignore[index]
+    hi = checked_number(v[1], f"{what}: high", low=lo)  # type: ignore[index]
+    return lo, hi
+
+
+def _bound(x: float) -> str:
+    return str(int(x)) if float(x).is_integer() and abs(x) < 1e16 else f"{x:g}"
 
 
 def unknown_names(kind: str, given: object, allowed: object) -> ParameterError:

@@ -77,7 +77,14 @@ import sympy as sp
 
 from safe_envs.backup import BackupLaw
 from safe_envs.barrier import Barrier
-from safe_envs.errors import ParameterError, float_array, is_integer, is_real, unknown_names
+from safe_envs.errors import (
+    ParameterError,
+    checked_factors,
+    checked_number,
+    float_array,
+    is_integer,
+    unknown_names,
+)
 from safe_envs.kernels import batch_function
 from safe_envs.model import ControlAffineModel, ParametricDynamics, state_rows, zoh
 from safe_envs.types import Array, BoolArray
@@ -96,7 +103,7 @@ from shields.errors import ON_INFEASIBLE
 from shields.rollout import CODE_BACKUP, CODE_BLENDED, CODE_CERTIFIED, CODE_INACTIVE, CODE_OUTSIDE, RolloutCheck
 from shields.wrapper import ShieldSteps, resolve_model
 
-__all__ = ["BackupShield", "BackupSet", "lqr_level_set", "BACKUP_INFO_KEYS"]
+__all__ = ["BackupShield", "BackupSet", "lqr_level_set", "BACKUP_INFO_KEYS", "MAX_BLEND_ITERATIONS"]
 
 logger = logging.getLogger("shields")
 
@@ -113,6 +120,13 @@ _TEXTS = {
 #: texts once, by ``take``: assigning texts into an array of objects costs more than a rollout's check on a
 #: batch of a thousand envs)
 STATUS = np.array([_TEXTS[code] for code in range(len(_TEXTS))], dtype=object)
+
+#: the most bisection steps on the blend factor: after 52 halvings of [0, 1] the interval is the float spacing
+#: of 1 and stops changing (the compiled bisection also stops there)
+MAX_BLEND_ITERATIONS = 52
+
+#: the longest rollout, in control periods (a horizon beyond it is a mistake: hours of plant time per check)
+MAX_HORIZON_PERIODS = 10**7
 
 #: the keys ``info["shield"]`` of a backup shield adds to the other shields' keys
 BACKUP_INFO_KEYS = ("blend", "backup_active", "certified_margin")
@@ -235,13 +249,15 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
     horizon : float, optional
         Seconds the rollout may take to reach the backup set (default the law's).
     blend_iterations : int
-        Bisection steps on the blend factor (default 4: lambda to 1/16); 0 switches between the agent's
-        action and the backup action.
+        Bisection steps on the blend factor (default 4: lambda to 1/16), at most
+        :data:`MAX_BLEND_ITERATIONS` (52: lambda to the float spacing of 1, where the bisection's interval stops
+        changing); 0 switches between the agent's action and the backup action.
     per_input : bool
         With several inputs, after the common factor, bisect each input's own factor in turn (the others
         held; default True): the blend moves only the inputs the rollout needs (see step 3 above).
     margin : float
-        Certify ``h >= margin`` along the rollout (units of h, default 0).
+        Certify ``h >= margin`` along the rollout (units of h, default 0; at least 0: a negative margin would
+        certify states outside the safe set).
     tolerance : float
         What accepted candidates keep to spare beyond ``margin`` (units of h and of the backup set's s,
         default 1e-9; see "Round-off" above).
@@ -298,11 +314,13 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
             raise ParameterError("a backup shield needs finite action bounds (a convex mix of two admissible inputs)")
         self.dt = _positive(getattr(base, "dt", None), "the env's dt (s)")
         self.substeps = int(getattr(base, "substeps", 1) or 1)
-        self.margin = _finite(margin, "margin", nonnegative=False)
+        self.margin = _finite(margin, "margin", nonnegative=True)
         self.tolerance = _finite(tolerance, "tolerance", nonnegative=True)
-        if not is_integer(blend_iterations) or blend_iterations < 0:
-            raise ParameterError(f"blend_iterations must be an integer >= 0, got {blend_iterations!r}")
-        self.blend_iterations = blend_iterations
+        if not is_integer(blend_iterations) or not 0 <= blend_iterations <= MAX_BLEND_ITERATIONS:
+            raise ParameterError(
+                f"blend_iterations must be an integer in [0, {MAX_BLEND_ITERATIONS}], got {blend_iterations!r}"
+            )
+        self.blend_iterations = int(blend_iterations)
         if not isinstance(per_input, (bool, np.bool_)):
             raise ParameterError(f"per_input must be true or false, got {per_input!r}")
         self.per_input = bool(per_input)
@@ -313,6 +331,11 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         self.model = resolve_model(model if model is not None else getattr(base, "action_model", None), base)
         self.backup = _resolve_backup(base, backup, backup_options, self.model, self.low, self.high)
         self.horizon_s = _positive(self.backup.horizon if horizon is None else horizon, "horizon (s)")
+        if self.horizon_s / self.dt > MAX_HORIZON_PERIODS:
+            raise ParameterError(
+                f"horizon (s) must be at most {MAX_HORIZON_PERIODS} control periods "
+                f"({MAX_HORIZON_PERIODS * self.dt:g} s at dt = {self.dt:g} s), got {self.horizon_s!r}"
+            )
         self.horizon_steps = max(1, int(math.ceil(self.horizon_s / self.dt - 1e-9)))
         self.barriers: tuple[Barrier, ...] = tuple(barriers if barriers is not None else getattr(base, "barriers", ()))
         if not self.barriers:
@@ -324,6 +347,8 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         self.pending_fn = _pending_inputs if hasattr(base, "pending_inputs") else None
         if self.pending_fn is not None and self.backup.gain is not None:
             raise ParameterError("with an input delay the backup law must be constant (gain None)")
+        #: the commands in flight the plant holds (its input delay, in periods; 0: none)
+        self.delay_steps = 0 if self.pending_fn is None else _delay_steps(base, self.model.m)
         self._theta = self._vertices(base, robust)
         xdot, params = self._rollout_dynamics(base)
         law = self.backup.law_exprs(self.model.states, self.low, self.high)
@@ -344,7 +369,9 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
 
     def _vertices(self, base: gym.Env, robust: Mapping[str, Sequence[float]] | None) -> Array:
         """The parameter rows (V, p) the rollout checks: the nominal parameters, or every vertex of the box."""
-        self.robust = {k: tuple(float(f) for f in v) for k, v in dict(robust or {}).items()}
+        if robust is not None and not isinstance(robust, Mapping):
+            raise ParameterError(f"robust must be a mapping {{parameter: [low, high]}} of factors, got {robust!r}")
+        self.robust = {k: checked_factors(v, f"robust {k!r}") for k, v in dict(robust or {}).items()}
         self._dynamics: ParametricDynamics | None = None
         nominal = getattr(base, "nominal_params", None)
         if not hasattr(type(base), "true_dynamics") or nominal is None or self._model_given:
@@ -356,9 +383,6 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         bad = set(self.robust) - set(names)
         if bad:
             raise unknown_names(f"robust parameter(s) of {type(nominal).__name__}", bad, names)
-        for k, (lo, hi) in self.robust.items():
-            if not (0 < lo <= hi and math.isfinite(hi)):
-                raise ParameterError(f"robust {k!r} must be factors [low, high] with 0 < low <= high, got {[lo, hi]}")
         theta0 = np.array(self._dynamics.values(nominal))
         rows = []
         for corner in itertools.product(*(self.robust[k] for k in self.robust)):
@@ -401,17 +425,24 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         sent = venv.memory("sent")
         return np.ascontiguousarray(sent.reshape(sent.shape[0], -1, self.model.m))
 
-    def check(self, x: Array, u: Array, pending: Array | None = None, strict: bool = True) -> tuple[BoolArray, Array]:
+    def check(
+        self, x: npt.ArrayLike, u: npt.ArrayLike, pending: npt.ArrayLike | None = None, strict: bool = True
+    ) -> tuple[BoolArray, Array]:
         """Whether the candidates ``u`` (B, m) at states ``x`` (B, n) pass the rollout at every parameter
         vertex, and the smallest barrier value met (B,; over the vertices checked: a candidate that fails one
-        is not rolled out at the next); ``strict``: with ``tolerance`` to spare."""
+        is not rolled out at the next); ``strict``: with ``tolerance`` to spare. ``pending`` (B, d, m): the
+        commands in flight, required where the plant has them. Arrays of other shapes, or candidates that are
+        not finite, raise :class:`ParameterError`."""
+        xs = self._states(x)
+        B = xs.shape[0]
+        us = np.ascontiguousarray(float_array(u, "candidates u"))
+        if us.shape != (B, self.model.m):
+            raise ParameterError(f"candidates u must have shape ({B}, {self.model.m}) for {B} states, got {us.shape}")
+        if not np.all(np.isfinite(us)):
+            raise ParameterError(f"candidates u must be finite numbers, got {us[~np.isfinite(us).all(axis=1)][0]}")
         tol = self.tolerance if strict else 0.0
         ok, worst = self._rollout.check(
-            x,
-            np.ascontiguousarray(u),
-            self._theta,
-            self._pending_or_none(pending, x.shape[0]),
-            *self._rollout_args(tol),
+            xs, us, self._theta, self._pending_or_none(self._pending(pending, B), B), *self._rollout_args(tol)
         )
         return ok, worst - self.margin
 
@@ -421,16 +452,27 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         return state_rows(x, self.model.states, "model", self.model.name, batch)
 
     def _pending(self, pending: npt.ArrayLike | None, B: int, rows: bool = False) -> Array | None:
-        """The pending inputs as a contiguous (B, d, m) array (``None`` stays ``None``); ``rows``: any shape
-        holding B x d x m values is read as B rows of d commands first. Another shape raises
-        :class:`ParameterError`."""
+        """The pending inputs as a contiguous (B, d, m) array, ``d`` the plant's :attr:`delay_steps`; ``rows``:
+        any shape holding B x d x m values is read as B rows of d commands first. ``None`` where the plant has
+        no delay stays ``None``; where it has one, ``None``, another shape, or commands that are not finite or
+        lie outside the action bounds (no command sent can) raise :class:`ParameterError`."""
+        d, m = self.delay_steps, self.model.m
         if pending is None:
+            if d:
+                raise ParameterError(
+                    f"this plant has an input delay ({d} commands in flight): pass pending= with shape ({B}, {d}, {m})"
+                )
             return None
         p = float_array(pending, "pending inputs")
-        if rows:
-            p = np.reshape(p, (B, -1, self.model.m))
-        if p.ndim != 3 or p.shape[0] != B or p.shape[2] != self.model.m:
-            raise ParameterError(f"pending inputs must have shape ({B}, d, {self.model.m}), got {p.shape}")
+        if rows and p.size == B * d * m:
+            p = np.reshape(p, (B, d, m))
+        if p.shape != (B, d, m):
+            raise ParameterError(f"pending inputs must have shape ({B}, {d}, {m}), got {p.shape}")
+        if d and not (np.all(np.isfinite(p)) and np.all(p >= self.low) and np.all(p <= self.high)):
+            raise ParameterError(
+                f"pending inputs are commands already sent: finite and within the action bounds "
+                f"[{self.low.tolist()}, {self.high.tolist()}], got {p.reshape(B, -1).tolist()}"
+            )
         return np.ascontiguousarray(p)
 
     def certified(self, x: npt.ArrayLike, pending: npt.ArrayLike | None = None) -> BoolArray:
@@ -545,12 +587,20 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         self, x: Array, a: Array, pending: Array | None
     ) -> tuple[Array, Array, BoolArray, Array, npt.NDArray[np.int8]]:
         """``(u, lam, feasible, worst, code)`` of the bounded agent actions ``a`` at the states ``x``
-        (:meth:`shields.rollout.RolloutCheck.decide`; ``code``: the :data:`STATUS` codes)."""
-        return self._rollout.decide(
+        (:meth:`shields.rollout.RolloutCheck.decide`; ``code``: the :data:`STATUS` codes). A state that is not
+        a number (a failed sensor) is not certified: the backup law's equilibrium input ``u_eq`` (bounded, and
+        not a function of the state), ``feasible`` False and ``worst`` -inf (no margin is known)."""
+        out = self._rollout.decide(
             x, a, self._theta, self._pending_or_none(pending, x.shape[0]), self.dt / self.substeps, self.substeps,
             self.horizon_steps, self.margin, self.tolerance, self.blend_iterations, self.per_input, self.low,
             self.high,
         )  # fmt: skip
+        if not np.isfinite(x).all():
+            u, lam, feasible, worst, code = out
+            bad = ~np.isfinite(x).all(axis=1)
+            u[bad] = np.clip(np.asarray(self.backup.u_eq), self.low, self.high)
+            lam[bad], feasible[bad], worst[bad], code[bad] = 1.0, False, -np.inf, CODE_OUTSIDE
+        return out
 
     def _rollout_args(self, tol: float) -> tuple[float, int, int, float, float]:
         """(RK4 step, substeps, horizon periods, barrier threshold, backup-set threshold) of a rollout."""
@@ -577,6 +627,11 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         return self.certify(action, self.state_fn(self.env), self.time, pending)
 
     def infeasible_message(self, report: dict[str, Any]) -> str:
+        if not np.all(np.isfinite(report["h"])):
+            return (
+                f"BackupShield: the state at t = {self.time:.6g} s is not a number (its barrier values are "
+                f"{np.asarray(report['h']).tolist()}); sending the backup law's equilibrium input u_eq"
+            )
         return (
             f"BackupShield: the state at t = {self.time:.6g} s is outside the certified set (the backup law's "
             f"rollout fails; smallest barrier value {report['certified_margin']:.3g}); sending the backup action"
@@ -645,20 +700,23 @@ def _cached_level_set(
 
 
 def _positive(v: Any, what: str) -> float:
-    if not is_real(v) or not math.isfinite(v) or v <= 0:
-        raise ParameterError(f"{what} must be a positive number, got {v!r}")
-    return float(v)
+    return checked_number(v, what, low=0.0, open_low=True)
 
 
 def _finite(v: Any, what: str, nonnegative: bool) -> float:
-    if not is_real(v) or not math.isfinite(v) or (nonnegative and v < 0):
-        raise ParameterError(f"{what} must be a finite{' non-negative' if nonnegative else ''} number, got {v!r}")
-    return float(v)
+    return checked_number(v, what, low=0.0 if nonnegative else -math.inf)
 
 
 def _view(name: str, env: gym.Env) -> Array:
     """The plant's view ``name`` (``"measured_state"`` or ``"state"``) of ``env``."""
     return np.asarray(getattr(env.unwrapped, name), dtype=np.float64)
+
+
+def _delay_steps(base: gym.Env, m: int) -> int:
+    """The commands in flight of a plant with ``pending_inputs``: its ``nominal_delay_steps`` (what the model
+    knows, the length of its queue after reset), else the queue's length now."""
+    d = getattr(base, "nominal_delay_steps", None)
+    return int(d) if d is not None else int(np.asarray(base.pending_inputs).size // m)  # type: ignore[attr-defined]
 
 
 def _pending_inputs(env: gym.Env) -> Array:

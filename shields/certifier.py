@@ -494,16 +494,17 @@ START_TOL = 1e-12
 
 def activity(t: npt.ArrayLike, n: int, active_after: float) -> tuple[BoolArray, bool]:
     """Which of ``n`` envs a shield acts on at times ``t`` (s; one for all, or (n,)): from ``active_after``
-    on (to :data:`START_TOL`); and whether all of them."""
+    on (to :data:`START_TOL`), and at a time that is not a number; and whether all of them."""
     if active_after == 0.0:  # (t >= 0: every env is on)
         return all_on(n), True
-    active = np.broadcast_to(np.asarray(t, dtype=np.float64), (n,)) >= active_after - START_TOL
+    # (written as "not before": a time that is not a number keeps the shield on)
+    active = ~(np.broadcast_to(np.asarray(t, dtype=np.float64), (n,)) < active_after - START_TOL)
     return active, bool(active.all())
 
 
 def acts_at(t: float, active_after: float) -> bool:
     """:func:`activity` of one env at time ``t`` (s), without arrays (the scalar shield's step)."""
-    return active_after == 0.0 or t >= active_after - START_TOL
+    return active_after == 0.0 or not t < active_after - START_TOL  # (a time that is not a number: on)
 
 
 @functools.lru_cache(maxsize=16)

@@ -331,9 +331,7 @@ class SMCBFCondition(Condition):
         if callable(h_d):
             self._h_d: Callable[[float], Sequence[float]] = h_d
         else:
-            hd = _non_negative("h_d", h_d)
-            zeros = [0.0] * self.r
-            self._h_d = lambda t: [hd, *zeros]
+            self._h_d = functools.partial(constant_h_d, _non_negative("h_d", h_d), self.r)
         # binomial weights of (d/dt + lam)^(r-1): s = sum_k c_k htilde^(k)
         r = self.r
         self._c = np.array([math.comb(r - 1, k) * self.lam ** (r - 1 - k) for k in range(r)])
@@ -376,6 +374,12 @@ class SMCBFCondition(Condition):
 
 
 @functools.lru_cache(maxsize=32)
+def constant_h_d(value: float, r: int, t: float) -> list[float]:
+    """A constant desired value of the SMCBF, ``(h_d, 0, ..., 0)`` with ``r`` zero derivatives at any time ``t``
+    (a module-level function, so that a shield with the default ``h_d`` pickles)."""
+    return [value] + [0.0] * r
+
+
 def _smcbf_rows_kernel(viol: Any, r: int, m: int) -> Any:
     """``rows(X, P, R)`` of :meth:`SMCBFCondition.one_env_rows` (cached per ``viol`` kernel, relative degree
     r in (1, 2) and m inputs): ``viol(X, V)`` writes ``eta (r), L_f^r h, L_g L_f^{r-1} h (m)``; ``P`` holds

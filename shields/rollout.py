@@ -32,6 +32,7 @@ import numpy as np
 import numpy.typing as npt
 import sympy as sp
 
+from safe_envs.errors import ParameterError
 from safe_envs.kernels import compile_kernel, names, rk4_lines, row_function
 from safe_envs.types import Array
 
@@ -157,6 +158,8 @@ def _kernels(
         "    hi = 1.0",
         "    for it in range(iterations):",
         "        mid = 0.5 * (lo + hi)",
+        "        if mid == lo or mid == hi:",  # (the interval stops changing: no further candidate)
+        "            break",
         "        for i in range(cand.shape[0]):",
         f"            cand[i] = {mix('mid')}",
         "        good, w = one(x, cand, P, pre, h, substeps, horizon, thr_h, thr_s)",
@@ -174,6 +177,8 @@ def _kernels(
         "        if per_input and hi > 0.0 and cand.shape[0] > 1:",
         "            for it in range(iterations):",
         "                mid = 0.5 * (lo_i + hi_i)",
+        "                if mid == lo_i or mid == hi_i:",
+        "                    break",
         "                keep = cand[i]",
         f"                cand[i] = {mix('mid')}",
         "                good, w = one(x, cand, P, pre, h, substeps, horizon, thr_h, thr_s)",
@@ -216,6 +221,10 @@ def _kernels(
         for parallel in (False, True)
         for source, name in ((check_kernel, "check"), (decide_kernel, "decide"))
     )
+
+
+def _contiguous(a: Any) -> bool:
+    return type(a) is np.ndarray and a.dtype == np.float64 and a.flags.c_contiguous
 
 
 class RolloutCheck:
@@ -272,11 +281,35 @@ class RolloutCheck:
     ) -> tuple[npt.NDArray[np.bool_], Array]:
         """``(ok, worst)`` of the candidates ``U`` (B, m) at the states ``X`` (B, n): whether each passes at every
         vertex, and the smallest barrier value met (over the vertices checked)."""
+        self._check_rows(X, U, P, PRE, "candidates")
         ok = np.empty(X.shape[0], dtype=np.bool_)
         worst = np.empty(X.shape[0])
         kernel = self.kernels[2 if _parallel(X.shape[0]) else 0]
         kernel(X, U, P, PRE, float(h), int(substeps), int(horizon), float(thr_h), float(thr_s), ok, worst)
         return ok, worst
+
+    def _check_rows(self, X: Array, U: Array, P: Array, PRE: Array, what: str) -> None:
+        """The compiled loops read exactly these shapes: states ``X`` (B, n), ``what`` ``U`` (B, m), parameter
+        rows ``P`` (V >= 1, p) and pending inputs ``PRE`` (B, d, m), C-contiguous float64; anything else raises
+        :class:`ParameterError` (the last line before memory the loops must not read)."""
+        n, m, p = (len(k) for k in self._key[1:4])
+        B = X.shape[0] if isinstance(X, np.ndarray) and X.ndim == 2 else -1
+        if not all(_contiguous(a) for a in (X, U, P, PRE)):
+            raise ParameterError("the rollout takes C-contiguous float64 arrays (states, inputs, parameters, pending)")
+        if (
+            X.shape != (B, n)
+            or U.shape != (B, m)
+            or P.ndim != 2
+            or P.shape[0] < 1
+            or P.shape[1] != p
+            or PRE.ndim != 3
+            or PRE.shape[0] != B
+            or PRE.shape[2] != m
+        ):
+            raise ParameterError(
+                f"the rollout needs states (B, {n}), {what} (B, {m}), parameters (V >= 1, {p}) and pending inputs "
+                f"(B, d, {m}); got {X.shape}, {U.shape}, {P.shape}, {PRE.shape}"
+            )
 
     def decide(
         self,
@@ -306,6 +339,10 @@ class RolloutCheck:
         then each input's own factor, bisected below lambda in turn with the others held, ``lam`` the largest
         of them. ``worst``: the smallest barrier value along the accepted candidate's rollout, minus ``margin``.
         """
+        self._check_rows(X, A, P, PRE, "actions")
+        m = len(self._key[2])
+        if np.shape(low) != (m,) or np.shape(high) != (m,):
+            raise ParameterError(f"the bounds must have shape ({m},), got {np.shape(low)} and {np.shape(high)}")
         B = X.shape[0]
         U, lam, worst = np.empty_like(A), np.empty(B), np.empty(B)
         feasible, code = np.empty(B, dtype=np.bool_), np.empty(B, dtype=np.int8)

@@ -21,7 +21,7 @@ from typing import Any, TypeVar
 import gymnasium as gym
 import yaml
 
-from safe_envs.errors import ParameterError, is_integer, unknown_names
+from safe_envs.errors import ParameterError, checked_factors, checked_number, is_integer, unknown_names
 from safe_envs.registration import env_spec
 from training.sb3.algorithms import ALGOS
 from training.sb3.lagrangian import LagrangeMultiplier
@@ -39,6 +39,7 @@ __all__ = [
     "check_env_kwargs",
     "shipped_configs",
     "resolve_config",
+    "read_yaml",
     "OUTCOMES",
     "AGENTS",
 ]
@@ -78,6 +79,22 @@ def resolve_config(arg: str | Path, kind: str) -> Path:
 
 
 T = TypeVar("T")
+
+
+def read_yaml(path: str | Path) -> Any:
+    """The YAML document of a config file. A file that is not UTF-8 text (a binary file, UTF-16) or not YAML
+    raises :class:`ParameterError` naming it, in one line."""
+    raw = Path(path).read_bytes()
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ParameterError(f"{path}: not a UTF-8 text file (a YAML config): {e.reason} at byte {e.start}") from e
+    if "\x00" in text:
+        raise ParameterError(f"{path}: not a text file (it holds NUL bytes); a config is YAML text")
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        raise ParameterError(f"{path}: not valid YAML: {' '.join(str(e).split())}") from e
 
 
 def config_fields(cls: type[T], d: dict[str, Any], source: str) -> dict[str, Any]:
@@ -146,6 +163,9 @@ def build(factory: Callable[..., T], spec: Mapping[str, Any], what: str, *args: 
 
 
 # ------------------------------------------------------------------ the configs
+#: the largest seed of a config (NumPy's seeds are unsigned 64-bit; episodes add their index to it)
+MAX_SEED = 2**62
+
 #: the outcomes of a thesis experiment
 OUTCOMES = ("held", "violated")
 #: the agents of a verify config
@@ -314,32 +334,33 @@ class VerifyConfig:
         raw = config_fields(cls, d, source)
         if "shield" not in raw or not isinstance(raw["shield"], dict) or "type" not in raw["shield"]:
             raise ParameterError(f"{source}: 'shield' must be a mapping with a 'type' (verify checks a shield)")
-        agents = tuple(raw.get("agents", cls.agents))
+        given = raw.get("agents", cls.agents)
+        if not isinstance(given, (list, tuple)):
+            raise ParameterError(f"{source}: agents must be a list of agent names {list(AGENTS)}, got {given!r}")
+        agents = tuple(given)
         bad = [a for a in agents if a not in AGENTS]
         if bad or not agents:
             raise ParameterError(f"{source}: unknown agents {bad}; valid agents are {list(AGENTS)}")
         if "policy" in agents and not raw.get("policy"):
             raise ParameterError(f"{source}: the 'policy' agent needs a 'policy:' section (a nominal law)")
         raw["agents"] = agents
-        mismatch = {}
-        for name, rng in dict(raw.get("mismatch") or {}).items():
-            lo, hi = (float(v) for v in rng)
-            if not (0 < lo <= hi):
-                raise ParameterError(f"{source}: mismatch {name!r} must be factors [low, high] with 0 < low <= high")
-            mismatch[name] = (lo, hi)
-        raw["mismatch"] = mismatch
+        given = raw.get("mismatch") or {}
+        if not isinstance(given, dict):
+            raise ParameterError(f"{source}: mismatch must be a mapping {{parameter: [low, high]}}, got {given!r}")
+        raw["mismatch"] = {name: checked_factors(rng, f"{source}: mismatch {name!r}") for name, rng in given.items()}
         for key in ("episodes", "batch"):
-            if key in raw and (not isinstance(raw[key], int) or raw[key] < 1):
-                raise ParameterError(f"{source}: {key} must be a positive integer, got {raw[key]!r}")
+            if key in raw:
+                raw[key] = checked_number(raw[key], f"{source}: {key}", integer=True, low=1)
+        if "seed" in raw:
+            raw["seed"] = checked_number(raw["seed"], f"{source}: seed", integer=True, low=0, high=MAX_SEED)
         for key in ("episode_seconds", "hold", "greedy_lookahead"):
-            if key in raw and raw[key] is not None and not (isinstance(raw[key], (int, float)) and raw[key] > 0):
-                raise ParameterError(f"{source}: {key} must be a positive number of seconds, got {raw[key]!r}")
+            if key in raw and raw[key] is not None:
+                raw[key] = checked_number(raw[key], f"{source}: {key} (s)", low=0.0, open_low=True)
         return cls(**raw)
 
     @classmethod
     def load(cls, path: str | Path) -> VerifyConfig:
-        with open(path) as f:
-            return cls.from_dict(yaml.safe_load(f), source=str(path))
+        return cls.from_dict(read_yaml(path), source=str(path))
 
     def to_dict(self) -> dict[str, Any]:
         """The config as its YAML mapping."""
@@ -402,8 +423,7 @@ class SweepConfig:
 
     @classmethod
     def load(cls, path: str | Path) -> SweepConfig:
-        with open(path) as f:
-            return cls.from_dict(yaml.safe_load(f), source=str(path))
+        return cls.from_dict(read_yaml(path), source=str(path))
 
 
 def _is_entry(c: Any) -> bool:
@@ -426,8 +446,7 @@ def load_experiments(directory: Path | None = None, only: Sequence[str] | None =
     directory = shipped_configs("thesis") if directory is None else directory
     exps = []
     for path in sorted(Path(directory).glob("*.yaml")):
-        with open(path) as f:
-            exps.append(Experiment.from_dict(yaml.safe_load(f), source=path.name))
+        exps.append(Experiment.from_dict(read_yaml(path), source=path.name))
     if not exps:
         raise ParameterError(f"no experiment configs (*.yaml) in {directory}")
     if only:
@@ -444,5 +463,4 @@ def load_train_config(path: str | Path) -> TrainConfig:
     path = Path(path)
     if not path.exists():
         raise ParameterError(f"no config file at {path}")
-    with open(path) as f:
-        return TrainConfig.from_dict(yaml.safe_load(f), source=path.name)
+    return TrainConfig.from_dict(read_yaml(path), source=path.name)

@@ -39,7 +39,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 from safe_envs.errors import ParameterError
 from shields.errors import ShieldInfeasibleWarning
 from training.builders import make_policy, make_vec_env
-from training.configs import TrainConfig, build
+from training.configs import TrainConfig, build, read_yaml
 from training.rollout import evaluate_policy_episodes
 from training.sb3.algorithms import ALGOS, algorithm_kwargs, with_certified_replay
 from training.sb3.callbacks import SafetyCallback, StopOnInterrupt
@@ -77,8 +77,7 @@ def resume(run: Path, n_timesteps: int | None = None, progress_bar: bool = True)
     for name in ("config.yaml", "model.zip"):
         if not (run / name).is_file():
             raise ParameterError(f"--resume {run}: no {name} there (not a run folder of shieldgym train)")
-    with open(run / "config.yaml") as f:
-        cfg = TrainConfig.from_dict(yaml.safe_load(f), source=str(run / "config.yaml"))
+    cfg = TrainConfig.from_dict(read_yaml(run / "config.yaml"), source=str(run / "config.yaml"))
     if n_timesteps is not None:
         cfg = cfg.replace("--timesteps", n_timesteps=n_timesteps)
     previous = json.loads((run / "summary.json").read_text()) if (run / "summary.json").is_file() else {}

@@ -128,7 +128,7 @@ def test_the_residual_is_clipped_to_its_reach_and_the_bounds() -> None:
 @pytest.mark.parametrize(
     "section, message",
     [
-        ({"scale": 0.0}, "residual scale must be a number in (0, 2]"),
+        ({"scale": 0.0}, "residual scale must be a finite number > 0 and <= 2"),
         ({"scale": -0.1}, "got -0.1"),
         ({"scale": 2.5}, "got 2.5"),
         ({"scale": float("nan")}, "residual scale"),
@@ -136,7 +136,7 @@ def test_the_residual_is_clipped_to_its_reach_and_the_bounds() -> None:
         ({"scale": True}, "got True"),
         ({"scale": "big"}, "got 'big'"),
         ({"scal": 0.2}, "valid names are ['log_std_init', 'scale']"),
-        ({"log_std_init": 5}, "log_std_init must be a number in [-20, 2]"),
+        ({"log_std_init": 5}, "log_std_init must be a finite number >= -20 and <= 2"),
         (0.2, "residual must be a mapping"),
     ],
 )

@@ -21,13 +21,12 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
-import yaml
 from tqdm import tqdm
 
 from safe_envs.base import plant_of
 from safe_envs.errors import ParameterError
 from training.builders import baseline_env, learned_env
-from training.configs import TrainConfig
+from training.configs import TrainConfig, read_yaml
 from training.report import comparison_figures, write_table
 from training.rollout import Actor, model_actor, policy_actor, run_episodes, summarize
 from training.sb3.algorithms import ALGOS, load_obs_rms
@@ -88,8 +87,7 @@ def compare(
     for p in (cfg_path, model_path):
         if not p.exists():
             raise ParameterError(f"{run_dir} is not a training run: {p.name} is missing (run `shieldgym train` first)")
-    with open(cfg_path) as f:
-        cfg = TrainConfig.from_dict(yaml.safe_load(f), source=str(cfg_path))
+    cfg = TrainConfig.from_dict(read_yaml(cfg_path), source=str(cfg_path))
     model = ALGOS[cfg.algo].load(model_path, device="cpu")
     obs_rms = load_obs_rms(run_dir)
     out = Path(out) if out is not None else run_dir / "compare"

@@ -225,6 +225,7 @@ def verify(
     total = int(episodes if episodes is not None else cfg.episodes)
     if total < 1:
         raise ParameterError(f"episodes must be a positive integer, got {episodes!r}")
+    make_shield(cfg.shield, gym.make(cfg.env_id, **cfg.env_kwargs))  # (a bad shield value fails now, in one line)
     backend = Backend(workers) if backend is None else backend
     idx = np.arange(total, dtype=np.int64)
     batches = [(cfg, idx[start : start + cfg.batch]) for start in range(0, total, cfg.batch)]

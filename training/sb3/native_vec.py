@@ -31,7 +31,7 @@ import numpy as np
 from gymnasium.wrappers.utils import rescale_box
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvObs, VecEnvStepReturn
 
-from safe_envs.errors import ParameterError
+from safe_envs.errors import ParameterError, checked_number
 from safe_envs.types import Array, BoolArray, IntArray
 from safe_envs.vector import SafeControlVectorEnv, unsafe_row
 from shields import VectorShield
@@ -55,21 +55,15 @@ class NativeVecEnv(VecEnv):
         law: LawBatch | None = None,
         residual_scale: float | None = None,
     ) -> None:
-        if isinstance(action_repeat, bool) or not isinstance(action_repeat, int) or action_repeat < 1:
-            raise ParameterError(f"action_repeat must be an integer >= 1, got {action_repeat!r}")
-        if not (isinstance(intervention_penalty, (int, float)) and intervention_penalty >= 0):
-            raise ParameterError(f"intervention_penalty must be a non-negative number, got {intervention_penalty!r}")
         if (law is None) != (residual_scale is None):
             raise ParameterError("a residual needs both the law and residual_scale, or neither")
-        if residual_scale is not None and not (
-            isinstance(residual_scale, (int, float)) and 0 < residual_scale <= MAX_SCALE
-        ):
-            raise ParameterError(f"residual_scale must be a number in (0, {MAX_SCALE:g}], got {residual_scale!r}")
-        self.law, self.scale = law, None if residual_scale is None else float(residual_scale)
+        self.law, self.scale = law, None
+        if residual_scale is not None:
+            self.scale = checked_number(residual_scale, "residual_scale", low=0.0, open_low=True, high=MAX_SCALE)
         self.base = venv
         self.shield = shield
-        self.k = action_repeat
-        self.coef = float(intervention_penalty)
+        self.k = int(checked_number(action_repeat, "action_repeat", integer=True, low=1))
+        self.coef = checked_number(intervention_penalty, "intervention_penalty", low=0.0)
         self.max_episode_steps = max_episode_steps
         box = venv.single_action_space
         scaled, _, self._to_plant = rescale_box(box, -1.0, 1.0)  # type: ignore[arg-type]

@@ -36,7 +36,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 
-from safe_envs.errors import ActionError, ParameterError, is_real, unknown_names
+from safe_envs.errors import ActionError, ParameterError, checked_number, unknown_names
 from safe_envs.types import Array, BoolArray, IntArray
 from training.policies.base import policy_actor
 
@@ -65,16 +65,9 @@ class ResidualSpec:
         if set(d) - set(names):
             raise unknown_names(f"residual key(s) in {source}:", set(d) - set(names), names)
         spec = cls(**d)
-        if not (is_real(spec.scale) and 0 < spec.scale <= MAX_SCALE):
-            raise ParameterError(
-                f"{source}: residual scale must be a number in (0, {MAX_SCALE:g}] (a fraction of the half range), "
-                f"got {spec.scale!r}"
-            )
-        if not (is_real(spec.log_std_init) and -20 <= spec.log_std_init <= 2):
-            raise ParameterError(
-                f"{source}: residual log_std_init must be a number in [-20, 2], got {spec.log_std_init!r}"
-            )
-        return dataclasses.replace(spec, scale=float(spec.scale), log_std_init=float(spec.log_std_init))
+        scale = checked_number(spec.scale, f"{source}: residual scale", low=0.0, open_low=True, high=MAX_SCALE)
+        log_std = checked_number(spec.log_std_init, f"{source}: residual log_std_init", low=-20.0, high=2.0)
+        return dataclasses.replace(spec, scale=scale, log_std_init=log_std)
 
 
 def residual_action(u_law: Array, a: Array, low: Array, high: Array, scale: float) -> Array:
@@ -103,8 +96,7 @@ class ResidualAction(gym.Wrapper[Any, Any, Any, Any]):
         box = env.action_space
         if not isinstance(box, gym.spaces.Box):
             raise ParameterError(f"a residual needs a Box action space, got {box}")
-        if not (is_real(scale) and 0 < scale <= MAX_SCALE):
-            raise ParameterError(f"residual scale must be a number in (0, {MAX_SCALE:g}], got {scale!r}")
+        scale = checked_number(scale, "residual scale", low=0.0, open_low=True, high=MAX_SCALE)
         if not (callable(law) and callable(getattr(law, "reset", None))):
             raise ParameterError(f"the residual's law must be a callable with reset(), got {law!r}")
         super().__init__(env)

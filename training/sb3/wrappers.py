@@ -22,7 +22,7 @@ import numpy as np
 import numpy.typing as npt
 from stable_baselines3.common.monitor import Monitor
 
-from safe_envs.errors import ParameterError, is_real
+from safe_envs.errors import ParameterError, checked_number
 from shields import ActionRepeat
 
 __all__ = [
@@ -46,10 +46,8 @@ class InterventionPenalty(gym.Wrapper[Any, Any, Any, Any]):
     """reward - coef * ||certified - agent action|| (the shield's correction norm) at every plant step."""
 
     def __init__(self, env: gym.Env, coef: float) -> None:
-        if not (is_real(coef) and coef >= 0):
-            raise ParameterError(f"intervention_penalty must be a non-negative number, got {coef!r}")
+        self.coef = checked_number(coef, "intervention_penalty", low=0.0)
         super().__init__(env)
-        self.coef = float(coef)
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
