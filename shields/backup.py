@@ -47,10 +47,18 @@ give theirs in closed form (stopped, or the leader stopped).
 
 Robust form. ``robust={"arm_mass": [1.3, 1.6514]}`` (factors of the nominal
 parameters) checks the rollout at every vertex of the parameter box and
-accepts only what passes at all of them. Guaranteed: what the nominal form
-guarantees, for each vertex model; between the vertices, as far as the
-trajectories are monotone in the parameters (checked by ``shieldgym verify``,
-not proved).
+accepts only what passes at all of them. What that guarantees is weaker than
+the nominal form's induction: an accepted action has, for every vertex model,
+a backup plan that keeps the barriers and reaches the backup set; but the next
+state comes from the plant's own model, and from it the plan of another vertex
+model is not the tail of a trajectory already checked. The backup action can
+then fail at a vertex, which the report calls infeasible (``feasible`` False)
+and answers with the backup action. Measured on the shipped boxes: the
+reaction wheel over pendulum mass [1.0, 1.6] with the plant at the nominal
+vertex, 1344 of 18 000 steps; the Furuta arm over [1.3, 1.6514] at x1.3, 293
+of 18 000; no violation in either (docs/shields.md). Between the vertices the
+check holds as far as the trajectories are monotone in the parameters
+(checked by ``shieldgym verify``, not proved).
 
 ``info["shield"]`` has the keys of the other shields
 (:data:`shields.wrapper.SHIELD_INFO_KEYS`) and ``blend`` (:math:`\lambda`, the

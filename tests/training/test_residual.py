@@ -5,6 +5,7 @@ errors (exit status 2 from the CLI)."""
 from __future__ import annotations
 
 import dataclasses
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -189,3 +190,33 @@ def test_the_cli_reports_a_bad_residual_in_one_line_with_status_2(tmp_path: Path
         assert r.returncode == 2, r.stderr
         lines = [line for line in r.stderr.strip().splitlines() if line]
         assert len(lines) == 1 and "residual" in lines[0] and "Traceback" not in r.stderr
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("vec_env", ["dummy", "native"])
+@pytest.mark.parametrize(
+    "algo, extra",
+    [
+        ("ppo", {"hyperparams": {"n_steps": 64, "batch_size": 64}}),
+        ("ppo", {"hyperparams": {"n_steps": 64, "batch_size": 64}, "lagrangian": {"cost_limit": 0.0}}),
+        ("sac", {"hyperparams": {"learning_starts": 32, "batch_size": 32}}),
+        ("td3", {"hyperparams": {"learning_starts": 32, "batch_size": 32, "noise_type": "normal", "noise_std": 0.1}}),
+    ],
+    ids=["ppo", "lagrangian", "sac", "td3"],
+)
+def test_every_algorithm_trains_a_residual_on_both_paths_with_no_violation(
+    tmp_path: Path, vec_env: str, algo: str, extra: dict
+) -> None:
+    """A short residual training of each algorithm (and the Lagrangian baseline) behind the robust backup
+    shield under the perturbed dynamics: no violation from the first plant step, evaluated under both
+    dynamics."""
+    from training.learning import train
+
+    d = load_train_config(CONFIGS / "rwp_ppo_residual.yaml").to_dict()
+    d.update(algo=algo, n_envs=2, vec_env=vec_env, n_timesteps=128, max_episode_seconds=0.5, **extra)
+    if algo != "ppo":
+        d["policy_kwargs"] = {"net_arch": [16, 16]}
+    summary = train(TrainConfig.from_dict(d), tmp_path / "run", progress_bar=False)
+    assert summary["timesteps"] >= 128 and summary["training"]["violations"] == 0
+    for key in ("evaluation", "evaluation_perturbed"):
+        assert summary[key]["violating_steps"] == 0 and math.isfinite(summary[key]["return_mean"])
