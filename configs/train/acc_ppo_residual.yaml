@@ -4,7 +4,8 @@
 # judged under both. The actor is linear in the (normalized) observation, zero at the start: a correction of
 # the law's gains, which is what a model mismatch asks for (a 64x64 actor learned slower; docs/training.md).
 # ACC: mass +30 %, drag coefficient +20 % (box [1.0, 1.3] x [1.0, 1.2]); the law is the CLF-CBF upper level (6.68)-(6.72).
-# intervention_penalty 0.2: without it the residual leaned on the shield (0.15-0.22 of the plant steps).
+# intervention_penalty 0.05: without it the residual leaned on the shield (0.15-0.22 of the plant steps);
+# at 0.2 it kept off the shield but lost to the law by about 1 in return.
 algo: ppo
 env:
   id: safe_envs/AdaptiveCruise-v0
@@ -17,7 +18,7 @@ n_envs: 4
 vec_env: native
 normalize: true
 n_timesteps: 20000
-intervention_penalty: 0.2
+intervention_penalty: 0.05
 seed: 0
 eval_freq: 0
 policy: MlpPolicy

@@ -263,31 +263,47 @@ VERIFY = Path(__file__).resolve().parents[2] / "configs" / "verify"
     ],
     ids=lambda c: str(c),
 )
-def test_verify_reports_a_bad_config_value_in_one_line_with_status_2(tmp_path: Path, change: dict) -> None:
+def test_verify_reports_a_bad_config_value_in_one_line_with_status_2(
+    tmp_path: Path, change: dict, capsys: pytest.CaptureFixture[str]
+) -> None:
     cfg = yaml.safe_load((VERIFY / "rwp_backup.yaml").read_text())
-    cfg.update(change, episodes=cfg["episodes"] if "episodes" not in change else change["episodes"])
+    cfg.update(change)
     path = tmp_path / "bad.yaml"
     path.write_text(yaml.safe_dump(cfg))
-    _one_line_error(["verify", str(path), "--episodes", "2", "--out", str(tmp_path / "out")])
+    line = _one_line_error(["verify", str(path), "--episodes", "2", "--out", str(tmp_path / "out")], capsys)
     if change.get("agents") == "uniform":
-        assert "got 'uniform'" in _one_line_error(["verify", str(path), "--out", str(tmp_path / "o")])
+        assert "got 'uniform'" in line
 
 
 @pytest.mark.parametrize("command", ["verify", "train"])
 @pytest.mark.parametrize(
     "content", [b"\x00\x01\x02\xff\xfe binary", "episodes: 3\n".encode("utf-16")], ids=["binary", "utf-16"]
 )
-def test_a_config_that_is_not_utf8_text_is_a_one_line_error(tmp_path: Path, command: str, content: bytes) -> None:
+def test_a_config_that_is_not_utf8_text_is_a_one_line_error(
+    tmp_path: Path, command: str, content: bytes, capsys: pytest.CaptureFixture[str]
+) -> None:
     path = tmp_path / "bad.yaml"
     path.write_bytes(content)
-    assert "bad.yaml" in _one_line_error([command, str(path), "--out", str(tmp_path / "out")])
+    assert "bad.yaml" in _one_line_error([command, str(path), "--out", str(tmp_path / "out")], capsys)
 
 
-def _one_line_error(argv: list[str]) -> str:
+def test_the_cli_process_exits_with_status_2_and_one_line(tmp_path: Path) -> None:
+    """The same through a real process: the exit status and nothing else on stderr."""
+    path = tmp_path / "bad.yaml"
+    path.write_bytes("episodes: 3\n".encode("utf-16"))
     r = subprocess.run(
-        [sys.executable, "-m", "training.cli", *argv], capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
-    lines = [line for line in r.stderr.strip().splitlines() if line.strip()]
-    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
-    assert len(lines) == 1 and lines[0].startswith(f"shieldgym {argv[0]}: error:"), r.stderr
+        [sys.executable, "-m", "training.cli", "verify", str(path)], capture_output=True, text=True, timeout=300
+    )
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "not a UTF-8 text file" in r.stderr
+
+
+def _one_line_error(argv: list[str], capsys: pytest.CaptureFixture[str]) -> str:
+    """``shieldgym ARGV`` in this process: exit status 2 and one line on stderr, no traceback."""
+    from training.cli import main
+
+    code = main(argv)
+    err = capsys.readouterr().err
+    lines = [line for line in err.strip().splitlines() if line.strip()]
+    assert code == 2 and "Traceback" not in err, err
+    assert len(lines) == 1 and lines[0].startswith(f"shieldgym {argv[0]}: error:"), err
     return lines[0]

@@ -77,7 +77,7 @@ def test_a_zero_residual_is_the_law_behind_the_shield_on_both_vec_env_paths(path
     agent_steps = STEPS // k
     ref = {s: _law_observations(cfg, dynamics, cfg.seed + s, agent_steps * k) for s in range(2)}
     env = learned_env(cfg, shielded=True, dynamics=dynamics)
-    zero = np.zeros(env.action_space.shape, dtype=np.float32)
+    zero = np.zeros(env.action_space.shape)
     for s in range(2):
         env.reset(seed=cfg.seed + s)
         got = [env.step(zero)[0] for _ in range(agent_steps)]

@@ -104,7 +104,7 @@ class ResidualAction(gym.Wrapper[Any, Any, Any, Any]):
         self._low = np.asarray(box.low, dtype=np.float64).reshape(-1)
         self._high = np.asarray(box.high, dtype=np.float64).reshape(-1)
         self._shape = box.shape
-        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=box.shape, dtype=np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=box.shape, dtype=np.float64)  # (as the plants)
         self._obs: Any = None
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
