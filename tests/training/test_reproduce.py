@@ -8,7 +8,7 @@ import gymnasium as gym
 import pytest
 
 from safe_envs import ParameterError
-from training.commands.reproduce import reproduce, run_experiment
+from training.commands.reproduce import VIOLATION_TOL, reproduce, run_experiment
 from training.configs import Experiment, load_experiments
 
 EXPERIMENTS = {e.name: e for e in load_experiments()}
@@ -47,8 +47,11 @@ def test_experiment_outcome(name: str) -> None:
     assert r.outcome == exp.expected_outcome, (r.peak_ratio, r.worst_margin)
     if exp.finding is None:
         assert r.agrees, r.checks
-    # the outcome is judged on the peak of the limited quantity after activation
-    assert (r.peak_ratio > 1 + 1e-6) == (r.outcome == "violated") or r.t[-1] < exp.horizon
+    # the outcome is judged on the peak of the limited quantity after activation, or an episode that ended
+    # before its (quick) horizon
+    horizon = exp.quick_horizon or exp.horizon
+    ended_early = r.t.size < int(round(horizon / (r.t[1] - r.t[0]))) if r.t.size > 1 else True
+    assert (r.outcome == "violated") == (r.peak_ratio > 1 + VIOLATION_TOL or ended_early)
 
 
 def test_reproduce_writes_table_and_figures(tmp_path: Path) -> None:
