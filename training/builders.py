@@ -72,12 +72,12 @@ def _lqr(spec: dict[str, Any], base: Any, what: str) -> tuple[NominalPolicy, Any
 def _lqr_design(spec: dict[str, Any], base: Any, what: str) -> tuple[NominalPolicy, Any]:
     """``lqr_design: {Q, R, model, reference_states}``: the continuous-time LQR (E.1)-(E.5) with the weights
     ``Q`` (a matrix, or its diagonal) and ``R`` on the linearization at the origin of the nominal model
-    (``model: nominal``, the thesis's design) or of the plant's true model (``model: true``: a redesign with
-    the true dynamics known, the reference of a residual policy under mismatch)."""
+    (``model: nominal``, the thesis's design) or of the plant's own model (``model: plant``, its true
+    dynamics: a redesign with the true dynamics known, the reference of a residual policy under mismatch)."""
     kw = dict(spec)
     which = kw.pop("model", "nominal")
-    if which not in ("nominal", "true"):
-        raise ParameterError(f"{what}: model must be 'nominal' or 'true', got {which!r}")
+    if which not in ("nominal", "plant"):
+        raise ParameterError(f"{what}: model must be 'nominal' or 'plant', got {which!r}")
     model = base.model if which == "nominal" else base.true_model
     if "Q" not in kw or "R" not in kw:
         raise ParameterError(f"{what}: needs the weights Q and R (matrices, or their diagonals)")

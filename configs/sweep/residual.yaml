@@ -15,7 +15,7 @@ seeds: [0, 1, 2, 3, 4]
 references:
   - config: rwp_ppo_residual
     name: LQR redesigned on the true model + backup shield
-    policy: {type: lqr_design, Q: [4.5837, 3.2058, 0.0071], R: [30.0], model: true, reference_states: [0]}
+    policy: {type: lqr_design, Q: [4.5837, 3.2058, 0.0071], R: [30.0], model: plant, reference_states: [0]}
   - config: furuta_ppo_residual
     name: LQR redesigned on the true model + backup shield
-    policy: {type: lqr_design, Q: [32.8281, 131.3123, 1.3131, 8.2070], R: [1000.0], model: true, reference_states: [0, 1]}
+    policy: {type: lqr_design, Q: [32.8281, 131.3123, 1.3131, 8.2070], R: [1000.0], model: plant, reference_states: [0, 1]}

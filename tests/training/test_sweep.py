@@ -180,3 +180,35 @@ def test_every_shipped_sweep_config_gives_valid_trials_with_one_name_per_method(
         assert cfg.n_timesteps == (spec.n_timesteps or load_train_config(t.path).n_timesteps)
         for key, value in t.changes.items():  # what the entry replaces is what the trial runs
             assert getattr(cfg, key) == value, key
+
+
+@pytest.mark.parametrize("path", sorted(shipped_configs("sweep").glob("*.yaml")), ids=lambda p: p.stem)
+def test_every_shipped_sweep_reference_builds_its_law(path: Path) -> None:
+    """A reference row's law builds for its config's plant (a bad key or value fails here, not after the
+    sweep's trials)."""
+    import gymnasium as gym
+
+    from training.builders import make_policy
+    from training.commands.sweep import _references
+
+    for label, cfg in _references(SweepConfig.load(path), path.parent):
+        policy, _ = make_policy(cfg.baseline["policy"], gym.make(cfg.env_id, **cfg.env_kwargs))
+        assert label and hasattr(policy, "predict")
+
+
+def test_lqr_design_gives_the_thesis_gain_on_the_nominal_model_and_another_on_the_plant() -> None:
+    """(6.38) -> (6.39) on the nominal Furuta model; the same weights on the perturbed plant's model (arm mass
+    +65.14 %) give another gain."""
+    import gymnasium as gym
+    import numpy as np
+
+    from training.builders import make_policy
+
+    spec = {"type": "lqr_design", "Q": [32.8281, 131.3123, 1.3131, 8.2070], "R": [1000.0], "reference_states": [0, 1]}
+    env = gym.make("safe_envs/FurutaPendulum-v0", dynamics="perturbed")
+    nominal, _ = make_policy(spec, env)
+    np.testing.assert_allclose(nominal.K[0], [-0.1812, -8.8716, -0.2146, -0.9226], atol=6e-5)
+    plant, _ = make_policy({**spec, "model": "plant"}, env)
+    assert np.max(np.abs(plant.K - nominal.K)) > 0.1
+    with pytest.raises(Exception, match="model must be 'nominal' or 'plant'"):
+        make_policy({**spec, "model": True}, env)
