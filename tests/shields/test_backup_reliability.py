@@ -62,10 +62,11 @@ def test_check_refuses_every_mismatched_shape_with_a_parameter_error(rwp: Backup
 @given(x=_shape(), a=_shape(), t=st.sampled_from([0.0, np.zeros(1), np.zeros(2), np.zeros(3)]))
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 def test_certify_batch_refuses_mismatched_shapes(rwp: BackupShield, x: tuple, a: tuple, t: object) -> None:
-    good = len(x) == 2 and x[1] == 3 and a == (x[0], 1) and (np.ndim(t) == 0 or np.shape(t) == (x[0],))
+    # (states by their shape; actions by their size, as check_actions documents: B x m numbers, read as (B, m))
+    good = len(x) == 2 and x[1] == 3 and int(np.prod(a)) == x[0] and (np.ndim(t) == 0 or np.shape(t) == (x[0],))
     if good:
         u, report = rwp.certify_batch(np.zeros(a), np.zeros(x), t)
-        assert u.shape == a and np.all(np.isfinite(u))
+        assert u.shape == (x[0], 1) and np.all(np.isfinite(u))
     else:
         with pytest.raises((ParameterError, ActionError, ValueError)):
             rwp.certify_batch(np.zeros(a), np.zeros(x), t)

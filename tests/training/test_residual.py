@@ -65,11 +65,12 @@ def test_every_plant_has_a_shipped_residual_config() -> None:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("path", RESIDUAL, ids=lambda p: p.stem)
-@pytest.mark.parametrize("dynamics", ["nominal", "perturbed"])
-def test_a_zero_residual_is_the_law_behind_the_shield_on_both_vec_env_paths(path: Path, dynamics: str) -> None:
+def test_a_zero_residual_is_the_law_behind_the_shield_on_both_vec_env_paths(path: Path) -> None:
     """Scalar path (the training wrappers, the law at every plant step under the action repeat): the law's
     observations to 1e-12; native vector env (the law batched): to 1e-9, as the vector envs replay the
-    scalar ones."""
+    scalar ones. Under the perturbed dynamics the configs train on (the law's own memory and the robust
+    shield's vertices both in play)."""
+    dynamics = "perturbed"
     cfg = _config(
         path, n_envs=2, normalize=False, env_kwargs={**load_train_config(path).env_kwargs, "dynamics": dynamics}
     )
