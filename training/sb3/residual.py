@@ -55,7 +55,7 @@ class ResidualSpec:
     agent's [-1, 1] units, in [-20, 2]."""
 
     scale: float = 0.2
-    log_std_init: float = -2.0
+    log_std_init: float = -1.5  # (the shipped configs' value: the one measured)
 
     @classmethod
     def from_dict(cls, d: Any, source: str = "residual") -> ResidualSpec:
