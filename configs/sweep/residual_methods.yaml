@@ -2,7 +2,8 @@
 # car), five seeds, each config's own budget, trained on the perturbed dynamics behind the same robust
 # backup-set shield as configs/sweep/residual.yaml and judged under both dynamics: residual SAC (a linear
 # actor started at the law, as the residual PPO), PPO from scratch (no residual, the 64x64 actor of the
-# other training configs), and the Lagrangian baseline on the residual. About 20 min on 2 cores.
+# other training configs), and the Lagrangian baseline on the residual. About 50 min on 2 cores (SAC on the
+# delayed car is most of it).
 configs:
   - config: rwp_ppo_residual
     name: rwp_sac_residual
