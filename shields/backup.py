@@ -603,8 +603,8 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
             self.horizon_steps, self.margin, self.tolerance, self.blend_iterations, self.per_input, self.low,
             self.high,
         )  # fmt: skip
-        if not np.isfinite(x).all():
-            u, lam, feasible, worst, code = out
+        u, lam, feasible, worst, code = out
+        if not feasible.all():  # (a state that is not a number fails every comparison of the rollout)
             bad = ~np.isfinite(x).all(axis=1)
             u[bad] = np.clip(np.asarray(self.backup.u_eq), self.low, self.high)
             lam[bad], feasible[bad], worst[bad], code[bad] = 1.0, False, -np.inf, CODE_OUTSIDE

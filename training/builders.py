@@ -83,7 +83,11 @@ def _lqr_design(spec: dict[str, Any], base: Any, what: str) -> tuple[NominalPoli
         raise ParameterError(f"{what}: needs the weights Q and R (matrices, or their diagonals)")
     Q, R = (np.atleast_1d(np.asarray(kw.pop(k), dtype=np.float64)) for k in ("Q", "R"))
     Q, R = (np.diag(w) if w.ndim == 1 else w for w in (Q, R))
-    if Q.shape != (model.n, model.n) or R.shape != (model.m, model.m) or not np.all(np.isfinite(Q)):
+    if (
+        Q.shape != (model.n, model.n)
+        or R.shape != (model.m, model.m)
+        or not (np.isfinite(Q).all() and np.isfinite(R).all())
+    ):
         raise ParameterError(
             f"{what}: Q must be {model.n}x{model.n} and R {model.m}x{model.m}, got {Q.shape}, {R.shape}"
         )

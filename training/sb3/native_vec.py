@@ -105,7 +105,9 @@ class NativeVecEnv(VecEnv):
         n = self.num_envs
         a = np.asarray(self._actions, dtype=np.float64).reshape(n, -1)
         every = np.arange(n)
-        u = self._to_plant(a) if self.law is None else self._residual(np.clip(a, -1.0, 1.0), every)
+        if self.law is not None:  # (the residuals, held over the agent step)
+            a = np.clip(a, -1.0, 1.0)
+        u = self._to_plant(a) if self.law is None else self._residual(a, every)
         reward, cost_max, cost_sum = np.zeros(n), np.zeros(n), np.zeros(n)
         steps = np.zeros(n, dtype=np.int64)
         terminated, truncated = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
@@ -119,7 +121,7 @@ class NativeVecEnv(VecEnv):
                 break
             if j and self.law is not None:  # (the law acts at every plant step: its action at step 0 is u)
                 held = tally.actions if shield is not None else u
-                held[rows] = self._residual(np.clip(a[rows], -1.0, 1.0), rows)
+                held[rows] = self._residual(a[rows], rows)
             if shield is not None:
                 r, term = shield.step_tallied(rows, tally)
                 r = r - self.coef * tally.correction[rows] if self.coef else r
