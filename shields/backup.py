@@ -47,18 +47,25 @@ give theirs in closed form (stopped, or the leader stopped).
 
 Robust form. ``robust={"arm_mass": [1.3, 1.6514]}`` (factors of the nominal
 parameters) checks the rollout at every vertex of the parameter box and
-accepts only what passes at all of them. What that guarantees is weaker than
-the nominal form's induction: an accepted action has, for every vertex model,
-a backup plan that keeps the barriers and reaches the backup set; but the next
-state comes from the plant's own model, and from it the plan of another vertex
-model is not the tail of a trajectory already checked. The backup action can
-then fail at a vertex, which the report calls infeasible (``feasible`` False)
-and answers with the backup action. Measured on the shipped boxes: the
-reaction wheel over pendulum mass [1.0, 1.6] with the plant at the nominal
-vertex, 1344 of 18 000 steps; the Furuta arm over [1.3, 1.6514] at x1.3, 293
-of 18 000; no violation in either (docs/shields.md). Between the vertices the
-check holds as far as the trajectories are monotone in the parameters
-(checked by ``shieldgym verify``, not proved).
+accepts only what passes at all of them. What it guarantees, for a plant whose
+model is one vertex model :math:`v^*` of the box (fixed in time): from a
+certified state the plant never leaves the safe set and ``feasible`` stays
+True. Proof: an action sent after passing at every vertex has a checked backup
+plan at :math:`v^*`; at the next state (produced by :math:`v^*`) the backup
+action rolls out that plan's tail at :math:`v^*`, which passes again, by the
+nominal form's induction, whatever the other vertices' plans do. So when the
+backup action fails at some vertex, the shield checks its plan at each vertex
+alone: if it passes at one, the state is certified for that vertex model
+(status "its plan passes at some vertices", ``feasible`` True, the backup
+action sent, ``certified_margin`` the smallest over the vertices that pass);
+only where it passes at none is the state outside the certified set. On the
+shipped boxes, with the plant at a vertex, the backup action failed at the
+other vertex in 1344 of 18 000 steps (the reaction wheel over pendulum mass
+[1.0, 1.6], the plant nominal) and 293 of 18 000 (the Furuta arm over [1.3,
+1.6514] at x1.3), and passed at the plant's own in every one of them
+(docs/shields.md). Between the vertices nothing is proved: the check holds
+there as far as the trajectories are monotone in the parameters (checked by
+``shieldgym verify``).
 
 ``info["shield"]`` has the keys of the other shields
 (:data:`shields.wrapper.SHIELD_INFO_KEYS`) and ``blend`` (:math:`\lambda`, the
@@ -108,7 +115,15 @@ from shields.certifier import (
     round_off,
 )
 from shields.errors import ON_INFEASIBLE
-from shields.rollout import CODE_BACKUP, CODE_BLENDED, CODE_CERTIFIED, CODE_INACTIVE, CODE_OUTSIDE, RolloutCheck
+from shields.rollout import (
+    CODE_BACKUP,
+    CODE_BLENDED,
+    CODE_CERTIFIED,
+    CODE_INACTIVE,
+    CODE_OUTSIDE,
+    CODE_SOME_VERTICES,
+    RolloutCheck,
+)
 from shields.wrapper import ShieldSteps, resolve_model
 
 __all__ = ["BackupShield", "BackupSet", "lqr_level_set", "BACKUP_INFO_KEYS", "MAX_BLEND_ITERATIONS"]
@@ -123,6 +138,7 @@ _TEXTS = {
     CODE_BACKUP: "backup action",
     CODE_OUTSIDE: "not certified: outside the certified set; backup action",
     CODE_BLENDED: "blended toward the backup action",
+    CODE_SOME_VERTICES: "backup action: its plan passes at some vertices of the robust box, not all",
 }
 #: ``solver_status`` by code (:data:`shields.rollout.CODE_CERTIFIED`...; the batch keeps codes and builds the
 #: texts once, by ``take``: assigning texts into an array of objects costs more than a rollout's check on a

@@ -44,11 +44,13 @@ __all__ = [
     "CODE_BACKUP",
     "CODE_OUTSIDE",
     "CODE_BLENDED",
+    "CODE_SOME_VERTICES",
 ]
 
 #: :meth:`RolloutCheck.decide`'s ``code`` of a row: the agent's action certified, the shield not active yet (set
-#: by the caller), the backup action, the backup action outside the certified set, a blend
-CODE_CERTIFIED, CODE_INACTIVE, CODE_BACKUP, CODE_OUTSIDE, CODE_BLENDED = range(5)
+#: by the caller), the backup action, the backup action outside the certified set, a blend, the backup action
+#: whose plan passes at some vertices of a parameter box but not all (see :meth:`RolloutCheck.decide`)
+CODE_CERTIFIED, CODE_INACTIVE, CODE_BACKUP, CODE_OUTSIDE, CODE_BLENDED, CODE_SOME_VERTICES = range(6)
 
 #: batches of at least this many rows are checked on Numba's threads (each row's rollout is independent, so
 #: the results are the same bit for bit); smaller ones, where starting the threads costs more, in one loop
@@ -206,6 +208,14 @@ def _kernels(
         "        good, w = one(x, ub, P, PRE[b], h, substeps, horizon, margin, 0.0)",
         "        U[b, :] = ub",
         "        lam[b], feasible[b], worst[b], code[b] = 1.0, good, w - margin, BACKUP if good else OUTSIDE",
+        "        if not good and P.shape[0] > 1:",  # (the plan at each vertex alone: the plant's own may pass)
+        "            some, w_some = False, np.inf",
+        "            for vertex in range(P.shape[0]):",
+        "                g1, w1 = one(x, ub, P[vertex : vertex + 1], PRE[b], h, substeps, horizon, margin, 0.0)",
+        "                if g1:",
+        "                    some, w_some = True, min(w_some, w1)",
+        "            if some:",
+        "                feasible[b], worst[b], code[b] = True, w_some - margin, SOME_VERTICES",
         "        if good and iterations:",
         "            top, best = blend_one(x, A[b], ub, P, PRE[b], h, substeps, horizon, margin + tol, tol, iterations,"
         " per_input, low, high, worst[b] + margin, U[b])",
@@ -215,7 +225,13 @@ def _kernels(
     ]
     one_fn = compile_kernel("\n".join(one), "one", f=f, pi=pi, hb=hb, sb=sb, np=np)
     blend_fn = compile_kernel("\n".join(blend_one), "blend_one", one=one_fn, np=np)
-    codes = {"CERTIFIED": CODE_CERTIFIED, "BACKUP": CODE_BACKUP, "OUTSIDE": CODE_OUTSIDE, "BLENDED": CODE_BLENDED}
+    codes = {
+        "CERTIFIED": CODE_CERTIFIED,
+        "BACKUP": CODE_BACKUP,
+        "OUTSIDE": CODE_OUTSIDE,
+        "BLENDED": CODE_BLENDED,
+        "SOME_VERTICES": CODE_SOME_VERTICES,
+    }
     return tuple(
         compile_kernel("\n".join(source), name, parallel, one=one_fn, blend_one=blend_fn, pi=pi, np=np, **codes)
         for parallel in (False, True)
@@ -333,7 +349,9 @@ class RolloutCheck:
         A row whose action passes with ``tol`` to spare (every barrier >= ``margin + tol``, the backup set
         entered with ``tol``) keeps it (``code`` :data:`CODE_CERTIFIED`, lambda 0). Otherwise the backup action
         :math:`\\pi_B(x)` is checked without the spare (``feasible``; :data:`CODE_BACKUP`, or
-        :data:`CODE_OUTSIDE` when it fails: the state is outside the certified set), and where it passes the
+        :data:`CODE_OUTSIDE` when it fails: the state is outside the certified set; with several parameter rows,
+        a backup action whose plan passes at some vertex alone is :data:`CODE_SOME_VERTICES`, feasible, ``worst``
+        the smallest over the vertices that pass), and where it passes the
         blend factor lambda of ``(1 - lambda) A + lambda pi_B`` is bisected ``iterations`` times, the smallest
         found to pass with the spare kept (:data:`CODE_BLENDED` when below 1); ``per_input`` (several inputs):
         then each input's own factor, bisected below lambda in turn with the others held, ``lam`` the largest
