@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test demo docs lint bench clean
+.PHONY: venv test test-slow demo docs lint bench clean proofs
 
 venv: $(STAMP)
 
@@ -30,7 +30,12 @@ $(NUMBA_STAMP): $(SOURCES) | $(STAMP)
 # The suite on the machine's cores (pytest-xdist; at most 4 workers, each imports torch and compiles the
 # kernels it needs): 2 cores take about 0.7x the time of one process.
 test: venv $(NUMBA_STAMP)
-	$(BIN)/python -m pytest -q -n auto --maxprocesses 4
+	$(BIN)/python -m pytest -q -n auto --maxprocesses 4 -m "not slow"
+
+# The slow tests (marked `slow`: training every algorithm, stepping every plant at its robust vertices, proving
+# cells again); CI runs them after `make test`.
+test-slow: venv $(NUMBA_STAMP)
+	$(BIN)/python -m pytest -q -n auto --maxprocesses 4 -m slow
 
 demo: venv $(NUMBA_STAMP)
 	$(BIN)/shieldgym reproduce
@@ -58,3 +63,7 @@ bench: venv
 
 clean:
 	rm -rf $(VENV) .pytest_cache .hypothesis
+
+# Regenerate the backup shield's stored proofs (shields/data/proved_cells.npz: shields.proved_set), a few minutes.
+proofs: venv $(NUMBA_STAMP)
+	$(BIN)/python -c "from shields.proved_set import main; main()"

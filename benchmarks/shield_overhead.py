@@ -74,6 +74,10 @@ def configs() -> dict[str, Callable[[], gym.Env]]:
         )
     for name, env_id in (("RWP", RWP), ("Furuta", FUR), ("Maglev", MAG), ("ACC", ACC), ("Pedals", PED), ("Delay", DEL)):
         c[f"{name} backup-set shield"] = lambda e=env_id: BackupShield(gym.make(e, initial_state="random"))
+    # the rollout without its proved cells (shields.proved_set), beside the shield with them
+    c["RWP backup-set shield, no proved cells"] = lambda: BackupShield(
+        gym.make(RWP, initial_state="random"), proved_cells=False
+    )
     return c
 
 

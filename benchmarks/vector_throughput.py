@@ -15,7 +15,10 @@ RK4 and the shield, at N = 1024, at least half of CartPole's (ratio >= 0.5).
 from __future__ import annotations
 
 import argparse
+import atexit
 import statistics
+import subprocess
+import sys
 import time
 import warnings
 from pathlib import Path
@@ -43,6 +46,8 @@ def thesis_shield_configs() -> dict[str, Path]:
 
 
 SHIELDS = thesis_shield_configs()
+#: the plants whose backup shield has proved cells: measured with and without them
+CELLS = ("safe_envs/ReactionWheelPendulum-v0",)
 
 
 def make(env_id: str, n: int, shielded: str) -> gym.vector.VectorEnv:
@@ -53,6 +58,8 @@ def make(env_id: str, n: int, shielded: str) -> gym.vector.VectorEnv:
     if shielded == "no":
         return venv
     spec = yaml.safe_load(SHIELDS[env_id].read_text())["shield"] if shielded == "thesis" else {}
+    if shielded == "nocells":  # (the backup shield without its proved cells: shields.proved_set)
+        spec = {"type": "backup", "proved_cells": False}
     return make_vector_shield(spec or {"type": "backup"}, venv, on_infeasible="ignore")
 
 
@@ -82,10 +89,16 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--seconds", type=float, default=0.3)
     ap.add_argument("--envs", nargs="+", default=list(ENVS))
+    ap.add_argument("--load", action="store_true", help="run one busy single-threaded process beside (a core less)")
     args = ap.parse_args()
+    if args.load:
+        busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+        atexit.register(busy.kill)
     warnings.simplefilter("ignore")
     cases = [("CartPole-v1", "no")] + [
-        (e, s) for e in args.envs for s in ("no", *(("thesis",) if e in SHIELDS else ()), "backup")
+        (e, s)
+        for e in args.envs
+        for s in ("no", *(("thesis",) if e in SHIELDS else ()), "backup", *(("nocells",) if e in CELLS else ()))
     ]
     print(f"{'env':<28} {'shield':<7} " + " ".join(f"{'N=' + str(n):>23}" for n in args.n))
     print(f"{'':<28} {'':<7} " + " ".join(f"{'steps/s (ratio)':>23}" for _ in args.n))

@@ -197,6 +197,11 @@ class ReactionWheelPendulumEnv(AngleLimitedEnv):
     BACKUP_GAIN = (-3.906, -0.599, -0.0569)  # (6.12)
     BACKUP_SOURCE = "LQR (6.12), saturated"
     BACKUP_SCALES = (0.087, 1.0, 50.0)  # rad, rad/s, rad/s
+    #: the grid of the backup shield's proved cells (shields.proved_set): (low, high, count) of each coordinate
+    #: of R (x - x_eq), P = R^T R the backup set's matrix (it holds the certified set's states); and the
+    #: parameter rows proved and shipped (factors of the nominal parameters: the nominal plant, the heavy one)
+    BACKUP_CELLS = ((-19.5, 19.5, 48), (-20.0, 20.0, 48), (-26.7, 26.7, 48))
+    BACKUP_CELL_ROWS: tuple[dict[str, float], ...] = ({}, {"pendulum_mass": 1.3})
 
     true_dynamics = staticmethod(reaction_wheel_dynamics)
 

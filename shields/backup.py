@@ -115,6 +115,7 @@ from shields.certifier import (
     round_off,
 )
 from shields.errors import ON_INFEASIBLE
+from shields.proved_set import CellGrid, ProvedCells, load_rows, prove_cells, row_key
 from shields.rollout import (
     CODE_BACKUP,
     CODE_BLENDED,
@@ -318,6 +319,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         barriers: Sequence[Barrier] | None = None,
         state_fn: Callable[[gym.Env], npt.ArrayLike] | None = None,
         on_infeasible: str = "warn",
+        proved_cells: bool | ProvedCells = True,
         **unknown: Any,
     ) -> None:
         if unknown:
@@ -325,7 +327,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         gym.utils.RecordConstructorArgs.__init__(
             self, backup=backup, backup_options=backup_options, horizon=horizon, blend_iterations=blend_iterations,
             per_input=per_input, margin=margin, tolerance=tolerance, robust=robust, active_after=active_after,
-            model=model, barriers=barriers, state_fn=state_fn, on_infeasible=on_infeasible,
+            model=model, barriers=barriers, state_fn=state_fn, on_infeasible=on_infeasible, proved_cells=proved_cells,
         )  # fmt: skip
         gym.Wrapper.__init__(self, env)
         base = env.unwrapped
@@ -375,6 +377,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         self.delay_steps = 0 if self.pending_fn is None else _delay_steps(base, self.model.m)
         self._theta = self._vertices(base, robust)
         xdot, params = self._rollout_dynamics(base)
+        self._xdot, self._params = xdot, params
         law = self.backup.law_exprs(self.model.states, self.low, self.high)
         self._law = batch_function(law, self.model.states)
         self._rollout = RolloutCheck(
@@ -383,6 +386,10 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         )  # fmt: skip
         self._h = barrier_values_batch(self.barriers, tuple(self.model.states))
         self._s = batch_function(self.backup_set.terminal, self.model.states)
+        #: the proved cells that end the rollouts (:mod:`shields.proved_set`), or None
+        self.cells = self._cells(proved_cells)
+        if self.cells is not None:
+            self._rollout.cells = self.cells.kernel_args()
         self._init_steps()
 
     # ----------------------------------------------------------- set-up
@@ -424,6 +431,79 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         if self.backup.rollout_dynamics is not None:
             xdot = list(self.backup.rollout_dynamics(xdot))
         return xdot, params
+
+    def _cell_grid(self) -> CellGrid | None:
+        """The plant's grid of proved cells (``BACKUP_CELLS``: (low, high, count) of each coordinate of
+        :math:`R (x - x_{eq})`), where a proof applies: a level set as backup set, one RK4 step per period, no
+        input delay."""
+        spec = getattr(self.env.unwrapped, "BACKUP_CELLS", None)
+        if spec is None or self.backup_set.P is None or self.substeps != 1 or self.delay_steps or self._model_given:
+            return None
+        return CellGrid(*(tuple(t) for t in zip(*spec)))
+
+    def _cell_keys(self, grid: CellGrid) -> list[str]:
+        P, c = self.backup_set.P, self.backup_set.c
+        if P is None or c is None:
+            raise ParameterError("proved cells need a level set as backup set (its P and c)")
+        h = [b.h_expr for b in self.barriers]
+        return [
+            row_key(
+                self._xdot,
+                self.model.states,
+                self.model.inputs,
+                self._params,
+                row,
+                self.backup,
+                h,
+                P,
+                c,
+                self.low,
+                self.high,
+                self.dt,
+                self.margin,
+                self.tolerance,
+                grid,
+            )  # fmt: skip
+            for row in self._theta
+        ]
+
+    def _cells(self, proved_cells: bool | ProvedCells) -> ProvedCells | None:
+        """The shipped proof of this shield's rows (``True``), a given one (checked against this shield), or none."""
+        if proved_cells is False:
+            return None
+        grid = self._cell_grid()
+        if isinstance(proved_cells, ProvedCells):
+            keys = self._cell_keys(proved_cells.grid)
+            if list(proved_cells.keys) != keys:
+                raise ParameterError(
+                    "proved_cells: that proof is of another model, law, backup set, margin or grid than this shield's "
+                    "(rows do not match); prove this shield's with shield.prove()"
+                )
+            return proved_cells
+        if proved_cells is not True:
+            raise ParameterError(f"proved_cells must be true, false or a ProvedCells, got {proved_cells!r}")
+        if grid is None or self.backup_set.P is None:
+            return None
+        R = np.asarray(np.linalg.cholesky(0.5 * (self.backup_set.P + self.backup_set.P.T)).T, dtype=np.float64)
+        return load_rows(self._cell_keys(grid), grid, R, np.asarray(self.backup.x_eq))
+
+    def prove(self, grid: CellGrid | None = None, only: npt.ArrayLike | None = None) -> ProvedCells:
+        """Prove the cells of ``grid`` (default the plant's ``BACKUP_CELLS``) for this shield's rows
+        (:func:`shields.proved_set.prove_cells`)."""
+        grid = grid if grid is not None else self._cell_grid()
+        if grid is None:
+            raise ParameterError(
+                "this shield has no grid of proved cells: pass grid= (a level-set backup set, substeps 1, no delay)"
+            )
+        P, c = self.backup_set.P, self.backup_set.c
+        if P is None or c is None:
+            raise ParameterError("proved cells need a level set as backup set (its P and c)")
+        return prove_cells(
+            self._xdot, self.model.states, self.model.inputs, self._params, self._theta, self.backup,
+            [b.h_expr for b in self.barriers], P, c, self.low, self.high, self.dt,
+            self.substeps, self.horizon_steps, self.margin, self.tolerance, grid,
+            only=None if only is None else np.asarray(only),
+        )  # fmt: skip
 
     @property
     def _model_given(self) -> bool:
@@ -664,7 +744,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
 
 _ARGUMENTS = (
     "backup", "backup_options", "horizon", "blend_iterations", "per_input", "margin", "tolerance", "robust",
-    "active_after", "model", "barriers", "state_fn", "on_infeasible",
+    "active_after", "model", "barriers", "state_fn", "on_infeasible", "proved_cells",
 )  # fmt: skip
 
 

@@ -56,6 +56,11 @@ CODE_CERTIFIED, CODE_INACTIVE, CODE_BACKUP, CODE_OUTSIDE, CODE_BLENDED, CODE_SOM
 #: the results are the same bit for bit); smaller ones, where starting the threads costs more, in one loop
 PARALLEL_ROWS = 64
 
+#: the rows a thread takes at a time (Numba's dynamic schedule): a thread whose core another process holds
+#: then delays only its own chunks, where the static schedule (one block per thread) made the whole batch
+#: wait for it
+CHUNK_ROWS = 8
+
 
 def _parallel(rows: int) -> bool:
     """Whether a batch of ``rows`` rows runs on Numba's threads (at least :data:`PARALLEL_ROWS` and more than
@@ -110,7 +115,7 @@ def _kernels(
         return [" " * indent + line for line in lines]
 
     one = [  # one candidate at one state, vertex after vertex (a failure at one ends the check)
-        "def one(x, u, P, pre, h, substeps, horizon, thr_h, thr_s):",
+        f"def one(x, u, P, pre, h, substeps, horizon, thr_h, thr_s, {CELLS}):",
         "    h2 = h / 2",
         "    h6 = h / 6",
         "    w = np.inf",
@@ -132,6 +137,12 @@ def _kernels(
         "        if good:",
         "            for j in range(horizon + 1):",
         *block(terminal_in, 16),
+        "                if not inside and csteps.shape[1]:",  # (a proved cell ends the rollout: shields.proved_set)
+        f"                    n_cell, w_cell = cell({xs}, vertex, {CELLS})",
+        "                    if n_cell >= 0 and j + n_cell <= horizon:",
+        "                        inside = True",
+        "                        if w_cell < w:",
+        "                            w = w_cell",
         "                if inside or j == horizon:",
         "                    break",
         f"                {names('u', m)} = pi({xs})",
@@ -144,9 +155,9 @@ def _kernels(
         "    return True, w",
     ]
     check_kernel = [
-        "def check(X, U, P, PRE, h, substeps, horizon, thr_h, thr_s, ok, worst):",
+        f"def check(X, U, P, PRE, h, substeps, horizon, thr_h, thr_s, ok, worst, {CELLS}):",
         "    for b in prange(X.shape[0]):",
-        "        ok[b], worst[b] = one(X[b], U[b], P, PRE[b], h, substeps, horizon, thr_h, thr_s)",
+        f"        ok[b], worst[b] = one(X[b], U[b], P, PRE[b], h, substeps, horizon, thr_h, thr_s, {CELLS})",
     ]
 
     def mix(lam: str) -> str:  # input i of the blend (1 - lam) ua + lam ub, clipped to the bounds
@@ -154,7 +165,7 @@ def _kernels(
 
     blend_one = [  # the bisection on lambda of BackupShield for one row; u receives the accepted candidate
         "def blend_one(x, ua, ub, P, pre, h, substeps, horizon, thr_h, thr_s, iterations, per_input, low, high,"
-        " best, u):",
+        f" best, u, {CELLS}):",
         "    cand = np.empty(ua.shape[0])",
         "    lo = 0.0",
         "    hi = 1.0",
@@ -164,7 +175,7 @@ def _kernels(
         "            break",
         "        for i in range(cand.shape[0]):",
         f"            cand[i] = {mix('mid')}",
-        "        good, w = one(x, cand, P, pre, h, substeps, horizon, thr_h, thr_s)",
+        f"        good, w = one(x, cand, P, pre, h, substeps, horizon, thr_h, thr_s, {CELLS})",
         "        if good:",
         "            hi = mid",
         "            best = w",
@@ -183,7 +194,7 @@ def _kernels(
         "                    break",
         "                keep = cand[i]",
         f"                cand[i] = {mix('mid')}",
-        "                good, w = one(x, cand, P, pre, h, substeps, horizon, thr_h, thr_s)",
+        f"                good, w = one(x, cand, P, pre, h, substeps, horizon, thr_h, thr_s, {CELLS})",
         "                if good:",
         "                    hi_i = mid",
         "                    best = w",
@@ -196,34 +207,35 @@ def _kernels(
     ]
     decide_kernel = [  # BackupShield's decision for each row: the agent's action, else the backup's blend
         "def decide(X, A, P, PRE, h, substeps, horizon, margin, tol, iterations, per_input, low, high, U, lam,"
-        " feasible, worst, code):",
+        f" feasible, worst, code, {CELLS}):",
         "    for b in prange(X.shape[0]):",
         "        x = X[b]",
-        "        good, w = one(x, A[b], P, PRE[b], h, substeps, horizon, margin + tol, tol)",
+        f"        good, w = one(x, A[b], P, PRE[b], h, substeps, horizon, margin + tol, tol, {CELLS})",
         "        if good:",
         "            U[b, :] = A[b]",
         "            lam[b], feasible[b], worst[b], code[b] = 0.0, True, w - margin, CERTIFIED",
         "            continue",
         f"        ub = np.array(pi({', '.join(f'x[{i}]' for i in range(n))}))",
-        "        good, w = one(x, ub, P, PRE[b], h, substeps, horizon, margin, 0.0)",
+        f"        good, w = one(x, ub, P, PRE[b], h, substeps, horizon, margin, 0.0, {CELLS})",
         "        U[b, :] = ub",
         "        lam[b], feasible[b], worst[b], code[b] = 1.0, good, w - margin, BACKUP if good else OUTSIDE",
         "        if not good and P.shape[0] > 1:",  # (the plan at each vertex alone: the plant's own may pass)
         "            some, w_some = False, np.inf",
         "            for vertex in range(P.shape[0]):",
-        "                g1, w1 = one(x, ub, P[vertex : vertex + 1], PRE[b], h, substeps, horizon, margin, 0.0)",
+        "                g1, w1 = one(x, ub, P[vertex : vertex + 1], PRE[b], h, substeps, horizon, margin, 0.0,"
+        " cR, cx, clo, cinv, ccount, cstride, csteps[vertex : vertex + 1], cbound[vertex : vertex + 1])",
         "                if g1:",
         "                    some, w_some = True, min(w_some, w1)",
         "            if some:",
         "                feasible[b], worst[b], code[b] = True, w_some - margin, SOME_VERTICES",
         "        if good and iterations:",
         "            top, best = blend_one(x, A[b], ub, P, PRE[b], h, substeps, horizon, margin + tol, tol, iterations,"
-        " per_input, low, high, worst[b] + margin, U[b])",
+        f" per_input, low, high, worst[b] + margin, U[b], {CELLS})",
         "            lam[b], worst[b] = top, best - margin",
         "            if top < 1.0:",
         "                code[b] = BLENDED",
     ]
-    one_fn = compile_kernel("\n".join(one), "one", f=f, pi=pi, hb=hb, sb=sb, np=np)
+    one_fn = compile_kernel("\n".join(one), "one", f=f, pi=pi, hb=hb, sb=sb, cell=_cell_kernel(n), np=np)
     blend_fn = compile_kernel("\n".join(blend_one), "blend_one", one=one_fn, np=np)
     codes = {
         "CERTIFIED": CODE_CERTIFIED,
@@ -237,6 +249,37 @@ def _kernels(
         for parallel in (False, True)
         for source, name in ((check_kernel, "check"), (decide_kernel, "decide"))
     )
+
+
+#: the proved cells' arguments of every kernel (:class:`shields.proved_set.ProvedCells`, :meth:`RolloutCheck.cells`)
+CELLS = "cR, cx, clo, cinv, ccount, cstride, csteps, cbound"
+
+
+@lru_cache(maxsize=8)
+def _cell_kernel(n: int) -> Any:
+    """``cell(x0, ..., vertex, cR, ...) -> (steps, bound)``: the proof of the cell that holds the state at the
+    parameter row ``vertex`` (steps -1 where the state is in no proved cell; NaN is in none)."""
+    xs = ", ".join(f"x{i}" for i in range(n))
+    lines = [
+        f"def cell({xs}, vertex, {CELLS}):",
+        "    idx = 0",
+        "    for i in range(cR.shape[0]):",
+        "        xi = 0.0",
+        *(f"        xi += cR[i, {j}] * (x{j} - cx[{j}])" for j in range(n)),
+        "        t = (xi - clo[i]) * cinv[i]",
+        "        if not (t >= 0.0 and t < ccount[i]):",
+        "            return -1, 0.0",
+        "        idx += int(t) * cstride[i]",
+        "    return csteps[vertex, idx], cbound[vertex, idx]",
+    ]
+    return compile_kernel("\n".join(lines), "cell")
+
+
+def no_cells(n: int, rows: int) -> tuple[Any, ...]:
+    """The :data:`CELLS` arguments of no proved cell (``rows`` parameter rows, no cell)."""
+    z = np.zeros(n)
+    zi = np.zeros(n, dtype=np.int64)
+    return (np.eye(n), z, z, z, zi, zi, np.zeros((rows, 0), dtype=np.int32), np.zeros((rows, 0)))
 
 
 def _contiguous(a: Any) -> bool:
@@ -269,6 +312,7 @@ class RolloutCheck:
             tuple(sp.sympify(e) for e in terminal),
         )
         self._compiled: tuple[Any, ...] | None = None
+        self.cells: tuple[Any, ...] = no_cells(len(self._key[1]), 1)
 
     @property
     def kernels(self) -> tuple[Any, ...]:
@@ -301,8 +345,20 @@ class RolloutCheck:
         ok = np.empty(X.shape[0], dtype=np.bool_)
         worst = np.empty(X.shape[0])
         kernel = self.kernels[2 if _parallel(X.shape[0]) else 0]
-        kernel(X, U, P, PRE, float(h), int(substeps), int(horizon), float(thr_h), float(thr_s), ok, worst)
+        with numba.parallel_chunksize(CHUNK_ROWS):
+            kernel(X, U, P, PRE, float(h), int(substeps), int(horizon), float(thr_h), float(thr_s), ok, worst,
+                   *self._cells_for(P))  # fmt: skip
         return ok, worst
+
+    def _cells_for(self, P: Array) -> tuple[Any, ...]:
+        """The proved cells' arrays (:data:`CELLS`) for the parameter rows ``P``: the shield's own cells when
+        they have a row per row of ``P``, else none (the rollout then runs to the backup set)."""
+        if self.cells[6].shape[0] == P.shape[0]:
+            return self.cells
+        return no_cells(len(self._key[1]), P.shape[0])
+
+    def _decide_kernel(self, rows: int) -> Any:
+        return self.kernels[3 if _parallel(rows) else 1]
 
     def _check_rows(self, X: Array, U: Array, P: Array, PRE: Array, what: str) -> None:
         """The compiled loops read exactly these shapes: states ``X`` (B, n), ``what`` ``U`` (B, m), parameter
@@ -364,8 +420,9 @@ class RolloutCheck:
         B = X.shape[0]
         U, lam, worst = np.empty_like(A), np.empty(B), np.empty(B)
         feasible, code = np.empty(B, dtype=np.bool_), np.empty(B, dtype=np.int8)
-        self.kernels[3 if _parallel(B) else 1](
-            X, A, P, PRE, float(h), int(substeps), int(horizon), float(margin), float(tol), int(iterations),
-            bool(per_input), low, high, U, lam, feasible, worst, code,
-        )  # fmt: skip
+        with numba.parallel_chunksize(CHUNK_ROWS):
+            self._decide_kernel(B)(
+                X, A, P, PRE, float(h), int(substeps), int(horizon), float(margin), float(tol), int(iterations),
+                bool(per_input), low, high, U, lam, feasible, worst, code, *self._cells_for(P),
+            )  # fmt: skip
         return U, lam, feasible, worst, code

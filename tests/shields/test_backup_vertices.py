@@ -69,6 +69,8 @@ def test_the_backup_plan_of_the_plants_own_vertex_keeps_the_state_certified() ->
         if report["solver_status"] == STATUS[CODE_SOME_VERTICES]:
             ub = shield.backup_action(x[None])
             args = shield._rollout_args(0.0)
-            assert shield._rollout.check(x[None].copy(), ub, np.ascontiguousarray(own), np.zeros((1, 0, 1)), *args)[0][0]
+            assert shield._rollout.check(x[None].copy(), ub, np.ascontiguousarray(own), np.zeros((1, 0, 1)), *args)[0][
+                0
+            ]
             assert not shield.check(x[None], ub, strict=False)[0][0]
     assert statuses.count(STATUS[CODE_SOME_VERTICES]) > 0
