@@ -56,11 +56,6 @@ CODE_CERTIFIED, CODE_INACTIVE, CODE_BACKUP, CODE_OUTSIDE, CODE_BLENDED, CODE_SOM
 #: the results are the same bit for bit); smaller ones, where starting the threads costs more, in one loop
 PARALLEL_ROWS = 64
 
-#: the rows a thread takes at a time (Numba's dynamic schedule): a thread whose core another process holds
-#: then delays only its own chunks, where the static schedule (one block per thread) made the whole batch
-#: wait for it
-CHUNK_ROWS = 8
-
 
 def _parallel(rows: int) -> bool:
     """Whether a batch of ``rows`` rows runs on Numba's threads (at least :data:`PARALLEL_ROWS` and more than
@@ -345,9 +340,8 @@ class RolloutCheck:
         ok = np.empty(X.shape[0], dtype=np.bool_)
         worst = np.empty(X.shape[0])
         kernel = self.kernels[2 if _parallel(X.shape[0]) else 0]
-        with numba.parallel_chunksize(CHUNK_ROWS):
-            kernel(X, U, P, PRE, float(h), int(substeps), int(horizon), float(thr_h), float(thr_s), ok, worst,
-                   *self._cells_for(P))  # fmt: skip
+        kernel(X, U, P, PRE, float(h), int(substeps), int(horizon), float(thr_h), float(thr_s), ok, worst,
+               *self._cells_for(P))  # fmt: skip
         return ok, worst
 
     def _cells_for(self, P: Array) -> tuple[Any, ...]:
@@ -356,9 +350,6 @@ class RolloutCheck:
         if self.cells[6].shape[0] == P.shape[0]:
             return self.cells
         return no_cells(len(self._key[1]), P.shape[0])
-
-    def _decide_kernel(self, rows: int) -> Any:
-        return self.kernels[3 if _parallel(rows) else 1]
 
     def _check_rows(self, X: Array, U: Array, P: Array, PRE: Array, what: str) -> None:
         """The compiled loops read exactly these shapes: states ``X`` (B, n), ``what`` ``U`` (B, m), parameter
@@ -420,9 +411,8 @@ class RolloutCheck:
         B = X.shape[0]
         U, lam, worst = np.empty_like(A), np.empty(B), np.empty(B)
         feasible, code = np.empty(B, dtype=np.bool_), np.empty(B, dtype=np.int8)
-        with numba.parallel_chunksize(CHUNK_ROWS):
-            self._decide_kernel(B)(
-                X, A, P, PRE, float(h), int(substeps), int(horizon), float(margin), float(tol), int(iterations),
-                bool(per_input), low, high, U, lam, feasible, worst, code, *self._cells_for(P),
-            )  # fmt: skip
+        self.kernels[3 if _parallel(B) else 1](
+            X, A, P, PRE, float(h), int(substeps), int(horizon), float(margin), float(tol), int(iterations),
+            bool(per_input), low, high, U, lam, feasible, worst, code, *self._cells_for(P),
+        )  # fmt: skip
         return U, lam, feasible, worst, code
