@@ -193,6 +193,13 @@ def build_parser() -> argparse.ArgumentParser:
     import safe_envs
 
     parser.add_argument("--version", action="version", version=f"shieldgym {safe_envs.__version__}")
+    parser.add_argument(
+        "--threads",
+        type=_positive_int,
+        default=None,
+        metavar="N",
+        help="threads of this process's compiled loops (default: one per core; give your share of the machine)",
+    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     p = sub.add_parser("envs", help="list the registered environments and their safety limits")
     p.set_defaults(func=cmd_envs)
@@ -276,6 +283,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as stop:  # (argparse's --help, 0, and its one-line usage errors, 2)
         return int(stop.code or 0)
     try:
+        if args.threads is not None:
+            from training.parallel import set_threads
+
+            set_threads(args.threads)
         return int(args.func(args))
     except (ShieldgymError, OSError, yaml.YAMLError) as err:
         print(f"shieldgym {args.command}: error: {err}", file=sys.stderr)

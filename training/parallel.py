@@ -20,7 +20,7 @@ from tqdm import tqdm
 
 from safe_envs.errors import ParameterError, is_integer
 
-__all__ = ["Backend", "run_jobs", "ray_session"]
+__all__ = ["Backend", "run_jobs", "ray_session", "set_threads"]
 
 R = TypeVar("R")
 
@@ -81,11 +81,23 @@ def _finished(
                 yield futures[f], f.result()
 
 
-def _one_thread(fn: Callable[..., R], *args: Any) -> R:
-    """``fn(*args)`` with Numba's parallel loops on one thread (in a worker: the processes share the cores)."""
+def set_threads(cpus: int) -> int:
+    """Run this process's compiled parallel loops on ``cpus`` threads (the CPUs it was given; at most Numba's
+    own count), and return that number. A process that shares the machine should match its allotment: a
+    parallel batch waits for its slowest thread, and a thread whose core another process holds is slow
+    (docs/speed.md, "Under load")."""
     import numba
 
-    numba.set_num_threads(1)
+    if not is_integer(cpus) or cpus < 1:
+        raise ParameterError(f"threads must be a positive integer, got {cpus!r}")
+    n = min(int(cpus), int(numba.config.NUMBA_NUM_THREADS))
+    numba.set_num_threads(n)
+    return n
+
+
+def _one_thread(fn: Callable[..., R], *args: Any) -> R:
+    """``fn(*args)`` with Numba's parallel loops on one thread (in a worker: the processes share the cores)."""
+    set_threads(1)
     return fn(*args)
 
 

@@ -37,7 +37,7 @@ import yaml
 from safe_envs.errors import ParameterError
 from training.configs import SweepConfig, TrainConfig, load_train_config, resolve_config, sweep_entry
 from training.learning import EVALUATIONS, train
-from training.parallel import ray_session
+from training.parallel import ray_session, set_threads
 from training.report import monitor_curves, write_table
 from training.rollout import evaluate_baseline_episodes
 from training.stats import Interval, iqm_interval
@@ -181,6 +181,10 @@ def run_trial(
         return {"error": traceback.format_exc(limit=6)}
 
 
+#: the CPUs a Ray Tune trial is given, and the threads its compiled loops run on
+TRIAL_CPUS = 1
+
+
 def _run_on_tune(trials: list[Trial], out: Path, timesteps: int | None, address: str | None) -> None:
     """Every trial as a Ray Tune trial (one CPU each); their summaries into ``trials``."""
     try:
@@ -189,6 +193,7 @@ def _run_on_tune(trials: list[Trial], out: Path, timesteps: int | None, address:
         raise ParameterError('shieldgym sweep needs Ray Tune: pip install "shieldgym[ray]"') from e
 
     def trainable(params: dict[str, Any]) -> None:
+        set_threads(TRIAL_CPUS)  # (the trial's allotment: Numba would otherwise start a thread per core)
         trial = params["trial"]
         summary = run_trial(trial["path"], trial["seed"], trial["out"], timesteps, trial["changes"])
         tune.report({"summary": json.dumps(summary, default=float)})
@@ -198,7 +203,7 @@ def _run_on_tune(trials: list[Trial], out: Path, timesteps: int | None, address:
             {"path": str(t.path), "seed": t.seed, "out": str(out / t.run_dir), "changes": t.changes} for t in trials
         ]
         tuner = tune.Tuner(
-            tune.with_resources(trainable, {"cpu": 1}),
+            tune.with_resources(trainable, {"cpu": TRIAL_CPUS}),
             param_space={"trial": tune.grid_search(space)},
             run_config=tune.RunConfig(storage_path=str(out / "tune"), name="sweep", verbose=0),
         )
