@@ -115,7 +115,7 @@ from shields.certifier import (
     round_off,
 )
 from shields.errors import ON_INFEASIBLE
-from shields.proved_set import CellGrid, ProvedCells, load_rows, prove_cells, row_key
+from shields.proved_set import BackupProblem, CellGrid, ProvedCells, load_rows, prove_cells
 from shields.rollout import (
     CODE_BACKUP,
     CODE_BLENDED,
@@ -441,31 +441,20 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
             return None
         return CellGrid(*(tuple(t) for t in zip(*spec)))
 
-    def _cell_keys(self, grid: CellGrid) -> list[str]:
+    def _problem(self) -> BackupProblem:
+        """What a proof of cells of this shield is about (:class:`shields.proved_set.BackupProblem`)."""
         P, c = self.backup_set.P, self.backup_set.c
         if P is None or c is None:
             raise ParameterError("proved cells need a level set as backup set (its P and c)")
-        h = [b.h_expr for b in self.barriers]
-        return [
-            row_key(
-                self._xdot,
-                self.model.states,
-                self.model.inputs,
-                self._params,
-                row,
-                self.backup,
-                h,
-                P,
-                c,
-                self.low,
-                self.high,
-                self.dt,
-                self.margin,
-                self.tolerance,
-                grid,
-            )  # fmt: skip
-            for row in self._theta
-        ]
+        return BackupProblem(
+            tuple(self._xdot), tuple(self.model.states), tuple(self.model.inputs), tuple(self._params), self.backup,
+            tuple(b.h_expr for b in self.barriers), P, c, self.low, self.high, self.dt, self.substeps, self.margin,
+            self.tolerance,
+        )  # fmt: skip
+
+    def _cell_keys(self, grid: CellGrid) -> list[str]:
+        problem = self._problem()
+        return [problem.key(row, grid) for row in self._theta]
 
     def _cells(self, proved_cells: bool | ProvedCells) -> ProvedCells | None:
         """The shipped proof of this shield's rows (``True``), a given one (checked against this shield), or none."""
@@ -495,15 +484,9 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
             raise ParameterError(
                 "this shield has no grid of proved cells: pass grid= (a level-set backup set, substeps 1, no delay)"
             )
-        P, c = self.backup_set.P, self.backup_set.c
-        if P is None or c is None:
-            raise ParameterError("proved cells need a level set as backup set (its P and c)")
         return prove_cells(
-            self._xdot, self.model.states, self.model.inputs, self._params, self._theta, self.backup,
-            [b.h_expr for b in self.barriers], P, c, self.low, self.high, self.dt,
-            self.substeps, self.horizon_steps, self.margin, self.tolerance, grid,
-            only=None if only is None else np.asarray(only),
-        )  # fmt: skip
+            self._problem(), self._theta, self.horizon_steps, grid, only=None if only is None else np.asarray(only)
+        )
 
     @property
     def _model_given(self) -> bool:

@@ -388,34 +388,60 @@ def prove(X0, delta0, R, Rinv, Pinv_diag, K, u_eq, x_eq, low, high, kappa_rows, 
     return compile_kernel(src, "prove", True, f=f, jac=jac, hb=hb, gb=gb, p_norm=_p_norm, np=np)
 
 
+@dataclasses.dataclass(frozen=True, eq=False)
+class BackupProblem:
+    """What a proof of cells is about: the rollout dynamics ``xdot`` (SymPy, of ``states``, ``inputs`` and the
+    parameters ``params``), the backup ``law`` (a :class:`safe_envs.backup.BackupLaw` with a gain), the
+    ``barriers`` (expressions of the states), the backup set :math:`\\{(x - x_{eq})^T P (x - x_{eq}) \\le c\\}`,
+    the action bounds, the control period ``dt`` (s) with its RK4 ``substeps``, and the shield's ``margin`` and
+    ``tol`` (units of h)."""
+
+    xdot: tuple[sp.Expr, ...]
+    states: tuple[sp.Symbol, ...]
+    inputs: tuple[sp.Symbol, ...]
+    params: tuple[sp.Symbol, ...]
+    law: Any
+    barriers: tuple[sp.Expr, ...]
+    P: Array
+    c: float
+    low: Array
+    high: Array
+    dt: float
+    substeps: int
+    margin: float
+    tol: float
+
+    def key(self, theta_row: Array, grid: CellGrid) -> str:
+        """:func:`proof_key` of the proof at one parameter row (the horizon is not part of it: the shield counts
+        a cell only when its periods fit its own horizon)."""
+        sub = {s: sp.Float(float(val)) for s, val in zip(self.params, theta_row)}
+        return proof_key(
+            [str(sp.sympify(e).xreplace(sub)) for e in self.xdot], [str(s) for s in self.states],
+            [str(s) for s in self.inputs], self.law.x_eq, self.law.u_eq, self.law.K, [str(b) for b in self.barriers],
+            np.asarray(self.P), float(self.c), np.asarray(self.low), np.asarray(self.high), float(self.dt),
+            float(self.margin), float(self.tol), grid.low, grid.high, [str(k) for k in grid.counts],
+        )  # fmt: skip
+
+
 def prove_cells(
-    xdot: Sequence[sp.Expr],
-    states: Sequence[sp.Symbol],
-    inputs: Sequence[sp.Symbol],
-    params: Sequence[sp.Symbol],
+    problem: BackupProblem,
     theta: Array,
-    law: Any,
-    barriers: Sequence[sp.Expr],
-    P: Array,
-    c: float,
-    low: Array,
-    high: Array,
-    dt: float,
-    substeps: int,
     horizon: int,
-    margin: float,
-    tol: float,
     grid: CellGrid,
     pieces: int = 4,
     region: tuple[Sequence[float], Sequence[float]] | None = None,
     only: Array | None = None,
 ) -> ProvedCells:
-    """Prove the cells of ``grid`` for the backup law ``law`` (a :class:`safe_envs.backup.BackupLaw` with a
-    gain) of the rollout dynamics ``xdot`` at each parameter row of ``theta`` (V, p), the backup set
-    :math:`\\{(x - x_{eq})^T P (x - x_{eq}) \\le c\\}` and the ``barriers`` (see the module docstring).
+    """Prove the cells of ``grid`` for ``problem`` at each parameter row of ``theta`` (V, p) (see the module
+    docstring).
 
     Raises :class:`ParameterError` when a cell that meets the backup set is not proved (the backup set is then
-    not proved recurrent); ``only``: prove these flat cell indices alone (the others -1; no such check)."""
+    not proved recurrent); ``only``: prove these flat cell indices alone (the others -1; no such check).
+    ``pieces``: sub-boxes per state of the interval bounds; ``region``: the states' box of the bounds
+    (default the grid's, a quarter wider on each side); ``horizon``: the most periods a proof may take."""
+    xdot, states, inputs, params, law = problem.xdot, problem.states, problem.inputs, problem.params, problem.law
+    barriers, P, c, low, high, dt = problem.barriers, problem.P, problem.c, problem.low, problem.high, problem.dt
+    substeps, margin, tol = problem.substeps, problem.margin, problem.tol
     if substeps != 1:
         raise ParameterError(f"the proof of cells takes one RK4 step per period (substeps 1), got {substeps}")
     if law.gain is None:
@@ -437,7 +463,6 @@ def prove_cells(
     K = np.ascontiguousarray(law.K)
     kappa_rows = np.array([float(np.linalg.norm(K[i] @ Rinv)) for i in range(m)])
     kappa = float(np.linalg.norm(K @ Rinv, 2))
-    # the region: the grid's box, with half its width again on each side
     if region is None:  # (the box of the grid's states, a quarter wider on each side)
         reach = np.abs(Rinv) @ np.maximum(np.abs(grid.low), np.abs(grid.high)) * 1.25
         region_lo, region_hi = np.asarray(law.x_eq) - reach, np.asarray(law.x_eq) + reach
@@ -472,8 +497,7 @@ def prove_cells(
             int(horizon), float(margin + 2 * tol), float(tol), s_v, b_v,
         )  # fmt: skip
         steps[v, cells], bound[v, cells] = s_v, b_v
-    keys = tuple(row_key(xdot, states, inputs, params, theta[v], law, barriers, P, c, low, high, dt, margin, tol, grid)
-                 for v in range(V))  # fmt: skip
+    keys = tuple(problem.key(theta[v], grid) for v in range(V))
     meets = np.linalg.norm(grid.centres(), axis=1) - delta0 <= math.sqrt(c)
     for v in range(V if only is None else 0):
         missing = int(np.sum(meets & (steps[v] < 0)))
@@ -483,33 +507,6 @@ def prove_cells(
                 "cells that meet it are not proved (a finer grid, or a smaller backup set)"
             )
     return ProvedCells(grid, steps, bound, R, x_eq0, keys)
-
-
-def row_key(
-    xdot: Sequence[sp.Expr],
-    states: Sequence[sp.Symbol],
-    inputs: Sequence[sp.Symbol],
-    params: Sequence[sp.Symbol],
-    theta_row: Array,
-    law: Any,
-    barriers: Sequence[sp.Expr],
-    P: Array,
-    c: float,
-    low: Array,
-    high: Array,
-    dt: float,
-    margin: float,
-    tol: float,
-    grid: CellGrid,
-) -> str:
-    """:func:`proof_key` of one parameter row's proof (the horizon is not part of it: the shield counts a cell
-    only when its periods fit its own horizon)."""
-    sub = {s: sp.Float(float(val)) for s, val in zip(params, theta_row)}
-    return proof_key(
-        [str(sp.sympify(e).xreplace(sub)) for e in xdot], [str(s) for s in states], [str(s) for s in inputs],
-        law.x_eq, law.u_eq, law.K, [str(b) for b in barriers], np.asarray(P), float(c), np.asarray(low),
-        np.asarray(high), float(dt), float(margin), float(tol), grid.low, grid.high, [str(k) for k in grid.counts],
-    )  # fmt: skip
 
 
 def proof_key(*parts: Any) -> str:
