@@ -239,7 +239,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sweep", default=None, metavar="NAME=F1,F2", help="also a plant parameter times these factors")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_compare)
-    p = sub.add_parser("verify", help="many shielded episodes at once: violation rate with a 95 %% upper bound")
+    p = sub.add_parser("verify", help="shielded episodes at once: violation rate, 95 %% upper bound")
     p.add_argument("config", type=Path, help="a verify config: a path, or a shipped one's name (rwp_backup)")
     p.add_argument("--episodes", type=_positive_int, default=None, help="override the config's number of episodes")
     p.add_argument("--out", type=Path, default=None, help="output folder (default results/verify/<config name>)")

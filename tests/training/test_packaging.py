@@ -24,6 +24,7 @@ def test_shipped_configs_are_found_by_name_and_a_wrong_name_lists_them() -> None
         resolve_config("rwp_backupp", "verify")
 
 
+@pytest.mark.slow
 def test_the_wheel_ships_the_configs_and_reproduces_outside_the_source_tree(tmp_path: Path) -> None:
     wheels = tmp_path / "wheels"
     pip = [sys.executable, "-m", "pip"]

@@ -40,7 +40,13 @@ def test_every_thesis_row_has_a_config() -> None:
     assert set(EXPERIMENTS) == expected
 
 
-@pytest.mark.parametrize("name", sorted(EXPERIMENTS))
+#: the experiments whose check takes over a minute (run by `make test-slow`)
+SLOW_EXPERIMENTS = ("maglev-smcbf-real",)
+
+
+@pytest.mark.parametrize(
+    "name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW_EXPERIMENTS else n for n in sorted(EXPERIMENTS)]
+)
 def test_experiment_outcome(name: str) -> None:
     exp = EXPERIMENTS[name]
     r = run_experiment(exp, quick=True)

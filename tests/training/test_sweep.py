@@ -25,6 +25,7 @@ def _small(name: str, folder: Path, **changes: object) -> str:
     return path.name
 
 
+@pytest.mark.slow
 def test_a_sweep_on_a_local_ray_writes_the_table_the_runs_and_reports_a_failed_trial(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
