@@ -81,13 +81,20 @@ def configs() -> dict[str, Callable[[], gym.Env]]:
     return c
 
 
-def time_steps(make: Callable[[], gym.Env], steps: int) -> float:
+def time_steps(make: Callable[[], gym.Env], steps: int, law: bool = False) -> float:
+    """Seconds per step under a uniformly random agent; ``law``: the plant's backup gain as a saturated linear
+    law (``u = clip(-K x)``, the pendulums' thesis LQR) where the plant has one."""
     env = make()
     env.reset(seed=0)
     env.action_space.seed(0)
     actions = [env.action_space.sample() for _ in range(steps)]
+    gain = getattr(env.unwrapped, "BACKUP_GAIN", None) if law else None
+    K = None if gain is None else np.asarray(gain, dtype=float)
+    low, high = env.action_space.low, env.action_space.high  # type: ignore[attr-defined]
     t0 = time.perf_counter()
     for a in actions:
+        if K is not None:
+            a = np.clip(-K @ env.unwrapped.measured_state, low, high)  # type: ignore[attr-defined]
         _, _, terminated, truncated, _ = env.step(a)
         if terminated or truncated:
             env.reset(seed=0)
@@ -99,6 +106,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=400)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--match", default=None, help="only the shields whose name contains this (and the bases)")
+    parser.add_argument("--agent", choices=("uniform", "law"), default="uniform", help="law: the plant's LQR")
     args = parser.parse_args()
     warnings.simplefilter("ignore")
     cs = {
@@ -109,7 +117,7 @@ def main() -> None:
     samples: dict[str, list[float]] = {k: [] for k in cs}
     for _ in range(args.repeats):  # interleaved so that machine noise hits every row alike
         for name, make in cs.items():
-            samples[name].append(time_steps(make, args.steps))
+            samples[name].append(time_steps(make, args.steps, args.agent == "law"))
     med = {k: statistics.median(v) for k, v in samples.items()}
     pend = med["Pendulum-v1"]
     print(f"{'configuration':42s} {'us/step':>9s} {'x env':>7s} {'x Pendulum-v1':>14s}")
