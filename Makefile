@@ -66,4 +66,4 @@ clean:
 
 # Regenerate the backup shield's stored proofs (shields/data/proved_cells.npz: shields.proved_set), a few minutes.
 proofs: venv $(NUMBA_STAMP)
-	$(BIN)/python -c "from shields.proved_set import main; main()"
+	$(BIN)/python -c "from shields.backup import regenerate_proofs; regenerate_proofs()"

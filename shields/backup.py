@@ -115,7 +115,7 @@ from shields.certifier import (
     round_off,
 )
 from shields.errors import ON_INFEASIBLE
-from shields.proved_set import BackupProblem, CellGrid, ProvedCells, load_rows, prove_cells
+from shields.proved_set import STORE, BackupProblem, CellGrid, ProvedCells, load_rows, prove_cells, save_rows
 from shields.rollout import (
     CODE_BACKUP,
     CODE_BLENDED,
@@ -808,3 +808,22 @@ def _delay_steps(base: gym.Env, m: int) -> int:
 
 def _pending_inputs(env: gym.Env) -> Array:
     return np.asarray(env.unwrapped.pending_inputs, dtype=np.float64)  # type: ignore[attr-defined]
+
+
+#: the plants whose backup shields ship proved cells (``BACKUP_CELLS``, at their ``BACKUP_CELL_ROWS``)
+PROVED_PLANTS = ("safe_envs/ReactionWheelPendulum-v0",)
+
+
+def regenerate_proofs() -> None:
+    """Prove again and store (:data:`shields.proved_set.STORE`) the cells of every plant of
+    :data:`PROVED_PLANTS`, at each of its ``BACKUP_CELL_ROWS`` (factors of the nominal parameters): what
+    ``make proofs`` runs."""
+    if STORE.exists():
+        STORE.unlink()
+    for env_id in PROVED_PLANTS:
+        rows: tuple[dict[str, float], ...] = getattr(gym.make(env_id).unwrapped, "BACKUP_CELL_ROWS", ({},))
+        for factors in rows:
+            robust = {k: [f, f] for k, f in factors.items()} or None
+            cells = BackupShield(gym.make(env_id), robust=robust, proved_cells=False).prove()
+            save_rows(cells)
+            print(f"{env_id} {factors or 'nominal'}: {int(np.sum(cells.steps >= 0))} of {cells.grid.size} cells proved")

@@ -77,7 +77,7 @@ __all__ = [
     "save_rows",
 ]
 
-#: the proofs shipped with the package (``python -m shields.proved_set`` regenerates them)
+#: the proofs shipped with the package (``make proofs``: :func:`shields.backup.regenerate_proofs`)
 STORE = Path(__file__).resolve().parent / "data" / "proved_cells.npz"
 
 iv = mpmath.iv
@@ -552,27 +552,3 @@ def save_rows(cells: ProvedCells, path: Path = STORE) -> None:
         data[f"{k}.bound"] = b32
     path.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(path, **data)
-
-
-def main() -> None:
-    """Regenerate :data:`STORE`: the proofs of every plant with ``BACKUP_CELLS``, at its ``BACKUP_CELL_ROWS``."""
-    import gymnasium as gym
-
-    import safe_envs  # noqa: F401
-    from shields.backup import BackupShield
-
-    if STORE.exists():
-        STORE.unlink()
-    for env_id in ("safe_envs/ReactionWheelPendulum-v0",):
-        plant = gym.make(env_id).unwrapped
-        rows: tuple[dict[str, float], ...] = getattr(plant, "BACKUP_CELL_ROWS", ({},))
-        for factors in rows:
-            robust = {k: [f, f] for k, f in factors.items()} or None
-            shield = BackupShield(gym.make(env_id), robust=robust, proved_cells=False)
-            cells = shield.prove()
-            save_rows(cells)
-            print(f"{env_id} {factors or 'nominal'}: {int(np.sum(cells.steps >= 0))} of {cells.grid.size} cells proved")
-
-
-if __name__ == "__main__":
-    main()
