@@ -42,6 +42,8 @@ SHIELDS: dict[str, dict[str, Any] | None] = {
     # the training config's shield: the two linear barriers, a QP of two rows
     "ECBF osqp": {**ECBF, "barriers": "linear_pair", "solver": "osqp"},
     "backup-set": {"type": "backup"},
+    # the same without its proved cells (shields.proved_set), beside it
+    "backup-set, no proved cells": {"type": "backup", "proved_cells": False},
 }
 
 
