@@ -270,8 +270,11 @@ def _cell_kernel(n: int) -> Any:
     return compile_kernel("\n".join(lines), "cell")
 
 
+@lru_cache(maxsize=32)
 def no_cells(n: int, rows: int) -> tuple[Any, ...]:
-    """The :data:`CELLS` arguments of no proved cell (``rows`` parameter rows, no cell)."""
+    """The :data:`CELLS` arguments of no proved cell (``rows`` parameter rows, no cell), built once per shape (a
+    robust shield without cells asks for them at every check; no kernel writes them, and they stay writeable
+    arrays so that the kernels keep one compiled signature)."""
     z = np.zeros(n)
     zi = np.zeros(n, dtype=np.int64)
     return (np.eye(n), z, z, z, zi, zi, np.zeros((rows, 0), dtype=np.int32), np.zeros((rows, 0)))
