@@ -115,7 +115,16 @@ from shields.certifier import (
     round_off,
 )
 from shields.errors import ON_INFEASIBLE
-from shields.proved_set import STORE, BackupProblem, CellGrid, ProvedCells, load_rows, prove_cells, save_rows
+from shields.proved_set import (
+    STORE,
+    BackupProblem,
+    CellGrid,
+    ProvedCells,
+    level_set_factor,
+    load_rows,
+    prove_cells,
+    save_rows,
+)
 from shields.rollout import (
     CODE_BACKUP,
     CODE_BLENDED,
@@ -460,7 +469,6 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         """The shipped proof of this shield's rows (``True``), a given one (checked against this shield), or none."""
         if proved_cells is False:
             return None
-        grid = self._cell_grid()
         if isinstance(proved_cells, ProvedCells):
             keys = self._cell_keys(proved_cells.grid)
             if list(proved_cells.keys) != keys:
@@ -471,9 +479,10 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
             return proved_cells
         if proved_cells is not True:
             raise ParameterError(f"proved_cells must be true, false or a ProvedCells, got {proved_cells!r}")
+        grid = self._cell_grid()
         if grid is None or self.backup_set.P is None:
             return None
-        R = np.asarray(np.linalg.cholesky(0.5 * (self.backup_set.P + self.backup_set.P.T)).T, dtype=np.float64)
+        R = level_set_factor(self.backup_set.P)
         return load_rows(self._cell_keys(grid), grid, R, np.asarray(self.backup.x_eq))
 
     def prove(self, grid: CellGrid | None = None, only: npt.ArrayLike | None = None) -> ProvedCells:

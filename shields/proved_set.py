@@ -457,7 +457,7 @@ def prove_cells(
             raise ParameterError(f"the proof of cells needs barriers of constant Hessian, got {b}")
         h_curv.append(np.asarray(H, dtype=float))
     P = 0.5 * (np.asarray(P, dtype=float) + np.asarray(P, dtype=float).T)
-    R = np.linalg.cholesky(P).T  # (P = R^T R)
+    R = level_set_factor(P)
     Rinv = np.linalg.inv(R)
     curv = np.array([float(np.max(np.abs(np.linalg.eigvalsh(Rinv.T @ H @ Rinv)))) for H in h_curv])
     K = np.ascontiguousarray(law.K)
@@ -465,18 +465,18 @@ def prove_cells(
     kappa = float(np.linalg.norm(K @ Rinv, 2))
     if region is None:  # (the box of the grid's states, a quarter wider on each side)
         reach = np.abs(Rinv) @ np.maximum(np.abs(grid.low), np.abs(grid.high)) * 1.25
-        region_lo, region_hi = np.asarray(law.x_eq) - reach, np.asarray(law.x_eq) + reach
+        region_lo, region_hi = np.asarray(law.x_eq, dtype=float) - reach, np.asarray(law.x_eq, dtype=float) + reach
     else:
         region_lo, region_hi = np.asarray(region[0], dtype=float), np.asarray(region[1], dtype=float)
     w = region_hi - region_lo
-    x_eq0 = np.asarray(law.x_eq, dtype=float)
+    x_eq, u_eq = np.asarray(law.x_eq, dtype=float), np.asarray(law.u_eq, dtype=float)
     cells = np.arange(grid.size) if only is None else np.asarray(only, dtype=np.int64)
-    centres = np.ascontiguousarray(x_eq0 + grid.centres()[cells] @ Rinv.T)
+    xi_centres = grid.centres()
+    centres = np.ascontiguousarray(x_eq + xi_centres[cells] @ Rinv.T)
     delta0 = float(np.linalg.norm(0.5 * grid.widths)) * (1 + 1e-9) + 1e-12
     V = theta.shape[0]
     steps = np.full((V, grid.size), -1, dtype=np.int32)
     bound = np.full((V, grid.size), -np.inf)
-    x_eq, u_eq = np.asarray(law.x_eq, dtype=float), np.asarray(law.u_eq, dtype=float)
     # the bounds hold over a larger box, which holds every RK4 stage of a ball in the region
     outer = list(zip(region_lo - 0.25 * w, region_hi + 0.25 * w))
     for v in range(V):
@@ -498,7 +498,7 @@ def prove_cells(
         )  # fmt: skip
         steps[v, cells], bound[v, cells] = s_v, b_v
     keys = tuple(problem.key(theta[v], grid) for v in range(V))
-    meets = np.linalg.norm(grid.centres(), axis=1) - delta0 <= math.sqrt(c)
+    meets = np.linalg.norm(xi_centres, axis=1) - delta0 <= math.sqrt(c)
     for v in range(V if only is None else 0):
         missing = int(np.sum(meets & (steps[v] < 0)))
         if missing:
@@ -506,7 +506,14 @@ def prove_cells(
                 f"the backup set is not proved recurrent at parameter row {v}: {missing} of the {int(meets.sum())} "
                 "cells that meet it are not proved (a finer grid, or a smaller backup set)"
             )
-    return ProvedCells(grid, steps, bound, R, x_eq0, keys)
+    return ProvedCells(grid, steps, bound, R, x_eq, keys)
+
+
+def level_set_factor(P: Array) -> Array:
+    """:math:`R` upper triangular with :math:`P = R^T R` (``P`` symmetrized first): the grid's coordinates are
+    :math:`R (x - x_{eq})`, where the P-norm of the proof is the Euclidean one."""
+    P = np.asarray(P, dtype=np.float64)
+    return np.asarray(np.linalg.cholesky(0.5 * (P + P.T)).T, dtype=np.float64)
 
 
 def proof_key(*parts: Any) -> str:
