@@ -9,7 +9,7 @@ of ``--rounds`` interleaved rounds of ``--seconds`` each; the ratio is to
 CartPole's env-steps per second at the same N in the same round. Target: with
 RK4 and the shield, at N = 1024, at least half of CartPole's (ratio >= 0.5).
 
-    python benchmarks/vector_throughput.py [--n 1 64 1024 8192] [--rounds 3] [--seconds 0.3]
+    python benchmarks/vector_throughput.py [--n 1 64 1024 8192] [--rounds 3] [--seconds 0.3] [--load] [--threads N]
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ import yaml
 import safe_envs  # noqa: F401
 from safe_envs.registration import ENVS
 from training.builders import make_vector_shield
+from shields.threads import set_threads
 from training.configs import shipped_configs
 
 
@@ -90,7 +91,10 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=0.3)
     ap.add_argument("--envs", nargs="+", default=list(ENVS))
     ap.add_argument("--load", action="store_true", help="run one busy single-threaded process beside (a core less)")
+    ap.add_argument("--threads", type=int, default=None, help="fix the rollouts' threads (default: automatic)")
     args = ap.parse_args()
+    if args.threads is not None:
+        set_threads(args.threads)
     if args.load:
         busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
         atexit.register(busy.kill)

@@ -18,7 +18,7 @@ the dynamics; a failure at one vertex ends the check). ``worst[b]`` is the
 smallest barrier value met. The backup shield's whole decision (the agent's
 action, else the backup action and the bisection of the blend factor) runs in
 the same compiled code (:meth:`RolloutCheck.decide`). A batch of :data:`PARALLEL_ROWS` rows or more
-runs its rows on Numba's threads (``NUMBA_NUM_THREADS``, ``numba.set_num_threads``).
+runs its rows on Numba's threads, as many as :mod:`shields.threads` gives.
 """
 
 from __future__ import annotations
@@ -27,7 +27,6 @@ from collections.abc import Sequence
 from functools import lru_cache
 from typing import Any
 
-import numba
 import numpy as np
 import numpy.typing as npt
 import sympy as sp
@@ -35,6 +34,7 @@ import sympy as sp
 from safe_envs.errors import ParameterError
 from safe_envs.kernels import compile_kernel, names, rk4_lines, row_function
 from safe_envs.types import Array
+from shields.threads import threads
 
 __all__ = [
     "RolloutCheck",
@@ -59,8 +59,8 @@ PARALLEL_ROWS = 64
 
 def _parallel(rows: int) -> bool:
     """Whether a batch of ``rows`` rows runs on Numba's threads (at least :data:`PARALLEL_ROWS` and more than
-    one thread)."""
-    return rows >= PARALLEL_ROWS and numba.get_num_threads() > 1
+    one thread: :func:`shields.threads.threads`)."""
+    return rows >= PARALLEL_ROWS and threads() > 1
 
 
 @lru_cache(maxsize=32)

@@ -198,7 +198,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=_positive_int,
         default=None,
         metavar="N",
-        help="threads of this process's compiled loops (default: one per core; give your share of the machine)",
+        help="threads of the batched rollouts (default: the CPUs given to this process, less those busy elsewhere)",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     p = sub.add_parser("envs", help="list the registered environments and their safety limits")

@@ -19,6 +19,7 @@ from typing import Any, TypeVar
 from tqdm import tqdm
 
 from safe_envs.errors import ParameterError, is_integer
+from shields.threads import set_threads
 
 __all__ = ["Backend", "run_jobs", "ray_session", "set_threads"]
 
@@ -79,20 +80,6 @@ def _finished(
             futures = {pool.submit(_one_thread, fn, *jobs[i]): i for i in order}
             for f in concurrent.futures.as_completed(futures):
                 yield futures[f], f.result()
-
-
-def set_threads(cpus: int) -> int:
-    """Run this process's compiled parallel loops on ``cpus`` threads (the CPUs it was given; at most Numba's
-    own count), and return that number. A process that shares the machine should match its allotment: a
-    parallel batch waits for its slowest thread, and a thread whose core another process holds is slow
-    (docs/speed.md, "Under load")."""
-    import numba
-
-    if not is_integer(cpus) or cpus < 1:
-        raise ParameterError(f"threads must be a positive integer, got {cpus!r}")
-    n = min(int(cpus), int(numba.config.NUMBA_NUM_THREADS))
-    numba.set_num_threads(n)
-    return n
 
 
 def _one_thread(fn: Callable[..., R], *args: Any) -> R:

@@ -161,3 +161,27 @@ def test_interval_bounds_enclose_every_sample(lo: float, width: float, ylo: floa
     xs, ys = rng.uniform(lo, lo + width, 500), rng.uniform(ylo, ylo + 1.0, 500)
     values = np.sin(xs) * ys**2 - np.cos(xs * ys) / (2 + np.sin(ys)) + xs**3
     assert np.all(np.abs(values) <= bound)
+
+
+@pytest.mark.parametrize("proved", [True, False])
+def test_the_decisions_are_the_same_bit_for_bit_on_any_thread_count(proved: bool) -> None:
+    """The automatic thread count (:mod:`shields.threads`) changes the speed only: a batch decided on one
+    thread and on every thread gives the same actions, blends, statuses and margins, bit for bit."""
+    from shields.threads import set_threads
+
+    shield = BackupShield(gym.make(RWP), proved_cells=proved)
+    rng = np.random.default_rng(7)
+    x = rng.uniform([-0.087, -6, -40], [0.087, 6, 40], (512, 3))
+    u = rng.uniform(shield.low, shield.high, (512, 1))
+    out = []
+    try:
+        for n in (1, 10**6):
+            set_threads(n)
+            out.append(shield.certify_batch(u, x, np.zeros(512)))
+    finally:
+        set_threads(None)
+    (a1, r1), (a2, r2) = out
+    np.testing.assert_array_equal(a1, a2)
+    assert r1.keys() == r2.keys()
+    for key in r1:
+        np.testing.assert_array_equal(np.asarray(r1[key]), np.asarray(r2[key]))
