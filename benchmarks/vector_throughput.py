@@ -29,8 +29,8 @@ import yaml
 
 import safe_envs  # noqa: F401
 from safe_envs.registration import ENVS
-from training.builders import make_vector_shield
 from shields.threads import set_threads
+from training.builders import make_vector_shield
 from training.configs import shipped_configs
 
 
