@@ -1,18 +1,16 @@
-"""The Furuta pendulum's backup-set shield with two backup laws, side by side: the shipped one and one
-without the arm-angle term.
+"""The Furuta pendulum's backup-set shield with two backup laws, side by side: the shipped one, the
+thesis's LQR (6.39) without its arm-angle term, and the full-state (6.39).
 
-The shipped law is the thesis's LQR (6.39) on the full state, saturated. Its slow arm mode (closed-loop
-poles about -1.12 +/- 1.06j) makes the rollouts long, so its scalar step misses the 10x Pendulum-v1
-target. The arm angle theta_0 appears neither in the dynamics (6.25)-(6.35) nor in the barrier (6.40)
-(|theta_1| <= 0.061 rad): it is a cyclic coordinate. The same gain without its theta_0 term therefore
-leaves theta_0 free, and its backup set can be a cylinder over theta_0. That set is the level set of
-:func:`shields.backup.lqr_level_set` on the reduced model (theta_1 and the two rates), checked on that
-model's nonlinear dynamics. Because theta_0 is cyclic, the check is exact for the full model.
+The arm angle theta_0 appears neither in the dynamics (6.25)-(6.35) nor in the barrier (6.40)
+(|theta_1| <= 0.061 rad): it is a cyclic coordinate. The shipped law leaves it free
+(``BackupLaw.free``), and its backup set is a cylinder over theta_0: the level set of
+:func:`shields.backup.lqr_level_set` on theta_1 and the two rates, exact for the full model. The
+full-state law's slow arm mode (closed-loop poles about -1.12 +/- 1.06j) makes its rollouts long.
 
 Printed for each law:
 
 - the backup set's source;
-- the closed loop's slowest pole (continuous time, 1/s);
+- the closed loop's slowest pole (continuous time, 1/s; the free state's pole at 0 left out);
 - the scalar step in us and as a multiple of Pendulum-v1 under a uniformly random agent (interleaved
   repeats, medians);
 - the certified fraction of states drawn uniformly from the safe set (those of
@@ -21,16 +19,14 @@ Printed for each law:
 - the native vector env's env-steps per second at N = ``--n`` behind the shield, as a multiple of
   ``CartPoleVectorEnv``'s (``benchmarks/vector_throughput.py``'s measure, medians of ``--rounds``).
 
-This is a measurement, not a shipped option: the issue that specifies the backup laws fixes the full-state
-LQR (docs/speed.md).
-
     python benchmarks/furuta_backup_laws.py [--steps 400] [--repeats 3] [--samples 20000] [--episodes 20]
-        [--barrier-fraction 0.5] [--n 1024] [--rounds 3]
+        [--n 1024] [--rounds 3]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import statistics
 import warnings
 from collections.abc import Callable
@@ -42,40 +38,18 @@ from shield_overhead import time_steps
 from vector_throughput import rate
 
 import safe_envs  # noqa: F401
-from safe_envs import ControlAffineModel
 from safe_envs.backup import BackupLaw
 from shields import BackupShield, VectorShield
-from shields.backup import lqr_level_set
 
 FUR = "safe_envs/FurutaPendulum-v0"
 
 
-def cyclic_law(shield: BackupShield, barrier_fraction: float = 0.5) -> tuple[BackupLaw, str]:
-    """The shield's backup law without the term of its first state (the arm angle), with the cylinder level
-    set of the reduced model as its backup set (``barrier_fraction`` of :func:`lqr_level_set`, on the
-    shield's bounds, period and substeps), and that set's source."""
-    model, law = shield.model, shield.backup
-    arm = model.states[0]
-    exprs = [*model.f_expr, *model.g_expr, *(b.h_expr for b in shield.barriers)]
-    if any(arm in e.free_symbols for e in exprs):
-        raise ValueError(f"{arm} appears in the dynamics or the barriers: it is not cyclic")
-    reduced = ControlAffineModel(model.states[1:], model.inputs, model.f_expr[1:, :], model.g_expr[1:, :])
-    gain = tuple(row[1:] for row in law.K.tolist())
-    weights = None if law.weights is None else law.weights[1:]
-    sub = BackupLaw(law.x_eq[1:], law.u_eq, gain, law.horizon, weights=weights)
-    level = lqr_level_set(
-        reduced,
-        sub,
-        shield.barriers,
-        shield.low,
-        shield.high,
-        shield.dt,
-        shield.substeps,
-        barrier_fraction=barrier_fraction,
+def full_state_law(shield: BackupShield) -> BackupLaw:
+    """The shield's backup law with the thesis's gain on every state (the arm angle not left free)."""
+    base = shield.env.unwrapped
+    return dataclasses.replace(
+        shield.backup, gain=(tuple(base.BACKUP_GAIN),), free=(), source="LQR (6.39) on the full state, saturated"
     )
-    full_gain = tuple((0.0, *row) for row in gain)
-    source = f"{level.source} of the reduced model (theta_1 and the rates; c = {level.c:.4g}): a cylinder over theta_0"
-    return BackupLaw(law.x_eq, law.u_eq, full_gain, law.horizon, level.terminal, source=source), source
 
 
 def slowest_pole(shield: BackupShield) -> float:
@@ -125,11 +99,13 @@ def main() -> None:
     parser.add_argument("--episode-steps", type=int, default=1000)
     parser.add_argument("--n", type=int, default=1024, help="vector envs")
     parser.add_argument("--rounds", type=int, default=3)
-    parser.add_argument("--barrier-fraction", type=float, default=0.5, help="of the reduced level set (lqr_level_set)")
     args = parser.parse_args()
     warnings.simplefilter("ignore")
-    law, source = cyclic_law(BackupShield(gym.make(FUR)), args.barrier_fraction)
-    options: dict[str, dict[str, BackupLaw]] = {"LQR (6.39), shipped": {}, "without theta_0 term": {"backup": law}}
+    full = full_state_law(BackupShield(gym.make(FUR)))
+    options: dict[str, dict[str, BackupLaw]] = {
+        "no theta_0 term, shipped": {},
+        "LQR (6.39), full state": {"backup": full},
+    }
     makes: dict[str, Callable[[], gym.Env]] = {"Pendulum-v1": lambda: gym.make("Pendulum-v1")}
     for name, kw in options.items():
         makes[name] = lambda kw=kw: BackupShield(gym.make(FUR, initial_state="random"), **kw)
@@ -142,7 +118,6 @@ def main() -> None:
     base = statistics.median(samples["Pendulum-v1"])
     x = safe_states(FUR, args.samples, np.random.default_rng(0))
     print(f"Furuta backup laws, {args.repeats} repeats of {args.steps} steps; Pendulum-v1 {base * 1e6:.1f} us")
-    print(f"the reduced law's backup set: {source}")
     head = ("slowest pole 1/s", "step us", "x Pendulum-v1", "certified", "violations", "infeasible", "steps")
     head += (f"N={args.n} x CartPole",)
     widths = (16, 8, 13, 9, 10, 10, 7, 18)

@@ -23,7 +23,7 @@ import numpy.typing as npt
 import scipy.linalg
 import sympy as sp
 
-from safe_envs.errors import ParameterError, checked_number
+from safe_envs.errors import ParameterError, checked_number, is_integer
 from safe_envs.types import Array
 
 __all__ = ["BackupLaw", "lqr_gain", "dlqr_gain"]
@@ -54,6 +54,10 @@ class BackupLaw:
     weights : tuple of n floats, optional
         Q of the Lyapunov equation :math:`A_{cl}^T P A_{cl} - P = -Q` whose level set is the backup set
         (:func:`shields.backup.lqr_level_set`), as its diagonal; None: the identity.
+    free : tuple of ints
+        States the law leaves free: cyclic states (the Furuta's arm angle), on which neither the model, nor
+        the law, nor the barriers depend. The level set is then one of the other states' Lyapunov function
+        (a cylinder along the free ones). Default none.
     """
 
     x_eq: tuple[float, ...]
@@ -66,6 +70,8 @@ class BackupLaw:
     #: the diagonal of Q in the Lyapunov equation of the backup set, one weight per state
     #: (1 / scale^2: Bryson's rule; None: the identity)
     weights: tuple[float, ...] | None = None
+    #: the indices of the cyclic states the law leaves free (no gain on them)
+    free: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         # (the law is a key of the shields' caches: sequences and arrays become tuples of floats)
@@ -89,6 +95,15 @@ class BackupLaw:
             if len(w) != n or min(w) <= 0:
                 raise ParameterError(f"the backup law's weights must be {n} positive numbers, got {self.weights!r}")
             object.__setattr__(self, "weights", w)
+        free = tuple(self.free) if isinstance(self.free, (tuple, list)) else (None,)
+        if not all(is_integer(i) and 0 <= i < n for i in free) or len(set(free)) != len(free) or len(free) >= n:
+            raise ParameterError(
+                f"the backup law's free states must be distinct indices in [0, {n}), not all, got {self.free!r}"
+            )
+        free = tuple(int(i) for i in free)
+        if free and np.any(self.K[:, list(free)] != 0.0):
+            raise ParameterError(f"the backup law leaves states {list(free)} free: its gain on them must be 0")
+        object.__setattr__(self, "free", tuple(sorted(free)))
 
     @property
     def K(self) -> Array:

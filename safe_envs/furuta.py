@@ -182,9 +182,12 @@ class FurutaPendulumEnv(AngleLimitedEnv):
     barrier_unit = "rad^2"
     REFERENCE_INDEX = 1
     BACKUP_GAIN = (-0.1812, -8.8716, -0.2146, -0.9226)  # (6.39)
-    BACKUP_SOURCE = "LQR (6.39), saturated"
+    BACKUP_SOURCE = "LQR (6.39) without its arm-angle term, saturated"
     BACKUP_SCALES = (3.0, 0.06, 3.0, 3.0)  # rad, rad, rad/s, rad/s
-    BACKUP_HORIZON = 2.0  # s: the LQR brings the arm back slowly
+    BACKUP_HORIZON = 2.0  # s
+    #: the arm angle theta0 is cyclic (in neither the dynamics nor the barrier): the backup law leaves it
+    #: free, and its backup set is a cylinder along it (slowest pole -2.86 1/s, against -1.12 with the term)
+    BACKUP_FREE = (0,)
 
     true_dynamics = staticmethod(furuta_dynamics)
 

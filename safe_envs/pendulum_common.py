@@ -31,14 +31,24 @@ class AngleLimitedEnv(SafeControlEnv):
     #: Bryson scales of the state (model units) for the backup set's Lyapunov weights 1 / scale^2: how far
     #: each state may stray inside the backup set (our choice, measured: larger sets, shorter rollouts)
     BACKUP_SCALES: ClassVar[tuple[float, ...]]
+    #: the cyclic states the backup law leaves free (BackupLaw.free): their terms of BACKUP_GAIN are dropped
+    BACKUP_FREE: ClassVar[tuple[int, ...]] = ()
 
     def backup_law(self) -> BackupLaw:
-        """The backup law of :class:`shields.BackupShield`: the thesis's LQR on the full state, saturated at the
-        bounds, ``u = clip(-K x)``; with the wheel speed (the arm angle) in the state it also brings it back."""
+        """The backup law of :class:`shields.BackupShield`: the thesis's LQR, saturated at the bounds,
+        ``u = clip(-K x)``, without its terms on the cyclic states of :data:`BACKUP_FREE` (which it leaves
+        free); on the reaction wheel it also brings the wheel speed back."""
         n, m = self.model.n, self.model.m
         weights = tuple(1.0 / s**2 for s in self.BACKUP_SCALES)
+        gain = tuple(0.0 if i in self.BACKUP_FREE else k for i, k in enumerate(self.BACKUP_GAIN))
         return BackupLaw(
-            (0.0,) * n, (0.0,) * m, (self.BACKUP_GAIN,), self.BACKUP_HORIZON, source=self.BACKUP_SOURCE, weights=weights
+            (0.0,) * n,
+            (0.0,) * m,
+            (gain,),
+            self.BACKUP_HORIZON,
+            source=self.BACKUP_SOURCE,
+            weights=weights,
+            free=self.BACKUP_FREE,
         )
 
     @property

@@ -196,7 +196,8 @@ def lqr_level_set(
 
     1. ZOH of the linearization at the law's equilibrium over ``dt`` (s), :math:`G, H` (6.16)-(6.17);
        :math:`A_{cl} = G - H K` must be Schur stable; :math:`P` solves
-       :math:`A_{cl}^T P A_{cl} - P = -Q`.
+       :math:`A_{cl}^T P A_{cl} - P = -Q`. With states the law leaves free (``law.free``, cyclic), all of
+       this on the other states, and :math:`P` has zero rows and columns at the free ones.
     2. :math:`c` the largest value (to 1 %) at which every barrier is at least ``barrier_fraction`` (0.5) of
        its equilibrium value
        on ``samples`` points of the boundary (``weights``: the law's Q, default the identity).
@@ -209,9 +210,10 @@ def lqr_level_set(
     x_eq, u_eq, K = np.asarray(law.x_eq, dtype=float), np.asarray(law.u_eq, dtype=float), law.K
     if law.gain is None:
         raise ParameterError("lqr_level_set needs a linear backup law (a gain); this one is constant")
+    keep = _kept_states(model, law, barriers)
     A, B = model.linearize(x_eq, u_eq)
-    G, H = zoh(A, B, dt)
-    Acl = G - H @ K
+    G, H = zoh(A[np.ix_(keep, keep)], B[keep], dt)
+    Acl = G - H @ K[:, keep]
     rho = float(np.max(np.abs(np.linalg.eigvals(Acl))))
     if not rho < 1.0:
         raise ParameterError(
@@ -219,12 +221,14 @@ def lqr_level_set(
             f">= 1 at dt = {dt} s): give a stabilizing gain"
         )
     Q = np.eye(model.n) if law.weights is None else np.diag(np.asarray(law.weights, dtype=float))
-    P = scipy.linalg.solve_discrete_lyapunov(Acl.T, Q)
+    P = np.zeros((model.n, model.n))
+    P[np.ix_(keep, keep)] = scipy.linalg.solve_discrete_lyapunov(Acl.T, Q[np.ix_(keep, keep)])
     P = 0.5 * (P + P.T)
     if np.any(np.asarray(u_eq) < low) or np.any(np.asarray(u_eq) > high):
         raise ParameterError(f"the backup law's u_eq {u_eq.tolist()} lies outside the action bounds")
     rng = np.random.default_rng(seed)
     z = rng.standard_normal((samples, model.n))
+    z[:, list(law.free)] = 0.0  # (nothing depends on the free states)
     z /= np.sqrt(np.einsum("bi,ij,bj->b", z, P, z))[:, None]  # on {z' P z = 1}
     h_fn = barrier_values_batch(tuple(barriers), tuple(model.states))
     h_eq = h_fn(x_eq[None])[0]
@@ -240,6 +244,18 @@ def lqr_level_set(
             return BackupSet((1 - V / sp.Float(c),), P, c, "level set of the backup law's Lyapunov function")
         c *= 0.8
     raise ParameterError("no level set of the backup law is invariant on the nonlinear model: the backup set is empty")
+
+
+def _kept_states(model: ControlAffineModel, law: BackupLaw, barriers: Sequence[Barrier]) -> list[int]:
+    """The indices of the states the backup set bounds: all but the law's free ones, which must be cyclic
+    (no term of the model nor of a barrier depends on them); otherwise a :class:`ParameterError`."""
+    free = set(law.free)
+    exprs = [*model.x_dot_expr, *(b.h_expr for b in barriers)]
+    used = set().union(*(sp.sympify(e).free_symbols for e in exprs))
+    named = [str(model.states[i]) for i in sorted(free) if model.states[i] in used]
+    if named:
+        raise ParameterError(f"the backup law leaves {named} free, but the model or a barrier depends on them")
+    return [i for i in range(model.n) if i not in free]
 
 
 #: the levels (fractions of c) on whose samples V must decrease

@@ -42,6 +42,11 @@ shield counts a cell only when the periods already rolled out plus
 exactly when the full rollout does (the actions are the same; only the
 reported ``certified_margin`` is the proof's lower bound there).
 
+States a backup law leaves free (cyclic: the Furuta's arm angle, on which
+neither the model, the law nor the barriers depend) are left out: the grid
+and the proof are over the other states, and hold for any value of the free
+ones (``R`` is then k x n, zero at the free states).
+
 Not covered: backup sets given in closed form (the cars), barriers whose
 Hessian is not constant, substeps > 1.
 """
@@ -446,10 +451,16 @@ def prove_cells(
         raise ParameterError(f"the proof of cells takes one RK4 step per period (substeps 1), got {substeps}")
     if law.gain is None:
         raise ParameterError("the proof of cells needs a linear backup law (a gain)")
-    states, inputs = tuple(states), tuple(inputs)
+    # (the states the law leaves free are cyclic: the proof is on the others, and holds for any value of them)
+    keep = [i for i in range(len(states)) if i not in law.free]
+    free = {states[i] for i in law.free}
+    if any(free & sp.sympify(e).free_symbols for e in (*(xdot[i] for i in keep), *barriers)):
+        raise ParameterError("the proof of cells: the dynamics or a barrier depends on a state the law leaves free")
+    states, inputs, xdot = tuple(states[i] for i in keep), tuple(inputs), tuple(xdot[i] for i in keep)
+    P = np.asarray(P, dtype=float)[np.ix_(keep, keep)]
     n, m = len(states), len(inputs)
     if len(grid.low) != n:
-        raise ParameterError(f"the grid has {len(grid.low)} coordinates; the model has {n} states")
+        raise ParameterError(f"the grid has {len(grid.low)} coordinates; the backup set bounds {n} states")
     h_curv = []
     for b in barriers:
         H = sp.hessian(sp.sympify(b), states)
@@ -460,16 +471,17 @@ def prove_cells(
     R = level_set_factor(P)
     Rinv = np.linalg.inv(R)
     curv = np.array([float(np.max(np.abs(np.linalg.eigvalsh(Rinv.T @ H @ Rinv)))) for H in h_curv])
-    K = np.ascontiguousarray(law.K)
+    K = np.ascontiguousarray(law.K[:, keep])
     kappa_rows = np.array([float(np.linalg.norm(K[i] @ Rinv)) for i in range(m)])
     kappa = float(np.linalg.norm(K @ Rinv, 2))
     if region is None:  # (the box of the grid's states, a quarter wider on each side)
         reach = np.abs(Rinv) @ np.maximum(np.abs(grid.low), np.abs(grid.high)) * 1.25
-        region_lo, region_hi = np.asarray(law.x_eq, dtype=float) - reach, np.asarray(law.x_eq, dtype=float) + reach
+        x_eq_k = np.asarray(law.x_eq, dtype=float)[keep]
+        region_lo, region_hi = x_eq_k - reach, x_eq_k + reach
     else:
         region_lo, region_hi = np.asarray(region[0], dtype=float), np.asarray(region[1], dtype=float)
     w = region_hi - region_lo
-    x_eq, u_eq = np.asarray(law.x_eq, dtype=float), np.asarray(law.u_eq, dtype=float)
+    x_eq, u_eq = np.asarray(law.x_eq, dtype=float)[keep], np.asarray(law.u_eq, dtype=float)
     cells = np.arange(grid.size) if only is None else np.asarray(only, dtype=np.int64)
     xi_centres = grid.centres()
     centres = np.ascontiguousarray(x_eq + xi_centres[cells] @ Rinv.T)
@@ -506,14 +518,20 @@ def prove_cells(
                 f"the backup set is not proved recurrent at parameter row {v}: {missing} of the {int(meets.sum())} "
                 "cells that meet it are not proved (a finer grid, or a smaller backup set)"
             )
-    return ProvedCells(grid, steps, bound, R, x_eq, keys)
+    return ProvedCells(grid, steps, bound, level_set_factor(problem.P), np.asarray(law.x_eq, dtype=float), keys)
 
 
 def level_set_factor(P: Array) -> Array:
-    """:math:`R` upper triangular with :math:`P = R^T R` (``P`` symmetrized first): the grid's coordinates are
-    :math:`R (x - x_{eq})`, where the P-norm of the proof is the Euclidean one."""
+    """:math:`R` with :math:`P = R^T R` (``P`` symmetrized first), of shape (k, n): upper triangular on the k
+    states with a positive diagonal entry of ``P`` (all but those a backup law leaves free), zero on the
+    others. The grid's coordinates are :math:`R (x - x_{eq})`, where the P-norm of the proof is the
+    Euclidean one."""
     P = np.asarray(P, dtype=np.float64)
-    return np.asarray(np.linalg.cholesky(0.5 * (P + P.T)).T, dtype=np.float64)
+    P = 0.5 * (P + P.T)
+    keep = np.flatnonzero(np.diagonal(P) > 0)
+    R = np.zeros((keep.size, P.shape[0]))
+    R[:, keep] = np.linalg.cholesky(P[np.ix_(keep, keep)]).T
+    return R
 
 
 def proof_key(*parts: Any) -> str:

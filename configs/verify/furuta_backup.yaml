@@ -1,5 +1,5 @@
-# The Furuta pendulum behind the backup-set shield: the saturated LQR (6.39) on the full state (it also
-# brings the arm back) as backup law; agents that push included. Nominal dynamics.
+# The Furuta pendulum behind the backup-set shield: the saturated LQR (6.39) without its arm-angle term
+# (the arm angle is cyclic and left free) as backup law; agents that push included. Nominal dynamics.
 env:
   id: safe_envs/FurutaPendulum-v0
   kwargs: {initial_state: random}

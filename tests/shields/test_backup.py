@@ -296,6 +296,13 @@ def test_bad_set_ups_raise_named_errors() -> None:
     tiny = Barrier(1e-40 - env.unwrapped.model.states[0] ** 2 * 0 - 1.0, env.unwrapped.model.states)
     with pytest.raises(ParameterError, match="not inside the safe set"):
         BackupShield(env, barriers=[tiny])
+    for bad in ((3,), (0, 0), (0, 1, 2), ("a",), 0, (True,)):
+        with pytest.raises(ParameterError, match="free states"):
+            dataclasses.replace(law, free=bad)
+    with pytest.raises(ParameterError, match="gain on them must be 0"):
+        dataclasses.replace(law, free=(2,))
+    with pytest.raises(ParameterError, match=r"leaves \['alpha'\] free"):
+        BackupShield(env, backup=dataclasses.replace(law, gain=((0.0, -0.599, -0.0569),), free=(0,)))
     with pytest.raises(ParameterError, match="arm_mas"):
         BackupShield(gym.make(FURUTA), robust={"arm_mas": [1.0, 1.5]})
     with pytest.raises(ParameterError, match="blend_iterations"):

@@ -185,3 +185,27 @@ def test_the_decisions_are_the_same_bit_for_bit_on_any_thread_count(proved: bool
     assert r1.keys() == r2.keys()
     for key in r1:
         np.testing.assert_array_equal(np.asarray(r1[key]), np.asarray(r2[key]))
+
+
+@pytest.mark.slow
+def test_the_furuta_backup_set_is_proved_recurrent_with_the_arm_angle_free() -> None:
+    """The Furuta pendulum's backup law leaves the cyclic arm angle free (``BackupLaw.free``): its cells are
+    proved on theta_1 and the two rates, a cylinder along theta_0. Every cell of a grid around the backup set
+    is proved (so the set is recurrent on the nonlinear model), and states drawn in the cells, with any arm
+    angle, pass the full rollout."""
+    shield = BackupShield(gym.make("safe_envs/FurutaPendulum-v0"))
+    assert shield.backup.free == (0,) and shield.cells is None
+    cells = shield.prove(CellGrid((-6.0, -6.0, -1.5), (6.0, 6.0, 1.5), (24, 24, 8)))
+    assert cells.R.shape == (3, 4) and np.all(cells.R[:, 0] == 0.0)
+    assert cells.fraction == 1.0
+    rng = np.random.default_rng(3)
+    g = cells.grid
+    xi = rng.uniform(g.low, g.high, (400, 3))
+    x = np.zeros((400, 4))
+    x[:, 1:] = np.linalg.solve(cells.R[:, 1:], xi.T).T
+    x[:, 0] = rng.uniform(-np.pi, np.pi, 400)
+    ok, worst = shield.check(x, shield.backup_action(x), strict=True)
+    assert ok.all() and np.all(worst >= shield.tolerance)
+    with_cells = BackupShield(gym.make("safe_envs/FurutaPendulum-v0"), proved_cells=cells)
+    u = rng.uniform(-1, 1, (400, 1))
+    np.testing.assert_array_equal(with_cells.check(x, u)[0], shield.check(x, u)[0])
