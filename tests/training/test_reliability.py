@@ -115,16 +115,24 @@ def test_an_existing_run_is_refused_and_overwrite_replaces_it_only_when_done(tmp
     assert not list(tmp_path.glob(".run.*"))
 
 
+def _episode_logged(tmp_path: Path) -> bool:
+    """Whether a monitor file of the run has a finished episode (its two header lines and a row). The file
+    itself exists from the env's creation, before the model is built and learning starts."""
+    for f in tmp_path.glob(".run.partial-*/monitor/*.csv"):
+        if len(f.read_text().splitlines()) >= 3:
+            return True
+    return False
+
+
 def test_ctrl_c_saves_a_loadable_model_marked_interrupted_and_resume_reaches_the_budget(tmp_path: Path) -> None:
     path = _config(tmp_path, TINY, "long", n_timesteps=10_000_000)
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "training.cli", "train", str(path), "--out", str(out), "--no-progress"]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     t0 = time.monotonic()
-    while not list(tmp_path.glob(".run.partial-*/monitor/*.csv")):  # learning has started
+    while not _episode_logged(tmp_path):  # learning has started: an episode ended in the training loop
         assert proc.poll() is None and time.monotonic() - t0 < 300, proc.stderr.read() if proc.stderr else ""
         time.sleep(0.2)
-    time.sleep(2.0)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=300)
     assert proc.returncode == 130, err
