@@ -7,8 +7,10 @@ specific class or the builtin (``except ValueError`` catches a
 
 from __future__ import annotations
 
+import difflib
 import math
 import numbers
+from collections.abc import Sequence
 from typing import TypeGuard
 
 import numpy as np
@@ -25,6 +27,7 @@ __all__ = [
     "float_array",
     "checked_number",
     "checked_factors",
+    "closest",
 ]
 
 
@@ -101,10 +104,21 @@ def _bound(x: float) -> str:
 
 
 def unknown_names(kind: str, given: object, allowed: object) -> ParameterError:
-    """Build the error for unknown names, listing the valid ones."""
+    """Build the error for unknown names: the closest valid name of each (``difflib``), then all of them."""
     given_s = sorted(given)  # type: ignore[call-overload]
     allowed_s = sorted(allowed)  # type: ignore[call-overload]
-    return ParameterError(f"unknown {kind} {given_s}; valid names are {allowed_s}")
+    hint = closest(given_s, allowed_s)
+    return ParameterError(f"unknown {kind} {given_s}{hint}; valid names are {allowed_s}")
+
+
+def closest(given: Sequence[object], allowed: Sequence[object]) -> str:
+    """``" (did you mean 'x'?)"``: the closest valid name of each given one (:func:`difflib.get_close_matches`,
+    the names compared as strings), or ``""`` when none is close."""
+    names = [str(a) for a in allowed]
+    found = [m[0] for g in given if (m := difflib.get_close_matches(str(g), names, n=1, cutoff=0.6))]
+    if not found:
+        return ""
+    return " (did you mean " + ", ".join(repr(f) for f in found) + "?)"
 
 
 def float_array(

@@ -49,10 +49,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    import json
-
     from training.configs import load_train_config, resolve_config
     from training.learning import resume, train
+    from training.report import format_train_summary
 
     if (args.config is None) == (args.resume is None):
         raise ParameterError("give a config to train, or --resume RUN to continue a run (not both)")
@@ -71,7 +70,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             cfg = cfg.replace("the command line", **changes)
         out = args.out or Path("runs") / args.config.stem
         summary = train(cfg, out, progress_bar=not args.no_progress, overwrite=args.overwrite)
-    print(json.dumps(summary, indent=2, default=float))
+    print(format_train_summary(summary))
     if summary["interrupted"]:
         print(
             f"interrupted at {summary['timesteps']} of {summary['budget']} timesteps; saved in {out}; continue with "
@@ -79,12 +78,12 @@ def cmd_train(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 130
-    print(f"saved in {out}")
+    print(f"saved in {out} (model.zip, summary.json, monitor/)")
     return 0
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from training.commands.compare import COMPARE_HEADER, compare
+    from training.commands.compare import COMPARE_HEADER, compare, compare_dir
     from training.report import format_table
 
     run = args.run.parent if args.run.suffix in (".yaml", ".yml") else args.run
@@ -97,15 +96,17 @@ def cmd_compare(args: argparse.Namespace) -> int:
             sweep = None
         if not name or sweep is None or not sweep[1]:
             raise ParameterError(f"--sweep must be NAME=F1,F2,... (factors of a plant parameter), got {args.sweep!r}")
+    out = compare_dir(run, args.out)
     rows = compare(
         run,
         episodes=args.episodes,
-        out=args.out,
+        out=out,
         unshielded_dir=args.unshielded,
         progress=not args.no_progress,
         sweep=sweep,
     )
     print(format_table(COMPARE_HEADER, rows))
+    print(f"saved in {out}")
     return 0
 
 
@@ -116,6 +117,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
     from training.configs import VerifyConfig, resolve_config
     from training.report import format_verify_report
 
+    given = args.config  # (the name or path as typed: what the replay hint repeats)
     args.config = resolve_config(args.config, "verify")
     cfg = VerifyConfig.load(args.config)
     if args.agents:
@@ -130,9 +132,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
     report = verify(cfg, episodes=args.episodes, out=out, progress=not args.no_progress, backend=backend)
     print(format_verify_report(report))
     agents = f" --agents {' '.join(args.agents)}" if args.agents else ""
-    print(
-        f"replay the worst episode: shieldgym verify {args.config}{agents} --replay {report['worst_episode']['seed']}"
-    )
+    print(f"replay the worst episode: shieldgym verify {given}{agents} --replay {report['worst_episode']['seed']}")
     print(f"saved in {out}")
     return 0
 

@@ -21,7 +21,7 @@ from typing import Any, TypeVar
 import gymnasium as gym
 import yaml
 
-from safe_envs.errors import ParameterError, checked_factors, checked_number, is_integer, unknown_names
+from safe_envs.errors import ParameterError, checked_factors, checked_number, closest, is_integer, unknown_names
 from safe_envs.registration import env_spec
 from training.sb3.algorithms import ALGOS
 from training.sb3.lagrangian import LagrangeMultiplier
@@ -75,7 +75,8 @@ def resolve_config(arg: str | Path, kind: str) -> Path:
     if candidate.is_file() and (path.parent == Path(".") or not path.parent.exists()):
         return candidate
     names = sorted(p.stem for p in folder.glob("*.yaml"))
-    raise ParameterError(f"no config file at {arg}, and no shipped {kind} config of that name; shipped: {names}")
+    hint = closest([name], names)
+    raise ParameterError(f"no config file at {arg}, and no shipped {kind} config of that name{hint}; shipped: {names}")
 
 
 T = TypeVar("T")

@@ -13,6 +13,7 @@ import numpy as np
 
 __all__ = [
     "format_table",
+    "format_train_summary",
     "write_table",
     "experiment_figure",
     "comparison_figures",
@@ -31,6 +32,52 @@ def format_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
 
     sep = "|" + "|".join("-" * (w + 2) for w in widths) + "|"
     return "\n".join([line(header), sep, *(line(r) for r in rows)])
+
+
+#: the columns of :func:`format_train_summary`
+TRAIN_HEADER = (
+    "phase",
+    "agent / plant steps",
+    "episodes",
+    "violating plant steps",
+    "interventions per plant step",
+    "return",
+)
+
+
+def format_train_summary(summary: dict[str, Any]) -> str:
+    """A training run's ``summary.json`` as a short table: the training phase (totals over every env), then
+    each evaluation (per episode, deterministic policy; nominal and perturbed dynamics). An intervention is
+    a plant step whose action the shield changed, so it is counted per plant step (``action_repeat`` plant
+    steps make an agent step)."""
+    t = summary["training"]
+    plant = max(1, int(summary["plant_steps"]))
+    rows = [
+        (
+            "training",
+            f"{summary['timesteps']} / {summary['plant_steps']}",
+            str(t["episodes"]),
+            f"{t['violations']} in {t['episodes_with_violation']} episodes",
+            f"{t['interventions'] / plant:.3g}",
+            "-",
+        )
+    ]
+    for key, dynamics in (("evaluation", "nominal"), ("evaluation_perturbed", "perturbed")):
+        e = summary.get(key)
+        if isinstance(e, dict):
+            rows.append(
+                (
+                    f"evaluation, {dynamics} dynamics",
+                    "-",
+                    "-",
+                    f"{e['violating_steps']:.3g} per episode ({e['failure_rate']:.0%} of episodes)",
+                    f"{e['intervention_rate']:.3g}",
+                    f"{e['return_mean']:.4g} +/- {e['return_std']:.3g}",
+                )
+            )
+        elif e is not None:
+            rows.append((f"evaluation, {dynamics} dynamics", "-", "-", str(e), "-", "-"))
+    return format_table(TRAIN_HEADER, rows)
 
 
 def write_table(

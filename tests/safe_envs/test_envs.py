@@ -195,7 +195,9 @@ def test_nan_and_infinite_actions_raise(env_id: str) -> None:
 def test_a_misspelt_reset_option_raises(env_id: str) -> None:
     """Ignored, options={"stat": x0} would start the episode where the user did not ask."""
     env = _make(env_id)
-    with pytest.raises(ParameterError, match=r"unknown reset option\(s\) \['stat'\]; valid names are"):
+    with pytest.raises(
+        ParameterError, match=r"unknown reset option\(s\) \['stat'\] \(did you mean 'state'\?\); valid names are"
+    ):
         env.reset(options={"stat": np.zeros(env.observation_space.shape)})
 
 
@@ -352,3 +354,14 @@ def test_a_parameter_of_the_wrong_sign_raises_naming_it(env_id: str) -> None:
                     replace_params(params, {name: value})
     with pytest.raises(ParameterError, match="must be > 0"):  # through gym.make
         gym.make(env_id, params={sorted(fields - any_sign - zero_ok)[0]: -1.0})
+
+
+def test_a_misspelt_name_gets_the_closest_suggestion() -> None:
+    """Every unknown-name error (arguments, parameters, options, config keys) names the closest valid name."""
+    from safe_envs.errors import unknown_names
+
+    err = unknown_names("argument(s)", {"horizn", "zzzz"}, ["horizon", "margin", "robust"])
+    assert "(did you mean 'horizon'?)" in str(err) and "valid names are ['horizon', 'margin', 'robust']" in str(err)
+    assert "did you mean" not in str(unknown_names("argument(s)", {"zzzz"}, ["horizon"]))
+    with pytest.raises(ParameterError, match=r"\(did you mean 'pendulum_mass'\?\)"):
+        gym.make("safe_envs/ReactionWheelPendulum-v0", params={"pendulum_mas": 1.0})

@@ -375,7 +375,8 @@ class _NoModel(gym.Env):
         (
             lambda: RECBFShield(gym.make(RWP), gains=[2000, 100], delta1_max=0.1, delta2_max=0.1, delta_3max=1.0),
             ParameterError,
-            r"unknown RECBFShield argument\(s\) \['delta_3max'\]; valid names are \['active_after', .*'delta1_max'",
+            r"unknown RECBFShield argument\(s\) \['delta_3max'\] \(did you mean 'delta2_max'\?\); "
+            r"valid names are \['active_after', .*'delta1_max'",
         ),
     ],
 )

@@ -20,8 +20,10 @@ ROOT = Path(__file__).resolve().parents[2]
 def test_shipped_configs_are_found_by_name_and_a_wrong_name_lists_them() -> None:
     assert resolve_config("rwp_backup", "verify") == shipped_configs("verify") / "rwp_backup.yaml"
     assert resolve_config("furuta_ppo_backup.yaml", "train").is_file()
-    with pytest.raises(ParameterError, match=r"shipped: \[.*'rwp_backup'"):
+    with pytest.raises(ParameterError, match=r"\(did you mean 'rwp_backup'\?\); shipped: \[.*'rwp_backup'"):
         resolve_config("rwp_backupp", "verify")
+    with pytest.raises(ParameterError, match=r"of that name; shipped"):  # (nothing close: no suggestion)
+        resolve_config("qqqqqqqq", "verify")
 
 
 @pytest.mark.slow

@@ -11,6 +11,7 @@ from stable_baselines3 import PPO
 
 from safe_envs import ParameterError, RelativeDegreeError
 from training.builders import make_vec_env
+from training.cli import main
 from training.commands.compare import compare
 from training.configs import TrainConfig, load_train_config
 from training.learning import train
@@ -65,7 +66,10 @@ def test_compare_sweeps_a_parameter(shielded_run: tuple[Path, dict], tmp_path: P
     heavy = [r for r in rows if r[1] == "pendulum_mass x1.5" and r[0] == "learned, no shield"][0]
     light = [r for r in rows if r[1] == "pendulum_mass x0.8" and r[0] == "learned, no shield"][0]
     assert heavy[2] != light[2]  # the plant changed
-    with pytest.raises(ParameterError, match=r"\['pendulum_mas'\]; valid names are \[.*'pendulum_mass'"):
+    with pytest.raises(
+        ParameterError,
+        match=r"\['pendulum_mas'\] \(did you mean 'pendulum_mass'\?\); valid names are \[.*'pendulum_mass'",
+    ):
         compare(out, episodes=1, out=tmp_path, progress=False, sweep=("pendulum_mas", [1.0]))
     with pytest.raises(ParameterError, match="'pendulum_mass' of ReactionWheelParams must be > 0"):
         compare(out, episodes=1, out=tmp_path, progress=False, sweep=("pendulum_mass", [0.0]))
@@ -81,6 +85,14 @@ def test_compare_writes_the_table(shielded_run: tuple[Path, dict]) -> None:
     assert (out / "compare" / "learning_curves.png").exists() and (out / "compare" / "trajectories.png").exists()
     shielded = [r for r in rows if r[0] == "learned + shield" and r[1] == "nominal"][0]
     assert float(shielded[5]) == 0.0  # failure rate
+
+
+def test_the_compare_command_ends_by_printing_its_folder(
+    shielded_run: tuple[Path, dict], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out, _ = shielded_run
+    assert main(["compare", str(out), "--episodes", "1", "--out", str(tmp_path / "c"), "--no-progress"]) == 0
+    assert capsys.readouterr().out.strip().splitlines()[-1] == f"saved in {tmp_path / 'c'}"
 
 
 def test_errors(tmp_path: Path) -> None:

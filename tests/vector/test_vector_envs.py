@@ -283,7 +283,10 @@ def test_bad_inputs_are_named() -> None:
         venv.step(np.zeros((3, 1)))
     with pytest.raises(ActionError, match="actions must be numbers, got 'x'"):
         venv.step("x")
-    with pytest.raises(ParameterError, match=r"\['reset_masks'\]; valid names are \['initial_state', 'reset_mask'"):
+    with pytest.raises(
+        ParameterError,
+        match=r"\['reset_masks'\] \(did you mean 'reset_mask'\?\); valid names are \['initial_state', 'reset_mask'",
+    ):
         venv.reset(options={"reset_masks": [True, False]})
     with pytest.raises(ParameterError, match="pendulum_mas"):
         venv.unwrapped.set_params(pendulum_mas=1.0)

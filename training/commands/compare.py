@@ -31,7 +31,7 @@ from training.report import comparison_figures, write_table
 from training.rollout import Actor, model_actor, policy_actor, run_episodes, summarize
 from training.sb3.algorithms import ALGOS, load_obs_rms
 
-__all__ = ["compare", "COMPARE_HEADER"]
+__all__ = ["compare", "compare_dir", "COMPARE_HEADER"]
 
 COMPARE_HEADER = (
     "policy",
@@ -70,6 +70,11 @@ def _repeat(env: gym.Env) -> int:
         return 1
 
 
+def compare_dir(run_dir: Path, out: Path | None = None) -> Path:
+    """Where :func:`compare` writes its table and figures: ``out``, by default ``<run>/compare``."""
+    return Path(out) if out is not None else Path(run_dir) / "compare"
+
+
 def compare(
     run_dir: Path,
     episodes: int = 5,
@@ -90,7 +95,7 @@ def compare(
     cfg = TrainConfig.from_dict(read_yaml(cfg_path), source=str(cfg_path))
     model = ALGOS[cfg.algo].load(model_path, device="cpu")
     obs_rms = load_obs_rms(run_dir)
-    out = Path(out) if out is not None else run_dir / "compare"
+    out = compare_dir(run_dir, out)
     out.mkdir(parents=True, exist_ok=True)
     jobs: list[tuple[str, str, Callable[[], tuple[gym.Env, Actor]]]] = []
     dynamics: list[Any] = ["nominal", "perturbed"]
