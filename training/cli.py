@@ -83,7 +83,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from training.commands.compare import COMPARE_HEADER, compare, compare_dir
+    from training.commands.compare import COMPARE_HEADER, compare, compare_dir, model_notice
     from training.report import format_table
 
     run = args.run.parent if args.run.suffix in (".yaml", ".yml") else args.run
@@ -106,6 +106,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
         sweep=sweep,
     )
     print(format_table(COMPARE_HEADER, rows))
+    notice = model_notice(rows)
+    if notice:
+        print(notice)
     print(f"saved in {out}")
     return 0
 

@@ -4,7 +4,9 @@ algo: ppo
 env:
   id: safe_envs/CruiseDelay-v0
   kwargs: {initial_state: random}
-shield: {type: backup}
+# The shield is robust over a box that holds the nominal and the perturbed parameters (the evaluation runs
+# under both).
+shield: {type: backup, robust: {gain: [0.85, 1.0], pole: [1.0, 1.15]}}
 action_repeat: 1
 max_episode_seconds: 120.0
 vec_env: native

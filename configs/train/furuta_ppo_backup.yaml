@@ -5,7 +5,9 @@ algo: ppo
 env:
   id: safe_envs/FurutaPendulum-v0
   kwargs: {initial_state: random}
-shield: {type: backup}
+# The shield is robust over a box that holds the nominal and the perturbed parameters (the evaluation runs
+# under both).
+shield: {type: backup, robust: {arm_mass: [1.0, 1.6514]}}
 action_repeat: 10
 max_episode_seconds: 4.0
 n_envs: 4

@@ -4,7 +4,9 @@ algo: ppo
 env:
   id: safe_envs/Maglev-v0
   kwargs: {initial_state: random}
-shield: {type: backup}
+# The shield is robust over a box that holds the nominal and the perturbed parameters (the evaluation runs
+# under both).
+shield: {type: backup, robust: {mass: [1.0, 1.5]}, horizon: 0.2, per_input: false}
 action_repeat: 10
 max_episode_seconds: 1.0
 vec_env: native

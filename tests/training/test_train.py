@@ -85,6 +85,14 @@ def test_compare_writes_the_table(shielded_run: tuple[Path, dict]) -> None:
     assert (out / "compare" / "learning_curves.png").exists() and (out / "compare" / "trajectories.png").exists()
     shielded = [r for r in rows if r[0] == "learned + shield" and r[1] == "nominal"][0]
     assert float(shielded[5]) == 0.0  # failure rate
+    # (the thesis's ECBF knows the nominal model only: under the real dynamics its model is not the plant's)
+    holds = {(r[0], r[1]): r[-1] for r in rows}
+    assert holds[("learned + shield", "nominal")] == holds[("nominal law + shield", "nominal")] == "yes"
+    assert holds[("learned + shield", "real")] == holds[("nominal law + shield", "real")] == "no: use robust"
+    assert holds[("learned, no shield", "real")] == holds[("nominal law", "nominal")] == "-"
+    assert (
+        "under the real dynamics the shield's model is not the plant's" in (out / "compare" / "compare.md").read_text()
+    )
 
 
 def test_the_compare_command_ends_by_printing_its_folder(
@@ -92,7 +100,11 @@ def test_the_compare_command_ends_by_printing_its_folder(
 ) -> None:
     out, _ = shielded_run
     assert main(["compare", str(out), "--episodes", "1", "--out", str(tmp_path / "c"), "--no-progress"]) == 0
-    assert capsys.readouterr().out.strip().splitlines()[-1] == f"saved in {tmp_path / 'c'}"
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[-1] == f"saved in {tmp_path / 'c'}"
+    assert lines[-2].startswith("note: under the real dynamics the shield's model is not the plant's") and (
+        "robust: {parameter: [low, high]}" in lines[-2]
+    )
 
 
 def test_errors(tmp_path: Path) -> None:

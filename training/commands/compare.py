@@ -8,13 +8,16 @@ factor, the shield and the nominal law keeping the nominal model). The table (Ma
 CSV) gives the mean and standard deviation of the return, the tracking RMSE,
 the failure rate (share of episodes with any violation), the mean violating
 plant steps per episode, the worst barrier value, the intervention rate
-(interventions per plant step) and the mean correction norm. Figures: learning
+(interventions per plant step), the mean correction norm, and whether the
+shield's model holds the plant (its nominal parameters or its ``robust`` box;
+when not, a note under the table names the robust option). Figures: learning
 curves (return and cumulative violations against timesteps, for this run and,
 if given, an unshielded one) and a trajectory overlay of the policies.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from collections.abc import Callable
 from pathlib import Path
@@ -31,7 +34,7 @@ from training.report import comparison_figures, write_table
 from training.rollout import Actor, model_actor, policy_actor, run_episodes, summarize
 from training.sb3.algorithms import ALGOS, load_obs_rms
 
-__all__ = ["compare", "compare_dir", "COMPARE_HEADER"]
+__all__ = ["compare", "compare_dir", "model_holds", "model_notice", "COMPARE_HEADER"]
 
 COMPARE_HEADER = (
     "policy",
@@ -44,7 +47,12 @@ COMPARE_HEADER = (
     "worst h",
     "intervention rate",
     "mean correction",
+    "shield's model holds the plant",
 )
+
+#: the last column's values: the shield's model (its nominal parameters, or its robust box) holds the plant's
+#: parameters, or not (the shield's guarantee is then not for this plant), or no shield
+HOLDS, DIFFERS, UNSHIELDED = "yes", "no: use robust", "-"
 
 
 def _label(dynamics: Any) -> str:
@@ -60,6 +68,35 @@ def _baseline(cfg: TrainConfig, dynamics: Any, shielded: bool) -> tuple[gym.Env,
 
 def _learned(cfg: TrainConfig, model: Any, obs_rms: Any, shielded: bool, dynamics: Any) -> tuple[gym.Env, Actor]:
     return learned_env(cfg, shielded, dynamics), model_actor(model, obs_rms)
+
+
+def model_holds(env: gym.Env, robust: dict[str, Any] | None) -> bool:
+    """Whether the shield's model holds the plant under ``env``: every parameter of the plant is the nominal
+    one, or its factor of the nominal lies in the shield's ``robust`` box (``{name: [low, high]}``)."""
+    plant = plant_of(env)
+    box = robust or {}
+    for f in dataclasses.fields(plant.params):
+        true, nominal = getattr(plant.params, f.name), getattr(plant.nominal_params, f.name)
+        if true == nominal:
+            continue
+        if not isinstance(true, (int, float)) or f.name not in box or nominal == 0:
+            return False
+        lo, hi = (float(v) for v in box[f.name])
+        if not lo - 1e-12 <= true / nominal <= hi + 1e-12:
+            return False
+    return True
+
+
+def model_notice(rows: list[list[str]]) -> str | None:
+    """The one line under the table when a shield's model does not hold the plant in some rows."""
+    bad = sorted({r[1] for r in rows if r[-1] == DIFFERS})
+    if not bad:
+        return None
+    return (
+        f"note: under the {', '.join(bad)} dynamics the shield's model is not the plant's, so its guarantee is "
+        "not for that plant; give the shield `robust: {parameter: [low, high]}` (factors of the nominal) over a "
+        "box that holds them"
+    )
 
 
 def _repeat(env: gym.Env) -> int:
@@ -129,8 +166,12 @@ def compare(
                 f"{r['worst_h']:.3g}",
                 f"{r['intervention_rate']:.3f}",
                 f"{r['mean_correction']:.3g}",
+                (HOLDS if model_holds(env, (cfg.shield or {}).get("robust")) else DIFFERS)
+                if name.endswith("+ shield")
+                else UNSHIELDED,
             ]
         )
-    write_table(COMPARE_HEADER, rows, out, "compare")
+    notice = model_notice(rows)
+    write_table(COMPARE_HEADER, rows, out, "compare", notes=[notice] if notice else ())
     comparison_figures(run_dir, unshielded_dir, traces, out)
     return rows
