@@ -105,6 +105,16 @@ class BackupLaw:
             raise ParameterError(f"the backup law leaves states {list(free)} free: its gain on them must be 0")
         object.__setattr__(self, "free", tuple(sorted(free)))
 
+    def kept_states(self, states: Sequence[sp.Symbol], exprs: Sequence[sp.Expr]) -> list[int]:
+        """The indices of the states the backup set bounds: all but the free ones, which must be cyclic (no
+        expression of ``exprs``, the model's and the barriers', depends on them); otherwise a
+        :class:`ParameterError` naming them."""
+        used = set().union(*(sp.sympify(e).free_symbols for e in exprs))
+        named = [str(states[i]) for i in self.free if states[i] in used]
+        if named:
+            raise ParameterError(f"the backup law leaves {named} free, but the model or a barrier depends on them")
+        return [i for i in range(len(states)) if i not in self.free]
+
     @property
     def K(self) -> Array:
         """The gain as an (m, n) array (zeros for a constant law)."""

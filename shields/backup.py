@@ -210,7 +210,7 @@ def lqr_level_set(
     x_eq, u_eq, K = np.asarray(law.x_eq, dtype=float), np.asarray(law.u_eq, dtype=float), law.K
     if law.gain is None:
         raise ParameterError("lqr_level_set needs a linear backup law (a gain); this one is constant")
-    keep = _kept_states(model, law, barriers)
+    keep = law.kept_states(model.states, [*model.x_dot_expr, *(b.h_expr for b in barriers)])
     A, B = model.linearize(x_eq, u_eq)
     G, H = zoh(A[np.ix_(keep, keep)], B[keep], dt)
     Acl = G - H @ K[:, keep]
@@ -244,18 +244,6 @@ def lqr_level_set(
             return BackupSet((1 - V / sp.Float(c),), P, c, "level set of the backup law's Lyapunov function")
         c *= 0.8
     raise ParameterError("no level set of the backup law is invariant on the nonlinear model: the backup set is empty")
-
-
-def _kept_states(model: ControlAffineModel, law: BackupLaw, barriers: Sequence[Barrier]) -> list[int]:
-    """The indices of the states the backup set bounds: all but the law's free ones, which must be cyclic
-    (no term of the model nor of a barrier depends on them); otherwise a :class:`ParameterError`."""
-    free = set(law.free)
-    exprs = [*model.x_dot_expr, *(b.h_expr for b in barriers)]
-    used = set().union(*(sp.sympify(e).free_symbols for e in exprs))
-    named = [str(model.states[i]) for i in sorted(free) if model.states[i] in used]
-    if named:
-        raise ParameterError(f"the backup law leaves {named} free, but the model or a barrier depends on them")
-    return [i for i in range(model.n) if i not in free]
 
 
 #: the levels (fractions of c) on whose samples V must decrease

@@ -452,10 +452,7 @@ def prove_cells(
     if law.gain is None:
         raise ParameterError("the proof of cells needs a linear backup law (a gain)")
     # (the states the law leaves free are cyclic: the proof is on the others, and holds for any value of them)
-    keep = [i for i in range(len(states)) if i not in law.free]
-    free = {states[i] for i in law.free}
-    if any(free & sp.sympify(e).free_symbols for e in (*(xdot[i] for i in keep), *barriers)):
-        raise ParameterError("the proof of cells: the dynamics or a barrier depends on a state the law leaves free")
+    keep = law.kept_states(states, [*xdot, *barriers])
     states, inputs, xdot = tuple(states[i] for i in keep), tuple(inputs), tuple(xdot[i] for i in keep)
     P = np.asarray(P, dtype=float)[np.ix_(keep, keep)]
     n, m = len(states), len(inputs)
@@ -467,8 +464,11 @@ def prove_cells(
         if any(sp.sympify(e).free_symbols for e in H):
             raise ParameterError(f"the proof of cells needs barriers of constant Hessian, got {b}")
         h_curv.append(np.asarray(H, dtype=float))
-    P = 0.5 * (np.asarray(P, dtype=float) + np.asarray(P, dtype=float).T)
-    R = level_set_factor(P)
+    P = 0.5 * (P + P.T)
+    R_full = level_set_factor(problem.P)  # (the shield's own factor: a stored proof is found by it)
+    R = np.ascontiguousarray(R_full[:, keep])
+    if R.shape != (n, n):
+        raise ParameterError("the proof of cells needs P positive definite on the states the law does not leave free")
     Rinv = np.linalg.inv(R)
     curv = np.array([float(np.max(np.abs(np.linalg.eigvalsh(Rinv.T @ H @ Rinv)))) for H in h_curv])
     K = np.ascontiguousarray(law.K[:, keep])
@@ -518,7 +518,7 @@ def prove_cells(
                 f"the backup set is not proved recurrent at parameter row {v}: {missing} of the {int(meets.sum())} "
                 "cells that meet it are not proved (a finer grid, or a smaller backup set)"
             )
-    return ProvedCells(grid, steps, bound, level_set_factor(problem.P), np.asarray(law.x_eq, dtype=float), keys)
+    return ProvedCells(grid, steps, bound, R_full, np.asarray(law.x_eq, dtype=float), keys)
 
 
 def level_set_factor(P: Array) -> Array:
