@@ -50,7 +50,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 def cmd_train(args: argparse.Namespace) -> int:
     from training.configs import load_train_config, resolve_config
-    from training.learning import resume, train
+    from training.learning import EVALUATIONS, resume, train
     from training.report import format_train_summary
 
     if (args.config is None) == (args.resume is None):
@@ -70,7 +70,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             cfg = cfg.replace("the command line", **changes)
         out = args.out or Path("runs") / args.config.stem
         summary = train(cfg, out, progress_bar=not args.no_progress, overwrite=args.overwrite)
-    print(format_train_summary(summary))
+    print(format_train_summary(summary, EVALUATIONS))
     if summary["interrupted"]:
         print(
             f"interrupted at {summary['timesteps']} of {summary['budget']} timesteps; saved in {out}; continue with "

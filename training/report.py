@@ -45,11 +45,11 @@ TRAIN_HEADER = (
 )
 
 
-def format_train_summary(summary: dict[str, Any]) -> str:
+def format_train_summary(summary: dict[str, Any], evaluations: Sequence[tuple[str, str]]) -> str:
     """A training run's ``summary.json`` as a short table: the training phase (totals over every env), then
-    each evaluation (per episode, deterministic policy; nominal and perturbed dynamics). An intervention is
-    a plant step whose action the shield changed, so it is counted per plant step (``action_repeat`` plant
-    steps make an agent step)."""
+    each evaluation (per episode, deterministic policy) of ``evaluations``, its (summary key, dynamics) pairs
+    (:data:`training.learning.EVALUATIONS`). An intervention is a plant step whose action the shield changed,
+    so it is counted per plant step (``action_repeat`` plant steps make an agent step)."""
     t = summary["training"]
     plant = max(1, int(summary["plant_steps"]))
     rows = [
@@ -62,7 +62,7 @@ def format_train_summary(summary: dict[str, Any]) -> str:
             "-",
         )
     ]
-    for key, dynamics in (("evaluation", "nominal"), ("evaluation_perturbed", "perturbed")):
+    for key, dynamics in evaluations:
         e = summary.get(key)
         if isinstance(e, dict):
             rows.append(

@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from training.cli import main
+from training.learning import EVALUATIONS
 from training.report import TRAIN_HEADER, format_train_summary
 
 from .test_reliability import TINY, _config
@@ -40,7 +41,7 @@ def test_the_train_table_counts_interventions_per_plant_step() -> None:
                        "return_std": 1.5},
         "evaluation_perturbed": "interrupted",
     }  # fmt: skip
-    rows = format_train_summary(summary).splitlines()
+    rows = format_train_summary(summary, EVALUATIONS).splitlines()
     assert "0.263" in rows[2] and "5392" not in rows[2]
     assert "-12.5 +/- 1.5" in rows[3] and "0% of episodes" in rows[3]
     assert "interrupted" in rows[4]
