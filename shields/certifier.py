@@ -494,7 +494,10 @@ START_TOL = 1e-12
 
 def activity(t: npt.ArrayLike, n: int, active_after: float) -> tuple[BoolArray, bool]:
     """Which of ``n`` envs a shield acts on at times ``t`` (s; one for all, or (n,)): from ``active_after``
-    on (to :data:`START_TOL`), and at a time that is not a number; and whether all of them."""
+    on (to :data:`START_TOL`), and at a time that is not a number; and whether all of them. Times of another
+    shape raise :class:`ParameterError`."""
+    if type(t) is not float and np.ndim(t) != 0 and np.shape(t) != (n,):
+        raise ParameterError(f"times t must be one number or shape ({n},) for {n} envs, got shape {np.shape(t)}")
     if active_after == 0.0:  # (t >= 0: every env is on)
         return all_on(n), True
     # (written as "not before": a time that is not a number keeps the shield on)
