@@ -20,6 +20,7 @@ source_suffix = {".md": "markdown", ".rst": "restructuredtext"}
 html_theme = "furo"
 exclude_patterns = ["_build", "examples", "sweeps"]  # (sweeps: result files, linked and inlined)
 myst_heading_anchors = 3
+myst_enable_extensions = ["dollarmath", "amsmath"]  # ($...$ and $$...$$ rendered by MathJax)
 autodoc_member_order = "bysource"
 autodoc_typehints = "description"
 napoleon_numpy_docstring = True

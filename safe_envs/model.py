@@ -401,6 +401,11 @@ class ControlAffineModel:
         """Scalar hot path: floats in, tuple of floats out (no validation)."""
         return self._c.x_dot_scalar(*x, *u)
 
+    def advance(self, x: Array, u: Array, dt: float, substeps: int = 1) -> Array:
+        """One control period of ``dt`` s from states (B, n) under held inputs (B, m): :meth:`rk4_batch` with
+        ``substeps`` steps (what a discrete model's step is to :class:`safe_envs.discrete.DiscreteModel`)."""
+        return self.rk4_batch(x, u, dt / substeps, substeps)
+
     def linearize(self, x0: npt.ArrayLike, u0: npt.ArrayLike | None = None) -> tuple[Array, Array]:
         r"""Exact Jacobians :math:`A = \partial \dot x/\partial x`, :math:`B = \partial \dot x/\partial u` at (x0, u0).
 

@@ -35,9 +35,10 @@ from shields.wrapper import CBFShield, DCBFShield, ECBFShield, RECBFShield, Shie
 __all__ += ["SHIELDS", "CBFShield", "DCBFShield", "ECBFShield", "RECBFShield", "SMCBFShield", "Shield"]
 
 from shields.backup import BackupShield, lqr_level_set  # noqa: E402
+from shields.backup_design import BackupDesign, design_backup  # noqa: E402
 from shields.registry import SHIELDS  # noqa: E402
 
-__all__ += ["BackupShield", "lqr_level_set"]
+__all__ += ["BackupDesign", "BackupShield", "design_backup", "lqr_level_set"]
 
 from shields.vector import ShieldTally, VectorShield  # noqa: E402
 

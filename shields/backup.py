@@ -82,7 +82,7 @@ import itertools
 import logging
 import math
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -92,6 +92,7 @@ import sympy as sp
 
 from safe_envs.backup import BackupLaw
 from safe_envs.barrier import Barrier
+from safe_envs.discrete import DiscreteModel, StateBarriers
 from safe_envs.errors import (
     ParameterError,
     checked_factors,
@@ -134,6 +135,7 @@ from shields.rollout import (
     CODE_SOME_VERTICES,
     RolloutCheck,
 )
+from shields.step_rollout import StepRollout, backup_rollout
 from shields.wrapper import ShieldSteps, resolve_model
 
 __all__ = ["BackupShield", "BackupSet", "lqr_level_set", "BACKUP_INFO_KEYS", "MAX_BLEND_ITERATIONS"]
@@ -181,9 +183,9 @@ class BackupSet:
 
 
 def lqr_level_set(
-    model: ControlAffineModel,
+    model: ControlAffineModel | DiscreteModel,
     law: BackupLaw,
-    barriers: Sequence[Barrier],
+    barriers: Sequence[Barrier] | StateBarriers,
     low: Array,
     high: Array,
     dt: float,
@@ -194,14 +196,15 @@ def lqr_level_set(
 ) -> BackupSet:
     """The backup set of a linear backup law: a level set of the discrete closed loop's Lyapunov function.
 
-    1. ZOH of the linearization at the law's equilibrium over ``dt`` (s), :math:`G, H` (6.16)-(6.17);
+    1. ZOH of the linearization at the law's equilibrium over ``dt`` (s), :math:`G, H` (6.16)-(6.17) (of a
+       :class:`safe_envs.discrete.DiscreteModel`: the step's Jacobians);
        :math:`A_{cl} = G - H K` must be Schur stable; :math:`P` solves
        :math:`A_{cl}^T P A_{cl} - P = -Q`. With states the law leaves free (``law.free``, cyclic), all of
        this on the other states, and :math:`P` has zero rows and columns at the free ones.
     2. :math:`c` the largest value (to 1 %) at which every barrier is at least ``barrier_fraction`` (0.5) of
        its equilibrium value
        on ``samples`` points of the boundary (``weights``: the law's Q, default the identity).
-    3. :math:`c` shrunk by 0.8 until the nonlinear model (RK4, ``substeps`` over ``dt``) under the clipped
+    3. :math:`c` shrunk by 0.8 until the nonlinear model (RK4, ``substeps`` over ``dt``; or the step) under the clipped
        law decreases :math:`V` on the ``samples`` points of the boundary and of five smaller levels
        (:data:`LEVELS`): the set is invariant under the law on the samples (the bounds may bite inside it).
 
@@ -210,9 +213,7 @@ def lqr_level_set(
     x_eq, u_eq, K = np.asarray(law.x_eq, dtype=float), np.asarray(law.u_eq, dtype=float), law.K
     if law.gain is None:
         raise ParameterError("lqr_level_set needs a linear backup law (a gain); this one is constant")
-    keep = law.kept_states(model.states, [*model.x_dot_expr, *(b.h_expr for b in barriers)])
-    A, B = model.linearize(x_eq, u_eq)
-    G, H = zoh(A[np.ix_(keep, keep)], B[keep], dt)
+    keep, G, H = _period_matrices(model, law, barriers, dt)
     Acl = G - H @ K[:, keep]
     rho = float(np.max(np.abs(np.linalg.eigvals(Acl))))
     if not rho < 1.0:
@@ -230,7 +231,7 @@ def lqr_level_set(
     z = rng.standard_normal((samples, model.n))
     z[:, list(law.free)] = 0.0  # (nothing depends on the free states)
     z /= np.sqrt(np.einsum("bi,ij,bj->b", z, P, z))[:, None]  # on {z' P z = 1}
-    h_fn = barrier_values_batch(tuple(barriers), tuple(model.states))
+    h_fn = _barrier_batch(barriers, model)
     h_eq = h_fn(x_eq[None])[0]
     if np.any(h_eq <= 0):
         raise ParameterError(f"the backup law's equilibrium {x_eq.tolist()} is not inside the safe set (h = {h_eq})")
@@ -263,11 +264,44 @@ def _largest_level(inside: Callable[[float], bool], P: Array) -> float:
     return lo
 
 
+def _period_matrices(
+    model: ControlAffineModel | DiscreteModel, law: BackupLaw, barriers: Sequence[Barrier] | StateBarriers, dt: float
+) -> tuple[list[int], Array, Array]:
+    """``(keep, G, H)``: the states the backup set bounds (all but the law's free ones) and the linearization of
+    one control period at the law's equilibrium on them: the ZOH (6.16)-(6.17) of an ODE's, or a step's
+    Jacobians (:meth:`safe_envs.discrete.DiscreteModel.linearize`)."""
+    x_eq, u_eq = np.asarray(law.x_eq, dtype=float), np.asarray(law.u_eq, dtype=float)
+    if isinstance(model, DiscreteModel):
+        if law.free:
+            raise ParameterError("a backup law on a discrete model leaves no state free (free=())")
+        G, H = model.linearize(x_eq, u_eq)
+        return list(range(model.n)), G, H
+    keep = law.kept_states(model.states, [*model.x_dot_expr, *(b.h_expr for b in barriers)])  # type: ignore[union-attr]
+    A, B = model.linearize(x_eq, u_eq)
+    G, H = zoh(A[np.ix_(keep, keep)], B[keep], dt)
+    return keep, G, H
+
+
+def _barrier_batch(
+    barriers: Sequence[Barrier] | StateBarriers, model: ControlAffineModel | DiscreteModel
+) -> Callable[[Array], Array]:
+    """The barrier values (B, k) at states (B, n): of SymPy barriers, or of functions of the state."""
+    if isinstance(barriers, StateBarriers):
+        return barriers.batch
+    return barrier_values_batch(tuple(barriers), tuple(model.states))
+
+
 def _decreases(
-    model: ControlAffineModel, law_fn: Callable[..., Array], P: Array, x_eq: Array, x: Array, dt: float, substeps: int
+    model: ControlAffineModel | DiscreteModel,
+    law_fn: Callable[..., Array],
+    P: Array,
+    x_eq: Array,
+    x: Array,
+    dt: float,
+    substeps: int,
 ) -> bool:
     """Whether V = (x - x_eq)' P (x - x_eq) decreases over one period of the clipped law at every state ``x``."""
-    x_next = model.rk4_batch(np.ascontiguousarray(x), law_fn(np.ascontiguousarray(x)), dt / substeps, substeps)
+    x_next = model.advance(np.ascontiguousarray(x), law_fn(np.ascontiguousarray(x)), dt, substeps)
     v0 = np.einsum("bi,ij,bj->b", x - x_eq, P, x - x_eq)
     v1 = np.einsum("bi,ij,bj->b", x_next - x_eq, P, x_next - x_eq)
     return bool(np.all(v1 < v0))
@@ -280,6 +314,8 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
     ----------
     env : a safe_envs plant (or any Gymnasium env with a Box action space, given ``backup``, ``model`` and
         ``barriers``).
+    dt : float, optional
+        The control period (s); default the env's ``dt``.
     backup : BackupLaw, optional
         Default ``env.unwrapped.backup_law(**backup_options)``.
     backup_options : dict, optional
@@ -303,10 +339,12 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         ``{parameter: [low, high]}`` factors of the nominal parameters: check every vertex of the box.
     active_after : float
         Seconds after reset before the shield acts; before, the agent's action passes.
-    model : ControlAffineModel, optional
-        The nominal model when the env has none (then ``robust`` is not available).
+    model : ControlAffineModel or DiscreteModel, optional
+        The nominal model when the env has none (then ``robust`` is not available): an ODE, or the env's own
+        step :math:`x_{k+1} = F(x_k, u_k)` (:class:`safe_envs.discrete.DiscreteModel`).
     barriers : sequence of Barrier, optional
-        Default the env's safety barriers.
+        Default the env's safety barriers. With a discrete model: functions ``h(x) -> float`` of the state
+        (or a :class:`safe_envs.discrete.StateBarriers`).
     state_fn : callable, optional
         ``state_fn(env) -> state`` (default ``env.unwrapped.measured_state``).
     on_infeasible : ``"warn"`` (default), ``"raise"`` or ``"ignore"``: what a state outside the certified set does.
@@ -319,6 +357,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         self,
         env: gym.Env,
         *,
+        dt: float | None = None,
         backup: BackupLaw | None = None,
         backup_options: Mapping[str, Any] | None = None,
         horizon: float | None = None,
@@ -328,8 +367,8 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         tolerance: float = 1e-9,
         robust: Mapping[str, Sequence[float]] | None = None,
         active_after: float = 0.0,
-        model: ControlAffineModel | None = None,
-        barriers: Sequence[Barrier] | None = None,
+        model: ControlAffineModel | DiscreteModel | None = None,
+        barriers: Sequence[Barrier] | Sequence[Callable[[Array], float]] | StateBarriers | None = None,
         state_fn: Callable[[gym.Env], npt.ArrayLike] | None = None,
         on_infeasible: str = "warn",
         proved_cells: bool | ProvedCells = True,
@@ -338,9 +377,10 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         if unknown:
             raise unknown_names("BackupShield argument(s)", unknown, _ARGUMENTS)
         gym.utils.RecordConstructorArgs.__init__(
-            self, backup=backup, backup_options=backup_options, horizon=horizon, blend_iterations=blend_iterations,
-            per_input=per_input, margin=margin, tolerance=tolerance, robust=robust, active_after=active_after,
-            model=model, barriers=barriers, state_fn=state_fn, on_infeasible=on_infeasible, proved_cells=proved_cells,
+            self, dt=dt, backup=backup, backup_options=backup_options, horizon=horizon,
+            blend_iterations=blend_iterations, per_input=per_input, margin=margin, tolerance=tolerance, robust=robust,
+            active_after=active_after, model=model, barriers=barriers, state_fn=state_fn, on_infeasible=on_infeasible,
+            proved_cells=proved_cells,
         )  # fmt: skip
         gym.Wrapper.__init__(self, env)
         base = env.unwrapped
@@ -351,7 +391,9 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         self.round_off = round_off(self.low, self.high)  # (a smaller correction is not an intervention)
         if not (np.all(np.isfinite(self.low)) and np.all(np.isfinite(self.high))):
             raise ParameterError("a backup shield needs finite action bounds (a convex mix of two admissible inputs)")
-        self.dt = _positive(getattr(base, "dt", None), "the env's dt (s)")
+        if dt is None and getattr(base, "dt", None) is None:
+            raise ParameterError(f"{type(base).__name__} has no dt: pass dt= (the control period, s)")
+        self.dt = _positive(getattr(base, "dt", None) if dt is None else dt, "dt (the control period, s)")
         self.substeps = int(getattr(base, "substeps", 1) or 1)
         self.margin = _finite(margin, "margin", nonnegative=True)
         self.tolerance = _finite(tolerance, "tolerance", nonnegative=True)
@@ -367,7 +409,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         if on_infeasible not in ON_INFEASIBLE:
             raise ParameterError(f"on_infeasible must be one of {list(ON_INFEASIBLE)}, got {on_infeasible!r}")
         self.on_infeasible = on_infeasible
-        self.model = resolve_model(model if model is not None else getattr(base, "action_model", None), base)
+        self.model = _resolve_backup_model(model, base)
         self.backup = _resolve_backup(base, backup, backup_options, self.model, self.low, self.high)
         self.horizon_s = _positive(self.backup.horizon if horizon is None else horizon, "horizon (s)")
         if self.horizon_s / self.dt > MAX_HORIZON_PERIODS:
@@ -376,9 +418,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
                 f"({MAX_HORIZON_PERIODS * self.dt:g} s at dt = {self.dt:g} s), got {self.horizon_s!r}"
             )
         self.horizon_steps = max(1, int(math.ceil(self.horizon_s / self.dt - 1e-9)))
-        self.barriers: tuple[Barrier, ...] = tuple(barriers if barriers is not None else getattr(base, "barriers", ()))
-        if not self.barriers:
-            raise ParameterError(f"{type(base).__name__} has no `barriers`: pass barriers= (safe_envs.Barrier objects)")
+        self.barriers = _resolve_backup_barriers(barriers, base, self.model)
         self.backup_set = self._backup_set()
         #: the view of the plant the shield certifies for (the state of ``model``)
         self.state_view = "measured_state" if self._model_given else getattr(base, "action_state", "measured_state")
@@ -389,19 +429,14 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         #: the commands in flight the plant holds (its input delay, in periods; 0: none)
         self.delay_steps = 0 if self.pending_fn is None else _delay_steps(base, self.model.m)
         self._theta = self._vertices(base, robust)
-        xdot, params = self._rollout_dynamics(base)
-        self._xdot, self._params = xdot, params
         law = self.backup.law_exprs(self.model.states, self.low, self.high)
         self._law = batch_function(law, self.model.states)
-        self._rollout = RolloutCheck(
-            xdot, self.model.states, self.model.inputs, params, law, [b.h_expr for b in self.barriers],
-            self.backup_set.terminal,
-        )  # fmt: skip
-        self._h = barrier_values_batch(self.barriers, tuple(self.model.states))
+        self._rollout = self._make_rollout(base, law)
+        self._h = _barrier_batch(self.barriers, self.model)
         self._s = batch_function(self.backup_set.terminal, self.model.states)
         #: the proved cells that end the rollouts (:mod:`shields.proved_set`), or None
         self.cells = self._cells(proved_cells)
-        if self.cells is not None:
+        if self.cells is not None and isinstance(self._rollout, RolloutCheck):
             self._rollout.cells = self.cells.kernel_args()
         self._init_steps()
 
@@ -436,9 +471,29 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
             rows.append(th)
         return np.ascontiguousarray(np.array(rows) if rows else theta0[None])
 
+    def _make_rollout(self, base: gym.Env, law: list[sp.Expr]) -> RolloutCheck | StepRollout:
+        """The compiled rollout: of the ODE (RK4, :mod:`shields.rollout`), or of a discrete model's step
+        (:mod:`shields.step_rollout`, whose backup set is the level set)."""
+        if isinstance(self.model, DiscreteModel):
+            P, c = self.backup_set.P, self.backup_set.c
+            if self.backup.gain is None or P is None or c is None:
+                raise ParameterError(
+                    "a backup shield on a discrete model needs a linear backup law (a gain) and its level set as "
+                    "backup set (BackupLaw without terminal=): shields.design_backup builds both"
+                )
+            assert isinstance(self.barriers, StateBarriers)
+            self._xdot, self._params = [], ()
+            return backup_rollout(self.model, self.barriers, self.backup, P, c, self.low, self.high)
+        xdot, params = self._rollout_dynamics(base)
+        self._xdot, self._params = xdot, params
+        return RolloutCheck(
+            xdot, self.model.states, self.model.inputs, params, law, [b.h_expr for b in self.barriers],  # type: ignore[union-attr]
+            self.backup_set.terminal,
+        )  # fmt: skip
+
     def _rollout_dynamics(self, base: gym.Env) -> tuple[list[sp.Expr], tuple[sp.Symbol, ...]]:
         if self._dynamics is None:
-            xdot, params = list(self.model.x_dot_expr), ()
+            xdot, params = list(cast(ControlAffineModel, self.model).x_dot_expr), ()
         else:
             xdot, params = list(self._dynamics.x_dot_expr), self._dynamics.symbols
         if self.backup.rollout_dynamics is not None:
@@ -459,6 +514,8 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         P, c = self.backup_set.P, self.backup_set.c
         if P is None or c is None:
             raise ParameterError("proved cells need a level set as backup set (its P and c)")
+        if isinstance(self.barriers, StateBarriers):
+            raise ParameterError("proved cells need an ODE model (a ControlAffineModel), not a discrete one")
         return BackupProblem(
             tuple(self._xdot), tuple(self.model.states), tuple(self.model.inputs), tuple(self._params), self.backup,
             tuple(b.h_expr for b in self.barriers), P, c, self.low, self.high, self.dt, self.substeps, self.margin,
@@ -712,7 +769,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
     def _predict(self, x: Array, u: Array) -> Array:
         """The nominal model's next sample (RK4, ``substeps`` over ``dt``)."""
         with np.errstate(all="ignore"):
-            return self.model.rk4_batch(x, u, self.dt / self.substeps, self.substeps)
+            return self.model.advance(x, u, self.dt, self.substeps)
 
     # -------------------------------------------------------------- API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
@@ -739,16 +796,61 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
 
 
 _ARGUMENTS = (
-    "backup", "backup_options", "horizon", "blend_iterations", "per_input", "margin", "tolerance", "robust",
+    "dt", "backup", "backup_options", "horizon", "blend_iterations", "per_input", "margin", "tolerance", "robust",
     "active_after", "model", "barriers", "state_fn", "on_infeasible", "proved_cells",
 )  # fmt: skip
+
+
+def _resolve_backup_model(
+    model: ControlAffineModel | DiscreteModel | None, base: gym.Env
+) -> ControlAffineModel | DiscreteModel:
+    """The model the rollout integrates: ``model`` (an ODE or a discrete model), or the plant's own."""
+    if isinstance(model, DiscreteModel):
+        return model
+    if model is not None and not isinstance(model, ControlAffineModel):
+        raise ParameterError(
+            f"model must be a safe_envs.ControlAffineModel or a safe_envs.discrete.DiscreteModel, got "
+            f"{type(model).__name__}"
+        )
+    return resolve_model(model if model is not None else getattr(base, "action_model", None), base)
+
+
+def _resolve_backup_barriers(
+    barriers: Any, base: gym.Env, model: ControlAffineModel | DiscreteModel
+) -> tuple[Barrier, ...] | StateBarriers:
+    """The barriers the rollout keeps >= margin: SymPy :class:`Barrier` objects for an ODE (default the plant's),
+    functions ``h(x) -> float`` of the state (as :class:`StateBarriers`) for a discrete model."""
+    if isinstance(model, DiscreteModel):
+        if barriers is None:
+            raise ParameterError("a discrete model needs barriers=: functions h(x) -> float, safe where all are >= 0")
+        if isinstance(barriers, StateBarriers):
+            found = barriers
+        elif any(isinstance(b, Barrier) for b in barriers):
+            raise ParameterError(
+                "the barriers of a discrete model are functions h(x) -> float of the state, not safe_envs.Barrier "
+                "objects (e.g. lambda x: 0.3 - x[0])"
+            )
+        else:
+            found = StateBarriers(barriers, model.n)
+        if found.n != model.n:
+            raise ParameterError(f"the barriers are functions of {found.n} states; the model has {model.n}")
+        return found
+    out = tuple(barriers if barriers is not None else getattr(base, "barriers", ()))
+    if not out:
+        raise ParameterError(f"{type(base).__name__} has no `barriers`: pass barriers= (safe_envs.Barrier objects)")
+    if not all(isinstance(b, Barrier) for b in out):
+        raise ParameterError(
+            "the barriers of an ODE model are safe_envs.Barrier objects; functions h(x) of the state need the "
+            "model as a safe_envs.discrete.DiscreteModel"
+        )
+    return out
 
 
 def _resolve_backup(
     base: gym.Env,
     backup: BackupLaw | None,
     options: Mapping[str, Any] | None,
-    model: ControlAffineModel,
+    model: ControlAffineModel | DiscreteModel,
     low: Array,
     high: Array,
 ) -> BackupLaw:
@@ -784,9 +886,9 @@ _level_sets: dict[Any, BackupSet] = {}
 
 
 def _cached_level_set(
-    model: ControlAffineModel,
+    model: ControlAffineModel | DiscreteModel,
     law: BackupLaw,
-    barriers: tuple[Barrier, ...],
+    barriers: tuple[Barrier, ...] | StateBarriers,
     low: Array,
     high: Array,
     dt: float,
