@@ -21,7 +21,7 @@ def cmd_envs(_: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     from training.commands.envs import demo
 
-    return demo(args.seed, args.seconds)
+    return demo(args.seed, args.seconds, video=args.video, fmt=args.format, frames=args.frames)
 
 
 def cmd_configs(args: argparse.Namespace) -> int:
@@ -272,6 +272,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="list the envs, one random episode each (the reproduction is `reproduce`)")
     p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
     p.add_argument("--seconds", type=_seconds, default=2.0, help="simulated seconds per episode (default 2)")
+    p.add_argument(
+        "--video", type=Path, default=None, metavar="DIR",
+        help="also write one animation per plant to DIR: behind its backup shield beside unshielded, bang-bang agent",
+    )  # fmt: skip
+    p.add_argument("--format", choices=["gif", "mp4"], default="gif", help="animation format (mp4: the video extra)")
+    p.add_argument("--frames", type=_positive_int, default=60, help="frames per animation after the first (default 60)")
     p.set_defaults(func=cmd_demo)
     return parser
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -42,9 +43,10 @@ def envs() -> int:
     return 0
 
 
-def demo(seed: int = 0, seconds: float = 2.0) -> int:
+def demo(seed: int = 0, seconds: float = 2.0, video: Path | None = None, fmt: str = "gif", frames: int = 60) -> int:
     """Print the envs, then run one uniform random-agent episode of ``seconds`` per env, unshielded, with
-    its safety figures."""
+    its safety figures; with ``video``, write one animation per plant there (:func:`training.video.plant_videos`:
+    ``frames`` frames after the first, as ``fmt``)."""
     print(format_table(ENV_HEADER, env_rows()))
     print()
     rows = []
@@ -67,4 +69,10 @@ def demo(seed: int = 0, seconds: float = 2.0) -> int:
         )
     print(format_table(DEMO_HEADER, rows))
     print("\nA uniform random agent without a shield: violations are expected.")
+    if video is not None:
+        from training.video import plant_videos
+
+        print(f"\nAnimations (backup shield beside none, bang-bang agent, {frames + 1} frames at most each)...")
+        written = plant_videos(video, fmt, frames, seed)
+        print(f"saved in {video} ({', '.join(p.name for p in written)})")
     return 0
