@@ -3,10 +3,13 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+DEV_STAMP := $(VENV)/.dev-installed
 
-.PHONY: venv test test-slow demo docs lint bench clean proofs
+.PHONY: venv dev test test-slow demo docs lint bench clean proofs
 
+# The runtime venv (what `make demo` needs); `make dev` adds the test and lint tools (pyproject's dev extras).
 venv: $(STAMP)
+dev: $(DEV_STAMP)
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -15,8 +18,12 @@ $(STAMP): pyproject.toml
 	# CUDA build); the plain index only when that one cannot be reached.
 	$(BIN)/python -m pip install --index-url https://download.pytorch.org/whl/cpu --timeout 5 --retries 0 \
 		"torch==2.13.0" || $(BIN)/python -m pip install "torch==2.13.0"
-	$(BIN)/python -m pip install -e ".[dev]"
+	$(BIN)/python -m pip install -e .
 	touch $(STAMP)
+
+$(DEV_STAMP): $(STAMP)
+	$(BIN)/python -m pip install -e ".[dev]"
+	touch $(DEV_STAMP)
 
 # Numba keys the cache of a compiled function on its own source file only: a change to a compiled
 # function it calls from another module would leave it stale. Drop the caches when a source changed.
@@ -29,12 +36,12 @@ $(NUMBA_STAMP): $(SOURCES) | $(STAMP)
 
 # The suite on the machine's cores (pytest-xdist; at most 4 workers, each imports torch and compiles the
 # kernels it needs): 2 cores take about 0.7x the time of one process.
-test: venv $(NUMBA_STAMP)
+test: dev $(NUMBA_STAMP)
 	$(BIN)/python -m pytest -q -n auto --maxprocesses 4 -m "not slow"
 
 # The slow tests (marked `slow`: training every algorithm, stepping every plant at its robust vertices, proving
 # cells again); CI runs them after `make test`.
-test-slow: venv $(NUMBA_STAMP)
+test-slow: dev $(NUMBA_STAMP)
 	$(BIN)/python -m pytest -q -n auto --maxprocesses 4 -m slow
 
 demo: venv $(NUMBA_STAMP)
@@ -43,15 +50,15 @@ demo: venv $(NUMBA_STAMP)
 # The documentation site (Sphinx, furo, myst-parser, napoleon: Gymnasium's stack), warnings as errors.
 DOCS_STAMP := $(VENV)/.docs-installed
 
-$(DOCS_STAMP): pyproject.toml | $(STAMP)
+$(DOCS_STAMP): pyproject.toml | $(DEV_STAMP)
 	$(BIN)/python -m pip install "sphinx>=7" furo "myst-parser>=2"
 	touch $(DOCS_STAMP)
 
-docs: venv $(DOCS_STAMP)
+docs: dev $(DOCS_STAMP)
 	$(BIN)/python -m sphinx -W --keep-going -b html docs docs/_build/html
 
 # Style, the import floors (import-linter's contracts in pyproject.toml) and the types.
-lint: venv
+lint: dev
 	$(BIN)/ruff check safe_envs shields training tests benchmarks
 	$(BIN)/ruff format --check safe_envs shields training tests benchmarks
 	$(BIN)/lint-imports
