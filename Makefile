@@ -54,8 +54,10 @@ $(DOCS_STAMP): pyproject.toml | $(DEV_STAMP)
 	$(BIN)/python -m pip install "sphinx>=7" furo "myst-parser>=2"
 	touch $(DOCS_STAMP)
 
+# Then the checks of the built site (tests/test_site.py: quickstart, gallery, headings, references), required here.
 docs: dev $(DOCS_STAMP)
 	$(BIN)/python -m sphinx -W --keep-going -b html docs docs/_build/html
+	SHIELDGYM_REQUIRE_SITE=1 $(BIN)/python -m pytest -q -p no:cacheprovider tests/test_site.py
 
 # Style, the import floors (import-linter's contracts in pyproject.toml) and the types.
 lint: dev

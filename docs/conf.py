@@ -8,9 +8,11 @@ from pathlib import Path
 import safe_envs
 
 sys.path.insert(0, str(Path(__file__).parent))
+import reference_pages  # noqa: E402
 from env_pages import write_pages  # noqa: E402
 
 write_pages(Path(__file__).parent / "envs")  # one page per env, from its docstring (not committed)
+reference_pages.write_pages(Path(__file__).parent / "reference")  # config keys and CLI, from the code (not committed)
 
 project = "shieldgym"
 author = "the shieldgym developers"

@@ -177,21 +177,21 @@ AGENTS = ("uniform", "bang_bang", "greedy", "policy")
 class Experiment:
     """One thesis experiment (a YAML file of ``configs/thesis``)."""
 
-    name: str
-    title: str
-    section: str
-    env_id: str
-    policy: dict[str, Any]
+    name: str  # the experiment's name in the table (and its figure's file name)
+    title: str  # the figure's title
+    section: str  # the thesis section it reproduces
+    env_id: str  # a registered env id (safe_envs/...)
+    policy: dict[str, Any]  # the nominal law: {type: lqr, ...} (training.builders)
     horizon: float  # s
-    thesis_outcome: str
-    env_kwargs: dict[str, Any] = field(default_factory=dict)
-    shield: dict[str, Any] | None = None
+    thesis_outcome: str  # what the thesis reports: one of training.configs.OUTCOMES
+    env_kwargs: dict[str, Any] = field(default_factory=dict)  # keyword arguments of gym.make
+    shield: dict[str, Any] | None = None  # {type: NAME, ...}: the shield section below; none: the law alone
     quick_horizon: float | None = None  # s, for tests
     evaluate_after: float = 0.0  # s, when the outcome starts to count (the shield's activation)
     checks: tuple[str, ...] = ()  # extra checks: "comfort" (|a_h*| <= 2), "tracks_cruise"
     finding: str | None = None  # why our outcome differs from the thesis's, if it does
-    finding_outcome: str | None = None
-    notes: str = ""
+    finding_outcome: str | None = None  # our outcome where a finding explains the difference
+    notes: str = ""  # free text
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], source: str = "") -> Experiment:
@@ -216,21 +216,21 @@ class Experiment:
 class TrainConfig:
     """A training run (rl-zoo3 shape)."""
 
-    env_id: str
-    algo: str = "ppo"
-    n_timesteps: int = 100_000
-    seed: int = 0
-    env_kwargs: dict[str, Any] = field(default_factory=dict)
-    shield: dict[str, Any] | None = None
-    policy: str = "MlpPolicy"
-    policy_kwargs: dict[str, Any] = field(default_factory=dict)
-    hyperparams: dict[str, Any] = field(default_factory=dict)
-    n_envs: int = 1
+    env_id: str  # a registered env id (safe_envs/...)
+    algo: str = "ppo"  # a Stable-Baselines3 algorithm: ppo, sac, td3, a2c, ...
+    n_timesteps: int = 100_000  # agent steps of training
+    seed: int = 0  # seeds the envs, the agent and torch
+    env_kwargs: dict[str, Any] = field(default_factory=dict)  # keyword arguments of gym.make
+    shield: dict[str, Any] | None = None  # {type: NAME, ...}: the shield section below; none: unshielded
+    policy: str = "MlpPolicy"  # the SB3 policy class
+    policy_kwargs: dict[str, Any] = field(default_factory=dict)  # SB3 policy_kwargs (net_arch, ...)
+    hyperparams: dict[str, Any] = field(default_factory=dict)  # the algorithm's keyword arguments (rl-zoo3's)
+    n_envs: int = 1  # envs stepped together
     vec_env: str = "dummy"  # "dummy", "subproc" or "native" (the plants' NumPy vector env)
-    normalize: bool = False
+    normalize: bool = False  # VecNormalize the observations and rewards
     action_repeat: int = 1  # plant steps per agent action (the shield certifies every plant step)
     max_episode_seconds: float | None = None  # episode length (default: the env's registered one)
-    intervention_penalty: float = 0.0
+    intervention_penalty: float = 0.0  # reward minus this times the correction norm of each step
     replay_action: str = "agent"  # off-policy: store the "agent" action or the "certified" one
     eval_freq: int = 0  # agent steps between checkpoints (0: none)
     baseline: dict[str, Any] | None = None  # the nominal law to compare with (shieldgym compare)
@@ -238,7 +238,7 @@ class TrainConfig:
     lagrangian: dict[str, Any] | None = None
     #: a residual policy on the ``baseline`` law: {scale, log_std_init} of training.sb3.residual.ResidualSpec
     residual: dict[str, Any] | None = None
-    notes: str = ""
+    notes: str = ""  # free text
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], source: str = "config") -> TrainConfig:
@@ -316,19 +316,20 @@ class TrainConfig:
 class VerifyConfig:
     """A verify config (see the module docstring); unknown keys are errors."""
 
-    env_id: str
-    env_kwargs: dict[str, Any]
-    shield: dict[str, Any]
-    agents: tuple[str, ...] = ("uniform", "bang_bang")
-    policy: dict[str, Any] | None = None
+    env_id: str  # a registered env id (safe_envs/...)
+    env_kwargs: dict[str, Any]  # keyword arguments of gym.make
+    shield: dict[str, Any]  # {type: NAME, ...}: the shield section below
+    agents: tuple[str, ...] = ("uniform", "bang_bang")  # uniform, bang_bang, greedy, policy
+    policy: dict[str, Any] | None = None  # the nominal law of the policy agent: {type: lqr, ...}
+    #: factors drawn per episode: {parameter: [low, high]} of the plant's nominal parameters
     mismatch: dict[str, tuple[float, float]] = field(default_factory=dict)
-    episodes: int = 10_000
-    batch: int = 2048
-    episode_seconds: float = 2.0
-    hold: float = 0.1
-    greedy_lookahead: float | None = None
-    seed: int = 0
-    notes: str = ""
+    episodes: int = 10_000  # episodes per agent
+    batch: int = 2048  # envs stepped together in the native vector env
+    episode_seconds: float = 2.0  # s per episode
+    hold: float = 0.1  # s: bang_bang redraws its bound, greedy its vertex, this often
+    greedy_lookahead: float | None = None  # s the greedy agent looks ahead (default: one hold)
+    seed: int = 0  # the first episode's seed: episode k uses seed + k
+    notes: str = ""  # free text
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], source: str = "config") -> VerifyConfig:
@@ -382,12 +383,12 @@ class SweepConfig:
     #: training configs: a name or path, or ``{config: NAME, name: METHOD, KEY: VALUE, ...}``, the config with
     #: its top-level keys replaced (``algo: sac``, ``hyperparams: {...}``), named METHOD in the tables
     configs: tuple[str | dict[str, Any], ...]
-    seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
+    seeds: tuple[int, ...] = (0, 1, 2, 3, 4)  # each config is trained once per seed
     n_timesteps: int | None = None  # every trial's budget (default: each config's own)
     #: reference laws, each ``{config: NAME, name: LABEL, policy: {type: ...}}``: the law evaluated in the
     #: config's env behind its shield, a row of the tables with no verdict (a redesign with the true model)
     references: tuple[dict[str, Any], ...] = ()
-    notes: str = ""
+    notes: str = ""  # free text
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], source: str = "sweep") -> SweepConfig:
