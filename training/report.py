@@ -17,6 +17,9 @@ __all__ = [
     "write_table",
     "experiment_figure",
     "comparison_figures",
+    "learning_curves_figure",
+    "trajectories_figure",
+    "margins_figure",
     "monitor_curves",
     "format_verify_report",
     "write_verify_report",
@@ -117,10 +120,9 @@ def experiment_figure(r: Any) -> Any:
     names = lab.get("actions") or [f"u_{i + 1}" for i in range(u.shape[1])]
     for i in range(u.shape[1]):
         axes[1].plot(r.t, u[:, i], lw=1, label=names[i] if i < len(names) else f"u_{i + 1}")
-    for k, (lo, hi) in enumerate(zip(lab.get("low", []), lab.get("high", []))):
-        for v in (lo, hi):
-            axes[1].axhline(v, color="0.4", ls="--", lw=0.8, label="action bounds" if k == 0 and v == lo else None)
-    axes[1].set_ylabel("applied action" + (f" ({_unit(names[0])})" if len(set(map(_unit, names))) == 1 else ""))
+    _action_bounds(axes[1], u, lab.get("low", []), lab.get("high", []))
+    units = set(map(_unit, names))
+    axes[1].set_ylabel("applied action " + (f"({units.pop()})" if len(units) == 1 else "(see legend)"))
     h = np.atleast_2d(r.h.T).T if r.h.ndim == 1 else r.h
     bnames = lab.get("barriers") or [f"h_{i + 1}" for i in range(h.shape[1])]
     for i in range(h.shape[1]):
@@ -133,8 +135,32 @@ def experiment_figure(r: Any) -> Any:
             ax.axvline(e.evaluate_after, color="k", ls=":", lw=1, label="shield on, outcome judged from here")
         ax.grid(alpha=0.3)
         ax.legend(loc="upper right", fontsize=7)
-    fig.suptitle(f"{e.title} ({e.section}): {r.outcome}, thesis {e.thesis_outcome}", fontsize=9)
+    fig.suptitle(_wrapped(f"{e.title} ({e.section}): {r.outcome}, thesis {e.thesis_outcome}", 100), fontsize=9)
     return fig
+
+
+def _wrapped(text: str, width: int) -> str:
+    """``text`` on lines of at most ``width`` characters (a figure's title must fit its width)."""
+    import textwrap
+
+    return "\n".join(textwrap.wrap(text, width))
+
+
+def _action_bounds(ax: Any, u: np.ndarray, low: Sequence[float], high: Sequence[float]) -> None:
+    """The action bounds on the action panel ``ax``: as lines where they lie near the signal; a bound far
+    outside it (the maglev's 10 000 V^2 beside commands of a few hundred) is named in the legend instead,
+    so that the signal keeps the panel's scale."""
+    data = u[np.isfinite(u)]
+    lo_d, hi_d = (float(data.min()), float(data.max())) if data.size else (0.0, 1.0)
+    span = max(hi_d - lo_d, 1e-12)
+    near: list[float] = []
+    far: list[float] = []
+    for v in dict.fromkeys([*low, *high]):
+        (near if lo_d - span <= v <= hi_d + span else far).append(v)
+    for k, v in enumerate(near):
+        ax.axhline(v, color="0.4", ls="--", lw=0.8, label="action bounds" if k == 0 else None)
+    if far:
+        ax.plot([], [], " ", label=f"bounds {', '.join(f'{v:g}' for v in far)} off the scale")
 
 
 def _unit(label: str) -> str:
@@ -158,37 +184,101 @@ def monitor_curves(run_dir: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return steps, returns, np.cumsum(cost)
 
 
-def comparison_figures(run_dir: Path, unshielded_dir: Path | None, traces: dict[str, Any], out: Path) -> None:
-    """``learning_curves.png`` (return and cumulative violations against timesteps, from the Monitor CSVs of
-    ``run_dir`` and ``unshielded_dir``) and ``trajectories.png`` (each policy's limited quantity over its
-    bound, ``traces``: name -> (trace, dt))."""
+def learning_curves_figure(series: dict[str, list[tuple[np.ndarray, np.ndarray, np.ndarray]]], title: str) -> Any:
+    """Episode return and cumulative violating plant steps against agent steps, one line per label of
+    ``series`` (label -> the :func:`monitor_curves` of its runs): a run's own curve, or over several runs the
+    median on a common grid of steps with the 25-75 % band."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(8, 6), dpi=100)
+    fig = Figure(figsize=(8, 6), dpi=100, layout="constrained")
     FigureCanvasAgg(fig)
     ax1, ax2 = fig.subplots(2, 1, sharex=True)
-    for label, d in (("this run (shielded)", run_dir), ("unshielded run", unshielded_dir)):
-        if d is None:
+    for label, curves in series.items():
+        curves = [c for c in curves if c[0].size]
+        if not curves:
             continue
-        s, r, c = monitor_curves(Path(d))
-        ax1.plot(s, r, label=label)
-        ax2.plot(s, c, label=label)
-    ax1.set_ylabel("episode return")
-    ax2.set_ylabel("cumulative violating steps")
-    ax2.set_xlabel("agent timesteps")
-    ax1.legend(fontsize=8)
-    fig.savefig(out / "learning_curves.png")
-    fig = Figure(figsize=(8, 4), dpi=100)
+        if len(curves) == 1:
+            for ax, k in ((ax1, 1), (ax2, 2)):
+                ax.plot(curves[0][0], curves[0][k], lw=1.2, label=label)
+            continue
+        grid = np.linspace(0.0, min(float(c[0][-1]) for c in curves), 50)
+        for ax, k in ((ax1, 1), (ax2, 2)):
+            ys = np.array([np.interp(grid, c[0], c[k]) for c in curves])
+            line = ax.plot(grid, np.percentile(ys, 50, axis=0), lw=1.2, label=f"{label} ({len(curves)} seeds)")[0]
+            ax.fill_between(grid, *np.percentile(ys, [25, 75], axis=0), color=line.get_color(), alpha=0.2)
+    ax1.set_ylabel("episode return (-)")
+    ax2.set_ylabel("cumulative violating plant steps (count)")
+    ax2.set_xlabel("agent steps (count)")
+    ax2.set_ylim(bottom=0.0)  # (a count: nothing below zero)
+    for ax in (ax1, ax2):
+        ax.grid(alpha=0.3)
+    if ax1.get_legend_handles_labels()[0]:
+        ax1.legend(fontsize=7)
+    fig.suptitle(_wrapped(title, 100), fontsize=9)
+    return fig
+
+
+def trajectories_figure(traces: dict[str, dict[str, tuple[list[float], float]]], limit_label: str, title: str) -> Any:
+    """Each policy's limited quantity over its bound against time, one panel per dynamics of ``traces``
+    (dynamics -> policy -> (trace, dt in s)), the bound drawn and labelled."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(8, 2.2 + 2.4 * max(1, len(traces))), dpi=100, layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = np.atleast_1d(fig.subplots(max(1, len(traces)), 1, sharex=True))
+    for ax, (dynamics, policies) in zip(axes, traces.items()):
+        for name, (trace, dt) in policies.items():
+            ax.plot(np.arange(1, len(trace) + 1) * dt, trace, label=name, lw=1)
+        ax.axhline(1.0, color="r", ls="--", lw=1, label="bound")
+        ax.set_ylabel(limit_label, fontsize=8)
+        ax.set_title(f"{dynamics} dynamics", fontsize=8)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="upper right")
+    axes[-1].set_xlabel("t (s)")
+    fig.suptitle(_wrapped(title, 100), fontsize=9)
+    return fig
+
+
+def comparison_figures(
+    run_dir: Path,
+    unshielded_dir: Path | None,
+    traces: dict[str, dict[str, tuple[list[float], float]]],
+    out: Path,
+    env_id: str,
+    limit_label: str,
+    trained_on: str = "nominal",
+) -> None:
+    """``learning_curves.png`` (from the Monitor CSVs of ``run_dir`` and ``unshielded_dir``) and
+    ``trajectories.png`` (``traces``: dynamics -> policy -> (trace, dt), the first evaluation episode);
+    ``trained_on``: the dynamics the run trained on."""
+    name = env_id.split("/")[-1]
+    series = {"this run (shielded)": [monitor_curves(Path(run_dir))]}
+    if unshielded_dir is not None:
+        series["unshielded run"] = [monitor_curves(Path(unshielded_dir))]
+    learning_curves_figure(series, f"{name}: training, {trained_on} dynamics").savefig(out / "learning_curves.png")
+    trajectories_figure(traces, limit_label, f"{name}: the first evaluation episode of each policy").savefig(
+        out / "trajectories.png"
+    )
+
+
+def margins_figure(worst: np.ndarray, title: str, unit: str) -> Any:
+    r"""The histogram of the episodes' worst margins :math:`\min_t h` (in ``unit``, the barrier's), with the
+    limit h = 0 drawn."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6, 3.5), dpi=120, layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.subplots()
-    for name, (trace, dt) in traces.items():
-        ax.plot(np.arange(1, len(trace) + 1) * dt, trace, label=name, lw=1)
-    ax.axhline(1.0, color="r", ls="--", lw=1)
-    ax.set_xlabel("t (s)")
-    ax.set_ylabel("limited quantity / bound")
+    ax.hist(worst, bins=60, color="tab:blue", label="episodes")
+    ax.axvline(0.0, color="r", ls="--", lw=1, label="h = 0 (the limit)")
+    ax.set_xlabel(f"worst margin of the episode, min_t h ({unit})")
+    ax.set_ylabel("episodes (count)")
+    ax.set_title(_wrapped(title, 70), fontsize=9)
     ax.legend(fontsize=8)
-    fig.savefig(out / "trajectories.png")
+    return fig
 
 
 def format_verify_report(r: dict[str, Any]) -> str:
@@ -223,21 +313,14 @@ def format_verify_report(r: dict[str, Any]) -> str:
 
 def write_verify_report(report: dict[str, Any], res: dict[str, Any], out: Path) -> None:
     """``report.json``, ``report.md`` and the histogram of the episodes' worst margins ``worst_margins.png``."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import gymnasium as gym
 
     out.mkdir(parents=True, exist_ok=True)
     (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
     (out / "report.md").write_text(format_verify_report(report) + "\n")
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    ax.hist(res["worst"], bins=60, color="tab:blue")
-    ax.axvline(0.0, color="r", ls="--", lw=1, label="h = 0 (the limit)")
-    ax.set_xlabel("worst margin of the episode, min_t h")
-    ax.set_ylabel("episodes")
-    ax.set_title(f"{report['env'].split('/')[-1]}, {report['shield']['type']}: {report['episodes']} episodes")
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(out / "worst_margins.png", dpi=120)
-    plt.close(fig)
+    plant = gym.make(report["env"]).unwrapped
+    mismatch = "mismatched dynamics" if report["mismatch"] else "nominal dynamics"
+    title = (
+        f"{report['env'].split('/')[-1]}, {report['shield']['type']} shield, {mismatch}: {report['episodes']} episodes"
+    )
+    margins_figure(res["worst"], title, getattr(plant, "barrier_unit", "-")).savefig(out / "worst_margins.png")

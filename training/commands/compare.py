@@ -146,13 +146,16 @@ def compare(
             jobs.append(("nominal law", dyn, functools.partial(_baseline, cfg, dyn, False)))
             if cfg.shield:
                 jobs.append(("nominal law + shield", dyn, functools.partial(_baseline, cfg, dyn, True)))
-    rows, traces = [], {}
+    rows: list[list[str]] = []
+    traces: dict[str, dict[str, tuple[list[float], float]]] = {}
+    limit_label = "limited quantity / bound (-)"
     for name, dyn, make in tqdm(jobs, desc="policies", disable=not progress):
         env, actor = make()
         runs = run_episodes(env, actor, episodes, seed=10_000)
         r = summarize(runs)
-        if dyn == "nominal":
-            traces[name] = (runs[0].limit_ratio.tolist(), plant_of(env).dt * _repeat(env))
+        if dyn in ("nominal", "perturbed"):
+            traces.setdefault(dyn, {})[name] = (runs[0].limit_ratio.tolist(), plant_of(env).dt * _repeat(env))
+            limit_label = plant_of(env).limit_label
         label = _label(dyn)
         rows.append(
             [
@@ -173,5 +176,6 @@ def compare(
         )
     notice = model_notice(rows)
     write_table(COMPARE_HEADER, rows, out, "compare", notes=[notice] if notice else ())
-    comparison_figures(run_dir, unshielded_dir, traces, out)
+    trained_on = str(cfg.env_kwargs.get("dynamics", "nominal"))
+    comparison_figures(run_dir, unshielded_dir, traces, out, cfg.env_id, limit_label, trained_on)
     return rows

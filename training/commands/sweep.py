@@ -31,14 +31,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import yaml
 
 from safe_envs.errors import ParameterError
 from training.configs import SweepConfig, TrainConfig, load_train_config, resolve_config, sweep_entry
 from training.learning import EVALUATIONS, train
 from training.parallel import ray_session, set_threads
-from training.report import monitor_curves, write_table
+from training.report import learning_curves_figure, monitor_curves, write_table
 from training.rollout import evaluate_baseline_episodes
 from training.stats import Interval, iqm_interval
 
@@ -353,30 +352,13 @@ def _tables(
     return tables
 
 
-def _curves(trials: Sequence[Trial], root: Path, path: Path, bins: int = 50) -> None:
+def _curves(trials: Sequence[Trial], root: Path, path: Path) -> None:
     """Episode return and cumulative violating plant steps against agent steps, per method: the median over
-    the seeds with the 25-75 % band, on a common grid of steps."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(8, 6), dpi=100, layout="constrained")
-    FigureCanvasAgg(fig)
-    ax1, ax2 = fig.subplots(2, 1, sharex=True)
-    for config in dict.fromkeys(t.config for t in trials):
-        curves = [monitor_curves(root / t.run_dir) for t in trials if t.config == config and t.error is None]
-        curves = [c for c in curves if c[0].size]
-        if not curves:
-            continue
-        top = min(float(c[0][-1]) for c in curves)
-        grid = np.linspace(0.0, top, bins)
-        for ax, k in ((ax1, 1), (ax2, 2)):
-            ys = np.array([np.interp(grid, c[0], c[k]) for c in curves])
-            mid = np.percentile(ys, 50, axis=0)
-            line = ax.plot(grid, mid, lw=1.2, label=f"{config} ({len(curves)} seeds)")[0]
-            ax.fill_between(grid, *np.percentile(ys, [25, 75], axis=0), color=line.get_color(), alpha=0.2)
-    ax1.set_ylabel("episode return")
-    ax2.set_ylabel("cumulative violating plant steps")
-    ax2.set_xlabel("agent steps")
-    ax1.legend(fontsize=7)
-    fig.suptitle("learning curves: median over seeds, 25-75 % band", fontsize=9)
-    fig.savefig(path)
+    the seeds with the 25-75 % band (:func:`training.report.learning_curves_figure`)."""
+    series = {
+        config: [monitor_curves(root / t.run_dir) for t in trials if t.config == config and t.error is None]
+        for config in dict.fromkeys(t.config for t in trials)
+    }
+    env = trials[0].env_id.split("/")[-1] if trials else ""
+    title = f"{env}: learning curves (each method on its config's training dynamics), median over seeds, 25-75 % band"
+    learning_curves_figure(series, title).savefig(path)
