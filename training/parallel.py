@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import contextlib
+import functools
 import multiprocessing
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -50,30 +51,48 @@ def run_jobs(
     desc: str = "jobs",
     progress: bool = True,
     order: Sequence[int] | None = None,
+    sizes: Sequence[int] | None = None,
 ) -> list[R]:
     """``[fn(*job) for job in jobs]``, run by ``backend``; ``order``: the order in which to submit them (the
-    longest first, so that none is left alone at the end). A progress bar counts the finished jobs."""
+    longest first, so that none is left alone at the end). A progress bar counts the finished jobs, or with
+    ``sizes`` the units of work (a job's size, e.g. its episodes): then, run in this process, ``fn`` is called
+    with ``progress=report``, and ``report(done)`` moves the bar to ``done`` of that job's units as it runs."""
     order = list(range(len(jobs))) if order is None else list(order)
-    bar = tqdm(total=len(jobs), desc=desc, disable=not progress)
+    weights = [1] * len(jobs) if sizes is None else [int(v) for v in sizes]
+    bar = tqdm(total=sum(weights), desc=desc, disable=not progress)
     results: list[Any] = [None] * len(jobs)
+    shown = [0] * len(jobs)
+
+    def advance(i: int, done: int) -> None:
+        done = min(max(int(done), shown[i]), weights[i])
+        bar.update(done - shown[i])
+        shown[i] = done
+
     try:
-        for i, result in _finished(fn, jobs, backend, order):
+        for i, result in _finished(fn, jobs, backend, order, None if sizes is None else advance):
             results[i] = result
-            bar.update()
+            advance(i, weights[i])
     finally:
         bar.close()
     return results
 
 
 def _finished(
-    fn: Callable[..., R], jobs: Sequence[tuple[Any, ...]], backend: Backend, order: list[int]
+    fn: Callable[..., R],
+    jobs: Sequence[tuple[Any, ...]],
+    backend: Backend,
+    order: list[int],
+    advance: Callable[[int, int], None] | None = None,
 ) -> Iterator[tuple[int, R]]:
-    """(job index, result) as the jobs finish."""
+    """(job index, result) as the jobs finish; run here, with ``advance``, each job reports its progress."""
     if backend.ray:
         yield from _on_ray(fn, jobs, backend.address, order)
     elif backend.workers == 1 or len(jobs) <= 1:
         for i in order:
-            yield i, fn(*jobs[i])
+            if advance is None:
+                yield i, fn(*jobs[i])
+            else:
+                yield i, fn(*jobs[i], progress=functools.partial(advance, i))
     else:
         ctx = multiprocessing.get_context("spawn")
         with concurrent.futures.ProcessPoolExecutor(min(backend.workers, len(jobs)), mp_context=ctx) as pool:

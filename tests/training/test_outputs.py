@@ -56,3 +56,32 @@ def test_verify_prints_a_replay_hint_by_the_name_typed_and_its_folder(
     hint = next(line for line in lines if line.startswith("replay the worst episode"))
     assert hint.split(": ", 1)[1].startswith("shieldgym verify rwp_ecbf --replay ")
     assert lines[-1] == f"saved in {out}"
+
+
+def test_verify_counts_episodes_as_one_batch_runs() -> None:
+    """The bar is over episodes, and one batch moves it as its steps run, not only when it ends."""
+    import numpy as np
+
+    from training.commands.verify import run_batch
+    from training.configs import VerifyConfig, resolve_config
+
+    cfg = VerifyConfig.load(resolve_config("rwp_ecbf", "verify")).replace(episode_seconds=0.2)
+    seen: list[int] = []
+    run_batch(cfg, np.arange(8), seen.append)
+    assert len(seen) >= 50 and seen == sorted(seen) and seen[0] == 0 and 0 < seen[-1] < 8
+
+
+def test_run_jobs_moves_the_bar_by_each_jobs_reported_units() -> None:
+    from training.parallel import Backend, run_jobs
+
+    moves: list[int] = []
+
+    def job(size: int, progress=None) -> int:  # type: ignore[no-untyped-def]
+        for done in range(size):
+            progress(done)
+            moves.append(done)
+        return size
+
+    assert run_jobs(job, [(3,), (5,)], Backend(1), progress=False, sizes=[3, 5]) == [3, 5]
+    assert moves == [0, 1, 2, 0, 1, 2, 3, 4]
+    assert run_jobs(lambda size: size, [(2,)], Backend(1), progress=False) == [2]  # (no sizes: no progress=)

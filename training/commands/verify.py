@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import itertools
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -137,8 +138,12 @@ def _agent_kinds(cfg: VerifyConfig, episodes: IntArray) -> list[str]:
     return [cfg.agents[int(j) % len(cfg.agents)] for j in episodes]
 
 
-def run_batch(cfg: VerifyConfig, episodes: IntArray) -> dict[str, AnyArray]:
-    """Run the episodes ``episodes`` (indices) at once; per-episode worst margin, violating steps, infeasible steps."""
+def run_batch(
+    cfg: VerifyConfig, episodes: IntArray, progress: Callable[[int], None] | None = None
+) -> dict[str, AnyArray]:
+    """Run the episodes ``episodes`` (indices) at once; per-episode worst margin, violating steps, infeasible steps.
+    ``progress(done)``: called as the batch runs with its episodes' share done (in proportion to the steps,
+    as they all run together), about a hundred times."""
     n = len(episodes)
     seeds = cfg.seed + episodes
     venv, shield = _vector_env(cfg, n)
@@ -151,7 +156,10 @@ def run_batch(cfg: VerifyConfig, episodes: IntArray) -> dict[str, AnyArray]:
     infeasible = np.zeros(n, dtype=np.int64)
     alive = np.ones(n, dtype=bool)
     steps = int(round(cfg.episode_seconds / venv.dt))
+    every = max(1, steps // 100)
     for k in range(steps):
+        if progress is not None and k % every == 0:
+            progress(n * k // steps)
         rows = np.flatnonzero(alive)
         if rows.size == 0:
             break
@@ -229,7 +237,8 @@ def verify(
     backend = Backend(workers) if backend is None else backend
     idx = np.arange(total, dtype=np.int64)
     batches = [(cfg, idx[start : start + cfg.batch]) for start in range(0, total, cfg.batch)]
-    parts = run_jobs(_quiet_batch, batches, backend, desc="batches", progress=progress)
+    sizes = [len(b[1]) for b in batches]
+    parts = run_jobs(_quiet_batch, batches, backend, desc="episodes", progress=progress, sizes=sizes)
     res = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     report = _report(cfg, res, total)
     if out is not None:
@@ -237,11 +246,13 @@ def verify(
     return report
 
 
-def _quiet_batch(cfg: VerifyConfig, episodes: IntArray) -> dict[str, AnyArray]:
+def _quiet_batch(
+    cfg: VerifyConfig, episodes: IntArray, progress: Callable[[int], None] | None = None
+) -> dict[str, AnyArray]:
     """:func:`run_batch` without the shields' infeasibility warnings (the report counts those steps)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ShieldInfeasibleWarning)
-        return run_batch(cfg, episodes)
+        return run_batch(cfg, episodes, progress)
 
 
 def _report(cfg: VerifyConfig, res: dict[str, AnyArray], total: int) -> dict[str, Any]:
