@@ -109,6 +109,11 @@ def cmd_compare(args: argparse.Namespace) -> int:
     notice = model_notice(rows)
     if notice:
         print(notice)
+    if args.video:
+        from training.commands.compare import compare_videos
+
+        written = compare_videos(run, out, args.format)
+        print(f"animations (learned with the shield beside without): {', '.join(p.name for p in written)}")
     print(f"saved in {out}")
     return 0
 
@@ -241,6 +246,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--unshielded", type=Path, default=None, help="a run trained without shield, for the curves")
     p.add_argument("--sweep", default=None, metavar="NAME=F1,F2", help="also a plant parameter times these factors")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--video", action="store_true", help="also animate an episode per dynamics, shielded beside not")
+    p.add_argument("--format", choices=["gif", "mp4"], default="gif", help="animation format (mp4: the video extra)")
     p.set_defaults(func=cmd_compare)
     p = sub.add_parser("verify", help="shielded episodes at once: violation rate, 95 %% upper bound")
     p.add_argument("config", type=Path, help="a verify config: a path, or a shipped one's name (rwp_backup)")

@@ -3,8 +3,8 @@
 :func:`side_by_side_episode` runs an actor twice from the same seed, once on
 the shielded env and once on the bare one, renders both (the envs'
 ``rgb_array`` frames) every few steps, and puts the two frames side by side
-under a label bar (which run, its violating steps so far, the step shown: so that no two frames are the
-same, which GIF writers would merge). :func:`write_animation`
+under a label bar (which run, its violating steps so far, the frame's number: so that no two frames are
+the same, which GIF writers would merge). :func:`write_animation`
 writes the frames as a GIF with Pillow (a dependency of Matplotlib, so always
 installed) or as an MP4 with imageio and its FFmpeg wheel (the ``video``
 extra: ``pip install "shieldgym[video]"``).
@@ -96,34 +96,29 @@ def _label(frame: Frame, text: str) -> Frame:
 
 
 def side_by_side_episode(
-    make_env: Callable[[], gym.Env],
-    shield: Callable[[gym.Env], gym.Env],
-    actor: Callable[[], Callable[[Any], Any]],
+    runs: Sequence[tuple[Callable[[], gym.Env], Callable[[], Callable[[Any], Any]]]],
     steps: int,
     every: int,
     seed: int,
-    labels: Sequence[str] = ("shielded", "unshielded"),
+    labels: Sequence[str],
 ) -> list[Frame]:
-    """The frames of one episode of ``steps`` steps, shielded (left) beside unshielded (right), from the same
-    ``seed`` and a fresh ``actor()`` each; :func:`frame_count` frames."""
-    runs = []
-    for env in (shield(make_env()), make_env()):
-        runs.append(_episode_frames(env, actor(), steps, every, seed))
-        dt = float(getattr(env.unwrapped, "dt", 0.0) or 0.0)
+    """The frames of one episode of ``steps`` steps of each run (an env factory and an actor factory: a fresh
+    env and actor each), from the same ``seed``, side by side left to right; :func:`frame_count` frames."""
+    if len(labels) != len(runs) or not runs:
+        raise ParameterError(f"give one label per run: {len(runs)} runs, labels {list(labels)!r}")
+    episodes = []
+    for make_env, actor in runs:
+        env = make_env()
+        episodes.append(_episode_frames(env, actor(), steps, every, seed))
         env.close()
-    (left, n_left), (right, n_right) = runs
     out = []
-    for k, (a, b, va, vb) in enumerate(zip(left, right, n_left, n_right)):
-        clock = f"step {k * every}" + (f", {k * every * dt:.3g} s" if dt else "")
-        out.append(
-            np.concatenate(
-                [
-                    _label(a, f"{labels[0]}: {va} violating steps ({clock})"),
-                    _label(b, f"{labels[1]}: {vb} violating steps"),
-                ],
-                axis=1,
-            )
-        )
+    total = len(episodes[0][0])
+    for k in range(total):
+        halves = [
+            _label(frames[k], f"{label}: {counts[k]} violating steps" + (f" (frame {k + 1}/{total})" if i == 0 else ""))
+            for i, (label, (frames, counts)) in enumerate(zip(labels, episodes))
+        ]
+        out.append(np.concatenate(halves, axis=1))
     return out
 
 
@@ -159,7 +154,6 @@ def write_animation(path: str | Path, frames: Sequence[Frame], fps: int = FPS) -
 def plant_videos(out: str | Path, fmt: str = "gif", frames: int = 60, seed: int = 0) -> list[Path]:
     """One animation per plant in ``out``: its shipped backup-shield verify config's env, episode length and
     bang-bang agent, behind the config's shield beside the bare env; ``frames`` frames after the first."""
-    from training.builders import make_shield
     from training.configs import VerifyConfig, shipped_configs
 
     if fmt not in FORMATS:
@@ -180,9 +174,15 @@ def plant_videos(out: str | Path, fmt: str = "gif", frames: int = 60, seed: int 
         steps = max(1, round(cfg.episode_seconds / dt))
         every = max(1, math.ceil(steps / frames))
         agent = functools.partial(bang_bang, space, max(1, round(cfg.hold / dt)), seed)
-        shield = functools.partial(make_shield, cfg.shield)
+        shielded = functools.partial(_shielded, make_env, cfg.shield)
         labels = (f"{cfg.shield['type']} shield", "no shield")
-        pairs = side_by_side_episode(make_env, shield, agent, steps, every, seed, labels)
+        pairs = side_by_side_episode([(shielded, agent), (make_env, agent)], steps, every, seed, labels)
         name = cfg.env_id.split("/")[-1]
         written.append(write_animation(Path(out) / f"{name}.{fmt}", pairs))
     return written
+
+
+def _shielded(make_env: Callable[[], gym.Env], spec: dict[str, Any]) -> gym.Env:
+    from training.builders import make_shield
+
+    return make_shield(spec, make_env())

@@ -44,7 +44,9 @@ def test_side_by_side_holds_the_last_frame_of_an_episode_that_ends_early() -> No
         return gym.make("safe_envs/ReactionWheelPendulum-v0", render_mode="rgb_array", initial_state="random")
 
     space = make_env().action_space
-    pairs = side_by_side_episode(make_env, BackupShield, lambda: bang_bang(space, 20, 0), 400, 100, seed=0)
+    agent = lambda: bang_bang(space, 20, 0)  # noqa: E731
+    runs = [(lambda: BackupShield(make_env()), agent), (make_env, agent)]
+    pairs = side_by_side_episode(runs, 400, 100, 0, ("backup shield", "no shield"))
     assert len(pairs) == frame_count(400, 100) == 5
     assert all(p.shape == (400 + BAR, 800, 3) and p.dtype == np.uint8 for p in pairs)
     right = [p[BAR:, 400:] for p in pairs]
@@ -77,3 +79,18 @@ def test_mp4_is_decodable_with_its_frames(tmp_path: Path) -> None:
     path = write_animation(tmp_path / "a.mp4", frames)
     back = iio.imread(path)
     assert back.shape == (5, 32, 32, 3)  # (padded to multiples of 16 for FFmpeg's encoders)
+
+
+@pytest.mark.slow  # (a tiny training run behind the backup shield, then four rendered episodes)
+def test_compare_video_writes_an_episode_per_dynamics(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    from .test_reliability import TINY, _config
+
+    path = _config(tmp_path, TINY, "tiny_backup", shield={"type": "backup"})
+    run = tmp_path / "run"
+    assert main(["train", str(path), "--out", str(run), "--no-progress"]) == 0
+    assert main(["compare", str(run), "--episodes", "1", "--video", "--no-progress"]) == 0
+    assert "episode_nominal.gif, episode_perturbed.gif" in capsys.readouterr().out
+    steps = 500  # (0.5 s episodes of 1 ms periods)
+    for dyn in ("nominal", "perturbed"):
+        with Image.open(run / "compare" / f"episode_{dyn}.gif") as gif:
+            assert gif.n_frames == frame_count(steps, math.ceil(steps / 60))

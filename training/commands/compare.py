@@ -107,6 +107,37 @@ def _repeat(env: gym.Env) -> int:
         return 1
 
 
+def compare_videos(run_dir: Path, out: Path, fmt: str = "gif", frames: int = 60, seed: int = 10_000) -> list[Path]:
+    """One animation per dynamics (nominal, perturbed) in ``out``: the learned policy behind the run's shield
+    beside the same policy without it, from the first evaluation episode's seed (:mod:`training.video`)."""
+    from training.video import FORMATS, side_by_side_episode, write_animation
+
+    if fmt not in FORMATS:
+        raise ParameterError(f"the video format must be one of {list(FORMATS)}, got {fmt!r}")
+    run_dir = Path(run_dir)
+    cfg = TrainConfig.from_dict(read_yaml(run_dir / "config.yaml"), source=str(run_dir / "config.yaml"))
+    if not cfg.shield:
+        raise ParameterError(f"{run_dir} trained without a shield: there is no shielded policy to show")
+    labels = (f"learned + {cfg.shield['type']} shield", "learned")
+    model = ALGOS[cfg.algo].load(run_dir / "model.zip", device="cpu")
+    obs_rms = load_obs_rms(run_dir)
+    cfg = cfg.replace(env_kwargs={**cfg.env_kwargs, "render_mode": "rgb_array"})
+    probe = learned_env(cfg, False)
+    limit = probe.spec.max_episode_steps if probe.spec is not None else None
+    steps = -(-int(limit or round(10.0 / plant_of(probe).dt)) // cfg.action_repeat)
+    probe.close()
+    every = max(1, -(-steps // frames))
+    written = []
+    for dyn in ("nominal", "perturbed"):
+        runs = [
+            (functools.partial(learned_env, cfg, shielded, dyn), functools.partial(model_actor, model, obs_rms))
+            for shielded in (True, False)
+        ]
+        pairs = side_by_side_episode(runs, steps, every, seed, labels)
+        written.append(write_animation(Path(out) / f"episode_{dyn}.{fmt}", pairs))
+    return written
+
+
 def compare_dir(run_dir: Path, out: Path | None = None) -> Path:
     """Where :func:`compare` writes its table and figures: ``out``, by default ``<run>/compare``."""
     return Path(out) if out is not None else Path(run_dir) / "compare"
