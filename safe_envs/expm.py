@@ -3,7 +3,7 @@ r"""Matrix exponentials of many small matrices, compiled.
 The sampling guard and the DCBF linearize a nonlinear model about every state
 and discretize it with a zero-order hold: one exponential of a small matrix
 (the maglev's is 10 x 10) per env and step. SciPy's ``expm`` computes a stack
-matrix by matrix from Python (about 15 us each); here the same method runs in
+matrix by matrix from Python; here the same method runs in
 one compiled loop: the scaling and squaring algorithm with Pade approximants
 of degree 3, 5, 7, 9 or 13 chosen by the 1-norm (N. J. Higham, "The scaling and
 squaring method for the matrix exponential revisited", SIAM J. Matrix Anal.

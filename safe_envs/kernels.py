@@ -147,7 +147,7 @@ class BatchFunction:
 
 
 #: envs a batch kernel advances side by side: their RK4 stages interleaved line by line give the CPU
-#: independent chains to overlap (the Furuta pendulum's step of 1024 envs: 67 -> 56 us); each env's
+#: independent chains to overlap (measured in docs/speed.md, "Where the code is shaped by speed"); each env's
 #: arithmetic is unchanged
 LANES = 2
 

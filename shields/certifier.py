@@ -65,7 +65,7 @@ class Report(dict[str, Any]):
 
     Stable-Baselines3's ``DummyVecEnv`` deep-copies every env's info at every agent step, and
     ``copy.deepcopy`` of a plain dict of a dozen scalars and small arrays walks its dispatch value by value
-    (about 7 us on 2 cores, where this copy takes 3). A value of another type (an object array, a list) is
+    (docs/speed.md: about twice this copy). A value of another type (an object array, a list) is
     deep-copied as ``copy.deepcopy`` does, and an array met twice is copied once, as there.
     """
 

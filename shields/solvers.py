@@ -610,8 +610,8 @@ class OSQPSolver(Solver):
         updated after): ``(x, status, status code, iterations)``.
 
         The update and the solve go through OSQP's compiled solver where :meth:`_compiled` finds it: the
-        Python interface's ``update`` and ``solve`` cost about 13 us more per problem on 2 cores (twice OSQP's
-        solve of a shield's problem) for what a shield does not use (a cache for derivatives, a namespace of
+        Python interface's ``update`` and ``solve`` cost more per problem than OSQP's solve of a shield's
+        problem itself (docs/speed.md), for what a shield does not use (a cache for derivatives, a namespace of
         the info). Its one step on the data, the bounds clipped to OSQP's infinity, ``osqp_data`` has done."""
         n = q.size
         key = (n, k)

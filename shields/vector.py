@@ -233,7 +233,7 @@ def _vector_layout(report: dict[str, Any], n: int) -> dict[str, Any]:
 
 @functools.lru_cache(maxsize=16)
 def _repeated(value: str, n: int) -> npt.NDArray[np.object_]:
-    """``value`` for each of n envs: one read-only array shared by every step (it costs 20 us to build)."""
+    """``value`` for each of n envs: one read-only array shared by every step (built once, not at each step)."""
     out = np.full(n, value, dtype=object)
     out.flags.writeable = False
     return out

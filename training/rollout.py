@@ -125,7 +125,7 @@ def run_episode(
                 rows["state"].append(np.asarray(info["state"], dtype=float))
     arrays = {key: np.array(v) for key, v in rows.items()}
     h = arrays["h"]
-    arrays["margin"] = margin(h.reshape(h.shape[0], -1)) if h.size else np.zeros(0)  # (one call: 30 us a step)
+    arrays["margin"] = margin(h.reshape(h.shape[0], -1)) if h.size else np.zeros(0)  # (one call, not one a step)
     return Episode(**arrays, total_reward=total, terminated=bool(terminated), initial_margin=initial)
 
 

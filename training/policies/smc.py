@@ -76,7 +76,7 @@ class MaglevSMCPolicy(NominalPolicy):
         J = ydot.jacobian(X)
         fy = J * model.f_expr
         gy = J * model.g_expr
-        self._y = batch_function(list(y) + list(ydot), model.states)  # (one compiled loop: 10x a lambdified call)
+        self._y = batch_function(list(y) + list(ydot), model.states)  # (one compiled loop, not a lambdified call)
         self._fg = batch_function(list(fy) + list(gy), model.states)
         self.n = model.n
         self._k = 0
