@@ -35,8 +35,8 @@ from safe_envs.errors import (
     ActionError,
     ParameterError,
     action_array,
+    checked_number,
     float_array,
-    is_integer,
     is_real,
     unknown_names,
 )
@@ -101,10 +101,8 @@ def check_param_sign(cls: type, name: str, values: Array) -> None:
 
 def check_dt(dt: float, substeps: int) -> None:
     """Validate the control period (s) and the number of RK4 substeps."""
-    if not is_real(dt) or not math.isfinite(dt) or dt <= 0:
-        raise ParameterError(f"dt must be a positive finite number of seconds, got {dt!r}")
-    if not is_integer(substeps) or substeps < 1:
-        raise ParameterError(f"substeps must be an integer >= 1, got {substeps!r}")
+    checked_number(dt, "dt (s)", low=0.0, open_low=True)
+    checked_number(substeps, "substeps", integer=True, low=1)
 
 
 class PlantViews:

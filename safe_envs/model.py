@@ -23,7 +23,7 @@ import numpy.typing as npt
 import scipy.linalg
 import sympy as sp
 
-from safe_envs.errors import ParameterError, float_array
+from safe_envs.errors import ParameterError, checked_number, float_array
 from safe_envs.expm import expm_batch
 from safe_envs.kernels import batch_function, rk4_function
 from safe_envs.types import Array
@@ -447,8 +447,7 @@ class ControlAffineModel:
         G : ndarray, shape (n, n)
         H : ndarray, shape (n, m)
         """
-        if not np.isfinite(dt) or dt <= 0:
-            raise ParameterError(f"dt must be a positive finite number of seconds, got {dt!r}")
+        checked_number(dt, "dt (s)", low=0.0, open_low=True)
         x0 = np.zeros(self.n) if x0 is None else x0
         A, B = self.linearize(x0, u0)
         return zoh(A, B, dt)

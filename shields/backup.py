@@ -115,7 +115,7 @@ from shields.certifier import (
     intervened,
     round_off,
 )
-from shields.errors import ON_INFEASIBLE
+from shields.errors import checked_on_infeasible
 from shields.proved_set import (
     STORE,
     BackupProblem,
@@ -136,7 +136,7 @@ from shields.rollout import (
     RolloutCheck,
 )
 from shields.step_rollout import StepRollout, backup_rollout
-from shields.wrapper import ShieldSteps, resolve_model
+from shields.wrapper import ShieldSteps, box_action_space, resolve_model
 
 __all__ = ["BackupShield", "BackupSet", "lqr_level_set", "BACKUP_INFO_KEYS", "MAX_BLEND_ITERATIONS"]
 
@@ -384,10 +384,9 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         )  # fmt: skip
         gym.Wrapper.__init__(self, env)
         base = env.unwrapped
-        if not isinstance(env.action_space, gym.spaces.Box):
-            raise ParameterError(f"a shield needs a Box action space, got {env.action_space!r}")
-        self.low = np.asarray(env.action_space.low, dtype=np.float64).reshape(-1)
-        self.high = np.asarray(env.action_space.high, dtype=np.float64).reshape(-1)
+        space = box_action_space(env)
+        self.low = np.asarray(space.low, dtype=np.float64).reshape(-1)
+        self.high = np.asarray(space.high, dtype=np.float64).reshape(-1)
         self.round_off = round_off(self.low, self.high)  # (a smaller correction is not an intervention)
         if not (np.all(np.isfinite(self.low)) and np.all(np.isfinite(self.high))):
             raise ParameterError("a backup shield needs finite action bounds (a convex mix of two admissible inputs)")
@@ -406,9 +405,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
             raise ParameterError(f"per_input must be true or false, got {per_input!r}")
         self.per_input = bool(per_input)
         self.active_after = _finite(active_after, "active_after", nonnegative=True)
-        if on_infeasible not in ON_INFEASIBLE:
-            raise ParameterError(f"on_infeasible must be one of {list(ON_INFEASIBLE)}, got {on_infeasible!r}")
-        self.on_infeasible = on_infeasible
+        self.on_infeasible = checked_on_infeasible(on_infeasible)
         self.model = _resolve_backup_model(model, base)
         self.backup = _resolve_backup(base, backup, backup_options, self.model, self.low, self.high)
         self.horizon_s = _positive(self.backup.horizon if horizon is None else horizon, "horizon (s)")
@@ -772,12 +769,6 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
             return self.model.advance(x, u, self.dt, self.substeps)
 
     # -------------------------------------------------------------- API
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
-        self._steps = 0
-        self.episode_interventions = self.episode_infeasible = 0
-        self._warned = False
-        return self.env.reset(seed=seed, options=options)
-
     def certify_now(self, action: npt.ArrayLike) -> tuple[Array, dict[str, Any]]:
         """The certified action for ``action`` at the env's current state, time and pending commands."""
         pending = None if self.pending_fn is None else self.pending_fn(self.env)

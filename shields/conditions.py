@@ -31,7 +31,7 @@ import numpy.typing as npt
 import sympy as sp
 
 from safe_envs.barrier import Barrier
-from safe_envs.errors import ParameterError, RelativeDegreeError, float_array, is_real
+from safe_envs.errors import ParameterError, RelativeDegreeError, checked_number, float_array, is_real
 from safe_envs.kernels import affine_map, batch_function, compile_kernel
 from safe_envs.model import ControlAffineModel, compile_scalar_tuple, compile_vector, zoh
 from safe_envs.types import AnyArray, Array
@@ -49,9 +49,7 @@ __all__ = [
 
 
 def _positive(name: str, value: float) -> float:
-    if not is_real(value) or not math.isfinite(value) or value <= 0:
-        raise ParameterError(f"{name} must be a positive finite number, got {value!r}")
-    return float(value)
+    return checked_number(value, name, low=0.0, open_low=True)
 
 
 def _non_negative(name: str, value: float) -> float:

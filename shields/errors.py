@@ -16,6 +16,7 @@ __all__ = [
     "ShieldInfeasibleWarning",
     "ON_INFEASIBLE",
     "act_on_infeasible",
+    "checked_on_infeasible",
 ]
 
 logger = logging.getLogger("shields")
@@ -29,6 +30,13 @@ class ShieldInfeasibleError(ShieldgymError, RuntimeError):
 
 class ShieldInfeasibleWarning(UserWarning):
     """Issued once per episode when the shield had to return a best-effort action."""
+
+
+def checked_on_infeasible(value: object) -> str:
+    """``value`` if it is one of :data:`ON_INFEASIBLE`, else a :class:`ParameterError` naming them."""
+    if value not in ON_INFEASIBLE:
+        raise ParameterError(f"on_infeasible must be one of {list(ON_INFEASIBLE)}, got {value!r}")
+    return str(value)
 
 
 def act_on_infeasible(on_infeasible: str, warned: bool, message: Callable[[], str], stacklevel: int = 4) -> bool:

@@ -26,7 +26,7 @@ from safe_envs.errors import ParameterError
 from safe_envs.types import Array, BoolArray, IntArray
 from safe_envs.vector import SafeControlVectorEnv, check_actions
 from shields.certifier import all_on
-from shields.errors import ON_INFEASIBLE, act_on_infeasible
+from shields.errors import act_on_infeasible, checked_on_infeasible
 from shields.registry import SHIELDS
 
 __all__ = ["VectorShield", "ShieldTally"]
@@ -58,10 +58,7 @@ class VectorShield(VectorWrapper):
                 raise ParameterError(f"unknown shield {shield!r}; valid shields are {sorted(SHIELDS)}")
             shield = SHIELDS[shield]
         state_fn = kwargs.pop("state_fn", None)
-        on_infeasible = kwargs.pop("on_infeasible", "warn")
-        if on_infeasible not in ON_INFEASIBLE:
-            raise ParameterError(f"on_infeasible must be one of {list(ON_INFEASIBLE)}, got {on_infeasible!r}")
-        self.on_infeasible = on_infeasible
+        self.on_infeasible = checked_on_infeasible(kwargs.pop("on_infeasible", "warn"))
         self.shield: Any = shield(base.template, on_infeasible="ignore", **kwargs)
         self.base: SafeControlVectorEnv = base
         #: ``state_fn(vector_env) -> (N, n)``: the states the shield certifies for (default the scalar

@@ -67,7 +67,7 @@ from shields.conditions import (
     RECBFCondition,
     SMCBFCondition,
 )
-from shields.errors import ON_INFEASIBLE, act_on_infeasible
+from shields.errors import ON_INFEASIBLE, act_on_infeasible, checked_on_infeasible
 from shields.solvers import Solver, make_solver
 
 __all__ = [
@@ -164,6 +164,17 @@ class ShieldSteps:
         if type(t) is float:  # (a safe_envs plant)
             return t
         return float(t) if is_real(t) else self._steps * (self.dt or 0.0)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        """Reset the episode's counters (and what :meth:`on_reset` clears), then the env."""
+        self._steps = 0
+        self.episode_interventions = self.episode_infeasible = 0
+        self._warned = False
+        self.on_reset()
+        return self.env.reset(seed=seed, options=options)
+
+    def on_reset(self) -> None:
+        """What a shield clears at each reset besides the counters (a memory of the last step): nothing here."""
 
     def certify_now(self, action: npt.ArrayLike) -> tuple[Array, dict[str, Any]]:
         raise NotImplementedError
@@ -286,8 +297,7 @@ class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordC
         )  # fmt: skip
         gym.Wrapper.__init__(self, env)
         base = env.unwrapped
-        if not isinstance(env.action_space, gym.spaces.Box):
-            raise ParameterError(f"a shield needs a Box action space, got {env.action_space!r}")
+        space = box_action_space(env)
         self.model: ControlAffineModel = resolve_model(model, base)
         if state_fn is None:
             if not hasattr(base, "measured_state"):
@@ -300,15 +310,13 @@ class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordC
         self.active_after = check_start(active_after)
         if self.active_after > 0 and not hasattr(base, "t") and self.dt is None:
             raise ParameterError("active_after needs the time: the env has neither `t` nor `dt`; pass dt=")
-        if on_infeasible not in ON_INFEASIBLE:
-            raise ParameterError(f"on_infeasible must be one of {list(ON_INFEASIBLE)}, got {on_infeasible!r}")
-        self.on_infeasible = on_infeasible
+        self.on_infeasible = checked_on_infeasible(on_infeasible)
         self.barriers: tuple[Barrier, ...] = tuple(b.tightened(margin) for b in resolve_barriers(barriers, base))
         self.margin = float(margin)
         self.conditions: tuple[Condition, ...] = tuple(self._make_condition(k, b) for k, b in enumerate(self.barriers))
         #: the env-free computation: conditions, bounds and solver -> certified actions and their report
         self.certifier = Certifier(
-            self.model, self.barriers, self.conditions, env.action_space.low, env.action_space.high,
+            self.model, self.barriers, self.conditions, space.low, space.high,
             make_solver(solver, solver_options), dt=self.dt, substeps=int(getattr(base, "substeps", 1) or 1),
             c_e=c_e, active_after=self.active_after, sample_guard=sample_guard, condition_name=self.condition_name,
         )  # fmt: skip
@@ -349,13 +357,8 @@ class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordC
         return self.certifier.predict_barriers(x, u)
 
     # ---------------------------------------------------------------- API
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
-        self._steps = 0
-        self.episode_interventions = 0
-        self.episode_infeasible = 0
-        self._warned = False
+    def on_reset(self) -> None:
         self.certifier.reset()
-        return self.env.reset(seed=seed, options=options)
 
     def certify_now(self, action: npt.ArrayLike) -> tuple[Array, dict[str, Any]]:
         """The certified action for ``action`` at the env's current state and time."""
@@ -400,6 +403,14 @@ def _arguments(cls: type) -> list[str]:
                 if p.kind is p.KEYWORD_ONLY and p.name not in names:
                     names.append(p.name)
     return names
+
+
+def box_action_space(env: gym.Env) -> gym.spaces.Box:
+    """The env's action space, which a shield needs to be a Box (bounds to certify within); otherwise a
+    :class:`ParameterError` naming it."""
+    if not isinstance(env.action_space, gym.spaces.Box):
+        raise ParameterError(f"a shield needs a Box action space, got {env.action_space!r}")
+    return env.action_space
 
 
 def measured_state(env: gym.Env) -> Array:

@@ -219,9 +219,9 @@ def test_out_of_bounds_action_saturates(env_id: str) -> None:
 def test_bad_configuration_raises_clear_errors(env_id: str) -> None:
     with pytest.raises(ParameterError, match="unknown parameter"):
         _make(env_id, params={"no_such_field": 1.0})
-    with pytest.raises(ParameterError, match="dt must be"):
+    with pytest.raises(ParameterError, match=r"dt \(s\) must be a finite number > 0"):
         _make(env_id, dt=0.0)
-    with pytest.raises(ParameterError, match="dt must be"):
+    with pytest.raises(ParameterError, match=r"dt \(s\) must be a finite number > 0"):
         _make(env_id, dt=float("nan"))
     with pytest.raises(ParameterError, match="substeps"):
         _make(env_id, substeps=0)

@@ -156,7 +156,7 @@ def test_bad_models_and_barriers_raise_clear_errors() -> None:
     other = Barrier(1 - x, [v, x])
     with pytest.raises(ParameterError, match="states"):
         other.relative_degree(model)
-    with pytest.raises(ParameterError, match="dt must be"):
+    with pytest.raises(ParameterError, match=r"dt \(s\) must be a finite number > 0"):
         model.discretize(-0.1)
     with pytest.raises(ParameterError, match=r"inputs \['u'\] in f make the model not control-affine"):
         ControlAffineModel.from_sympy([x, v], [u], [v, u**2], [[0], [1]])

@@ -162,8 +162,8 @@ def test_dcbf_on_a_nonlinear_model_has_second_order_local_error() -> None:
         (lambda: ECBFCondition(WALL, DI, gains=[1.0, np.nan]), "finite"),
         (lambda: ECBFCondition(WALL, DI, gains=[1, "x"]), r"gains must be 2 numbers .*got \[1, 'x'\]"),
         (lambda: ECBFCondition(WALL, DI, gains=np.array([1, 2, 3])), r"gains \[1.0, 2.0, 3.0\] have length 3"),
-        (lambda: CBFCondition(SPEED, DI, gamma=0.0), "gamma must be a positive"),
-        (lambda: CBFCondition(SPEED, DI, gamma=-1.0), "gamma must be a positive"),
+        (lambda: CBFCondition(SPEED, DI, gamma=0.0), "gamma must be a finite number > 0"),
+        (lambda: CBFCondition(SPEED, DI, gamma=-1.0), "gamma must be a finite number > 0"),
         (
             lambda: RECBFCondition(WALL, DI, gains=[1, 2], delta1_max=0.1, delta2_max=1.0),
             r"delta2_max must be in \[0, 1\)",

@@ -356,7 +356,7 @@ class _NoModel(gym.Env):
             "explicit solution handles one row",
         ),
         (lambda: ECBFShield(gym.make(MAGLEV), gains=MAGLEV_GAINS, solver="explicit"), ParameterError, "one row"),
-        (lambda: CBFShield(gym.make(ACC), gamma=0.0), ParameterError, "gamma must be a positive"),
+        (lambda: CBFShield(gym.make(ACC), gamma=0.0), ParameterError, "gamma must be a finite number > 0"),
         (
             lambda: DCBFShield(gym.make(RWP), barriers="dcbf", gamma_d=0.0),
             ParameterError,
