@@ -21,11 +21,18 @@ def _blocks(page: Path) -> list[str]:
 def test_examples_run(page: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """A page's Python blocks, in order, in one namespace (as a reader runs them), from the repository's
     root with docs/examples on the path."""
+    from shields.registry import SHIELDS
+
     monkeypatch.chdir(ROOT)
     monkeypatch.syspath_prepend(str(EXAMPLES))
+    registered = dict(SHIELDS)  # (a page may register its own shield: the registry is restored after)
     namespace: dict[str, object] = {}
-    for i, block in enumerate(_blocks(page)):
-        exec(compile(block, f"{page.name} block {i}", "exec"), namespace)
+    try:
+        for i, block in enumerate(_blocks(page)):
+            exec(compile(block, f"{page.name} block {i}", "exec"), namespace)
+    finally:
+        SHIELDS.clear()
+        SHIELDS.update(registered)
 
 
 def test_readme_shows_the_two_commands_and_links_pages_that_exist() -> None:
