@@ -9,9 +9,10 @@ import pytest
 import yaml
 
 from training.cli import main
-from training.commands.sweep import Trial, _nominal_of, _nominal_rows, _trials, trial_config, trial_table
+from training.commands.sweep import _trials
 from training.configs import SweepConfig, load_train_config, resolve_config, shipped_configs
 from training.rollout import evaluate_baseline_episodes
+from training.sweep_tables import Trial, _nominal_of, _nominal_rows, trial_config, trial_table
 
 ray = pytest.importorskip("ray")  # a dev dependency ("shieldgym[ray]")
 
