@@ -62,11 +62,11 @@ def test_rk4_kernel_is_the_scalar_rk4_row_by_row(env_id: str, seed: int, n: int)
         model = env.true_model
         want = rk4(lambda _t, xx, uu, m=model: m.x_dot_fast(xx, uu), 0.0, tuple(x[i]), tuple(u[i]), h, base.substeps)
         np.testing.assert_allclose(got[i], want, rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(
+        np.testing.assert_allclose(  # (to the project's 1e-9: the maglev's x' cancels to 1e-11 relative)
             d(x[i : i + 1], u[i : i + 1], theta[i : i + 1])[0],
             model.x_dot_fast(tuple(x[i]), tuple(u[i])),
-            rtol=1e-12,
-            atol=1e-12,
+            rtol=1e-9,
+            atol=1e-9,
         )
 
 

@@ -115,7 +115,10 @@ def test_every_panel_names_its_quantity_with_units_and_draws_the_bounds(name: st
     lines = {line.get_label() for line in axes[1].get_lines()}
     assert set(env.action_labels) <= lines and "action bounds" in lines
     levels = {float(line.get_ydata()[0]) for line in axes[1].get_lines() if line.get_linestyle() == "--"}
-    assert set(env.action_space.low.tolist()) | set(env.action_space.high.tolist()) <= levels
+    # (a bound far outside the signal, the maglev's 10 000 V^2, is named in the legend instead of drawn)
+    named = " ".join(t.get_text() for t in axes[1].get_legend().get_texts() if "off the scale" in t.get_text())
+    for bound in set(env.action_space.low.tolist()) | set(env.action_space.high.tolist()):
+        assert bound in levels or f"{bound:g}" in named, bound
     assert {b.name for b in env.barriers} <= {line.get_label() for line in axes[2].get_lines()}
     if exp.evaluate_after > 0:
         assert any("shield on" in line.get_label() for line in axes[0].get_lines())
