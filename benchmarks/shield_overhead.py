@@ -11,6 +11,7 @@ to show what the warm workspace saves.
 from __future__ import annotations
 
 import argparse
+import functools
 import statistics
 import time
 import warnings
@@ -32,6 +33,7 @@ RWP, FUR, MAG, ACC, PED, DEL = (
 )
 MAG_GAINS = [[2000, 200], [2000, 200], [2000, 500]]
 BASE = {
+    "Pendulum-v1": "Pendulum-v1",
     "RWP": "ReactionWheelPendulum-v0 (no shield)",
     "Furuta": "FurutaPendulum-v0 (no shield)",
     "Maglev": "Maglev-v0 (no shield)",
@@ -74,11 +76,46 @@ def configs() -> dict[str, Callable[[], gym.Env]]:
         )
     for name, env_id in (("RWP", RWP), ("Furuta", FUR), ("Maglev", MAG), ("ACC", ACC), ("Pedals", PED), ("Delay", DEL)):
         c[f"{name} backup-set shield"] = lambda e=env_id: BackupShield(gym.make(e, initial_state="random"))
+    # a Gymnasium env shielded from its own step (safe_envs.discrete, docs/your-env.md)
+    c["Pendulum-v1 backup-set shield, its own step"] = _pendulum_shield
     # the rollout without its proved cells (shields.proved_set), beside the shield with them
     c["RWP backup-set shield, no proved cells"] = lambda: BackupShield(
         gym.make(RWP, initial_state="random"), proved_cells=False
     )
     return c
+
+
+def _pendulum_step(x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Pendulum-v1's step (g = 10, m = l = 1, dt = 0.05 s)."""
+    torque = min(max(u[0], -2.0), 2.0)
+    speed = min(max(x[1] + (15.0 * np.sin(x[0]) + 3.0 * torque) * 0.05, -8.0), 8.0)
+    return np.array([x[0] + speed * 0.05, speed])
+
+
+class _NearUpright(gym.Wrapper):  # type: ignore[type-arg]
+    """Pendulum-v1 reset near upright (|theta|, |omega| <= 0.1), inside the shield's certified set."""
+
+    def reset(self, *, seed=None, options=None):  # type: ignore[no-untyped-def]
+        return self.env.reset(seed=seed, options={"x_init": 0.1, "y_init": 0.1})
+
+
+@functools.lru_cache(maxsize=1)
+def _pendulum_design():  # type: ignore[no-untyped-def]
+    from safe_envs.discrete import DiscreteModel
+    from shields import design_backup
+
+    model = DiscreteModel(_pendulum_step, n=2, m=1)
+    limits = [lambda x: 0.3 - x[0], lambda x: 0.3 + x[0]]
+    design = design_backup(model, limits, [-2.0], [2.0], 0.05, [0.0, 0.0], box=([-0.3, -3.0], [0.3, 3.0]))
+    return model, limits, design
+
+
+def _pendulum_shield() -> gym.Env:
+    model, limits, design = _pendulum_design()
+    return BackupShield(
+        _NearUpright(gym.make("Pendulum-v1")), model=model, barriers=limits, backup=design.law,
+        state_fn=lambda e: e.unwrapped.state,
+    )  # fmt: skip
 
 
 def time_steps(make: Callable[[], gym.Env], steps: int, law: bool = False) -> float:
