@@ -56,14 +56,23 @@ def _shield(model: DiscreteModel, design, **kw) -> BackupShield:  # type: ignore
     )  # fmt: skip
 
 
-@pytest.mark.parametrize("agent", ["bang-bang", "uniform"])
-def test_pendulum_holds_its_limit_and_is_never_infeasible(model, design, agent: str) -> None:  # type: ignore[no-untyped-def]
+AGENTS = {  # (the README's agent pushes at +2 throughout; the others switch, or draw uniformly)
+    "bang-bang": lambda env, k: [2.0],
+    "switching bang-bang": lambda env, k: [2.0 if (k // 20) % 2 == 0 else -2.0],
+    "uniform": lambda env, k: env.action_space.sample(),
+}
+
+
+@pytest.mark.parametrize("agent", list(AGENTS))
+@pytest.mark.parametrize("seed", [0, 3])
+def test_pendulum_holds_its_limit_and_is_never_infeasible(model, design, agent: str, seed: int) -> None:  # type: ignore[no-untyped-def]
+    """The README's example (seed 0) and another seed, 200 steps: no violation, no infeasible step."""
     env = _shield(model, design, on_infeasible="raise")
-    env.action_space.seed(3)
-    env.reset(seed=3, options={"x_init": 0.1, "y_init": 0.1})
+    env.action_space.seed(seed)
+    env.reset(seed=seed, options={"x_init": 0.1, "y_init": 0.1})
     violations = 0
     for k in range(200):
-        action = [2.0 if (k // 20) % 2 == 0 else -2.0] if agent == "bang-bang" else env.action_space.sample()
+        action = AGENTS[agent](env, k)
         _, _, _, _, info = env.step(action)
         violations += abs(env.unwrapped.state[0]) > LIMIT
         assert info["shield"]["feasible"]
