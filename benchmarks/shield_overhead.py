@@ -61,6 +61,9 @@ def configs() -> dict[str, Callable[[], gym.Env]]:
             gym.make(FUR, initial_state="random"), lam=10, eta=5, phi=0.1, delta_max=1, solver=s
         )
         c[f"ACC CBF {solver}"] = lambda s=solver: CBFShield(gym.make(ACC, initial_state="random"), gamma=1.0, solver=s)
+        c[f"RWP ECBF pair (6.21) {solver}"] = lambda s=solver: ECBFShield(
+            gym.make(RWP, initial_state="random"), barriers="linear_pair", gains=[2000, 100], solver=s
+        )
     c["RWP ECBF (6.15) osqp-setup-every-step"] = lambda: ECBFShield(
         gym.make(RWP, initial_state="random"), gains=[2000, 100], solver=OSQPSolver(setup_every_step=True)
     )

@@ -410,7 +410,7 @@ class Certifier:
     def _fused_certifier(self) -> FusedCertifier | None:
         """The compiled one-loop certification (:mod:`shields.fused`) of a shield with the explicit solution
         (one row, by construction), one input and a time-invariant row; None for any other shield."""
-        if not (self.solver.fuses and self.model.m == 1):
+        if not (self.solver.fuses and self.model.m == 1 and sum(c.n_rows for c in self.conditions) == 1):
             return None
         if self.conditions[0].row_exprs() is None:
             return None

@@ -711,11 +711,13 @@ INTERVAL_STATUS = np.array(["solved (no active row)", "solved", "infeasible; bou
 
 
 class ExplicitSolver(Solver):
-    r"""The explicit solution (2.19), (3.10), (4.21): closed-form projection onto one row.
+    r"""The explicit solution (2.19), (3.10), (4.21): closed-form projection onto one row, and, for a scalar
+    input, onto any number of rows.
 
-    :math:`u = u_{ref} + \max(0, b - a u_{ref}) / \|a\|^2\, a^T`. With a scalar input
-    the action bounds are handled exactly (the row is an interval); with
-    several inputs the bounds must be infinite. Valid for one row only.
+    One row: :math:`u = u_{ref} + \max(0, b - a u_{ref}) / \|a\|^2\, a^T`. With a scalar input
+    each row is an interval (:math:`u \ge b_i / a_i` or :math:`u \le b_i / a_i`), and their intersection
+    with the action bounds gives the exact solution (:func:`interval_rows_one`: the reaction wheel's linear
+    pair (6.21) without a QP). With several inputs the bounds must be infinite and the row one.
     """
 
     name = "explicit"
@@ -724,25 +726,44 @@ class ExplicitSolver(Solver):
     general_qp = False
     fuses = True
 
+    def check_problem(self, rows: int, inputs: int, bounded: bool, barriers: int | None = None) -> None:
+        """As :meth:`Solver.check_problem`, and any number of rows on a scalar input."""
+        super().check_problem(1 if inputs == 1 else rows, inputs, bounded, barriers)
+
     def _project(self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> Solution:
-        u, feasible = explicit_projection(u_ref, A, b, lo, hi)
+        if A.shape[-2] > 1 and u_ref.shape[-1] == 1:
+            v, feasible, _, _ = interval_rows_one(float(u_ref[0]), _f64(A[:, 0]), _f64(b), float(lo[0]), float(hi[0]))
+            u = np.array([v])
+        else:
+            u, feasible = explicit_projection(u_ref, A, b, lo, hi)
         status = "solved" if feasible else "infeasible; bounded best effort"
         return Solution(u=u, feasible=bool(feasible), status=status, slack=row_violation(u, A, b))
 
     def _project_batch(
         self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array
     ) -> tuple[Array, BoolArray, AnyArray, Array]:
-        """:meth:`Solver.project_batch`; for one input and one row, check and closed form in one compiled loop."""
-        if A.shape[1:] != (1, 1):
+        """:meth:`Solver.project_batch`; for one input, check and closed form in one compiled loop."""
+        if A.shape[2] != 1:
             return super()._project_batch(u_ref, A, b, lo, hi)
-        u, feasible, code, slack = _interval_projection(u_ref[:, 0], A[:, 0, 0], b[:, 0], float(lo[0]), float(hi[0]))
+        if A.shape[1] == 1:
+            u, feasible, code, slack = _interval_projection(
+                u_ref[:, 0], A[:, 0, 0], b[:, 0], float(lo[0]), float(hi[0])
+            )
+        else:
+            u, feasible, code, slack = _interval_rows(_f64(u_ref[:, 0]), _f64(A[:, :, 0]), _f64(b), float(lo[0]),
+                                                      float(hi[0]))  # fmt: skip
         return u[:, None], feasible, INTERVAL_STATUS[code], slack
 
     def _solve_batch(
         self, need: IntArray, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array, out: BatchSolution
     ) -> None:
         """The closed form for every problem of ``need`` at once (vectorized)."""
-        un, fn = explicit_projection(u_ref[need], A[need], b[need], lo, hi)
+        if A.shape[1] > 1:  # (several rows on a scalar input: the intervals' loop)
+            un, fn, _, _ = _interval_rows(_f64(u_ref[need, 0]), _f64(A[need, :, 0]), _f64(b[need]),
+                                          float(lo[0]), float(hi[0]))  # fmt: skip
+            un = un[:, None]
+        else:
+            un, fn = explicit_projection(u_ref[need], A[need], b[need], lo, hi)
         out.u[need], out.feasible[need] = un, fn
         out.status[need[fn]] = "solved"
         out.status[need[~fn]] = "infeasible; bounded best effort"
@@ -813,6 +834,104 @@ def interval_projection_one(ur: float, aa: float, bb: float, lo: float, hi: floa
     v = min(max(v, lo), hi)
     viol = max(bb - aa * v, 0.0)
     return v, ok, 1 if ok else 2, viol / abs(aa) if abs(aa) > ROW_NORM_EPS else viol
+
+
+@numba.njit(cache=True)
+def interval_rows_one(ur: float, a: Array, b: Array, lo: float, hi: float) -> tuple[float, bool, int, float]:
+    """:func:`interval_projection_one` for k rows ``a[i] u >= b[i]`` on a scalar input (compiled).
+
+    Each row with an input is an interval, ``u >= b_i / a_i`` (a_i > 0) or ``u <= b_i / a_i`` (a_i < 0);
+    their intersection with ``[lo, hi]`` is ``[L, U]``, and the clipped ``ur`` is the QP's solution. When it
+    is empty (or a row without input fails), the bounded action that minimizes the sum of the squared
+    violations (in units of u), which for one row is the bound on the row's side. One row is
+    :func:`interval_projection_one` itself. Returns ``(u, feasible, code, slack)`` as it does, slack the
+    largest violation."""
+    k = a.shape[0]
+    if k == 1:
+        return interval_projection_one(ur, a[0], b[0], lo, hi)
+    low, high, free_ok = lo, hi, True
+    for i in range(k):
+        if not (math.isfinite(a[i]) and math.isfinite(b[i])):  # a diverged state: nothing to certify against
+            return min(max(ur, lo), hi), False, 2, math.inf
+        if a[i] * a[i] <= ROW_NORM_EPS**2:
+            free_ok = free_ok and b[i] <= INPUT_FREE_TOL
+        elif a[i] > 0.0:
+            low = max(low, b[i] / a[i])
+        else:
+            high = min(high, b[i] / a[i])
+    if lo <= ur <= hi and free_ok:
+        held = True
+        for i in range(k):
+            if a[i] * a[i] > ROW_NORM_EPS**2 and not a[i] * ur >= b[i]:
+                held = False
+        if held:
+            return ur, True, 0, 0.0
+    ok = free_ok and low <= high + FEASIBILITY_TOL * max(1.0, abs(high))
+    if ok:
+        v = min(max(ur, low), max(high, low))
+    else:
+        v = min(max(_least_squares_violation(ur, a, b), lo), hi)
+    v = min(max(v, lo), hi)
+    worst = 0.0
+    for i in range(k):
+        viol = max(b[i] - a[i] * v, 0.0)
+        worst = max(worst, viol / abs(a[i]) if abs(a[i]) > ROW_NORM_EPS else viol)
+    return v, ok, 1 if ok else 2, worst
+
+
+@numba.njit(cache=True)
+def _least_squares_violation(ur: float, a: Array, b: Array) -> float:
+    """The u that minimizes the sum of the squared violations ``max(0, b_i / a_i - u)`` (a_i > 0) and
+    ``max(0, u - b_i / a_i)`` (a_i < 0) of the rows with an input, nearest ``ur`` among the minimizers (a
+    convex, piecewise quadratic function: the stationary point of the segment between breakpoints that
+    holds it)."""
+    k = a.shape[0]
+    edges = np.empty(k)
+    signs = np.zeros(k)
+    n = 0
+    for i in range(k):
+        if a[i] * a[i] > ROW_NORM_EPS**2:
+            edges[n], signs[n] = b[i] / a[i], 1.0 if a[i] > 0.0 else -1.0
+            n += 1
+    if n == 0:
+        return ur
+    order = np.argsort(edges[:n])
+    points = edges[:n][order]
+    lo_zero, hi_zero = -math.inf, math.inf  # (the set where no row is violated, if any)
+    for i in range(n):
+        if signs[i] > 0.0:
+            lo_zero = max(lo_zero, edges[i])
+        else:
+            hi_zero = min(hi_zero, edges[i])
+    if lo_zero <= hi_zero:
+        return min(max(ur, lo_zero), hi_zero)
+    for s in range(n + 1):  # segment s: between points[s - 1] and points[s]
+        left = points[s - 1] if s > 0 else -math.inf
+        right = points[s] if s < n else math.inf
+        mid = 0.5 * (left + right) if s > 0 and s < n else (right - 1.0 if s == 0 else left + 1.0)
+        total, count = 0.0, 0
+        for i in range(n):
+            if (signs[i] > 0.0 and edges[i] > mid) or (signs[i] < 0.0 and edges[i] < mid):
+                total += edges[i]
+                count += 1
+        if count > 0:
+            u = total / count
+            if left <= u <= right:
+                return u
+    return ur
+
+
+@numba.njit(cache=True)
+def _interval_rows(u_ref: Array, a: Array, b: Array, lo: float, hi: float) -> tuple[Array, BoolArray, AnyArray, Array]:
+    """:func:`interval_rows_one` problem by problem: ``a``, ``b`` (B, k); (u, feasible, code, slack)."""
+    n = u_ref.shape[0]
+    u = np.empty(n)
+    feasible = np.empty(n, dtype=np.bool_)
+    code = np.empty(n, dtype=np.int8)
+    slack = np.empty(n)
+    for i in range(n):
+        u[i], feasible[i], code[i], slack[i] = interval_rows_one(u_ref[i], a[i], b[i], lo, hi)
+    return u, feasible, code, slack
 
 
 @numba.njit(cache=True)

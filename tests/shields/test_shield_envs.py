@@ -350,11 +350,6 @@ class _NoModel(gym.Env):
         (lambda: ECBFShield(gym.make(RWP), gains=[1.0]), ParameterError, r"length 1.*relative degree 2"),
         (lambda: ECBFShield(gym.make(RWP), gains=[-5.0, 1.0]), ParameterError, "Hurwitz.*poles"),
         (lambda: CBFShield(gym.make(RWP)), RelativeDegreeError, "use ECBFShield"),
-        (
-            lambda: ECBFShield(gym.make(RWP), barriers="dcbf", gains=[2000, 100], solver="explicit"),
-            ParameterError,
-            "explicit solution handles one row",
-        ),
         (lambda: ECBFShield(gym.make(MAGLEV), gains=MAGLEV_GAINS, solver="explicit"), ParameterError, "one row"),
         (lambda: CBFShield(gym.make(ACC), gamma=0.0), ParameterError, "gamma must be a finite number > 0"),
         (

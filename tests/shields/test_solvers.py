@@ -139,7 +139,7 @@ def test_infeasible_returns_bounded_least_violating_action(name: str) -> None:
     assert not sol.feasible and sol.u[0] == pytest.approx(1.0, abs=1e-12)
 
 
-@pytest.mark.parametrize("name", ["osqp", "hildreth"])
+@pytest.mark.parametrize("name", ["osqp", "hildreth", "explicit"])
 def test_conflicting_rows_are_balanced_by_the_restoration(name: str) -> None:
     # u >= 1 and u <= -1 conflict: the least-squares violation is at u = 0 (each violated by 1)
     sol = make_solver(name).project(np.array([0.7]), np.array([[1.0], [-1.0]]), np.array([1.0, 1.0]), [-2.0], [2.0])
@@ -303,3 +303,72 @@ def test_osqps_compiled_steps_are_the_separate_steps(ps) -> None:
                 assert x.dtype == y.dtype and x.shape == y.shape, (x, y)
                 assert (list(x) == list(y)) if x.dtype == object else x.tobytes() == y.tobytes(), (x, y)
     assert compiled.setups == separate.setups
+
+
+def _intervals_reference(ur: float, a: np.ndarray, b: np.ndarray, lo: float, hi: float) -> tuple[float, bool]:
+    """The exact projection of a scalar input onto rows a_i u >= b_i and [lo, hi], in NumPy: the rows'
+    intervals intersected (an input-free row holds when b_i <= 0)."""
+    with np.errstate(divide="ignore"):
+        edge = b / a
+    low = max([lo, *edge[a > 0]])
+    high = min([hi, *edge[a < 0]])
+    ok = low <= high and bool(np.all(b[a == 0] <= 0))
+    return float(np.clip(ur, low, high)), ok
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    k=st.integers(2, 5),
+    seed=st.integers(0, 2**31 - 1),
+    zero_row=st.booleans(),
+)
+def test_explicit_projects_a_scalar_input_onto_several_rows_exactly(k: int, seed: int, zero_row: bool) -> None:
+    """Several rows on one input (the reaction wheel's linear pair): the closed form is the intervals'
+    intersection, as the NumPy reference and the exact QP (active set) give it, to 1e-9; infeasible
+    exactly when they are, with the bounded action of least squared violation."""
+    rng = np.random.default_rng(seed)
+    a, b = rng.normal(size=k), rng.normal(size=k) * 2.0
+    if zero_row:
+        a[0] = 0.0
+    ur, lo, hi = float(rng.normal() * 2.0), -1.5, 1.5
+    sol = make_solver("explicit").project(np.array([ur]), a[:, None], b, [lo], [hi])
+    want, ok = _intervals_reference(float(np.clip(ur, lo, hi)), a, b, lo, hi)
+    exact = make_solver("osqp").project(np.array([ur]), a[:, None], b, [lo], [hi])
+    assert sol.feasible == ok == exact.feasible
+    if ok:
+        assert sol.u[0] == pytest.approx(want, abs=1e-9) and sol.u[0] == pytest.approx(exact.u[0], abs=1e-9)
+        return
+    grid = np.linspace(lo, hi, 20001)
+    with_input = a != 0
+    viol = np.maximum(b[with_input, None] / np.abs(a[with_input, None]) - np.sign(a[with_input, None]) * grid, 0)
+    best = float(np.min(np.sum(viol**2, axis=0))) if with_input.any() else 0.0
+    u = sol.u[0]
+    mine = float(np.sum(np.maximum(b[with_input] / np.abs(a[with_input]) - np.sign(a[with_input]) * u, 0) ** 2))
+    assert lo <= u <= hi and mine <= best + 1e-6
+
+
+def test_a_scalar_input_shield_with_two_rows_runs_the_closed_form() -> None:
+    """The reaction wheel's linear pair (6.21) with solver="explicit": the same actions as with OSQP's exact
+    answer, to 1e-9, over an episode of a uniform agent (it was an error: "one row")."""
+    import gymnasium as gym
+
+    import safe_envs  # noqa: F401
+    from shields import ECBFShield
+
+    runs = []
+    for solver in ("explicit", "osqp"):
+        env = ECBFShield(
+            gym.make("safe_envs/ReactionWheelPendulum-v0", initial_state="random"), barriers="linear_pair",
+            gains=[2000, 100], solver=solver, on_infeasible="ignore",
+        )  # fmt: skip
+        env.action_space.seed(0)
+        env.reset(seed=0)
+        out = []
+        for _ in range(1500):
+            _, _, terminated, truncated, info = env.step(env.action_space.sample())
+            out.append((info["shield"]["action_out"][0], info["shield"]["feasible"]))
+            if terminated or truncated:
+                break
+        runs.append(out)
+    assert len(runs[0]) == len(runs[1]) and sum(not f for _, f in runs[0]) == sum(not f for _, f in runs[1])
+    np.testing.assert_allclose([u for u, _ in runs[0]], [u for u, _ in runs[1]], atol=1e-9)
