@@ -136,10 +136,6 @@ class DiscreteModel:
         J = (F[: len(z0)] - F[len(z0) :]).T / (2 * steps)
         return J[:, : self.n], J[:, self.n :]
 
-    def period_matrices(self, x_eq: npt.ArrayLike, u_eq: npt.ArrayLike, dt: float) -> tuple[Array, Array]:
-        """(G, H) of one control period: :meth:`linearize` (``dt`` belongs to the step)."""
-        return self.linearize(x_eq, u_eq)
-
 
 @lru_cache(maxsize=64)
 def _rows_kernel(step: Any, n: int) -> Any:
@@ -207,7 +203,7 @@ def _stacked(fns: tuple[Any, ...], compiled: bool) -> Any:
     k = len(fns)
     if not compiled:
         return lambda x: np.array([float(f(x)) for f in fns])
-    fill = _fill_chain(tuple(fns))
+    fill = _fill_chain(fns)
 
     @numba.njit(cache=False)
     def values(x: Array) -> Array:  # pragma: no cover (compiled)
