@@ -74,15 +74,16 @@ def _episode_frames(
     last frame)."""
     obs, _ = env.reset(seed=seed)
     frames, counts, violations = [env.render()], [0], 0
-    done = False
+    done = stepped = False  # (stepped: the env moved since the last frame)
     for k in range(1, steps + 1):
         if not done:
             obs, _, terminated, truncated, info = env.step(actor(obs))
             violations += float(info.get("cost", 0.0)) > 0.0
-            done = terminated or truncated
+            done, stepped = terminated or truncated, True
         if k % every == 0:
-            frames.append(env.render() if not done or len(frames) == 0 else frames[-1])
+            frames.append(env.render() if stepped else frames[-1])  # (the episode's last state, then held)
             counts.append(violations)
+            stepped = False
     return [np.asarray(f, dtype=np.uint8) for f in frames], counts
 
 
