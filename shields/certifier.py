@@ -7,8 +7,8 @@ At each state the conditions give rows ``A u >= b`` (:mod:`shields.conditions`) 
 the agent's action onto them and the bounds (:mod:`shields.solvers`). The next sample is then predicted
 with the nominal model (RK4 over ``dt``): a certified action whose prediction leaves the safe set gets the
 sampling guard's discrete-time rows and a second solve, and is reported ``feasible=False`` when that fails
-too. A one-row, one-input problem with the explicit solution runs as one compiled loop
-(:mod:`shields.fused`). Its report is the ``info["shield"]`` of the shields (see :mod:`shields.wrapper`).
+too. One env is a batch of one: both run the compiled stages of :mod:`shields.certify`. The report is the
+``info["shield"]`` of the shields (see :mod:`shields.wrapper`).
 """
 
 from __future__ import annotations
@@ -17,19 +17,21 @@ import copy
 import functools
 import math
 from collections.abc import Sequence
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
+import sympy as sp
 
 from safe_envs.barrier import Barrier
 from safe_envs.errors import ActionError, ParameterError, action_array, is_real
+from safe_envs.kernels import batch_function
 from safe_envs.model import ControlAffineModel, state_rows
 from safe_envs.types import AnyArray, Array, BoolArray, IntArray
 from safe_envs.vector import barrier_values_batch, check_actions
+from shields.certify import NON_FINITE, STATUS, SUFFIX, UNSAFE, Certified, CertifyKernels, certify_kernels, no_rows
 from shields.conditions import Condition, DCBFCondition
-from shields.fused import FUSED_STATUS, FusedCertifier
-from shields.one_env import OneEnvKernels
 from shields.solvers import Solver
 
 __all__ = [
@@ -170,12 +172,14 @@ class Certifier:
             if self.sample_guard
             else ()
         )
-        #: the one-loop certification when the problem admits it (compiled on its first use; None: the
-        #: separate steps)
-        self.fused = self._fused_certifier()
-        #: one env's barriers, rows and prediction, compiled (:mod:`shields.one_env`), where the fused loop does
-        #: not apply (made on the first such step)
-        self._one: OneEnvKernels | None = None
+        self._stages: Any = None  # (the compiled stages and their constants, made on first use)
+        self._one: Certified | None = None  # (one env's outputs, written by each scalar step)
+        self._serial = 0  # (the scalar steps made)
+
+    def __getstate__(self) -> dict[str, Any]:
+        """For copies and pickles: without the compiled stages and one env's outputs (made again on first use,
+        from caches)."""
+        return {**self.__dict__, "_stages": None, "_one": None}
 
     def reset(self) -> None:
         """Forget the conditions' memory (a new episode)."""
@@ -192,91 +196,45 @@ class Certifier:
         return A, (b + self.c_e if self.c_e else b)
 
     def certify(self, action: npt.ArrayLike, x: npt.ArrayLike, t: float) -> tuple[Array, dict[str, Any]]:
-        """The certified action for ``action`` at state ``x`` and time ``t`` (s), and its report.
+        """The certified action for ``action`` at state ``x`` and time ``t`` (s), and its report:
+        :meth:`certify_batch` of a batch of one."""
+        u, _, _, step = self.certify_parts(check_action(action, self.low.size), x, t)
+        return u, self.report_of(step)
 
-        :meth:`certify_batch` on one env, bit for bit (the scalar and the batched shield are one computation): a
-        one-row, one-input shield with the explicit solution runs the fused loop's one-env form, another the
-        one-env path of :meth:`_certify_one`.
-        """
-        u, _, _, parts = self.certify_parts(check_action(action, self.low.size), x, t)
-        return u, self.report_of(parts)
-
-    def certify_parts(self, a: Array, x: npt.ArrayLike, t: float) -> tuple[Array, bool, bool, Any]:
+    def certify_parts(self, a: Array, x: npt.ArrayLike, t: float) -> tuple[Array, bool, bool, OneStep]:
         """:meth:`certify` of an action already checked (:func:`check_action`), its report not yet built:
-        ``(u, intervened, feasible, parts)``, and :meth:`report_of` builds the report from ``parts`` when it is
-        wanted. A step whose report nobody reads (an action repeat's steps before its last) skips it."""
+        ``(u, intervened, feasible, step)``, and :meth:`report_of` builds the report from ``step`` when it is
+        wanted, before the next certification. A step whose report nobody reads (an action repeat's steps
+        before its last) skips it."""
         x1 = state_rows(x, self.model.states, "model", self.model.name, batch=False)
-        if self.fused is not None and acts_at(t, self.active_after):
-            out = self.fused.certify_one(float(a[0]), x1)
-            v, feasible, _, _, _, _, hit = out
-            return np.array([v]), hit, feasible, (a, out)
-        return self._certify_one(a, x1, float(t))
+        out = self._one
+        if out is None:
+            out = self._one = self._outputs(1)
+        on = _ON if self.active_after == 0.0 or acts_at(t, self.active_after) else _OFF
+        hits, bad, status = self._run(a[None], x1, t, on, out)
+        self._serial += 1
+        u = out.u[0].copy()
+        return u, hits == 1, bad == 0, OneStep(a, u, on is _ON, status, self._serial)
 
-    def _certify_one(self, a: Array, x1: Array, t: float) -> tuple[Array, bool, bool, dict[str, Any]]:
-        """:meth:`_certify_checked` of one env, its checked action ``a`` (m,) and state ``x1`` (1, n) at time
-        ``t`` (s), as :meth:`certify_parts` returns it (the report built): the same decisions on the same
-        arithmetic, the problem projected by the solver's :meth:`~shields.solvers.Solver.project_one` and the
-        report made of the env's own values, not taken out of a batch's."""
-        active = acts_at(t, self.active_after)
-        one = self._one
-        if one is None:
-            one = self._one = OneEnvKernels(
-                self.barriers, self.conditions, self.model, *self._prediction_steps(), self.c_e
-            )
-        h, A, b = one.now(x1, t)
-        if active:
-            if A is None or b is None:  # (rows in Python)
-                A, b = (v[0] for v in self.rows(x1, np.array([t])))
-            u, feasible, status, slack = self.solver.project_one(a, A, b, self.low, self.high)
-        else:
-            u, feasible, status, slack = a.copy(), True, "inactive", 0.0
-        if not np.isfinite(u).all():  # never NaN: fall back to the bounded agent action
-            u = np.clip(np.nan_to_num(a), self.low, self.high)
-            feasible, status = False, status + "; non-finite"
-        h_next, below = one.next(x1, u)
-        unsafe = active and feasible and below
-        if self._guards and unsafe:
-            g = self._guarded(a[None], x1, np.array([t]), np.array([status], dtype=object))
-            u, feasible, status, slack, h_next = g[0][0], bool(g[1][0]), g[2][0], float(g[3][0]), g[4]
-            unsafe = feasible and bool((h_next < 0.0).any())
-        if unsafe:
-            feasible, status = False, status + "; next sample predicted unsafe"
-        corr = u - a
-        hit = bool(intervened(corr[None], self.round_off)[0])
-        report = Report({
-            "action_in": a.copy(),
-            "action_out": u.copy(),
-            "correction": corr,
-            "correction_norm": float(correction_norms(corr[None])[0]),
-            "intervened": hit,
-            "active": active,
-            "h": h[0],
-            "feasible": feasible,
-            "predicted_h": h_next[0],
-            "slack": slack,
-            "solver_status": status,
-            "condition": self.condition_name,
-        })  # fmt: skip
-        return u, hit, feasible, report
-
-    def report_of(self, parts: Any) -> dict[str, Any]:
-        """The report of a step from the ``parts`` that :meth:`certify_parts` returned."""
-        if type(parts) is not tuple:  # (the separate steps: their report is already built)
-            return parts
-        a, (v, feasible, code, slack, H, norm, hit) = parts
-        a0 = float(a[0])
+    def report_of(self, step: OneStep) -> dict[str, Any]:
+        """The report of a step from the :class:`OneStep` that :meth:`certify_parts` returned (its values are
+        read from one env's outputs, which the next certification overwrites)."""
+        out = self._one
+        if step.serial != self._serial or out is None:
+            raise ParameterError("a step's report must be built before the certifier's next step")
+        a, u = step.a, step.u
         return Report({
             "action_in": a.copy(),
-            "action_out": np.array([v]),
-            "correction": np.array([v - a0]),  # (the same double subtraction as u - a)
-            "correction_norm": norm,
-            "intervened": hit,
-            "active": True,
-            "h": H[0],
-            "feasible": feasible,
-            "predicted_h": H[1],
-            "slack": slack,
-            "solver_status": FUSED_STATUS[code],
+            "action_out": u.copy(),
+            "correction": u - a,
+            "correction_norm": out.norm.item(),
+            "intervened": out.hit.item(),
+            "active": step.active,
+            "h": out.h[0].copy(),
+            "feasible": out.feasible.item(),
+            "predicted_h": out.h_next[0].copy(),
+            "slack": out.slack.item(),
+            "solver_status": STATUS[out.code[0]] if step.status is None else step.status[0],
             "condition": self.condition_name,
         })  # fmt: skip
 
@@ -285,37 +243,39 @@ class Certifier:
     ) -> tuple[Array, dict[str, Any]]:
         """The certified actions of a batch of envs: actions (B, m), states (B, n), times (B,) in s.
 
-        The rows, the check of the agent's action, the closed form and the next-sample
-        prediction are vectorized (for a one-row, one-input shield with the explicit
-        solution, all of them in one compiled loop: :mod:`shields.fused`); the QPs of
-        the envs whose action breaks a row are solved by the solver's batch method,
-        each as it would be alone, as are the sampling guard's second solves. The
-        report holds arrays with a leading batch axis; ``brief``: only its
-        :data:`BRIEF_KEYS` (the same values; for the fused loop, without building the rest).
+        The compiled stages of :mod:`shields.certify` run over the batch; the QPs of the envs whose action
+        breaks a row are solved by the solver's batch method (the closed form of a scalar input inside the
+        compiled loop), each as it would be alone, as are the sampling guard's second solves. The report holds
+        arrays with a leading batch axis; ``brief``: only its :data:`BRIEF_KEYS`.
         """
         x = state_rows(x, self.model.states, "model", self.model.name, batch=True)
-        t = np.asarray(t, dtype=np.float64)
-        t = t if t.shape == (x.shape[0],) else np.full(x.shape[0], t)
         a = check_actions(actions, x.shape[0], self.low.size)
-        if brief and self.fused is not None and self._activity(t)[1]:
-            return self._brief_fused(a, x)[:2]
-        u, report = self._certify_checked(a, x, t)
-        return u, (brief_report(report) if brief else report)
+        active, _ = activity(t, x.shape[0], self.active_after)
+        times = np.broadcast_to(np.asarray(t, dtype=np.float64), (x.shape[0],))
+        out = self._outputs(x.shape[0])
+        status = self._run(a, x, times, active, out)[2]
+        status = STATUS.take(out.code) if status is None else status
+        if brief:
+            return out.u, brief_of(out.u, out.hit, out.feasible, out.norm, out.slack, status)
+        return out.u, self._report(a, active, status, out)
 
     @property
     def timeless(self) -> bool:
-        """Whether the compiled loop certifies every env at every time (a fused loop, active from t = 0), so
-        that :meth:`certify_brief` needs no times."""
-        return self.fused is not None and self.active_after == 0.0
+        """Whether every env is certified the same way at every time (active from t = 0, rows that do not
+        depend on time), so that :meth:`certify_brief` needs no times."""
+        return self.active_after == 0.0 and self._stage().timeless
 
     def certify_brief(self, actions: npt.ArrayLike, x: npt.ArrayLike) -> tuple[Array, dict[str, Any], int, int]:
-        """``certify_batch(actions, x, t, brief=True)`` of a :attr:`timeless` shield, without the times ``t``
-        (the training loop's call at every plant step: the compiled loop and the checks of its input only),
+        """``certify_batch(actions, x, t, brief=True)`` of a :attr:`timeless` shield, without the times ``t``,
         and the counts of its interventions and infeasible envs: ``(u, report, interventions, infeasible)``."""
         if not self.timeless:
-            raise ParameterError("certify_brief needs a shield whose compiled loop applies at every time")
+            raise ParameterError("certify_brief needs a shield that certifies the same way at every time")
         x = state_rows(x, self.model.states, "model", self.model.name, batch=True)
-        return self._brief_fused(check_actions(actions, x.shape[0], self.low.size), x)
+        a = check_actions(actions, x.shape[0], self.low.size)
+        out = self._outputs(x.shape[0])
+        hits, bad, status = self._run(a, x, 0.0, all_on(x.shape[0]), out)
+        status = STATUS.take(out.code) if status is None else status
+        return out.u, brief_of(out.u, out.hit, out.feasible, out.norm, out.slack, status), hits, bad
 
     def certify_tally(self, x: npt.ArrayLike, rows: IntArray, tally: Any) -> tuple[int, int]:
         """:meth:`certify_brief` of the envs ``rows`` (indices into the N states ``x``) with the actions that
@@ -324,127 +284,120 @@ class Certifier:
         correction norms, the counts) instead of a report: a training loop's plant step. Returns this
         call's counts ``(interventions, infeasible)``."""
         if not self.timeless:
-            raise ParameterError("certify_tally needs a shield whose compiled loop applies at every time")
-        assert self.fused is not None
+            raise ParameterError("certify_tally needs a shield that certifies the same way at every time")
         x = state_rows(x, self.model.states, "model", self.model.name, batch=True)
         if tally.actions.shape != (x.shape[0], self.low.size):
             raise ParameterError(f"a tally of actions {tally.actions.shape} cannot hold {x.shape[0]} envs' actions")
         if type(rows) is not np.ndarray or rows.dtype != np.int64 or rows.ndim != 1:
             raise ParameterError(f"rows must be a 1-D int64 array of env indices, got {rows!r}")
-        hits, bad = self.fused.certify_tally(x, rows, tally)
-        if hits < 0:
-            raise ParameterError(f"rows must index the {x.shape[0]} envs, got {int(rows[bad])} at position {bad}")
+        bad_rows = (rows < 0) | (rows >= x.shape[0])
+        if bad_rows.any():
+            j = int(np.flatnonzero(bad_rows)[0])
+            raise ParameterError(f"rows must index the {x.shape[0]} envs, got {int(rows[j])} at position {j}")
+        out = self._outputs(rows.size)
+        hits, bad, _ = self._run(tally.actions[rows], x[rows], 0.0, all_on(rows.size), out)
+        tally.add(rows, out.hit, out.feasible, out.norm, out.u)
         return hits, bad
 
-    def _brief_fused(self, a: Array, x: Array) -> tuple[Array, dict[str, Any], int, int]:
-        """The brief report (:data:`BRIEF_KEYS`) of the fused loop on checked actions (B, 1) and states, and
-        its counts of interventions and infeasible envs."""
-        assert self.fused is not None
-        u, feasible, status, slack, norm, hit, hits, bad = self.fused.certify_brief(a, x)
-        return u, brief_of(u, hit, feasible, norm, slack, status), hits, bad
+    def _outputs(self, B: int) -> Certified:
+        """Empty outputs of a batch of B envs."""
+        return Certified.empty(B, self.model.m, self._stage().k, len(self.barriers))
 
-    def _activity(self, t: Array) -> tuple[BoolArray, bool]:
-        """Which envs the conditions apply to at times ``t`` (B,), and whether all of them."""
-        return activity(t, len(t), self.active_after)
+    def _run(
+        self, a: Array, x: Array, t: float | Array, on: BoolArray, out: Certified
+    ) -> tuple[int, int, AnyArray | None]:
+        """The certification of checked actions ``a`` (B, m) at states ``x`` (B, n) and times ``t`` (s) of the
+        envs ``on`` into ``out``; returns the counts of interventions and of infeasible envs, and the statuses
+        (B,) of a solver that words them (None: by ``out.code``, :data:`shields.certify.STATUS`)."""
+        st = self._stage()
+        Q = st.params(t, x.shape[0]) if st.timed else _NO_PARAMS
+        if st.python_rows:  # (rows only Python knows: written before the compiled stages, without C_e)
+            A, b = self._condition_rows(x, np.broadcast_to(np.asarray(t, dtype=np.float64), (x.shape[0],)))
+            k, m = A.shape[1:]
+            out.rows[:, : k * m], out.rows[:, k * m :] = A.reshape(-1, k * m), b
+        if st.kernels.certify is not None:  # (the closed form inside the compiled call)
+            hits, bad = st.kernels.certify(x, a, Q, on, *st.constants, *out)
+            return hits, bad, None
+        st.kernels.now(x, Q, self.c_e, out.h, out.rows, self.model.m)
+        k, m = st.k, self.model.m
+        A, b = out.rows[:, : k * m].reshape(-1, k, m), out.rows[:, k * m :]
+        status = self._project(a, A, b, on, out)
+        out.code[:] = 0
+        hits, bad = st.kernels.decide(x, a, on, *st.constants, *out)
+        flags = out.code & 3
+        if not flags.any():
+            return hits, bad, status
+        if self._guards and (flags & UNSAFE).any():
+            self._guard(a, x, t, on, out, status, flags)
+            hits, bad = int(np.count_nonzero(out.hit)), x.shape[0] - int(np.count_nonzero(out.feasible))
+        return hits, bad, status + SUFFIX.take(flags)
 
-    def _certify_checked(self, a: Array, x: Array, t: Array) -> tuple[Array, dict[str, Any]]:
-        """:meth:`certify_batch` on checked arrays: actions (B, m), states (B, n), times (B,)."""
-        active, every = self._activity(t)
-        if self.fused is not None and every:  # the decisions below, in the compiled loop
-            u, feasible, status, slack, h, h_next, norm, hit = self.fused.certify(a, x)
-            return u, self._report(a, u, active, h, feasible, h_next, slack, status, norm, hit)
-        h = self.barrier_values(x)
-        u, feasible, status, slack = self._project_active(a, x, t, active)
-        finite = np.isfinite(u).all(axis=1)  # never NaN: fall back to the bounded agent action
-        if not finite.all():
-            bad = ~finite
-            u[bad] = np.clip(np.nan_to_num(a[bad]), self.low, self.high)
-            feasible[bad] = False
-            status[bad] = status[bad] + "; non-finite"  # (object array: str + str)
-        h_next = self.predict_barriers_batch(x, u)
-        unsafe = active & feasible & (h_next < 0.0).any(axis=1)
-        if self._guards and unsafe.any():
-            i = np.flatnonzero(unsafe)
-            u[i], feasible[i], status[i], slack[i], h_next[i] = self._guarded(a[i], x[i], t[i], status[i])
-            unsafe = active & feasible & (h_next < 0.0).any(axis=1)
-        if unsafe.any():
-            feasible[unsafe] = False
-            status[unsafe] = status[unsafe] + "; next sample predicted unsafe"  # (object array: str + str)
-        return u, self._report(a, u, active, h, feasible, h_next, slack, status)
+    def _project(self, a: Array, A: Array, b: Array, on: BoolArray, out: Certified) -> AnyArray:
+        """The solver's projection of the actions of the envs ``on`` into ``out`` (the others keep theirs);
+        returns the statuses."""
+        if a.shape[0] == 1:
+            if on[0]:
+                u, out.feasible[0], text, out.slack[0] = self.solver.project_one(a[0], A[0], b[0], self.low, self.high)
+                out.u[0] = u
+                return np.array([text], dtype=object)
+            out.u[0], out.feasible[0], out.slack[0] = a[0], True, 0.0
+            return np.array(["inactive"], dtype=object)
+        if on.all():
+            out.u[:], out.feasible[:], status, out.slack[:] = self.solver.project_batch(a, A, b, self.low, self.high)
+            return status
+        out.u[:], out.feasible[:], out.slack[:] = a, True, 0.0
+        status = np.full(len(a), "inactive", dtype=object)
+        i = np.flatnonzero(on)
+        if i.size:
+            out.u[i], out.feasible[i], status[i], out.slack[i] = self.solver.project_batch(
+                a[i], A[i], b[i], self.low, self.high
+            )
+        return status
 
-    def _report(
-        self,
-        a: Array,
-        u: Array,
-        active: BoolArray,
-        h: Array,
-        feasible: BoolArray,
-        h_next: Array,
-        slack: Array,
-        status: AnyArray,
-        norm: Array | None = None,
-        hit: BoolArray | None = None,
-    ) -> dict[str, Any]:
-        """``info["shield"]`` of a batch (see the module docstring); ``norm`` and ``hit`` the corrections'
-        norms and which are interventions when already computed (the fused loop)."""
-        corr = u - a
-        if norm is None:
-            norm = correction_norms(corr)
-        if hit is None:
-            hit = intervened(corr, self.round_off)
+    def _guard(self, a: Array, x: Array, t: float | Array, on: BoolArray, out: Certified, status: AnyArray,
+               flags: IntArray) -> None:  # fmt: skip
+        """The sampling guard: the envs whose certified action is predicted unsafe solved again with the
+        discrete-time rows of every barrier added (:meth:`_guarded`), in place of ``out``, ``status`` and
+        ``flags``."""
+        i = np.flatnonzero(flags & UNSAFE)
+        times = np.broadcast_to(np.asarray(t, dtype=np.float64), (x.shape[0],))[i]
+        base = status[i] + SUFFIX.take(flags[i] & NON_FINITE)
+        u, feasible, guarded, slack, h_next = self._guarded(a[i], x[i], times, base)
+        unsafe = feasible & (h_next < 0.0).any(axis=1)
+        feasible[unsafe] = False
+        guarded[unsafe] = guarded[unsafe] + SUFFIX[UNSAFE]
+        out.u[i], out.feasible[i], out.slack[i], out.h_next[i] = u, feasible, slack, h_next
+        corr = u - a[i]
+        out.norm[i], out.hit[i] = correction_norms(corr), intervened(corr, self.round_off)
+        status[i], flags[i] = guarded, 0
+
+    def _report(self, a: Array, active: BoolArray, status: AnyArray, out: Certified) -> dict[str, Any]:
+        """``info["shield"]`` of a batch (see the module docstring)."""
         return {
             "action_in": a,
-            "action_out": u,
-            "correction": corr,
-            "correction_norm": norm,
-            "intervened": hit,
+            "action_out": out.u,
+            "correction": out.u - a,
+            "correction_norm": out.norm,
+            "intervened": out.hit,
             "active": active,
-            "h": h,
-            "feasible": feasible,
-            "predicted_h": h_next,
-            "slack": slack,
+            "h": out.h,
+            "feasible": out.feasible,
+            "predicted_h": out.h_next,
+            "slack": out.slack,
             "solver_status": status,
             "condition": self.condition_name,
         }
 
-    def _fused_certifier(self) -> FusedCertifier | None:
-        """The compiled one-loop certification (:mod:`shields.fused`) of a shield with the explicit solution
-        (one row, by construction), one input and a time-invariant row; None for any other shield."""
-        if not (self.solver.fuses and self.model.m == 1 and sum(c.n_rows for c in self.conditions) == 1):
-            return None
-        if self.conditions[0].row_exprs() is None:
-            return None
-        h_step, steps = self._prediction_steps()
-        return FusedCertifier(
-            self.conditions[0],
-            self.barriers,
-            self.model,
-            self.low[0],
-            self.high[0],
-            self.c_e,
-            h_step,
-            steps,
-            self.round_off[0],
-        )
+    def _stage(self) -> _Stage:
+        """The compiled stages and their constants (made on first use)."""
+        if self._stages is None:
+            self._stages = _Stage.of(self)
+        return self._stages
 
-    def _prediction_steps(self) -> tuple[float, int]:
-        """The next-sample prediction's RK4 step (s) and number of steps (``(0.0, 0)``: no prediction)."""
-        return (self.dt / self.substeps, self.substeps) if self.dt is not None else (0.0, 0)
-
-    def _project_active(
-        self, a: Array, x: Array, t: Array, active: BoolArray
-    ) -> tuple[Array, BoolArray, AnyArray, Array]:
-        """The solver's (u, feasible, status, slack) for the active envs; the inactive keep their action."""
-        if active.all():
-            A, b = self.rows(x, t)
-            return self.solver.project_batch(a, A, b, self.low, self.high)
-        u, feasible, slack = a.copy(), np.ones(len(a), dtype=bool), np.zeros(len(a))
-        status = np.full(len(a), "inactive", dtype=object)
-        on = np.flatnonzero(active)
-        if on.size:
-            A, b = self.rows(x[on], t[on])
-            u[on], feasible[on], status[on], slack[on] = self.solver.project_batch(a[on], A, b, self.low, self.high)
-        return u, feasible, status, slack
+    def _condition_rows(self, x: Array, t: Array) -> tuple[Array, Array]:
+        """The conditions' stacked rows at states ``x`` (B, n) and times ``t`` (B,), without C_e."""
+        parts = [c.rows(x, t) for c in self.conditions]
+        return np.concatenate([p[0] for p in parts], axis=-2), np.concatenate([p[1] for p in parts], axis=-1)
 
     def barrier_values(self, x: Array) -> Array:
         """Values of the certified barriers at a batch of states (B, n), shape (B, n_barriers)."""
@@ -486,6 +439,103 @@ class Certifier:
         return self.predict_barriers_batch(
             np.asarray(x, dtype=np.float64)[None], np.asarray(u, dtype=np.float64)[None]
         )[0]
+
+
+class OneStep(NamedTuple):
+    """One env's certification (:meth:`Certifier.certify_parts`), from which its report is built."""
+
+    #: the agent's action and the certified one
+    a: Array
+    u: Array
+    #: whether the shield acted
+    active: bool
+    #: the solver's statuses (None: by the outputs' codes)
+    status: AnyArray | None
+    #: the certifier's count of steps when it was made (its outputs are those of this step only)
+    serial: int
+
+
+#: one env on, or off (``active_after`` not reached), for the compiled stages
+_ON, _OFF = np.ones(1, dtype=bool), np.zeros(1, dtype=bool)
+#: the rows' parameters of time-invariant conditions: none
+_NO_PARAMS = np.empty((1, 0))
+
+
+@dataclass(frozen=True)
+class _Stage:
+    """The compiled stages of a certifier (:func:`shields.certify.certify_kernels`) and their constants."""
+
+    kernels: CertifyKernels
+    #: the number of stacked rows
+    k: int
+    #: the stages' ``LIM``, ``P`` and ``M``: the bounds and the round-off of a correction (3, m); C_e, the
+    #: prediction's RK4 step (s) and its number of steps (0: none); an affine model's map ``[Phi, Gamma, c]``
+    constants: tuple[Array, Array, Array]
+    #: whether the rows are evaluated in Python (some condition gives no expressions)
+    python_rows: bool
+    #: the conditions whose rows take parameters at each time
+    timed: tuple[Condition, ...]
+
+    @property
+    def timeless(self) -> bool:
+        return not self.python_rows and not self.timed
+
+    def params(self, t: float | Array, B: int) -> Array:
+        """The rows' parameters (B, p) at times ``t`` (s; one for all, or (B,))."""
+        if not self.timed:
+            return _NO_PARAMS
+        if np.ndim(t) == 0:
+            q = np.concatenate([c.row_params(float(t)) for c in self.timed])
+            return np.ascontiguousarray(np.broadcast_to(q, (B, q.size)))
+        return np.stack([np.concatenate([c.row_params(float(v)) for c in self.timed]) for v in np.asarray(t)])
+
+    @classmethod
+    def of(cls, c: Certifier) -> _Stage:
+        model = c.model
+        k = sum(cond.n_rows for cond in c.conditions)
+        leaf, timed = _rows_leaf(model, c.conditions)
+        h, steps = (c.dt / c.substeps, c.substeps) if c.dt is not None else (0.0, 0)
+        affine = steps > 0 and model.is_affine()
+        M = affine_prediction(model, h, steps) if affine else np.empty((0, 0))
+        rk4 = None if affine or steps == 0 else model.rk4_function.kernel
+        closed_form = c.solver.closed_form and model.m == 1
+        bar = barrier_values_batch(c.barriers).kernel
+        kernels = certify_kernels(bar, no_rows if leaf is None else leaf, rk4, closed_form)
+        LIM = np.ascontiguousarray(np.vstack([c.low, c.high, c.round_off]))
+        return cls(kernels, k, (LIM, np.array([c.c_e, h, steps], dtype=np.float64), M), leaf is None, timed)
+
+
+def _rows_leaf(model: ControlAffineModel, conditions: Sequence[Condition]) -> tuple[Any, tuple[Condition, ...]]:
+    """The compiled rows of every condition stacked, ``kernel(X, Q, R)`` (:func:`safe_envs.kernels.batch_function`
+    of their expressions in the states and the parameters Q), and the conditions with parameters; None when
+    a condition gives no expressions."""
+    A: list[sp.Expr] = []
+    b: list[sp.Expr] = []
+    params: list[sp.Symbol] = []
+    timed = []
+    for cond in conditions:
+        exprs = cond.row_exprs()
+        if exprs is None:
+            return None, ()
+        names = {p: sp.Symbol(f"q{len(params) + i}", real=True) for i, p in enumerate(cond.params)}
+        if names:
+            timed.append(cond)
+            params += names.values()
+        A += [sp.sympify(e).xreplace(names) for row in exprs[0] for e in row]
+        b += [sp.sympify(e).xreplace(names) for e in exprs[1]]
+    return batch_function(A + b, model.states, params).kernel, tuple(timed)
+
+
+def affine_prediction(model: ControlAffineModel, h: float, steps: int) -> Array:
+    """For an affine model, the map ``y = Phi x + Gamma u + c`` of ``steps`` RK4 steps of ``h`` s with the
+    input held, as ``[Phi, Gamma, c]`` (n, n + m + 1): RK4 of an affine field is affine, so it is read off the
+    RK4 step itself at the origin and the unit vectors."""
+    n, m = model.n, model.m
+    X = np.vstack([np.zeros(n), np.eye(n), np.zeros((m, n))])
+    U = np.vstack([np.zeros((n + 1, m)), np.eye(m)])
+    y = model.rk4_batch(X, U, h, steps)
+    c = y[0]
+    return np.ascontiguousarray(np.hstack([(y[1:] - c).T, c[:, None]]))
 
 
 #: a shield acts from ``active_after`` on, to this many seconds (the round-off of a clock of k * dt)

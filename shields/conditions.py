@@ -32,7 +32,7 @@ import sympy as sp
 
 from safe_envs.barrier import Barrier
 from safe_envs.errors import ParameterError, RelativeDegreeError, checked_number, float_array, is_real
-from safe_envs.kernels import affine_map, batch_function, compile_kernel
+from safe_envs.kernels import affine_map, batch_function
 from safe_envs.model import ControlAffineModel, compile_scalar_tuple, compile_vector, zoh
 from safe_envs.types import AnyArray, Array
 
@@ -46,6 +46,11 @@ __all__ = [
     "hocbf_gains",
     "check_hurwitz_gains",
 ]
+
+
+#: the parameters of a time-invariant condition: none
+_NO_PARAMS = np.empty(0)
+_NO_PARAMS.flags.writeable = False
 
 
 def _positive(name: str, value: float) -> float:
@@ -79,21 +84,39 @@ class Condition:
     def reset(self) -> None:
         """Forget any memory between episodes (none by default)."""
 
+    #: the symbols of the rows' parameters, in the expressions of :meth:`row_exprs` beside the states, whose
+    #: values at time t :meth:`row_params` gives (none: a time-invariant condition)
+    params: tuple[sp.Symbol, ...] = ()
+
     def row_exprs(self) -> tuple[list[list[sp.Expr]], list[sp.Expr]] | None:
-        """The rows ``A(x) u >= b(x)`` as SymPy expressions of the states, ``(A (k x m), b (k))``, for a
-        time-invariant condition (then :meth:`rows` evaluates them compiled); None otherwise."""
+        """The rows ``A(x) u >= b(x)`` as SymPy expressions of the states and :attr:`params`, ``(A (k x m),
+        b (k))``; every compiled certification evaluates them. None: only :meth:`rows` knows them (evaluated
+        in Python)."""
         return None
 
-    def _rows_from_exprs(self, x: Array) -> tuple[Array, Array]:
+    def row_params(self, t: float) -> Array:
+        """The values of :attr:`params` at time ``t`` (s)."""
+        return _NO_PARAMS
+
+    def _rows_from_exprs(self, x: Array, t: float | Array = 0.0) -> tuple[Array, Array]:
         """:meth:`rows` from :meth:`row_exprs`: one compiled function for a state, one kernel for a batch."""
         k, m = self.n_rows, self.model.m
+        tt = np.asarray(t, dtype=np.float64)
         if x.ndim == 1:
             if self._row_scalar is None:
-                self._row_scalar = compile_scalar_tuple(self._flat_rows(), self.barrier.states)
-            v = np.array(self._row_scalar(*x.tolist()), dtype=np.float64)
+                self._row_scalar = compile_scalar_tuple(self.flat_rows(), [*self.barrier.states, *self.params])
+            q = self.row_params(float(tt)) if self.params else _NO_PARAMS
+            v = np.array(self._row_scalar(*x.tolist(), *q.tolist()), dtype=np.float64)
             return v[: k * m].reshape(k, m), v[k * m :]
         xs = x.reshape(-1, x.shape[-1])
-        v = self._row_batch()(xs)
+        if self.params:
+            times = np.broadcast_to(tt, x.shape[:-1]).reshape(-1)
+            q = np.stack([self.row_params(float(v)) for v in times])
+        else:
+            q = np.empty((xs.shape[0], 0))
+        if self._row_fn is None:
+            self._row_fn = batch_function(self.flat_rows(), self.barrier.states, self.params)
+        v = self._row_fn(xs, q)
         lead = x.shape[:-1]
         return v[:, : k * m].reshape(lead + (k, m)), v[:, k * m :].reshape(lead + (k,))
 
@@ -101,24 +124,10 @@ class Condition:
     _row_scalar: Any = None
     _row_fn: Any = None
 
-    def _flat_rows(self) -> list[sp.Expr]:
+    def flat_rows(self) -> list[sp.Expr]:
         """The entries of :meth:`row_exprs`' ``A`` row by row, then its ``b``."""
         A_e, b_e = self.row_exprs()  # type: ignore[misc]
-        return [e for row in A_e for e in row] + list(b_e)
-
-    def _row_batch(self) -> Any:
-        """The :func:`safe_envs.kernels.batch_function` of :meth:`_flat_rows` on the barrier's states."""
-        if self._row_fn is None:
-            self._row_fn = batch_function(self._flat_rows(), self.barrier.states)
-        return self._row_fn
-
-    def one_env_rows(self) -> tuple[Any, Callable[[float], Array] | None] | None:
-        """How :mod:`shields.one_env` evaluates this condition's rows for one env, compiled: ``(kernel,
-        params)`` with ``kernel(X, R)`` writing the rows at the state ``X`` (1, n) into ``R`` (1, k (m + 1)),
-        ``A`` row by row then ``b``, with the arithmetic of :meth:`rows`; or, when ``params`` (a function of
-        the time t, s) is given, ``kernel(X, params(t), R)``. None: :meth:`rows` evaluates them. Here the
-        compiled batch loop of :meth:`row_exprs`, for a time-invariant condition."""
-        return None if self.row_exprs() is None else (self._row_batch().kernel, None)
+        return [sp.sympify(e) for row in A_e for e in row] + [sp.sympify(e) for e in b_e]
 
     def __getstate__(self) -> dict[str, Any]:
         """Without the compiled rows (a cache: rebuilt from :meth:`row_exprs` on first use after loading)."""
@@ -126,17 +135,6 @@ class Condition:
         state.pop("_row_scalar", None)
         state.pop("_row_fn", None)
         return state
-
-    def _viol(self, x: Array) -> tuple[Array, Array, Array]:
-        """eta (…, r), L_f^r h (…,), L_g L_f^{r-1} h (…, m) of the virtual input-output linearization (3.2)-(3.4)."""
-        d = self.barrier.derivatives(self.model)
-        if x.ndim == 1:
-            v = np.array(d.viol_fast(*x.tolist()))
-            return v[: self.r], v[self.r], v[self.r + 1 :]
-        if x.ndim == 2:
-            v = d.viol_batch(x)
-            return v[:, : self.r], v[:, self.r], v[:, self.r + 1 :]
-        return d.eta(x), d.lf_r(x)[..., 0], d.lg_lf_r1(x)
 
 
 class CBFCondition(Condition):
@@ -326,10 +324,13 @@ class SMCBFCondition(Condition):
             raise ParameterError(
                 f"k_smc = {k_smc!r} violates the sliding condition (4.16): it must be >= delta_max + eta = {bound}"
             )
+        #: a constant desired value and its (zero) derivatives, else None (``h_d`` a function of time)
+        self._constant: list[float] | None = None
         if callable(h_d):
             self._h_d: Callable[[float], Sequence[float]] = h_d
         else:
             self._h_d = functools.partial(constant_h_d, _non_negative("h_d", h_d), self.r)
+            self._constant = self._h_d(0.0)
         # binomial weights of (d/dt + lam)^(r-1): s = sum_k c_k htilde^(k)
         r = self.r
         self._c = np.array([math.comb(r - 1, k) * self.lam ** (r - 1 - k) for k in range(r)])
@@ -344,31 +345,29 @@ class SMCBFCondition(Condition):
         """s (4.10) from eta and the desired-value derivatives."""
         return (eta - hd[..., : self.r]) @ self._c
 
-    def one_env_rows(self) -> tuple[Any, Callable[[float], Array] | None] | None:
-        """The row (4.19)-(4.20) of one env compiled (see :meth:`Condition.one_env_rows`): the compiled
-        ``eta, L_f^r h, L_g L_f^{r-1} h`` of :meth:`_viol`, then the arithmetic of :meth:`rows` on them and on
-        the parameters ``h_d(t)``, the weights of s, ``phi`` and ``k_smc``. For relative degree 1 or 2 only:
-        the weighted sums of s and O then have one or two terms, which a compiled sum adds as NumPy's
-        product of a (1, r) and an (r,) array does; a longer sum may be added in another order."""
-        if self.r > 2:
-            return None
+    @property
+    def params(self) -> tuple[sp.Symbol, ...]:  # type: ignore[override]
+        r""":math:`h_d, \dot h_d, \dots, h_d^{(r)}`, the desired value and its derivatives, given at each time
+        when ``h_d`` is a function (a constant is part of the expressions)."""
+        return () if self._constant is not None else sp.symbols(f"h_d0:{self.r + 1}", real=True)
+
+    def row_params(self, t: float) -> Array:
+        return self.h_d(t)
+
+    def row_exprs(self) -> tuple[list[list[sp.Expr]], list[sp.Expr]]:
         d = self.barrier.derivatives(self.model)
-        consts = np.array([*self._c, self.phi, self.k_smc])
-        kernel = _smcbf_rows_kernel(d.viol_batch.kernel, self.r, self.model.m)
-        return kernel, lambda t: np.concatenate([self.h_d(t), consts])
+        r, c = self.r, [float(v) for v in self._c]
+        hd = self.params or tuple(sp.Float(v) for v in self._constant)  # type: ignore[union-attr]
+        ht = [d.lie_f[i] - hd[i] for i in range(r)]  # htilde and its derivatives up to r-1
+        # O = sum_{k=0}^{r-2} c_k htilde^(k+1): the rest of s-dot besides htilde^(r) (4.12)
+        O = sum((c[k] * ht[k + 1] for k in range(r - 1)), sp.Integer(0))
+        s = sum((c[k] * ht[k] for k in range(r)), sp.Integer(0))
+        mu_eq = hd[r] - O  # (4.13)
+        sat = sp.Max(-1.0, sp.Min(1.0, s / self.phi))  # (4.17)
+        return [list(d.lg_lf)], [mu_eq - self.k_smc * sat - d.lie_f[r]]
 
     def rows(self, x: npt.ArrayLike, t: float | Array = 0.0) -> tuple[Array, Array]:
-        x = np.asarray(x, dtype=np.float64)
-        eta, lf, lg = self._viol(x)
-        tt = np.asarray(t, dtype=np.float64)
-        hd = self.h_d(float(tt)) if tt.ndim == 0 else np.stack([self.h_d(float(v)) for v in tt])
-        ht = eta - hd[..., : self.r]  # htilde and its derivatives up to r-1
-        # O = sum_{k=0}^{r-2} c_k htilde^(k+1): the rest of s-dot besides htilde^(r)
-        O = ht[..., 1:] @ self._c[:-1] if self.r > 1 else np.zeros(ht.shape[:-1])
-        s = ht @ self._c
-        mu_eq = hd[..., self.r] - O
-        sat = np.clip(s / self.phi, -1.0, 1.0)
-        return lg[..., None, :], (mu_eq - self.k_smc * sat - lf)[..., None]
+        return self._rows_from_exprs(np.asarray(x, dtype=np.float64), t)
 
 
 @functools.lru_cache(maxsize=32)
@@ -376,31 +375,6 @@ def constant_h_d(value: float, r: int, t: float) -> list[float]:
     """A constant desired value of the SMCBF, ``(h_d, 0, ..., 0)`` with ``r`` zero derivatives at any time ``t``
     (a module-level function, so that a shield with the default ``h_d`` pickles)."""
     return [value] + [0.0] * r
-
-
-def _smcbf_rows_kernel(viol: Any, r: int, m: int) -> Any:
-    """``rows(X, P, R)`` of :meth:`SMCBFCondition.one_env_rows` (cached per ``viol`` kernel, relative degree
-    r in (1, 2) and m inputs): ``viol(X, V)`` writes ``eta (r), L_f^r h, L_g L_f^{r-1} h (m)``; ``P`` holds
-    ``h_d, ..., h_d^(r)``, the weights ``c`` of s, ``phi`` and ``k_smc``; ``R`` gets ``A`` then ``b``."""
-    c, phi, k = r + 1, 2 * r + 1, 2 * r + 2
-    ht = [f"    ht{i} = V[0, {i}] - P[{i}]" for i in range(r)]
-    lines = [
-        "def rows(X, P, R):",
-        f"    V = np.empty((1, {r + 1 + m}))",
-        "    viol(X, V)",
-        *ht,
-        f"    O = ht1 * P[{c}]" if r == 2 else "    O = 0.0",  # (ht[1:] @ c[:-1])
-        f"    s = ht0 * P[{c}] + ht1 * P[{c + 1}]" if r == 2 else f"    s = ht0 * P[{c}]",  # (ht @ c)
-        f"    mu = P[{r}] - O",
-        f"    v = s / P[{phi}]",
-        "    if v == v:",  # (np.clip: NaN stays NaN)
-        "        v = v if v > -1.0 else -1.0",
-        "        v = v if v < 1.0 else 1.0",
-        f"    for j in range({m}):",
-        f"        R[0, j] = V[0, {r + 1} + j]",
-        f"    R[0, {m}] = mu - P[{k}] * v - V[0, {r}]",
-    ]
-    return compile_kernel("\n".join(lines), "rows", np=np, viol=viol)
 
 
 class DCBFCondition(Condition):

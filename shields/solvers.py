@@ -243,8 +243,9 @@ class Solver:
     bounds_with_several_inputs: ClassVar[bool] = True
     #: whether it minimizes a general quadratic cost (the CLF-CBF QP), not only the distance to an action
     general_qp: ClassVar[bool] = True
-    #: whether a one-row, one-input shield may run it fused with the checks in one compiled loop
-    fuses: ClassVar[bool] = False
+    #: whether its projection of a scalar input is the closed form, which then runs inside the compiled
+    #: certification (:mod:`shields.certify`)
+    closed_form: ClassVar[bool] = False
 
     def check_problem(self, rows: int, inputs: int, bounded: bool, barriers: int | None = None) -> None:
         """A :class:`ParameterError` when this solver cannot handle ``rows`` rows on ``inputs`` inputs (with
@@ -724,7 +725,7 @@ class ExplicitSolver(Solver):
     max_rows = 1
     bounds_with_several_inputs = False
     general_qp = False
-    fuses = True
+    closed_form = True
 
     def check_problem(self, rows: int, inputs: int, bounded: bool, barriers: int | None = None) -> None:
         """As :meth:`Solver.check_problem`, and any number of rows on a scalar input."""

@@ -133,9 +133,9 @@ class VectorShield(VectorWrapper):
     def step_tallied(self, rows: IntArray, tally: ShieldTally) -> tuple[Array, BoolArray]:
         """:meth:`step_rows` of the envs ``rows`` with the actions ``tally`` holds, the brief report tallied env
         by env into ``tally``: a training loop's plant step, which counts the shield's outcomes over the plant
-        steps of an agent step. A shield whose compiled loop applies at every time (the thesis's one-row
-        shields with the explicit solution) certifies, counts and tallies in that one loop, with no report
-        built; the others tally their brief report. The same actions and counts either way."""
+        steps of an agent step. A shield that certifies the same way at every time (:attr:`Certifier.timeless`)
+        tallies without reading the times or building a report; the others tally their brief report. The same
+        actions and counts either way."""
         if self._timeless is not None:
             certifier = self.shield.certifier
             x = self.state_fn(self.base)
@@ -146,8 +146,7 @@ class VectorShield(VectorWrapper):
                 self._infeasible(certifier.certify_brief(tally.actions[rows], x[rows])[1], rows)
         else:
             _, report = self.certify(tally.actions, rows, brief=True)
-            _tally_rows(rows, report["intervened"], report["feasible"], report["correction_norm"],
-                        report["action_out"], tally)  # fmt: skip
+            tally.add(rows, report["intervened"], report["feasible"], report["correction_norm"], report["action_out"])
         return self.base.step_rows(tally.certified, rows)
 
     def step_rows(
@@ -194,6 +193,12 @@ class ShieldTally:
     interventions = property(operator.attrgetter("_interventions"), doc="interventions counted (N,)")
     infeasible = property(operator.attrgetter("_infeasible"), doc="infeasible steps counted (N,)")
 
+    def add(self, rows: IntArray, hit: BoolArray, feasible: BoolArray, norm: Array, action: Array) -> None:
+        """The outcomes of the envs ``rows`` (row j: env ``rows[j]``) tallied: the certified ``action``, whether
+        it was an intervention, its correction ``norm``, and the counts."""
+        _tally_counts(rows, hit, feasible, norm, action, self._certified, self._intervened, self._correction,
+                      self._interventions, self._infeasible)  # fmt: skip
+
 
 @numba.njit(cache=True)
 def _tally_counts(
@@ -208,14 +213,6 @@ def _tally_counts(
         intervened[i], correction[i] = hit[j], norm[j]
         for c in range(certified.shape[1]):
             certified[i, c] = action[j, c]
-
-
-def _tally_rows(
-    rows: IntArray, hit: BoolArray, feasible: BoolArray, norm: Array, action: Array, tally: ShieldTally
-) -> None:
-    """:func:`_tally_counts` into ``tally``."""
-    _tally_counts(rows, hit, feasible, norm, action, tally.certified, tally.intervened, tally.correction,
-                  tally.interventions, tally.infeasible)  # fmt: skip
 
 
 def _vector_layout(report: dict[str, Any], n: int) -> dict[str, Any]:

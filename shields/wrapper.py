@@ -382,6 +382,8 @@ class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordC
         return self.certifier.certify_parts(held, self._state_now(), self.time)
 
     def held_report(self, parts: Any) -> dict[str, Any]:
+        if self._overridden:  # (the report of the subclass's certify itself)
+            return ShieldSteps.held_report(self, parts)
         return self.certifier.report_of(parts)
 
     def infeasible_message(self, report: dict[str, Any]) -> str:

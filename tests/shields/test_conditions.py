@@ -87,6 +87,23 @@ def test_smcbf_time_varying_desired_value() -> None:
         SMCBFCondition(WALL, DI, lam=2.0, eta=1.0, phi=1.0, delta_max=0.0, h_d=lambda t: [t]).rows(np.zeros(2))
 
 
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.tuples(finite, finite, st.floats(0.0, 10.0)), min_size=1, max_size=8))
+def test_smcbf_rows_of_a_batch_follow_each_envs_time(cases: list[tuple[float, float, float]]) -> None:
+    """A batch of states at their own times: each env's row is (4.10)-(4.20) with h_d(t) of its time."""
+    lam, phi, K = 2.0, 0.5, 1.5
+    h_d = lambda t: [0.1 * t, 0.1, 0.0]  # noqa: E731
+    cond = SMCBFCondition(WALL, DI, lam=lam, eta=1.0, phi=phi, delta_max=0.5, h_d=h_d)
+    X = np.array([[px, pv] for px, pv, _ in cases])
+    t = np.array([c[2] for c in cases])
+    A, b = cond.rows(X, t)
+    h, hdot = 1 - X[:, 0], -X[:, 1]
+    s = (hdot - 0.1) + lam * (h - 0.1 * t)
+    mu_eq = 0.0 - lam * (hdot - 0.1)
+    np.testing.assert_allclose(A[:, 0, 0], -1.0)
+    np.testing.assert_allclose(b[:, 0], mu_eq - K * np.clip(s / phi, -1, 1), rtol=1e-9, atol=1e-9)
+
+
 def test_hocbf_with_linear_class_k_is_the_ecbf_remark_d1() -> None:
     # psi_0 = h, psi_1 = psi_0' + k1 psi_0, psi_2 = psi_1' + k2 psi_1: psi_2 >= 0 is the ECBF row with K_b from the poly
     k1, k2 = 3.0, 7.0
