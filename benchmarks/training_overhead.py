@@ -4,7 +4,7 @@ PPO on the reaction wheel pendulum (``configs/train/rwp_ppo_ecbf.yaml``: 10 plan
 the shield certifying every plant step), on the DummyVecEnv path (one Gymnasium env per copy, the scalar
 shield) and on the native vector env path (the plant's NumPy vector env, the batched shield), with the same
 number of envs. Shields: none, the thesis's ECBF (6.15) with its explicit solution (the env's barrier, one
-row) and with OSQP or the closed form (the config's two linear barriers), and the backup-set shield.
+row) and the config's two linear barriers by OSQP and by the closed form (the config's), and the backup-set shield.
 
 Every model is built once and warmed up; then, in each round, every model learns ``--timesteps`` more
 agent steps (default: one PPO rollout of the config, 512 steps per env) in turn, so that the rows of a
@@ -39,9 +39,10 @@ SHIELDS: dict[str, dict[str, Any] | None] = {
     "no shield": None,
     # the env's one barrier, one row: the explicit solution (2.20) applies
     "ECBF explicit": {**ECBF, "solver": "explicit"},
-    # the training config's shield: the two linear barriers, a QP of two rows
+    # the two linear barriers, a QP of two rows, by OSQP
     "ECBF osqp": {**ECBF, "barriers": "linear_pair", "solver": "osqp"},
-    # the same two rows by the closed form of a scalar input (the rows' intervals intersected)
+    # the training config's shield: the same two rows by the closed form of a scalar input (the rows'
+    # intervals intersected)
     "ECBF pair explicit": {**ECBF, "barriers": "linear_pair", "solver": "explicit"},
     "backup-set": {"type": "backup"},
     # the same without its proved cells (shields.proved_set), beside it

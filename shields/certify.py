@@ -66,12 +66,15 @@ class Certified(NamedTuple):
     h_next: Array
     #: (B, k (m + 1)) the rows: ``A`` row by row, then ``b`` with C_e
     rows: Array
+    #: (B, n) the predicted next state (the state itself without a prediction)
+    x_next: Array
 
     @classmethod
-    def empty(cls, B: int, m: int, k: int, nb: int) -> Certified:
+    def empty(cls, B: int, n: int, m: int, k: int, nb: int) -> Certified:
         return cls(
             np.empty((B, m)), np.empty(B, dtype=np.bool_), np.zeros(B, dtype=np.int8), np.empty(B), np.empty(B),
             np.empty(B, dtype=np.bool_), np.empty((B, nb)), np.empty((B, nb)), np.empty((B, k * (m + 1))),
+            np.empty((B, n)),
         )  # fmt: skip
 
 
@@ -96,18 +99,18 @@ def affine_step(X: Array, U: Array, M: Array, Y: Array) -> None:  # pragma: no c
 
 
 @numba.njit(cache=True)
-def correction_norm(d: Array) -> float:  # pragma: no cover (compiled)
-    """The Euclidean norm of a correction, scaled so that it does not overflow."""
-    if d.shape[0] == 1:
-        return abs(d[0])
+def correction_norm(u: Array, a: Array) -> float:  # pragma: no cover (compiled)
+    """The Euclidean norm of the correction ``u - a``, scaled so that it does not overflow."""
+    if u.shape[0] == 1:
+        return abs(u[0] - a[0])
     big = 0.0
-    for j in range(d.shape[0]):
-        big = max(big, abs(d[j]))
+    for j in range(u.shape[0]):
+        big = max(big, abs(u[j] - a[j]))
     if big == 0.0 or not math.isfinite(big):
         return big
     acc = 0.0
-    for j in range(d.shape[0]):
-        acc += (d[j] / big) ** 2
+    for j in range(u.shape[0]):
+        acc += ((u[j] - a[j]) / big) ** 2
     return big * math.sqrt(acc)
 
 
@@ -128,13 +131,15 @@ def certify_kernels(bar: Any, rows: Any, rk4: Any, closed_form: bool) -> Certify
                 affine_step(X, U, M, Y)
 
     else:
+        no_params = np.empty((1, 0))  # (the prediction's parameters and signals: none, never read)
+        no_signals = np.empty((1, 1, 0))
 
         @numba.njit
         def predict(X: Array, U: Array, M: Array, h: float, steps: int, Y: Array) -> None:  # pragma: no cover
             if steps == 0:
                 Y[:] = X
             else:
-                rk4(X, U, np.empty((1, 0)), np.empty((1, 3 * steps, 0)), h, steps, Y)
+                rk4(X, U, no_params, no_signals, h, steps, Y)
 
     @numba.njit
     def now(X: Array, Q: Array, c_e: float, H: Array, R: Array, m: int) -> None:  # pragma: no cover
@@ -163,6 +168,7 @@ def certify_kernels(bar: Any, rows: Any, rk4: Any, closed_form: bool) -> Certify
         H: Array,
         HN: Array,
         R: Array,
+        Y: Array,
     ) -> tuple[int, int]:  # pragma: no cover (compiled)
         B, m = U.shape
         lo, hi, tol, h, steps = LIM[0], LIM[1], LIM[2], P[1], int(P[2])
@@ -175,11 +181,9 @@ def certify_kernels(bar: Any, rows: Any, rk4: Any, closed_form: bool) -> Certify
                     U[b, j] = min(max(A[b, j] if math.isfinite(A[b, j]) else 0.0, lo[j]), hi[j])
                 FEAS[b] = False
                 CODE[b] += NON_FINITE
-        Y = np.empty_like(X)
         predict(X, U, M, h, steps, Y)
         bar(Y, HN)
         hits, bad = 0, 0
-        d = np.empty(m)
         for b in range(B):
             if FEAS[b] and on[b]:
                 for j in range(HN.shape[1]):
@@ -189,9 +193,8 @@ def certify_kernels(bar: Any, rows: Any, rk4: Any, closed_form: bool) -> Certify
                         break
             hit = False
             for j in range(m):
-                d[j] = U[b, j] - A[b, j]
-                hit = hit or abs(d[j]) > tol[j]
-            NORM[b] = correction_norm(d)
+                hit = hit or abs(U[b, j] - A[b, j]) > tol[j]
+            NORM[b] = correction_norm(U[b], A[b])
             HIT[b] = hit
             hits += hit
             bad += not FEAS[b]
@@ -215,6 +218,7 @@ def certify_kernels(bar: Any, rows: Any, rk4: Any, closed_form: bool) -> Certify
         H: Array,
         HN: Array,
         R: Array,
+        Y: Array,
     ) -> tuple[int, int]:  # pragma: no cover (compiled)
         now(X, Q, P[0], H, R, 1)
         k, lo, hi = R.shape[1] // 2, LIM[0, 0], LIM[1, 0]
@@ -224,7 +228,7 @@ def certify_kernels(bar: Any, rows: Any, rk4: Any, closed_form: bool) -> Certify
             else:
                 v, ok, code, slack = A[b, 0], True, INACTIVE, 0.0
             U[b, 0], FEAS[b], CODE[b], SLACK[b] = v, ok, 4 * code, slack
-        return decide(X, A, on, LIM, P, M, U, FEAS, CODE, SLACK, NORM, HIT, H, HN, R)
+        return decide(X, A, on, LIM, P, M, U, FEAS, CODE, SLACK, NORM, HIT, H, HN, R, Y)
 
     return CertifyKernels(now, decide, certify if closed_form else None)
 
