@@ -188,11 +188,7 @@ class Certifier:
 
     def rows(self, x: npt.ArrayLike, t: float | Array) -> tuple[Array, Array]:
         """Stacked rows ``A u >= b`` of every condition at state ``x`` and time ``t`` (with C_e)."""
-        parts = [c.rows(x, t) for c in self.conditions]
-        if len(parts) == 1:
-            A, b = parts[0]
-        else:
-            A, b = np.concatenate([p[0] for p in parts], axis=-2), np.concatenate([p[1] for p in parts], axis=-1)
+        A, b = self._condition_rows(x, t)
         return A, (b + self.c_e if self.c_e else b)
 
     def certify(self, action: npt.ArrayLike, x: npt.ArrayLike, t: float) -> tuple[Array, dict[str, Any]]:
@@ -394,9 +390,11 @@ class Certifier:
             self._stages = _Stage.of(self)
         return self._stages
 
-    def _condition_rows(self, x: Array, t: Array) -> tuple[Array, Array]:
-        """The conditions' stacked rows at states ``x`` (B, n) and times ``t`` (B,), without C_e."""
+    def _condition_rows(self, x: npt.ArrayLike, t: float | Array) -> tuple[Array, Array]:
+        """The conditions' stacked rows at state(s) ``x`` and time(s) ``t`` (s), without C_e."""
         parts = [c.rows(x, t) for c in self.conditions]
+        if len(parts) == 1:
+            return parts[0]
         return np.concatenate([p[0] for p in parts], axis=-2), np.concatenate([p[1] for p in parts], axis=-1)
 
     def barrier_values(self, x: Array) -> Array:

@@ -746,13 +746,8 @@ class ExplicitSolver(Solver):
         """:meth:`Solver.project_batch`; for one input, check and closed form in one compiled loop."""
         if A.shape[2] != 1:
             return super()._project_batch(u_ref, A, b, lo, hi)
-        if A.shape[1] == 1:
-            u, feasible, code, slack = _interval_projection(
-                u_ref[:, 0], A[:, 0, 0], b[:, 0], float(lo[0]), float(hi[0])
-            )
-        else:
-            u, feasible, code, slack = _interval_rows(_f64(u_ref[:, 0]), _f64(A[:, :, 0]), _f64(b), float(lo[0]),
-                                                      float(hi[0]))  # fmt: skip
+        u, feasible, code, slack = _interval_rows(_f64(u_ref[:, 0]), _f64(A[:, :, 0]), _f64(b), float(lo[0]),
+                                                  float(hi[0]))  # fmt: skip
         return u[:, None], feasible, INTERVAL_STATUS[code], slack
 
     def _solve_batch(
@@ -771,15 +766,6 @@ class ExplicitSolver(Solver):
         out.slack[need] = np.max(row_violation(un, A[need], b[need]), axis=-1, initial=0.0)
 
 
-def _flat_interval_problems(u_ref: Array, a: Array, b: Array, lo: Array, hi: Array) -> tuple[Any, ...]:
-    """The arguments of :func:`_interval_projection`: flat float arrays and the two bounds as floats."""
-
-    def flat(v: Array) -> Array:
-        return np.asarray(v, dtype=np.float64).reshape(-1)
-
-    return flat(u_ref), flat(a), flat(b), float(lo[..., 0]), float(hi[..., 0])
-
-
 def explicit_projection(u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, BoolArray]:
     """Closed form, batched over leading axes: ``u_ref`` (…, m), ``A`` (…, 1, m), ``b`` (…, 1).
 
@@ -796,7 +782,8 @@ def explicit_projection(u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) 
     viol = bb - np.einsum("...m,...m->...", a, u_ref)
     if u_ref.shape[-1] == 1:
         shape = bb.shape
-        u, feasible, _, _ = _interval_projection(*_flat_interval_problems(u_ref, a, bb, lo, hi))
+        u, feasible, _, _ = _interval_rows(_f64(u_ref.reshape(-1)), _f64(a.reshape(-1, 1)), _f64(bb.reshape(-1, 1)),
+                                           float(lo[..., 0]), float(hi[..., 0]))  # fmt: skip
         return u.reshape(shape + (1,)), feasible.reshape(shape)
     if np.any(np.isfinite(lo)) or np.any(np.isfinite(hi)):
         raise ParameterError(
@@ -924,7 +911,8 @@ def _least_squares_violation(ur: float, a: Array, b: Array) -> float:
 
 @numba.njit(cache=True)
 def _interval_rows(u_ref: Array, a: Array, b: Array, lo: float, hi: float) -> tuple[Array, BoolArray, AnyArray, Array]:
-    """:func:`interval_rows_one` problem by problem: ``a``, ``b`` (B, k); (u, feasible, code, slack)."""
+    """:func:`interval_rows_one` problem by problem in one compiled loop: ``a``, ``b`` (B, k); (u, feasible,
+    code, slack)."""
     n = u_ref.shape[0]
     u = np.empty(n)
     feasible = np.empty(n, dtype=np.bool_)
@@ -932,21 +920,6 @@ def _interval_rows(u_ref: Array, a: Array, b: Array, lo: float, hi: float) -> tu
     slack = np.empty(n)
     for i in range(n):
         u[i], feasible[i], code[i], slack[i] = interval_rows_one(u_ref[i], a[i], b[i], lo, hi)
-    return u, feasible, code, slack
-
-
-@numba.njit(cache=True)
-def _interval_projection(
-    u_ref: Array, a: Array, b: Array, lo: float, hi: float
-) -> tuple[Array, BoolArray, AnyArray, Array]:
-    """:func:`interval_projection_one` problem by problem in one compiled loop: (u, feasible, code, slack)."""
-    n = u_ref.shape[0]
-    u = np.empty(n)
-    feasible = np.empty(n, dtype=np.bool_)
-    code = np.empty(n, dtype=np.int8)
-    slack = np.empty(n)
-    for i in range(n):
-        u[i], feasible[i], code[i], slack[i] = interval_projection_one(u_ref[i], a[i], b[i], lo, hi)
     return u, feasible, code, slack
 
 
