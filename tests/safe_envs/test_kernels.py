@@ -186,3 +186,47 @@ def test_traced_reward_compiles_arithmetic_and_declines_the_rest() -> None:
     np.testing.assert_allclose(fn(X, U, R)[:, 0], [-0.09 - 0.04 + 1.0, -1.0 - 1e-4], rtol=1e-14)
     assert traced_reward(lambda x, u, r: math.cos(x[0]), 1, 1, 0) is None  # math on a symbol
     assert traced_reward(lambda x, u, r: 1.0 if x[0] > 0 else 0.0, 1, 1, 0) is None  # a branch on a symbol
+
+
+_CLOSURE = """
+import sys
+import numpy as np
+from safe_envs.kernels import cached_closure, compile_kernel
+
+scale = float(sys.argv[1])
+body = f"def leaf(X, H):\\n    for b in range(X.shape[0]):\\n        H[b, 0] = {scale} * X[b, 0]"
+leaf = compile_kernel(body, "leaf")
+
+def make(leaf):
+    def run(X, H):
+        leaf(X, H)
+        return H[0, 0]
+    return cached_closure(run, leaf)
+
+run = make(leaf)
+print(run(np.full((1, 1), 2.0), np.empty((1, 1))), sum(run.stats.cache_hits.values()))
+"""
+
+
+def test_a_closure_over_leaves_is_loaded_from_disk_by_the_next_process_and_only_for_its_leaves(tmp_path) -> None:
+    """A closure of :func:`cached_closure` compiled by one process is loaded by the next (a cache hit) and gives
+    the same result; other leaves are compiled for themselves, also when two processes compile them at once."""
+    import os
+    import subprocess
+    import sys
+
+    script = tmp_path / "closure.py"
+    script.write_text(_CLOSURE)
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+
+    def run(*scales: float) -> list[tuple[float, int]]:
+        procs = [subprocess.Popen([sys.executable, str(script), str(s)], stdout=subprocess.PIPE, text=True, env=env)
+                 for s in scales]  # fmt: skip
+        outs = [p.communicate(timeout=300)[0].split() for p in procs]
+        assert all(p.returncode == 0 for p in procs)
+        return [(float(o[0]), int(o[1])) for o in outs]
+
+    assert run(1.5) == [(3.0, 0)]
+    assert run(1.5) == [(3.0, 1)]
+    assert run(4.0, 5.0) == [(8.0, 0), (10.0, 0)]
+    assert run(5.0, 4.0, 1.5) == [(10.0, 1), (8.0, 1), (3.0, 1)]
