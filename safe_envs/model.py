@@ -111,7 +111,7 @@ class VectorFunction:
 
     def __init__(self, exprs: tuple[sp.Expr, ...], args: tuple[sp.Symbol, ...]) -> None:
         self.exprs, self.args = exprs, args
-        self._fn = sp.lambdify(list(args), list(exprs), modules="numpy", cse=True)
+        self._fn = lambdified(exprs, args, "numpy")
 
     def __reduce__(self) -> tuple[Any, ...]:
         return (type(self), (self.exprs, self.args))
@@ -131,7 +131,14 @@ def compile_scalar_tuple(exprs: Sequence[sp.Expr], args: Sequence[sp.Symbol]) ->
     Used on the hot path of a single environment step: ``fn(*floats)`` returns a
     tuple of floats.
     """
-    return sp.lambdify(list(args), tuple(exprs), modules="math", cse=True)
+    return lambdified(tuple(exprs), tuple(args), "math")
+
+
+@lru_cache(maxsize=1024)
+def lambdified(exprs: tuple[sp.Expr, ...], args: tuple[sp.Symbol, ...], modules: str) -> Callable[..., Any]:
+    """``sympy.lambdify`` of the expressions (with CSE) on ``modules``, once per process: every shield made
+    for the same plant and barrier prints the same Lie derivatives."""
+    return sp.lambdify(list(args), list(exprs) if modules == "numpy" else exprs, modules=modules, cse=True)
 
 
 class Dynamics(NamedTuple):
