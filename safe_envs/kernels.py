@@ -12,15 +12,12 @@ runs in the scalar envs, compiled without ``fastmath``, so a row gives the
 same floating-point operations as the scalar env (the tests compare both to
 1e-9).
 
-Kernels are compiled on their first call and cached per expression tuple for
-the life of the process. The compiled functions written once around them
-(:mod:`shields.certify`) are closures over them, cached on disk by
-:func:`cached_closure` under the digest of the leaves' sources.
+Kernels are compiled on their first call (a second or so each) and cached
+per expression tuple for the life of the process.
 """
 
 from __future__ import annotations
 
-import hashlib
 import itertools
 from collections.abc import Callable, Sequence
 from functools import lru_cache
@@ -43,8 +40,6 @@ __all__ = [
     "affine_row",
     "row_function",
     "compile_kernel",
-    "cached_closure",
-    "source_key",
     "rk4_lines",
     "names",
     "compiled_cache_is_warm",
@@ -86,64 +81,7 @@ def compile_kernel(source: str, name: str, parallel: bool = False, **namespace: 
 
     ns: dict[str, Any] = {"math": math, "prange": numba.prange if parallel else range, **namespace}
     exec(compile(source, f"<shieldgym kernel {next(_counter)}>", "exec"), ns)
-    kernel = numba.njit(parallel=True)(ns[name]) if parallel else numba.njit(ns[name])
-    kernel.source_key = _digest(source, str(parallel), *(source_key(v) for _, v in sorted(namespace.items())))
-    return kernel
-
-
-def source_key(fn: Any) -> str:
-    """What identifies a compiled function across processes: the digest of the source :func:`compile_kernel`
-    compiled it from (and of what it calls), or a module function's qualified name (any other value: its
-    ``repr``)."""
-    key = getattr(fn, "source_key", None)
-    if key is not None:
-        return str(key)
-    py = getattr(fn, "py_func", None)
-    return f"{py.__module__}.{py.__qualname__}" if py is not None else repr(fn)
-
-
-def _digest(*parts: str) -> str:
-    return hashlib.sha256("\0".join(parts).encode()).hexdigest()
-
-
-def cached_closure(fn: Callable[..., Any], *leaves: Any) -> Any:
-    """``numba.njit(fn)`` for a closure over the compiled ``leaves``, cached on disk (as ``cache=True`` caches a
-    module function) under the leaves' :func:`source_key`.
-
-    Numba keys a closure's cache by the pickles of its cells, and a compiled function pickles with an id drawn
-    afresh in each process: its own key never matches again, and every process would compile the closure
-    anew. Here each set of leaves has an index file of its own, and each compiled signature a data file named
-    by its key: processes that compile different leaves at once (test workers, verify workers) never write
-    the same file, where numba numbers the data files of one index in the order it saw them. The cached code
-    is self-contained (the leaves linked in), so a process that loads it compiles neither the closure nor its
-    leaves."""
-    from numba.core.caching import FunctionCache, IndexDataCacheFile
-
-    key = _digest(*(source_key(leaf) for leaf in leaves))
-    code = _digest(fn.__code__.co_code.hex(), repr(fn.__code__.co_names))
-
-    class KeyedFile(IndexDataCacheFile):
-        def save(self, index_key: Any, data: Any) -> None:
-            overloads = self._load_index()
-            digest = _digest(repr(index_key))[:16]
-            name = overloads.get(index_key) or self._data_name_pattern.replace("{number:d}", digest)
-            overloads[index_key] = name
-            self._save_data(name, data)  # (the data before the index that names it)
-            self._save_index(overloads)
-
-    class LeafCache(FunctionCache):
-        def __init__(self, py_func: Any) -> None:
-            super().__init__(py_func)
-            stamp = self._impl.locator.get_source_stamp()
-            self._cache_file = KeyedFile(self._cache_path, f"{self._impl.filename_base}-{key[:16]}", stamp)
-
-        def _index_key(self, sig: Any, codegen: Any) -> tuple[Any, ...]:
-            return (sig, codegen.magic_tuple(), (code, key))
-
-    kernel = numba.njit(fn)
-    kernel._cache = LeafCache(fn)
-    kernel.source_key = key
-    return kernel
+    return numba.njit(parallel=True)(ns[name]) if parallel else numba.njit(ns[name])
 
 
 @lru_cache(maxsize=256)

@@ -27,7 +27,6 @@ from typing import Any, NamedTuple
 import numba
 import numpy as np
 
-from safe_envs.kernels import cached_closure
 from safe_envs.types import AnyArray, Array, BoolArray
 from shields.solvers import INTERVAL_STATUS, interval_rows_one
 
@@ -120,15 +119,11 @@ def certify_kernels(bar: Any, rows: Any, rk4: Any, closed_form: bool) -> Certify
     """The compiled stages over the leaves ``bar(X, H)`` (the barriers), ``rows(X, Q, R)`` (the stacked rows
     at the states X and the rows' parameters Q) and ``rk4(X, U, P, W, h, steps, Y)`` (the nominal model's
     prediction, or None for an affine model's map :func:`affine_step`); ``closed_form``: the scalar input's
-    projection runs inside :attr:`CertifyKernels.certify` (cached per leaves in the process, and on disk by
-    :func:`safe_envs.kernels.cached_closure`)."""
-
-    def jit(fn: Any) -> Any:
-        return cached_closure(fn, bar, rows, rk4)
+    projection runs inside :attr:`CertifyKernels.certify` (cached per leaves)."""
 
     if rk4 is None:
 
-        @jit
+        @numba.njit
         def predict(X: Array, U: Array, M: Array, h: float, steps: int, Y: Array) -> None:  # pragma: no cover
             if steps == 0:
                 Y[:] = X
@@ -139,14 +134,14 @@ def certify_kernels(bar: Any, rows: Any, rk4: Any, closed_form: bool) -> Certify
         no_params = np.empty((1, 0))  # (the prediction's parameters and signals: none, never read)
         no_signals = np.empty((1, 1, 0))
 
-        @jit
+        @numba.njit
         def predict(X: Array, U: Array, M: Array, h: float, steps: int, Y: Array) -> None:  # pragma: no cover
             if steps == 0:
                 Y[:] = X
             else:
                 rk4(X, U, no_params, no_signals, h, steps, Y)
 
-    @jit
+    @numba.njit
     def now(X: Array, Q: Array, c_e: float, H: Array, R: Array, m: int) -> None:  # pragma: no cover
         bar(X, H)
         rows(X, Q, R)
@@ -156,7 +151,7 @@ def certify_kernels(bar: Any, rows: Any, rk4: Any, closed_form: bool) -> Certify
                 for i in range(k * m, k * (m + 1)):
                     R[b, i] += c_e
 
-    @jit
+    @numba.njit
     def decide(
         X: Array,
         A: Array,
@@ -205,7 +200,7 @@ def certify_kernels(bar: Any, rows: Any, rk4: Any, closed_form: bool) -> Certify
             bad += not FEAS[b]
         return hits, bad
 
-    @jit
+    @numba.njit
     def certify(
         X: Array,
         A: Array,
