@@ -99,6 +99,14 @@ def affine_step(X: Array, U: Array, M: Array, Y: Array) -> None:  # pragma: no c
 
 
 @numba.njit(cache=True)
+def copy_rows(X: Array, Y: Array) -> None:  # pragma: no cover (compiled)
+    """``Y[:] = X`` as loops (the slice assignment made every stage that calls it seconds slower to compile)."""
+    for b in range(X.shape[0]):
+        for i in range(X.shape[1]):
+            Y[b, i] = X[b, i]
+
+
+@numba.njit(cache=True)
 def correction_norm(u: Array, a: Array) -> float:  # pragma: no cover (compiled)
     """The Euclidean norm of the correction ``u - a``, scaled so that it does not overflow."""
     if u.shape[0] == 1:
@@ -126,20 +134,19 @@ def certify_kernels(bar: Any, rows: Any, rk4: Any, closed_form: bool) -> Certify
         @numba.njit
         def predict(X: Array, U: Array, M: Array, h: float, steps: int, Y: Array) -> None:  # pragma: no cover
             if steps == 0:
-                Y[:] = X
+                copy_rows(X, Y)
             else:
                 affine_step(X, U, M, Y)
 
     else:
-        no_params = np.empty((1, 0))  # (the prediction's parameters and signals: none, never read)
-        no_signals = np.empty((1, 1, 0))
 
         @numba.njit
         def predict(X: Array, U: Array, M: Array, h: float, steps: int, Y: Array) -> None:  # pragma: no cover
             if steps == 0:
-                Y[:] = X
-            else:
-                rk4(X, U, no_params, no_signals, h, steps, Y)
+                copy_rows(X, Y)
+            else:  # (M is empty here: it stands for the model's parameters and signals, none, never read;
+                # arrays closed over as constants made Numba take seconds more to compile this)
+                rk4(X, U, M, M.reshape((1, 1, 0)), h, steps, Y)
 
     @numba.njit
     def now(X: Array, Q: Array, c_e: float, H: Array, R: Array, m: int) -> None:  # pragma: no cover
