@@ -39,8 +39,8 @@ $(NUMBA_STAMP): $(SOURCES) | $(STAMP)
 test: dev $(NUMBA_STAMP)
 	$(BIN)/python -m pytest -q -n auto --maxprocesses 4 -m "not slow"
 
-# The slow tests (marked `slow`: training every algorithm, stepping every plant at its robust vertices, proving
-# cells again); CI runs them after `make test`.
+# The slow tests (marked `slow`: training, verifying, stepping every plant and every shield kind, proving cells
+# again; a test that compiles the stages of several shields is slow too); CI runs them after `make test`.
 test-slow: dev $(NUMBA_STAMP)
 	$(BIN)/python -m pytest -q -n auto --maxprocesses 4 -m slow
 

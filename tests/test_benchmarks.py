@@ -7,9 +7,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "vector_throughput.py"
 
 
+@pytest.mark.slow
 def test_vector_throughput_prints_a_ratio_to_cartpole_for_each_case() -> None:
     args = ["--n", "1", "3", "--rounds", "1", "--seconds", "0.01", "--envs", "safe_envs/AdaptiveCruise-v0"]
     out = subprocess.run([sys.executable, str(BENCH), *args], capture_output=True, text=True, timeout=300, check=True)

@@ -39,6 +39,7 @@ def test_every_env_pickles_and_continues_bitwise(env_id: str) -> None:
     _continues_bitwise(env, [env.action_space.sample() for _ in range(30)])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", SHIELDED, ids=lambda p: p.stem)
 def test_every_shield_and_vector_shield_pickles_and_continues_bitwise(path: Path) -> None:
     cfg = yaml.safe_load(path.read_text())

@@ -17,6 +17,7 @@ def _blocks(page: Path) -> list[str]:
     return re.findall(r"```python\n(.*?)```", page.read_text(), flags=re.S)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("page", [p for p in PAGES if _blocks(p)], ids=lambda p: p.name)
 def test_examples_run(page: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """A page's Python blocks, in order, in one namespace (as a reader runs them), from the repository's

@@ -33,6 +33,7 @@ def random_rows(venv: gym.vector.VectorEnv, seed: int) -> tuple[np.ndarray, np.n
     return x, u, rng.uniform(0.7, 1.3, size=venv.num_envs)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("env_id", PLANTS)
 @settings(max_examples=5, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 9))

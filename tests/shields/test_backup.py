@@ -26,6 +26,8 @@ from training.policies.adversaries import GreedyAdversary
 RWP, FURUTA, MAGLEV = "safe_envs/ReactionWheelPendulum-v0", "safe_envs/FurutaPendulum-v0", "safe_envs/Maglev-v0"
 ACC, DELAY, PEDALS = "safe_envs/AdaptiveCruise-v0", "safe_envs/CruiseDelay-v0", "safe_envs/AdaptiveCruisePedals-v0"
 PLANTS = [RWP, FURUTA, MAGLEV, ACC, DELAY, PEDALS]
+#: the plants of the fast tier's random-initial-state test (all of them in the slow tier)
+FAST_PLANTS = (RWP, ACC, DELAY)
 
 
 @functools.cache
@@ -62,6 +64,7 @@ def certified_sample(env_id: str, seed: int, count: int = 400) -> tuple[np.ndarr
     return x[ok], None if pending is None else pending[ok]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "env_id", [pytest.param(p, marks=pytest.mark.slow) if p == "safe_envs/Maglev-v0" else p for p in PLANTS]
 )
@@ -133,7 +136,7 @@ def test_the_cars_backup_set_is_invariant_on_the_plant(env_id: str) -> None:
     assert tried >= 20
 
 
-@pytest.mark.parametrize("env_id", PLANTS)
+@pytest.mark.parametrize("env_id", [p if p in FAST_PLANTS else pytest.param(p, marks=pytest.mark.slow) for p in PLANTS])
 def test_from_the_envs_random_initial_states_every_agent_is_kept_safe(env_id: str) -> None:
     """A short scalar episode per agent kind (bang-bang, uniform, greedy): no violation, no infeasible step."""
     env = BackupShield(gym.make(env_id, initial_state="random", max_episode_steps=None))
@@ -182,6 +185,7 @@ def test_a_state_outside_the_certified_set_is_reported_not_raised_and_raise_on_r
         env.step([1.0])
 
 
+@pytest.mark.slow
 def test_check_env_and_the_spec_rebuild_the_shield() -> None:
     env = BackupShield(gym.make(RWP, initial_state="random"))
     with warnings.catch_warnings():
@@ -195,6 +199,7 @@ def test_check_env_and_the_spec_rebuild_the_shield() -> None:
     assert SHIELDS["backup"] is BackupShield
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("env_id", [MAGLEV, PEDALS])
 def test_the_per_input_blend_moves_only_the_inputs_the_rollout_needs(env_id: str) -> None:
     """Several inputs: after the common factor lambda, each input's own factor lambda_i <= lambda is bisected.

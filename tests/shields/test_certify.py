@@ -159,7 +159,11 @@ def _verdict(status: str, warm: bool) -> str:
     return re.sub(r"[a-z ]+; exact \(solved\)", "solved", status) if warm else status
 
 
-@pytest.mark.parametrize("name", sorted(CASES))
+#: the cases of the fast tier (the others are marked slow: each compiles its own stages)
+FAST = ("rwp_ecbf_explicit", "rwp_ecbf_osqp", "rwp_linear_pair_explicit")
+
+
+@pytest.mark.parametrize("name", [n if n in FAST else pytest.param(n, marks=pytest.mark.slow) for n in sorted(CASES)])
 @settings(max_examples=6, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1))
 def test_one_env_and_a_batch_are_the_reference(name: str, seed: int) -> None:

@@ -88,6 +88,7 @@ def test_actions_of_the_wrong_type_raise_a_named_error(name: str) -> None:
             sh.certify(bad if not isinstance(bad, list) else np.array(bad), x, 0.0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", [c[0] for c in CASES])
 @FUZZ
 @given(
@@ -123,6 +124,7 @@ def test_any_finite_action_gives_a_finite_bounded_action_feasible_only_when_the_
 SOLVER_CASES = [c for c in CASES if c[2]["type"] != "backup"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", [c[0] for c in SOLVER_CASES])
 @FUZZ
 @given(
@@ -152,6 +154,7 @@ def _solver_shield(name: str, solver: str) -> gym.Env:
     return make_shield(spec, gym.make(env_id, initial_state="random"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", [c[0] for c in CASES])
 def test_the_vector_shield_takes_huge_actions_as_the_scalar_one(name: str) -> None:
     _, env_id, spec = next(c for c in CASES if c[0] == name)

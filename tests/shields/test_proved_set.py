@@ -127,6 +127,7 @@ def test_a_proof_of_another_shield_is_refused(pair: tuple[BackupShield, BackupSh
         BackupShield(gym.make(RWP), proved_cells="yes")  # type: ignore[arg-type]
 
 
+@pytest.mark.slow
 def test_a_grid_too_coarse_for_the_proof_is_refused(pair: tuple[BackupShield, BackupShield]) -> None:
     """On a 4 x 4 x 4 grid the cells that meet the backup set are too large to prove: the backup set is not proved
     recurrent, a named error."""

@@ -87,6 +87,7 @@ def _quiet_infeasible_warnings():
         yield
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("name", "seconds"), [("furuta-ecbf", 2.0), ("acc-cbf", 30.0), ("rwp-ecbf", 2.0), ("rwp-ecbf-pair", 2.0)]
 )
@@ -123,6 +124,7 @@ def test_maglev_random_agent_beats_gravity_and_the_shield_says_so() -> None:
     assert r["silent"] == 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(SHIELDED))
 def test_bang_bang_agent_no_silent_violation(name: str) -> None:
     seconds = {"acc-cbf": 30.0, "maglev-ecbf": 0.5}.get(name, 2.0)
@@ -144,6 +146,7 @@ def test_linear_pair_keeps_bang_bang_feasible_where_the_quadratic_barrier_is_not
     assert pair["infeasible"] == 0 and pair["violations"] == 0
 
 
+@pytest.mark.slow
 def test_robust_and_sliding_mode_shields_run_on_the_maglev_and_furuta() -> None:
     env = RECBFShield(gym.make(MAGLEV, initial_state="random"), gains=MAGLEV_GAINS, delta1_max=0.05, delta2_max=0.9)
     env.reset(seed=0)
@@ -448,6 +451,7 @@ SPEC_CASES: list[Callable[[], gym.Env]] = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("make", SPEC_CASES)
 def test_a_shielded_env_passes_gymnasiums_checker_and_its_spec_makes_it_again(make: Callable[[], gym.Env]) -> None:
     """Gymnasium's ``check_env`` rebuilds the env from ``env.spec``; so do users and tools. Each shield records

@@ -46,6 +46,7 @@ def _ticklabels(fig) -> set:  # type: ignore[no-untyped-def]
     return {t for ax in fig.axes for t in [*ax.get_xticklabels(which="both"), *ax.get_yticklabels(which="both")]}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["acc2-upper-lower", "maglev-ecbf-real", "rwp-lqr-cbf"])
 def test_reproduce_figures_are_readable(name: str) -> None:
     exp = load_experiments(only=[name])[0]

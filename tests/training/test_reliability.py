@@ -124,6 +124,7 @@ def _episode_logged(tmp_path: Path) -> bool:
     return False
 
 
+@pytest.mark.slow
 def test_ctrl_c_saves_a_loadable_model_marked_interrupted_and_resume_reaches_the_budget(tmp_path: Path) -> None:
     path = _config(tmp_path, TINY, "long", n_timesteps=10_000_000)
     out = tmp_path / "run"

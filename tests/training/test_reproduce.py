@@ -44,6 +44,7 @@ def test_every_thesis_row_has_a_config() -> None:
 SLOW_EXPERIMENTS = ("maglev-smcbf-real",)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW_EXPERIMENTS else n for n in sorted(EXPERIMENTS)]
 )
@@ -60,6 +61,7 @@ def test_experiment_outcome(name: str) -> None:
     assert (r.outcome == "violated") == (r.peak_ratio > 1 + VIOLATION_TOL or ended_early)
 
 
+@pytest.mark.slow
 def test_reproduce_writes_table_and_figures(tmp_path: Path) -> None:
     code = reproduce(only=["rwp-lqr", "rwp-lqr-cbf"], out=tmp_path, quick=True, progress=False)
     assert code == 0
@@ -68,6 +70,7 @@ def test_reproduce_writes_table_and_figures(tmp_path: Path) -> None:
     assert (tmp_path / "rwp-lqr.png").stat().st_size > 1000
 
 
+@pytest.mark.slow
 def test_reproduce_in_worker_processes_gives_the_same_table(tmp_path: Path) -> None:
     names = ["rwp-lqr", "rwp-lqr-cbf", "furuta-lqr-nominal"]
     assert reproduce(only=names, out=tmp_path / "one", quick=True, progress=False, workers=1) == 0
@@ -124,6 +127,7 @@ def test_every_panel_names_its_quantity_with_units_and_draws_the_bounds(name: st
         assert any("shield on" in line.get_label() for line in axes[0].get_lines())
 
 
+@pytest.mark.slow
 def test_a_thesis_shield_in_front_of_the_backup_shield_runs_as_the_thesis_shield() -> None:
     """``run_experiment(exp, env=...)`` runs the experiment on another env: here the Furuta SMCBF experiment with
     the SMCBF in front of the backup-set shield (the backup shield acts last, so its guarantee holds). Under

@@ -178,6 +178,7 @@ def test_the_wrapper_refuses_bad_arguments_and_actions() -> None:
     assert ResidualSpec.from_dict({}).scale == 0.2
 
 
+@pytest.mark.slow
 def test_the_cli_reports_a_bad_residual_in_one_line_with_status_2(tmp_path: Path) -> None:
     d = load_train_config(CONFIGS / "rwp_ppo_residual.yaml").to_dict()
     for section in ({"scale": 0}, None):

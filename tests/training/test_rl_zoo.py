@@ -50,6 +50,7 @@ def test_a_shield_section_without_a_type_is_refused_with_the_valid_types() -> No
         shielded(gym.make(ENV), gains=[2000, 100])
 
 
+@pytest.mark.slow
 def test_rl_zoo3_trains_behind_the_shield_and_enjoy_replays_it(tmp_path: Path) -> None:
     (tmp_path / "hp.yml").write_text(yaml.safe_dump(HYPERPARAMS))
     common = ["--algo", "ppo", "--env", ENV, "--gym-packages", "safe_envs", "-f", "logs"]

@@ -117,6 +117,7 @@ def _trial(returns: list[float], rmse: list[float]) -> list[Trial]:
     ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("returns", "rmse", "verdict"),
     [

@@ -29,6 +29,7 @@ def shielded_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     return out, train(cfg, out, progress_bar=False)
 
 
+@pytest.mark.slow
 def test_shielded_training_has_no_violation_and_writes_every_file(shielded_run: tuple[Path, dict]) -> None:
     out, summary = shielded_run
     assert summary["training"]["violations_after_activation"] == 0
@@ -44,12 +45,14 @@ def test_shielded_training_has_no_violation_and_writes_every_file(shielded_run: 
     assert set(saved) >= {"timesteps", "wall_time_s", "fps", "training", "evaluation"}
 
 
+@pytest.mark.slow
 def test_the_same_budget_without_a_shield_violates(tmp_path: Path) -> None:
     cfg = dataclasses.replace(load_train_config(CONFIG), n_timesteps=BUDGET, n_envs=2, shield=None)
     summary = train(cfg, tmp_path, progress_bar=False)
     assert summary["training"]["violations"] > 0
 
 
+@pytest.mark.slow
 def test_a_saved_model_reproduces_its_evaluation(shielded_run: tuple[Path, dict]) -> None:
     out, summary = shielded_run
     cfg = load_train_config(out / "config.yaml")
@@ -58,6 +61,7 @@ def test_a_saved_model_reproduces_its_evaluation(shielded_run: tuple[Path, dict]
     assert again == pytest.approx(summary["evaluation"])
 
 
+@pytest.mark.slow
 def test_compare_sweeps_a_parameter(shielded_run: tuple[Path, dict], tmp_path: Path) -> None:
     out, _ = shielded_run
     rows = compare(out, episodes=1, out=tmp_path, progress=False, sweep=("pendulum_mass", [0.8, 1.5]))
@@ -75,6 +79,7 @@ def test_compare_sweeps_a_parameter(shielded_run: tuple[Path, dict], tmp_path: P
         compare(out, episodes=1, out=tmp_path, progress=False, sweep=("pendulum_mass", [0.0]))
 
 
+@pytest.mark.slow
 def test_compare_writes_the_table(shielded_run: tuple[Path, dict]) -> None:
     out, _ = shielded_run
     rows = compare(out, episodes=1, progress=False)
@@ -95,6 +100,7 @@ def test_compare_writes_the_table(shielded_run: tuple[Path, dict]) -> None:
     )
 
 
+@pytest.mark.slow
 def test_the_compare_command_ends_by_printing_its_folder(
     shielded_run: tuple[Path, dict], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -133,6 +139,7 @@ def test_shipped_training_configs_load_and_build(path: Path) -> None:
     venv.close()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("shield", ["config", "explicit", None], ids=["shield", "fused-shield", "no-shield"])
 def test_native_vector_env_trains_with_the_same_safety_counts(tmp_path: Path, shield: str | None) -> None:
     """The native vector env (brief reports; for the explicit ECBF, built from the compiled loop's outputs)

@@ -115,6 +115,7 @@ SHIELD_CASES = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("env_id", "kw", "spec"), SHIELD_CASES, ids=lambda v: v if isinstance(v, str) else None)
 def test_vector_shield_replays_the_scalar_shield(env_id: str, kw: dict, spec: dict) -> None:
     kw = {**RANDOM, **kw}
@@ -250,6 +251,7 @@ def _parameters() -> list[tuple[str, str]]:
     return [(env_id, name) for env_id in ENVS for name in make_vec(env_id, 1).unwrapped.param_names]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("env_id", "name"), _parameters())
 @settings(max_examples=1, deadline=None)
 @given(scales=st.lists(st.floats(0.7, 1.4), min_size=3, max_size=3))

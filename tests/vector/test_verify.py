@@ -45,6 +45,7 @@ def test_shipped_configs_load() -> None:
         VerifyConfig.load(p)
 
 
+@pytest.mark.slow
 def test_heavy_arm_violations_are_found_and_replay_in_the_scalar_env(tmp_path: Path) -> None:
     cfg = VerifyConfig.load(CONFIGS / "furuta_ecbf_heavy_arm.yaml")
     report = verify(cfg, episodes=60, out=tmp_path, progress=False)
@@ -67,6 +68,7 @@ def test_a_safe_agent_and_shield_report_zero_with_the_bound(tmp_path: Path) -> N
     assert report["violation_rate_upper_95"] == pytest.approx(1 - 0.05 ** (1 / 200))
 
 
+@pytest.mark.slow
 def test_the_backup_shield_holds_against_every_agent_and_the_workers_give_the_same_report() -> None:
     """Zero violations and zero infeasible steps with the pushing agents; initial states outside the certified
     set are redrawn (here: a horizon too short for some of the maglev's random starts), replayably."""

@@ -14,6 +14,7 @@ from training.parallel import Backend
 ray = pytest.importorskip("ray")  # a dev dependency ("shieldgym[ray]")
 
 
+@pytest.mark.slow
 def test_verify_on_a_local_ray_gives_the_local_report_bit_for_bit() -> None:
     cfg = VerifyConfig.load(resolve_config("rwp_ecbf", "verify")).replace("test", batch=60)
     local = verify(cfg, episodes=240, progress=False)
