@@ -210,7 +210,7 @@ class Certifier:
         hits, bad, status = self._run(a[None], x1, t, on, out)
         self._serial += 1
         u = out.u[0].copy()
-        return u, hits == 1, bad == 0, tuple.__new__(OneStep, (a, u, on is _ON, status, self._serial))
+        return u, hits == 1, bad == 0, OneStep(a, u, on is _ON, status, self._serial)
 
     def report_of(self, step: OneStep) -> dict[str, Any]:
         """The report of a step from the :class:`OneStep` that :meth:`certify_parts` returned (its values are
