@@ -65,9 +65,7 @@ def certified_sample(env_id: str, seed: int, count: int = 400) -> tuple[np.ndarr
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    "env_id", [pytest.param(p, marks=pytest.mark.slow) if p == "safe_envs/Maglev-v0" else p for p in PLANTS]
-)
+@pytest.mark.parametrize("env_id", PLANTS)
 @settings(max_examples=3, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 2**31 - 1), hold=st.integers(1, 50))
 def test_the_certified_action_keeps_the_next_state_in_the_certified_set(env_id: str, seed: int, hold: int) -> None:
