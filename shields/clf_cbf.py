@@ -70,7 +70,7 @@ class ClfCbfQP:
         Bounds on u (the ACC comfort bounds are state dependent).
     conditions : sequence of Condition, optional
         Safety rows of any kind (instead of ``barriers``).
-    solver : "osqp" (default), "hildreth" or a Solver.
+    solver : "active_set" (default: the exact QP), "osqp", "hildreth" or a Solver.
     """
 
     def __init__(
@@ -86,7 +86,7 @@ class ClfCbfQP:
         F: npt.ArrayLike | Callable[[Array], npt.ArrayLike] | None = None,
         input_bounds: Bounds | None = None,
         conditions: Sequence[Condition] = (),
-        solver: str | Solver = "osqp",
+        solver: str | Solver = "active_set",
     ) -> None:
         self.model = model
         m = model.m
@@ -115,7 +115,7 @@ class ClfCbfQP:
         if not self.solver.general_qp:
             raise ParameterError(
                 f"the {self.solver.name} solution projects onto one row, but the CLF-CBF QP has a CLF row, CBF "
-                "rows and its own cost: use solver='osqp' or 'hildreth'"
+                "rows and its own cost: use solver='active_set', 'osqp' or 'hildreth'"
             )
 
     def _bounds(self, x: Array) -> tuple[Array, Array]:

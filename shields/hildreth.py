@@ -10,19 +10,14 @@ Dual coordinate ascent on :math:`\lambda \ge 0`: with :math:`H = MP^{-1}M^T`,
 :math:`\lambda_i = \max(0, -(d_i + \sum_{j\ne i} H_{ij}\lambda_j)/H_{ii})`;
 then :math:`z = -P^{-1}(q + M^T\lambda)`.
 
-Three layers, each problem by problem in compiled loops:
+Two layers, each problem by problem in compiled loops:
 
 * :func:`hildreth`: the sweeps alone, on any batch (the procedure as Hildreth states it);
-* :func:`_qp_one`: the shield's QP in the form ``A z >= b``, ``lo <= z <= hi``: a row that
-  no point of the bounds satisfies certifies infeasibility without a sweep; otherwise the first
-  sweeps, then, for a problem they do not settle, the exact dual active-set solve
-  (:mod:`shields.active_set`): the optimum, or a certificate of infeasibility (where the
-  multipliers would diverge); the sweeps go on only when that solve runs out of steps;
-* :func:`project_batch`: the whole projection of :class:`shields.solvers.HildrethSolver`
-  (the agent's action kept when it holds, the scaling of the actions by their bounds and
-  of the rows by their norms, the QP, the restoration of an infeasible problem, the row
-  violations), one call for one problem or thousands, so that a problem's answer does not
-  depend on its batch.
+* :func:`qp_one`: the shield's QP in the form ``A z >= b``, ``lo <= z <= hi``: a row that no point of
+  the bounds satisfies certifies infeasibility without a sweep; otherwise the sweeps, until they settle
+  or run out. Its answer is the solver's: the projection around it (the agent's action kept when it
+  holds, the scaling, the restoration of an infeasible problem) is every solver's
+  (:mod:`shields.projection`).
 """
 
 from __future__ import annotations
@@ -34,10 +29,9 @@ import numpy as np
 import numpy.typing as npt
 
 from safe_envs.types import Array, BoolArray, IntArray
-from shields.active_set import max_iter_bound, restore_one, solve_one
-from shields.problem import feasible, held, out_of_reach, row_violations, scaled
+from shields.problem import feasible, out_of_reach
 
-__all__ = ["hildreth", "project_batch", "qp", "QP_STATUS", "PROJECT_STATUS"]
+__all__ = ["hildreth", "qp_one", "qp", "QP_STATUS"]
 
 
 #: the statuses of :func:`_qp_one`'s codes
@@ -45,13 +39,9 @@ QP_STATUS = (
     "solved (no active row)",
     "solved",
     "infeasible",
-    "infeasible (certified after the first sweeps)",
     "solved (max sweeps)",
     "infeasible (a row cannot hold within the bounds)",
 )
-_RESTORED = ("", "; restored (restoration (solved))", "; restored (restoration (failed))")
-#: the statuses of :func:`project_batch`'s codes: ``3 * qp code + restoration`` (0 none, 1 solved, 2 failed)
-PROJECT_STATUS = np.array([s + r for s in QP_STATUS for r in _RESTORED], dtype=object)
 
 
 def hildreth(
@@ -181,27 +171,28 @@ def _hildreth_sweeps(
 
 
 @numba.njit(cache=True)
-def _qp_one(
-    P: Array, Pinv: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array,
-    first: int, max_iter: int, tol: float, feas_tol: float, z: Array,
+def qp_one(
+    P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array, max_iter: int, tol: float, feas_tol: float,
+    z: Array,
 ) -> tuple[int, int]:  # fmt: skip
     r""":math:`\min \tfrac12 z^TPz + q^Tz` s.t. :math:`Az \ge b`, :math:`lo \le z \le hi` (module docstring),
-    clipped to the bounds into ``z``; returns (code of :data:`QP_STATUS` (1 to 5), sweeps).
+    clipped to the bounds into ``z``; returns (code of :data:`QP_STATUS` (1 to 4), sweeps).
 
     A row that cannot hold anywhere within the bounds (:func:`shields.problem.out_of_reach`) certifies
-    infeasibility at once (code 5, the unconstrained optimum clipped, no sweep). Otherwise the rows
-    and the finite bounds as ``M z <= g``; ``first`` sweeps, then the exact solve of a
-    problem they do not settle; its code 1 certifies infeasibility, its code 2 (out of steps) lets
-    the sweeps go on up to ``max_iter``.
+    infeasibility at once (code 4, the unconstrained optimum clipped, no sweep). Otherwise the rows and the
+    finite bounds as ``M z <= g``, swept until they settle or ``max_iter`` sweeps: code 1 when the answer
+    holds within ``feas_tol`` and settled, 3 when it holds but the sweeps ran out, 2 when it does not hold
+    (the multipliers of an infeasible problem diverge, and the sweeps run out).
     """
     k, n = A.shape
+    Pinv = np.linalg.inv(P)
     if out_of_reach(A, b, lo, hi, feas_tol):  # certified without a sweep
         for r in range(n):
             acc = 0.0
             for c in range(n):
                 acc -= Pinv[r, c] * q[c]
             z[r] = min(max(acc, lo[r]), hi[r])
-        return 5, 0
+        return 4, 0
     n_up = 0
     for j in range(n):
         n_up += (1 if np.isfinite(hi[j]) else 0) + (1 if np.isfinite(lo[j]) else 0)
@@ -221,112 +212,21 @@ def _qp_one(
             M[r, j], g[r] = -1.0, -lo[j]
             r += 1
     lam = np.zeros(k + n_up)
-    conv, sweeps = _sweep_one(Pinv, q, M, g, lam, z, min(first, max_iter), tol)
-    code = 1
-    if conv:
-        code = 1 if feasible(z, A, b, lo, hi, feas_tol) else 2
-    else:
-        z_ex = np.empty(n)
-        exact, _ = solve_one(P, q, A, b, lo, hi, z_ex, max_iter_bound(n, k))
-        if exact == 1:  # the multipliers of an infeasible problem diverge: certified, no more sweeps
-            code = 3
-        elif exact == 0:
-            z[:] = z_ex
-            code = 1 if feasible(z, A, b, lo, hi, feas_tol) else 2
-        else:  # the exact method ran out of steps: sweep on
-            if max_iter - sweeps > 0:
-                conv, more = _sweep_one(Pinv, q, M, g, lam, z, max_iter - sweeps, tol)
-                sweeps += more
-            ok = feasible(z, A, b, lo, hi, feas_tol)
-            code = (1 if conv else 4) if ok else 2
+    conv, sweeps = _sweep_one(Pinv, q, M, g, lam, z, max_iter, tol)
     for j in range(n):
         z[j] = min(max(z[j], lo[j]), hi[j])
-    return code, sweeps
+    if not feasible(z, A, b, lo, hi, feas_tol):
+        return 2, sweeps
+    return (1 if conv else 3), sweeps
 
 
 def qp(
-    P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array,
-    first: int, max_iter: int, tol: float, feas_tol: float,
-) -> tuple[Array, str, bool, int]:  # fmt: skip
-    """:func:`_qp_one` on one problem: ``(z, status, solved, sweeps)``."""
+    P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array, max_iter: int, tol: float, feas_tol: float
+) -> tuple[Array, str, bool, int]:
+    """:func:`qp_one` on one problem: ``(z, status, solved, sweeps)``."""
     f = np.ascontiguousarray
-    P = f(P, dtype=np.float64)
     z = np.empty(q.shape[0])
-    code, sweeps = _qp_one(
-        P, f(np.linalg.inv(P)), f(q), f(A), f(b), f(lo), f(hi), int(first), int(max_iter), float(tol),
-        float(feas_tol), z,
-    )  # fmt: skip
-    return z, QP_STATUS[code], code in (1, 4), int(sweeps)
-
-
-@numba.njit(cache=True)
-def _project_one(
-    u_ref: Array, A: Array, b: Array, lo: Array, hi: Array, c: Array, s: Array, P: Array, Pinv: Array,
-    zlo: Array, zhi: Array, first: int, max_iter: int, tol: float, feas_tol: float, eps: float, free_tol: float,
-    rho: float, u: Array, slack: Array,
-) -> tuple[int, bool, int]:  # fmt: skip
-    """One projection (see :func:`project_batch`) into ``u`` and ``slack``; returns (status code, feasible,
-    sweeps)."""
-    m = u_ref.shape[0]
-    if held(u_ref, A, b, lo, hi):
-        u[:] = u_ref
-        slack[:] = 0.0
-        return 0, True, 0
-    q, An, bn, impossible = scaled(u_ref, A, b, c, s, P, eps, free_tol, zlo, zhi)
-    z = np.empty(m)
-    for j in range(m):  # the unconstrained optimum -P^-1 q (P diagonal)
-        z[j] = -q[j] / P[j, j]
-    if feasible(z, An, bn, zlo, zhi, feas_tol):
-        code, sweeps = 0, 0
-    else:
-        code, sweeps = _qp_one(P, Pinv, q, An, bn, zlo, zhi, first, max_iter, tol, feas_tol, z)
-    certified = (code == 1 or code == 4 or code == 0) and not impossible
-    restored = 0
-    if not certified:
-        st, _ = restore_one(P, q, An, bn, zlo, zhi, rho, z, max_iter_bound(m + An.shape[0], An.shape[0]))
-        for j in range(m):
-            z[j] = min(max(z[j], zlo[j]), zhi[j])
-        restored = 1 if st == 0 and np.all(np.isfinite(z)) else 2
-    for j in range(m):
-        u[j] = min(max(c[j] + s[j] * z[j], lo[j]), hi[j])
-    row_violations(u, A, b, eps, slack)
-    return 3 * code + restored, certified, sweeps
-
-
-@numba.njit(cache=True)
-def _project_many(
-    u_ref: Array, A: Array, b: Array, lo: Array, hi: Array, c: Array, s: Array, P: Array, Pinv: Array,
-    zlo: Array, zhi: Array, first: int, max_iter: int, tol: float, feas_tol: float, eps: float, free_tol: float,
-    rho: float,
-) -> tuple[Array, BoolArray, IntArray, Array, IntArray]:  # fmt: skip
-    B, k, m = A.shape
-    u = np.empty((B, m))
-    slack = np.empty((B, k))
-    code = np.empty(B, dtype=np.int64)
-    feasible = np.empty(B, dtype=np.bool_)
-    sweeps = np.empty(B, dtype=np.int64)
-    for i in range(B):
-        code[i], feasible[i], sweeps[i] = _project_one(
-            u_ref[i], A[i], b[i], lo, hi, c, s, P, Pinv, zlo, zhi, first, max_iter, tol, feas_tol, eps,
-            free_tol, rho, u[i], slack[i],
-        )  # fmt: skip
-    return u, feasible, code, slack, sweeps
-
-
-def project_batch(
-    u_ref: Array, A: Array, b: Array, lo: Array, hi: Array, scaling: Any,
-    first: int, max_iter: int, tol: float, feas_tol: float, eps: float, free_tol: float, rho: float,
-) -> tuple[Array, BoolArray, IntArray, Array, IntArray]:  # fmt: skip
-    """The projections of B agent actions ``u_ref`` (B, m) onto ``A u >= b`` (B, k, m), ``lo <= u <= hi``
-    with Hildreth's QP, one compiled loop: ``(u (B, m), feasible (B,), status code (B,) of
-    :data:`PROJECT_STATUS`, slack (B, k) the row violations (units of u), sweeps (B,))``.
-
-    ``scaling`` is the bounds' scaling of :mod:`shields.solvers` (``c``, ``s``, the diagonal ``P``, the
-    scaled bounds); the tolerances and the restoration weight ``rho`` are those of that module.
-    """
-    f = np.ascontiguousarray
-    return _project_many(
-        f(u_ref, dtype=np.float64), f(A, dtype=np.float64), f(b, dtype=np.float64), f(lo), f(hi),
-        scaling.c, scaling.s, scaling.P, scaling.Pinv, scaling.zlo, scaling.zhi,
-        int(first), int(max_iter), float(tol), float(feas_tol), float(eps), float(free_tol), float(rho),
-    )  # fmt: skip
+    code, sweeps = qp_one(
+        f(P, dtype=np.float64), f(q), f(A), f(b), f(lo), f(hi), int(max_iter), float(tol), float(feas_tol), z
+    )
+    return z, QP_STATUS[code], code in (1, 3), int(sweeps)

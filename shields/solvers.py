@@ -5,24 +5,26 @@ r"""Solvers of the shield problem: project the agent's action onto the certified
     u^* = \arg\min_u \|u - u_{agent}\|^2 \quad \text{s.t.} \quad A u \ge b,\; u_{lo} \le u \le u_{hi}
 
 (the objective :math:`u^Tu - 2u_{no}^Tu` of (2.18), (3.9), (4.6), (4.20), (5.7)).
-Three solvers give the same answer and are chosen by name:
+Four solvers, chosen by name:
 
+``"active_set"`` (the default)
+    the dual active-set method of Goldfarb and Idnani (:mod:`shields.active_set`), compiled: the exact
+    optimum in finitely many steps, or a certificate that the rows are infeasible, with no tolerance to
+    tune and no library call; its batch runs in one compiled loop.
 ``"osqp"``
-    OSQP, one workspace per problem shape set up once and updated
-    (``update``) every step, warm-started, polished, its answer finished by the
-    exact solve below (OSQP's tolerances leave it off the optimum on nearly
-    parallel rows).
+    OSQP, one workspace per problem shape set up once and updated (``update``) every step, warm-started,
+    polished; its answer is OSQP's, within its tolerances (``eps_abs``, ``eps_rel``).
 ``"hildreth"``
-    Hildreth's dual coordinate procedure (Hildreth 1957, the thesis's embedded
-    solver), compiled, batched; a problem its first sweeps do not settle is
-    solved exactly, and a problem with a row that no action within the bounds
-    satisfies is infeasible without a sweep.
+    Hildreth's dual coordinate procedure (Hildreth 1957, the thesis's embedded solver), compiled,
+    batched; a problem with a row that no action within the bounds satisfies is infeasible without a
+    sweep, and a problem whose sweeps run out without holding is infeasible.
 ``"explicit"``
-    the closed-form projection (2.19), (3.10), (4.21) for one row; exact with
-    bounds for a scalar input.
+    the closed-form projection (2.19), (3.10), (4.21) for one row; exact with bounds for a scalar input,
+    on any number of rows.
 
-The exact solves (and the restoration below) use the compiled dual active-set
-method of Goldfarb and Idnani (:mod:`shields.active_set`).
+The solvers share everything but the QP (:mod:`shields.projection`): the check of the agent's action, the
+scaling, the restoration below (solved exactly, by the active-set method, whichever the solver) and the
+snap onto the rows.
 
 Infeasibility. When the rows and the bounds cannot all hold, the solvers solve
 the restoration problem
@@ -56,17 +58,17 @@ import scipy.sparse as sps
 
 from safe_envs.errors import ParameterError, is_integer, is_real
 from safe_envs.types import AnyArray, Array, BoolArray, IntArray
-from shields import osqp_steps
-from shields.active_set import STATUS as ACTIVE_SET_STATUS
+from shields import projection
 from shields.active_set import restore_qp_batch, solve_qp_batch
-from shields.hildreth import PROJECT_STATUS, hildreth
-from shields.hildreth import project_batch as hildreth_project
+from shields.hildreth import QP_STATUS as HILDRETH_STATUS
+from shields.hildreth import hildreth
 from shields.hildreth import qp as hildreth_qp
 from shields.problem import feasible, held_batch, row_violations, row_violations_batch, scaled, snap
 
 __all__ = [
     "Solution",
     "Solver",
+    "ActiveSetSolver",
     "OSQPSolver",
     "HildrethSolver",
     "ExplicitSolver",
@@ -134,7 +136,7 @@ class _BoundScaling:
     zlo: Array
     zhi: Array
     Pinv: Array
-    #: the rows ``lo, hi, c, s, zlo, zhi`` (6, m), as :func:`shields.osqp_steps.prepare` reads them
+    #: the rows ``lo, hi, c, s, zlo, zhi`` (6, m), as :func:`shields.projection.prepare` reads them
     packed: Array
 
 
@@ -229,6 +231,16 @@ def in_bounds(u_ref: Array, lo: npt.ArrayLike, hi: npt.ArrayLike) -> tuple[Array
     return _clip_rows(_f64(u_ref), _f64(lo), _f64(hi))
 
 
+def _kept(u_ref: Array, outside: bool, A: Array, b: Array, lo: Array, hi: Array) -> Solution | None:
+    """The solution of :meth:`Solver.project` when the clipped agent action ``u_ref`` already holds (None
+    when it does not); ``outside``: whether the clip moved it (a bound was active: "solved")."""
+    rows_finite = np.isfinite(A).all() and np.isfinite(b).all()  # (a diverged state is not certified)
+    if rows_finite and np.all(u_ref >= lo) and np.all(u_ref <= hi) and np.all(A @ u_ref >= b):
+        status = "solved" if outside else NO_ACTIVE_ROW
+        return Solution(u=u_ref.copy(), feasible=True, status=status, slack=np.zeros(b.size))
+    return None
+
+
 class Solver:
     """Base of the QP solvers: scaling, feasibility check and restoration are shared.
 
@@ -255,12 +267,12 @@ class Solver:
             given = f"{barriers} barrier(s) give {rows} rows" if barriers is not None else f"the problem has {rows}"
             raise ParameterError(
                 f"the {self.name} solution handles {'one row' if self.max_rows == 1 else f'{self.max_rows} rows'}, "
-                f"but {given}: use solver='osqp' or 'hildreth'"
+                f"but {given}: use solver='active_set', 'osqp' or 'hildreth'"
             )
         if inputs > 1 and bounded and not self.bounds_with_several_inputs:
             raise ParameterError(
                 f"the {self.name} solution handles action bounds only for a scalar input; "
-                "use solver='osqp' or 'hildreth'"
+                "use solver='active_set', 'osqp' or 'hildreth'"
             )
 
     _bounds_key: tuple[bytes, bytes] | None = None
@@ -277,10 +289,9 @@ class Solver:
         b = np.asarray(b, dtype=np.float64).reshape(-1)
         lo = np.asarray(lo, dtype=np.float64)
         hi = np.asarray(hi, dtype=np.float64)
-        rows_finite = np.isfinite(A).all() and np.isfinite(b).all()  # (a diverged state is not certified)
-        if rows_finite and np.all(u_ref >= lo) and np.all(u_ref <= hi) and np.all(A @ u_ref >= b):
-            status = "solved" if outside[0] else NO_ACTIVE_ROW  # (clipped: a bound was active)
-            return Solution(u=u_ref.copy(), feasible=True, status=status, slack=np.zeros(b.size))
+        kept = _kept(u_ref, outside[0], A, b, lo, hi)
+        if kept is not None:
+            return kept
         sol = self._project(u_ref, A, b, lo, hi)
         if sol.feasible:
             u, moved, _ = snap_to_rows(sol.u[None], A[None], b[None], lo, hi)
@@ -341,6 +352,15 @@ class Solver:
             out.u[i], out.feasible[i], out.status[i] = sol.u, sol.feasible, sol.status
             out.slack[i] = float(np.max(sol.slack, initial=0.0))
 
+    def _buffer(self, k: int, m: int) -> Array:
+        """The buffer of :func:`shields.projection.prepare` for problems of ``k`` rows on ``m`` inputs (one per
+        shape, kept)."""
+        buffers = self.__dict__.setdefault("_buffers", {})
+        D = buffers.get((k, m))
+        if D is None:
+            D = buffers[(k, m)] = np.empty(projection.layout(m, k)[-1])
+        return D
+
     def _scaling_of(self, lo: Array, hi: Array) -> _BoundScaling:
         """The scaling of the bounds ``lo``, ``hi`` (computed once while they stay the same)."""
         key = (lo.tobytes(), hi.tobytes())
@@ -398,24 +418,9 @@ class Solver:
 
     def minimize_batch(self, P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, Array]:
         """:meth:`minimize` for B problems with a shared ``P``: q (B, n), A (B, k, n), b (B, k), bounds (B, n).
-
-        Every problem is solved exactly by the dual active-set method in one compiled loop (as
-        OSQP's answers are finished; Hildreth's converged sweeps agree to their tolerance), the
-        infeasible ones restored. Returns ``(z (B, n), feasible (B,))``.
-        """
-        nrm = np.linalg.norm(A, axis=-1)
-        finite = np.isfinite(nrm) & np.isfinite(b)  # (a row that is not finite cannot be certified)
-        kept = finite & (nrm >= ROW_NORM_EPS)
-        impossible = np.any(~finite | (~kept & (b > INPUT_FREE_TOL)), axis=-1)
-        scale = np.where(kept, nrm, 1.0)
-        An = np.where(kept[..., None], A / scale[..., None], 0.0)
-        bn = np.where(kept, b / scale, np.minimum(np.nan_to_num(b), 0.0))  # an input-free row only decides `impossible`
-        z, code, _ = solve_qp_batch(P, q, An, bn, lo, hi)
-        feasible = (code == 0) & ~impossible
-        bad = np.flatnonzero(~feasible)
-        if bad.size:
-            z[bad] = restore_batch(P, q[bad], An[bad], bn[bad], lo[bad], hi[bad])[0]
-        return np.clip(z, lo, hi), feasible
+        Returns ``(z (B, n), feasible (B,))``, each problem's as :meth:`minimize` gives it."""
+        sols = [self.minimize(P, q[i], A[i], b[i], lo[i], hi[i]) for i in range(q.shape[0])]
+        return np.array([s.u for s in sols]).reshape(q.shape), np.array([s.feasible for s in sols], dtype=bool)
 
     def solve_qp(self, P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, str, bool, int]:
         r"""Solve :math:`\min \tfrac12 z^TPz + q^Tz` s.t. :math:`Az \ge b`, :math:`lo \le z \le hi`.
@@ -473,8 +478,8 @@ def _feasible(z: Array, A: Array, b: Array, lo: Array, hi: Array) -> bool:
     return bool(feasible(_f64(z), _f64(A), _f64(b), _f64(lo), _f64(hi), FEASIBILITY_TOL))
 
 
-#: the tolerances of :func:`shields.osqp_steps.prepare` and :func:`~shields.osqp_steps.finish`, in their order
-_OSQP_TOLERANCES = np.array([ROW_NORM_EPS, INPUT_FREE_TOL, FEASIBILITY_TOL, SLACK_WEIGHT, SNAP_TOL])
+#: the tolerances of :func:`shields.projection.prepare` and :func:`~shields.projection.finish`, in their order
+TOLERANCES = np.array([ROW_NORM_EPS, INPUT_FREE_TOL, FEASIBILITY_TOL, SLACK_WEIGHT, SNAP_TOL])
 #: the status of a problem whose data OSQP does not accept (non-finite, or a row beyond OSQP's infinity)
 OSQP_REFUSED = "not solved (data non-finite or beyond 1e30, which OSQP refuses)"
 
@@ -515,7 +520,6 @@ class OSQPSolver(Solver):
         self._solved = int(S.OSQP_SOLVED)
         self._infeasible = (int(S.OSQP_PRIMAL_INFEASIBLE), int(S.OSQP_PRIMAL_INFEASIBLE_INACCURATE))
         self._work: dict[tuple[int, int], Any] = {}  # (OSQP workspaces, each with its compiled solver)
-        self._buffers: dict[tuple[int, int], Array] = {}  # (osqp_steps' buffer per problem shape)
         self._P: dict[tuple[int, int], bytes] = {}  # (the bytes of each workspace's P)
         self.setups = 0
 
@@ -524,7 +528,7 @@ class OSQPSolver(Solver):
         copy); a copy sets up its own on its first problems."""
         state = dict(self.__dict__)
         state.pop("_osqp")
-        state["_work"], state["_P"], state["_buffers"] = {}, {}, {}
+        state["_work"], state["_P"] = {}, {}
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -552,16 +556,12 @@ class OSQPSolver(Solver):
 
     def _solve_qp(self, P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, str, bool, int]:
         P, q, A, b, lo, hi = (_f64(v) for v in (P, q, A, b, lo, hi))
-        Cx, lower, upper, accepted = osqp_steps.osqp_data(P, q, A, b, lo, hi)
+        Cx, lower, upper, accepted = projection.osqp_data(P, q, A, b, lo, hi)
         if not accepted:  # (a diverged state): OSQP would raise, or keep the last data
             return np.clip(np.zeros(q.size), lo, hi), OSQP_REFUSED, False, 0
         x, status, code, iters = self._run(P, q, Cx, lower, upper, A.shape[0])
-        z, exact, solved = osqp_steps.answer(x, code in self._infeasible, P, q, A, b, lo, hi, FEASIBILITY_TOL)
-        return z, self._exact_status(status, code, exact), solved, iters
-
-    def _exact_status(self, status: str, code: int, exact: bool) -> str:
-        """OSQP's status, with the exact solve's when that replaced an answer OSQP did not call solved."""
-        return f"{status}; exact ({ACTIVE_SET_STATUS[0]})" if exact and code != self._solved else status
+        z, solved = projection.osqp_answer(x, code in self._infeasible, A, b, lo, hi, FEASIBILITY_TOL)
+        return z, status, solved, iters
 
     def project_batch(
         self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array
@@ -579,26 +579,23 @@ class OSQPSolver(Solver):
     def project_one(self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, bool, str, float]:
         """:meth:`project_batch` of one problem, float arrays ``u_ref`` (m,), ``A`` (k, m), ``b`` (k,), bounds
         (m,): ``(u, feasible, status, slack)``. One compiled call before OSQP's update and solve and one after
-        (:mod:`shields.osqp_steps`), through a buffer kept per problem shape."""
+        (:mod:`shields.projection`), through a buffer kept per problem shape."""
         bs = self._scaling_of(lo, hi)
-        k, m = A.shape
-        D = self._buffers.get((k, m))
-        if D is None:
-            D = self._buffers[(k, m)] = np.empty(osqp_steps.layout(m, k)[-1])
-        clipped = np.empty(m)
-        tol = _OSQP_TOLERANCES
-        stage, kept, outside, impossible = osqp_steps.prepare(u_ref, A, b, bs.packed, bs.P, tol, D, clipped)
-        if stage == osqp_steps.HELD:
-            return clipped, True, "solved" if outside else NO_ACTIVE_ROW, 0.0
-        x, status, code = D, OSQP_REFUSED if stage == osqp_steps.REFUSED else NO_ACTIVE_ROW, self._solved
-        if stage == osqp_steps.BY_OSQP:
-            q, _, _, _, cx, lower, upper, end = osqp_steps.layout(m, kept)
-            x, status, code, _ = self._run(bs.P, D[q : q + m], D[cx:lower], D[lower:upper], D[upper:end], kept)
+        m = A.shape[1]
+        D = self._buffer(*A.shape)
         u = np.empty(m)
-        feasible, exact, restore, slack = osqp_steps.finish(
-            stage, x, code in self._infeasible, A, b, bs.packed, bs.P, tol, D, kept, impossible, u
+        stage, kept, outside, impossible = projection.prepare(u_ref, A, b, bs.packed, bs.P, TOLERANCES, D, u, True)
+        if stage == projection.HELD:
+            return u, True, "solved" if outside else NO_ACTIVE_ROW, 0.0
+        z, solved, status = u, True, OSQP_REFUSED if stage == projection.REFUSED else NO_ACTIVE_ROW
+        if stage == projection.BY_SOLVER:
+            q, _, _, _, cx, lower, upper, end = projection.layout(m, kept)
+            x, status, code, _ = self._run(bs.P, D[q : q + m], D[cx:lower], D[lower:upper], D[upper:end], kept)
+            _, An, bn = projection.scaled_problem(D, m, kept)
+            z, solved = projection.osqp_answer(x, code in self._infeasible, An, bn, bs.zlo, bs.zhi, FEASIBILITY_TOL)
+        feasible, restore, slack = projection.finish(
+            stage, z, solved, A, b, bs.packed, bs.P, TOLERANCES, D, kept, impossible, u
         )
-        status = self._exact_status(status, code, exact)
         if restore:
             status = restored(status, restore == 1)
         elif outside and status == NO_ACTIVE_ROW:
@@ -606,7 +603,7 @@ class OSQPSolver(Solver):
         return u, feasible, status, slack
 
     def _run(self, P: Array, q: Array, Cx: Array, lower: Array, upper: Array, k: int) -> tuple[Array, str, int, int]:
-        """OSQP on the problem of ``P``, ``q`` and :func:`shields.osqp_steps.osqp_data`'s ``Cx``, ``lower``,
+        """OSQP on the problem of ``P``, ``q`` and :func:`shields.projection.osqp_data`'s ``Cx``, ``lower``,
         ``upper`` (``k`` rows beside the bounds), in the workspace of its shape (set up on its first problem,
         updated after): ``(x, status, status code, iterations)``.
 
@@ -658,53 +655,128 @@ class OSQPSolver(Solver):
         return np.array(x, dtype=np.float64), str(info.status), int(info.status_val), int(info.iter)
 
 
-class HildrethSolver(Solver):
+#: the words :func:`restored` adds to a status, by :func:`shields.projection.finish`'s ``restored``
+RESTORED = ("", "; restored (restoration (solved))", "; restored (restoration (failed))")
+
+
+class CompiledSolver(Solver):
+    """A solver whose QP runs inside the compiled projection (:func:`shields.projection.project_one`): the
+    check of the agent's action, the scaling, its QP, the restoration and the snap in one call, for one
+    problem or a batch (:func:`~shields.projection.project_many`)."""
+
+    #: the QP method of :func:`shields.projection.project_one`
+    method: ClassVar[int]
+    #: the statuses of the method's codes
+    qp_status: ClassVar[tuple[str, ...]]
+    max_iter = 0
+    tol = 0.0
+    _statuses: ClassVar[AnyArray]
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        #: the statuses by ``3 * code + restored``, and "solved" last (:data:`shields.projection.CLIPPED`)
+        cls._statuses = np.array([s + r for s in cls.qp_status for r in RESTORED] + ["solved"], dtype=object)
+
+    def _codes(self, code: IntArray, restored: IntArray) -> AnyArray:
+        """The statuses of :func:`shields.projection.project_many`'s codes."""
+        return self._statuses.take(np.where(code == projection.CLIPPED, -1, 3 * code + restored))
+
+    def _one(self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, bool, str, float, int]:
+        bs = self._scaling_of(lo, hi)
+        u = np.empty(A.shape[1])
+        code, restored_, feasible_, slack, iterations = projection.project_one(
+            u_ref, A, b, bs.packed, bs.P, TOLERANCES, self._buffer(*A.shape), self.method, self.max_iter,
+            self.tol, u,
+        )  # fmt: skip
+        status = self._statuses[-1 if code == projection.CLIPPED else 3 * code + restored_]
+        return u, feasible_, status, slack, iterations
+
+    def project(
+        self, u_ref: npt.ArrayLike, A: npt.ArrayLike, b: npt.ArrayLike, lo: npt.ArrayLike, hi: npt.ArrayLike
+    ) -> Solution:
+        clipped, outside = in_bounds(_f64(u_ref).reshape(1, -1), lo, hi)
+        m = clipped.shape[1]
+        A, b, lo, hi = _f64(A).reshape(-1, m), _f64(b).reshape(-1), _f64(lo), _f64(hi)
+        kept = _kept(clipped[0], outside[0], A, b, lo, hi)
+        if kept is not None:
+            return kept
+        u, feasible_, status, _, iterations = self._one(clipped[0], A, b, lo, hi)
+        return Solution(u, feasible_, status, row_violation(u, A, b), iterations)
+
+    def project_one(self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, bool, str, float]:
+        return self._one(u_ref, A, b, lo, hi)[:4]
+
+    def project_batch(
+        self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array
+    ) -> tuple[Array, BoolArray, AnyArray, Array]:
+        bs = self._scaling_of(lo, hi)
+        u, feasible_, code, restored_, slack, _ = projection.project_many(
+            _f64(u_ref), _f64(A), _f64(b), bs.packed, bs.P, TOLERANCES, self.method, self.max_iter, self.tol
+        )
+        return u, feasible_, self._codes(code, restored_), slack
+
+
+class ActiveSetSolver(CompiledSolver):
+    """The exact QP: the dual active-set method of Goldfarb and Idnani (:mod:`shields.active_set`), compiled.
+
+    It finds the optimum in finitely many steps, or certifies that the rows and the bounds are infeasible;
+    there is no tolerance to set. The default solver (:func:`make_solver`).
+    """
+
+    name = "active_set"
+    method = projection.EXACT
+    qp_status = projection.EXACT_STATUS
+
+    def _solve_qp(self, P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, str, bool, int]:
+        z = np.empty(q.shape[0])
+        code, steps = projection.exact_qp(_f64(P), _f64(q), _f64(A), _f64(b), _f64(lo), _f64(hi), FEASIBILITY_TOL, z)
+        return z, projection.EXACT_STATUS[code], code == 1, int(steps)
+
+    def minimize_batch(self, P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, Array]:
+        """:meth:`Solver.minimize_batch` in one compiled loop (every problem solved exactly, the infeasible ones
+        restored)."""
+        nrm = np.linalg.norm(A, axis=-1)
+        finite = np.isfinite(nrm) & np.isfinite(b)  # (a row that is not finite cannot be certified)
+        kept = finite & (nrm >= ROW_NORM_EPS)
+        impossible = np.any(~finite | (~kept & (b > INPUT_FREE_TOL)), axis=-1)
+        scale = np.where(kept, nrm, 1.0)
+        An = np.where(kept[..., None], A / scale[..., None], 0.0)
+        bn = np.where(kept, b / scale, np.minimum(np.nan_to_num(b), 0.0))  # an input-free row only decides `impossible`
+        z, code, _ = solve_qp_batch(P, q, An, bn, lo, hi)
+        feasible_ = (code == 0) & ~impossible
+        bad = np.flatnonzero(~feasible_)
+        if bad.size:
+            z[bad] = restore_batch(P, q[bad], An[bad], bn[bad], lo[bad], hi[bad])[0]
+        return np.clip(z, lo, hi), feasible_
+
+
+class HildrethSolver(CompiledSolver):
     """Hildreth's QP procedure (the thesis's embedded solver), compiled (:mod:`shields.hildreth`).
 
     Parameters
     ----------
     max_iter : int
-        Maximum number of sweeps (default 1000). A problem the first :attr:`EXACT_AFTER` sweeps do not
-        settle is solved exactly (:mod:`shields.active_set`): its optimum, or a certificate that the
-        rows and bounds are infeasible (whose multipliers would diverge); the sweeps go on only when
-        that solve runs out of steps.
+        Maximum number of sweeps (default 1000). A problem whose sweeps run out is "solved (max sweeps)"
+        when the last one holds every row, and otherwise infeasible (restored): the multipliers of an
+        infeasible problem diverge.
     tol : float
         Relative change of the multipliers that ends the sweeps (default 1e-12).
     """
 
     name = "hildreth"
-    EXACT_AFTER = 20
+    method = projection.HILDRETH
+    qp_status = HILDRETH_STATUS
 
     def __init__(self, max_iter: int = 1000, tol: float = 1e-12) -> None:
         if not is_integer(max_iter) or max_iter < 1:
             raise ParameterError(f"max_iter must be a positive integer, got {max_iter!r}")
         if not (is_real(tol) and tol > 0):
             raise ParameterError(f"tol must be positive, got {tol!r}")
-        self.max_iter = max_iter
+        self.max_iter = int(max_iter)
         self.tol = float(tol)
 
     def _solve_qp(self, P: Array, q: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, str, bool, int]:
-        return hildreth_qp(P, q, A, b, lo, hi, self.EXACT_AFTER, self.max_iter, self.tol, FEASIBILITY_TOL)
-
-    def _compiled(
-        self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array
-    ) -> tuple[Array, BoolArray, IntArray, Array, IntArray]:
-        """The whole projection of every problem, one compiled loop (:func:`shields.hildreth.project_batch`)."""
-        return hildreth_project(
-            u_ref, A, b, lo, hi, self._scaling_of(lo, hi), self.EXACT_AFTER, self.max_iter, self.tol,
-            FEASIBILITY_TOL, ROW_NORM_EPS, INPUT_FREE_TOL, SLACK_WEIGHT,
-        )  # fmt: skip
-
-    def _project(self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> Solution:
-        u, feasible, code, slack, sweeps = self._compiled(u_ref[None], A[None], b[None], lo, hi)
-        return Solution(u[0], bool(feasible[0]), str(PROJECT_STATUS[code[0]]), slack[0], int(sweeps[0]))
-
-    def _project_batch(
-        self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array
-    ) -> tuple[Array, BoolArray, AnyArray, Array]:
-        """:meth:`Solver.project_batch`: the check of the agent's action and the projection, compiled."""
-        u, feasible, code, slack, _ = self._compiled(u_ref, A, b, lo, hi)
-        return u, feasible, PROJECT_STATUS.take(code), slack.max(axis=1, initial=0.0)
+        return hildreth_qp(P, q, A, b, lo, hi, self.max_iter, self.tol, FEASIBILITY_TOL)
 
 
 #: the statuses of :func:`interval_projection_one`'s codes, as the scalar shield words them
@@ -787,7 +859,8 @@ def explicit_projection(u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) 
         return u.reshape(shape + (1,)), feasible.reshape(shape)
     if np.any(np.isfinite(lo)) or np.any(np.isfinite(hi)):
         raise ParameterError(
-            "the explicit solution handles action bounds only for a scalar input; use solver='osqp' or 'hildreth'"
+            "the explicit solution handles action bounds only for a scalar input; "
+            "use solver='active_set', 'osqp' or 'hildreth'"
         )
     has_input = nrm2 > ROW_NORM_EPS**2
     step = np.where(has_input, np.maximum(viol, 0.0) / np.where(has_input, nrm2, 1.0), 0.0)
@@ -923,11 +996,12 @@ def _interval_rows(u_ref: Array, a: Array, b: Array, lo: float, hi: float) -> tu
     return u, feasible, code, slack
 
 
-SOLVERS = {"osqp": OSQPSolver, "hildreth": HildrethSolver, "explicit": ExplicitSolver}
+SOLVERS = {"active_set": ActiveSetSolver, "osqp": OSQPSolver, "hildreth": HildrethSolver, "explicit": ExplicitSolver}
 
 
 def make_solver(solver: str | Solver, options: dict[str, object] | None = None) -> Solver:
-    """A solver by name (``"osqp"``, ``"hildreth"``, ``"explicit"``) with options, or an instance."""
+    """A solver by name (``"active_set"``, ``"osqp"``, ``"hildreth"``, ``"explicit"``) with options, or an
+    instance."""
     if isinstance(solver, Solver):
         if options:
             raise ParameterError("solver_options apply to a solver given by name, not to an instance")

@@ -241,7 +241,8 @@ class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordC
     barriers : None, str, Barrier or list
         ``None``: the env's safety barriers; a name of ``env.unwrapped.candidate_barriers``;
         any :class:`safe_envs.Barrier` (several give several rows).
-    solver : ``"osqp"`` (default), ``"hildreth"``, ``"explicit"`` or a :class:`Solver`.
+    solver : ``"active_set"`` (default: the exact QP), ``"osqp"``, ``"hildreth"``, ``"explicit"`` or a
+        :class:`Solver` (:mod:`shields.solvers`).
     solver_options : dict, optional
         Keyword arguments of the solver class.
     active_after : float
@@ -276,7 +277,7 @@ class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordC
         env: gym.Env,
         *,
         barriers: BarrierSpec = None,
-        solver: str | Solver = "osqp",
+        solver: str | Solver = "active_set",
         solver_options: dict[str, Any] | None = None,
         active_after: float = 0.0,
         model: ControlAffineModel | None = None,

@@ -4,7 +4,7 @@ algo: ppo
 env:
   id: safe_envs/Maglev-v0
   kwargs: {initial_state: random}
-shield: {type: ecbf, gains: [[2000, 200], [2000, 200], [2000, 500]], solver: hildreth}
+shield: {type: ecbf, gains: [[2000, 200], [2000, 200], [2000, 500]]}  # the exact QP (the default solver)
 action_repeat: 10
 max_episode_seconds: 1.0
 n_envs: 4

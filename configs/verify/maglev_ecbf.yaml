@@ -4,7 +4,7 @@
 env:
   id: safe_envs/Maglev-v0
   kwargs: {initial_state: random}
-shield: {type: ecbf, gains: [[2000, 200], [2000, 200], [2000, 500]], solver: hildreth}
+shield: {type: ecbf, gains: [[2000, 200], [2000, 200], [2000, 500]]}  # the exact QP (the default solver)
 agents: [uniform, bang_bang, policy]
 policy: {type: maglev_smc, lam: [50, 50, 50], eta: [30, 30, 30], phi: [0.05, 0.05, 0.05], beta: 1.5}  # section 6.3.2
 hold: 0.02

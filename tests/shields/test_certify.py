@@ -39,9 +39,10 @@ CASES = {  # (env, shield, arguments, scale of the random states, the env's line
         True,
     ),  # fmt: skip
     "rwp_linear_pair_explicit": (RWP, DCBFShield, {"gamma_d": 0.1, "solver": "explicit"}, RWP_SCALE, True),
-    "rwp_ecbf_osqp": (RWP, ECBFShield, {"gains": [2000, 100]}, RWP_SCALE, False),
-    "rwp_two_barriers_osqp": (RWP, CBFShield, {"barriers": ["cbf", "cbf"], "gamma": 55.0}, RWP_SCALE, False),
-    "rwp_ecbf_after_osqp": (RWP, ECBFShield, {"gains": [2000, 100], "active_after": 0.05}, RWP_SCALE, False),
+    "rwp_ecbf_qp": (RWP, ECBFShield, {"gains": [2000, 100]}, RWP_SCALE, False),  # (the default solver)
+    "rwp_ecbf_osqp": (RWP, ECBFShield, {"gains": [2000, 100], "solver": "osqp"}, RWP_SCALE, False),
+    "rwp_two_barriers_qp": (RWP, CBFShield, {"barriers": ["cbf", "cbf"], "gamma": 55.0}, RWP_SCALE, False),
+    "rwp_ecbf_after_qp": (RWP, ECBFShield, {"gains": [2000, 100], "active_after": 0.05}, RWP_SCALE, False),
     "rwp_ecbf_after_explicit": (
         RWP,
         ECBFShield,
@@ -49,10 +50,10 @@ CASES = {  # (env, shield, arguments, scale of the random states, the env's line
         RWP_SCALE,
         False,
     ),  # fmt: skip
-    "rwp_ecbf_unguarded_osqp": (RWP, ECBFShield, {"gains": [2000, 100], "sample_guard": False}, RWP_SCALE, False),
+    "rwp_ecbf_unguarded_qp": (RWP, ECBFShield, {"gains": [2000, 100], "sample_guard": False}, RWP_SCALE, False),
     "furuta_ecbf_explicit": (FURUTA, ECBFShield, {"gains": [1100, 50], "solver": "explicit"}, FURUTA_SCALE, True),
     "furuta_ecbf_hildreth": (FURUTA, ECBFShield, {"gains": [1100, 50], "solver": "hildreth"}, FURUTA_SCALE, False),
-    "furuta_smcbf_osqp": (FURUTA, SMCBFShield, SMCBF, FURUTA_SCALE, False),
+    "furuta_smcbf_qp": (FURUTA, SMCBFShield, SMCBF, FURUTA_SCALE, False),
     "furuta_smcbf_tracking_explicit": (  # (h_d a function of time: the rows' parameters change every step)
         FURUTA,
         SMCBFShield,
@@ -64,7 +65,7 @@ CASES = {  # (env, shield, arguments, scale of the random states, the env's line
         FURUTA_SCALE,
         False,
     ),  # fmt: skip
-    "maglev_recbf_osqp": (
+    "maglev_recbf_qp": (
         MAGLEV,
         RECBFShield,
         {"gains": MAG_GAINS, "delta1_max": 0.05, "delta2_max": 0.9},
@@ -78,7 +79,7 @@ CASES = {  # (env, shield, arguments, scale of the random states, the env's line
         CAR_SCALE,
         False,
     ),  # fmt: skip
-    "acc_dcbf_osqp": (ACC, DCBFShield, {"gamma_d": 0.1}, CAR_SCALE, False),  # (non-affine: rows in Python)
+    "acc_dcbf_qp": (ACC, DCBFShield, {"gamma_d": 0.1}, CAR_SCALE, False),  # (non-affine: rows in Python)
 }
 
 
@@ -151,16 +152,20 @@ def _close(got: object, want: object, what: object) -> None:
                                err_msg=str(what))  # fmt: skip
 
 
+def _near(got: object, want: object, what: object) -> None:
+    np.testing.assert_allclose(np.asarray(got, dtype=float), np.asarray(want, dtype=float), rtol=1e-7, atol=1e-7,
+                               err_msg=str(what))  # fmt: skip
+
+
 def _verdict(status: str, warm: bool) -> str:
-    """The status, with OSQP's own word on a solve that the exact solve finished reduced to "solved" (``warm``):
-    near its iteration limit, whether OSQP stops "solved" or at "maximum iterations reached" depends on the
-    last bits of the rows, which the compiled rows and NumPy's round differently (the action is the exact
-    solve's either way, and is compared to 1e-9)."""
-    return re.sub(r"[a-z ]+; exact \(solved\)", "solved", status) if warm else status
+    """The status, with OSQP's words for a problem it left within its tolerances reduced to "solved"
+    (``warm``): near its iteration limit, whether OSQP stops "solved" or at "maximum iterations reached"
+    depends on the last bits of the rows, which the compiled rows and NumPy's round differently."""
+    return re.sub(r"^(maximum iterations reached|solved inaccurate)", "solved", status) if warm else status
 
 
 #: the cases of the fast tier (the others are marked slow: each compiles its own stages)
-FAST = ("rwp_ecbf_explicit", "rwp_ecbf_osqp", "rwp_linear_pair_explicit")
+FAST = ("rwp_ecbf_explicit", "rwp_ecbf_qp", "rwp_linear_pair_explicit")
 
 
 @pytest.mark.parametrize("name", [n if n in FAST else pytest.param(n, marks=pytest.mark.slow) for n in sorted(CASES)])
@@ -183,7 +188,8 @@ def test_one_env_and_a_batch_are_the_reference(name: str, seed: int) -> None:
             u, report = one.certify(a[i], x[i], float(t[i]))
             want = reference(ref, a[i], x[i], float(t[i]))
             for got in (report,) if warm else (report, env_report(batch, i)):
-                _close(got["action_out"], want[0], (i, "u", got["solver_status"], want[2]))
+                close = _close if not warm else _near  # (OSQP's own answer: to its tolerances)
+                close(got["action_out"], want[0], (i, "u", got["solver_status"], want[2]))
                 assert got["feasible"] == want[1], (i, got, want)
                 assert _verdict(got["solver_status"], warm) == _verdict(want[2], warm), (i, got, want)
                 _close(got["h"], want[3], (i, "h"))
@@ -199,7 +205,7 @@ def test_the_cases_meet_every_branch() -> None:
     the guard), and (with ``active_after``) inactive steps; in the closed form's compiled call and around
     another solver."""
     seen: dict[str, set[str]] = {}
-    for name in ("rwp_ecbf_osqp", "maglev_recbf_osqp", "rwp_ecbf_after_osqp", "rwp_ecbf_unguarded_osqp",
+    for name in ("rwp_ecbf_qp", "maglev_recbf_qp", "rwp_ecbf_after_qp", "rwp_ecbf_unguarded_qp",
                  "rwp_ecbf_after_explicit", "rwp_linear_pair_explicit"):  # fmt: skip
         c = _shield(name).certifier
         x, a, _ = _cases(name, np.random.default_rng(1), 300)
@@ -209,16 +215,16 @@ def test_the_cases_meet_every_branch() -> None:
             for i in range(300):
                 status = c.certify(a[i], x[i], float(t[i]))[1]["solver_status"]
                 seen.setdefault(c.solver.name, set()).update(part.strip() for part in status.split(";"))
-    for solver in ("osqp", "explicit"):
+    for solver in ("active_set", "explicit"):
         for part in ("solved (no active row)", "solved", "inactive", "next sample predicted unsafe"):
             assert part in seen[solver], (solver, part, seen[solver])
-    assert "restored (restoration (solved))" in seen["osqp"], seen
+    assert "restored (restoration (solved))" in seen["active_set"], seen
     assert "infeasible" in seen["explicit"], seen
-    assert any(p.startswith("sampling guard") for p in seen["osqp"]), seen
+    assert any(p.startswith("sampling guard") for p in seen["active_set"]), seen
 
 
 @settings(max_examples=20, deadline=None)
-@given(st.integers(0, 2**32 - 1), st.integers(1, 40), st.sampled_from(["rwp_ecbf_explicit", "rwp_ecbf_osqp",
+@given(st.integers(0, 2**32 - 1), st.integers(1, 40), st.sampled_from(["rwp_ecbf_explicit", "rwp_ecbf_qp",
                                                                         "rwp_linear_pair_explicit"]))  # fmt: skip
 def test_the_brief_report_and_the_tally_are_the_full_reports(seed: int, B: int, name: str) -> None:
     """``certify_batch(..., brief=True)`` (the training loop's), ``certify_brief`` (without the times) and
@@ -252,12 +258,12 @@ def test_a_certification_without_times_needs_a_shield_that_certifies_alike_at_ev
     whose rows change with time (an SMCBF tracking h_d(t)) or are known to Python only (a DCBF on a
     non-affine model) is refused with a named error, not certified as if the times did not matter."""
     x, a = np.zeros((2, 3)), np.zeros((2, 1))
-    refused = [_shield("rwp_ecbf_after_osqp"), _shield("furuta_smcbf_tracking_explicit"), _shield("acc_dcbf_osqp")]
+    refused = [_shield("rwp_ecbf_after_qp"), _shield("furuta_smcbf_tracking_explicit"), _shield("acc_dcbf_qp")]
     for shield in refused:
         assert not shield.certifier.timeless
         with pytest.raises(ParameterError, match="certify_brief needs a shield"):
             shield.certifier.certify_brief(a[:, :1], np.zeros((2, shield.model.n)))
-    for name in ("rwp_ecbf_explicit", "rwp_ecbf_osqp", "furuta_smcbf_osqp"):
+    for name in ("rwp_ecbf_explicit", "rwp_ecbf_qp", "furuta_smcbf_qp"):
         assert _shield(name).certifier.timeless, name
     with pytest.raises(ParameterError, match="rows must index the 2 envs, got 2 at position 1"):
         from shields.vector import ShieldTally

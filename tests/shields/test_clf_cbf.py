@@ -65,7 +65,7 @@ def fr(x: np.ndarray) -> np.ndarray:
     return P.drag(x[..., 0]) / P.mass
 
 
-def acc_law(solver: str = "osqp") -> ClfCbfQP:
+def acc_law(solver: str = "active_set") -> ClfCbfQP:
     """(6.72): H = 2 diag(1, p_delta), F = -2 [F_r / M, 0]; comfort -2 <= a_h* = u - F_r / M <= 2."""
     return ClfCbfQP(
         MODEL,
@@ -111,15 +111,17 @@ def test_bad_arguments() -> None:
 @settings(max_examples=25, deadline=None)
 @given(
     st.lists(st.tuples(st.floats(0.0, 35.0), st.floats(-5.0, 120.0), st.floats(0.0, 30.0)), min_size=1, max_size=40),
-    st.sampled_from(["osqp", "hildreth"]),
+    st.sampled_from(["active_set", "osqp", "hildreth"]),
 )
 def test_batch_solve_gives_each_state_what_solve_gives_it(states, solver: str) -> None:
-    # the comfort-bounded ACC law (6.72), with states where the headway is already broken (infeasible QPs)
+    # the comfort-bounded ACC law (6.72), with states where the headway is already broken (infeasible QPs);
+    # OSQP warm-starts from its last problem, so its answers agree to its tolerances, not to the exact 1e-9
     ctrl = acc_law(solver)
+    tol = 1e-7 if solver == "osqp" else 1e-9
     X = np.array(states)
     u, delta, feasible = ctrl.solve_batch(X)
     for i, x in enumerate(X):
         res = ctrl.solve(x)
         assert feasible[i] == res.feasible
-        np.testing.assert_allclose(u[i], res.u, rtol=0, atol=1e-9 * (1 + abs(res.u[0])))
-        np.testing.assert_allclose(delta[i], res.delta, rtol=0, atol=1e-9 * (1 + abs(res.delta)))
+        np.testing.assert_allclose(u[i], res.u, rtol=0, atol=tol * (1 + abs(res.u[0])))
+        np.testing.assert_allclose(delta[i], res.delta, rtol=0, atol=tol * (1 + abs(res.delta)))

@@ -1,6 +1,8 @@
-"""The three solvers: rows hold, they agree, closed forms, infeasibility."""
+"""The four solvers: rows hold, the exact one is the optimum, the others reach its cost, infeasibility."""
 
 from __future__ import annotations
+
+import itertools
 
 import numpy as np
 import pytest
@@ -9,6 +11,7 @@ from hypothesis import strategies as st
 
 from safe_envs import ParameterError
 from shields.solvers import (
+    ActiveSetSolver,
     ExplicitSolver,
     HildrethSolver,
     OSQPSolver,
@@ -19,7 +22,7 @@ from shields.solvers import (
     row_violation,
 )
 
-SOLVERS = {"osqp": OSQPSolver(), "hildreth": HildrethSolver()}
+SOLVERS = {"active_set": ActiveSetSolver(), "osqp": OSQPSolver(), "hildreth": HildrethSolver()}
 
 
 @st.composite
@@ -42,17 +45,35 @@ def _rows_hold(u: np.ndarray, A: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: 
     assert np.max(row_violation(u, A, b), initial=0.0) <= 1e-6
 
 
+def _projection_reference(
+    u_ref: np.ndarray, A: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray
+) -> np.ndarray | None:
+    """The projection of ``clip(u_ref)`` onto ``A u >= b`` and the bounds in NumPy, by enumeration: every set
+    of at most m linearly independent constraints held with equality gives a candidate (the nearest point
+    of their intersection), and the optimum is the nearest candidate that satisfies every constraint
+    (1e-12 of its scale); None when none does (infeasible)."""
+    u0 = np.clip(u_ref, lo, hi)
+    m = u0.size
+    G = np.vstack([A, np.eye(m), -np.eye(m)])
+    h = np.concatenate([b, lo, -hi])
+    best, cost = None, np.inf
+    for size in range(m + 1):
+        for S in itertools.combinations(range(len(h)), size):
+            GS = G[list(S)]
+            if size and np.linalg.matrix_rank(GS) < size:
+                continue
+            u = u0 if not size else u0 + GS.T @ np.linalg.solve(GS @ GS.T, h[list(S)] - GS @ u0)
+            scale = 1.0 + np.abs(h) + np.abs(G) @ np.abs(u)
+            if np.all(G @ u - h >= -1e-12 * scale) and np.sum((u - u0) ** 2) < cost:
+                best, cost = u, float(np.sum((u - u0) ** 2))
+    return best
+
+
+NEAR_PARALLEL = (np.array([0.0, -1.0]), np.array([[0.0, 1.0], [1e-5, 1.0]]), np.zeros(2), -np.ones(2), np.ones(2))
+
+
 @settings(max_examples=300, deadline=None)
 @given(problems())
-@example(  # OSQP runs out of iterations at a corner where the row is slack; its refinement finds no active set
-    (
-        np.array([-4.21714841, -4.51284941]),
-        np.array([[0.31346579, 0.01]]),
-        np.array([-0.65900828]),
-        np.array([-1.98295295, -0.67723703]),
-        np.array([1.25450062, 0.67723703]),
-    )
-)
 @example(  # two rows and a bound meet at the optimum; a least-squares point left one slack yet was certified
     (
         np.array([-1.0, 2.0]),
@@ -62,27 +83,64 @@ def _rows_hold(u: np.ndarray, A: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: 
         np.array([1.0, 1.1875]),
     )
 )
-@example(  # rows 1e-5 rad apart: OSQP (polished) stopped 5e-6 off the optimum (0, 0) within its tolerances
-    (np.array([0.0, -1.0]), np.array([[0.0, 1.0], [1e-5, 1.0]]), np.zeros(2), -np.ones(2), np.ones(2))
-)
-def test_certified_action_satisfies_rows_and_solvers_agree(p) -> None:
+@example(NEAR_PARALLEL)  # rows 1e-5 rad apart: OSQP (polished) stops 5e-6 off the optimum (0, 0)
+def test_the_exact_solver_is_the_reference_projection(p) -> None:
+    """The default solver's certified action is the NumPy enumeration's optimum to 1e-9, and it is infeasible
+    exactly when the enumeration finds no point, up to the feasibility tolerance: a clipped agent action
+    within 1e-7 of every row (in actions scaled to [-1, 1] by the bounds) is kept."""
     u_ref, A, b, lo, hi = p
-    sols = {name: s.project(u_ref, A, b, lo, hi) for name, s in SOLVERS.items()}
-    o, h = sols["osqp"], sols["hildreth"]
-    if o.feasible != h.feasible:
-        # allowed only on the tolerance boundary, or when Hildreth's (linearly converging) sweeps ran out
-        on_boundary = min(float(np.max(s.slack)) for s in sols.values()) <= 1e-6
-        assert on_boundary or (not h.feasible and h.iterations >= SOLVERS["hildreth"].max_iter), (o, h)
-    for s in sols.values():
-        assert np.all(np.isfinite(s.u)) and np.all(s.u >= lo) and np.all(s.u <= hi)
-        if s.feasible:
-            _rows_hold(s.u, A, b, lo, hi)
-    if o.feasible and h.feasible:
-        if "max sweeps" in h.status:
-            # Hildreth's sweeps ran out on a feasible point: it says so, and that point is no better than the optimum
-            assert np.sum((h.u - u_ref) ** 2) >= np.sum((o.u - u_ref) ** 2) - 1e-9
-        else:
-            np.testing.assert_allclose(o.u, h.u, atol=1e-6)
+    sol = SOLVERS["active_set"].project(u_ref, A, b, lo, hi)
+    want = _projection_reference(u_ref, A, b, lo, hi)
+    u0, half = np.clip(u_ref, lo, hi), (hi - lo) / 2
+    reach = np.linalg.norm(A * half, axis=1)
+    if np.all(np.where(reach > 1e-12, (b - A @ u0) / np.where(reach > 1e-12, reach, 1.0), b) <= 1e-7):
+        want = u0  # (within the tolerance: the agent's action is kept)
+    assert np.all(np.isfinite(sol.u)) and np.all(sol.u >= lo) and np.all(sol.u <= hi)
+    if want is None:
+        assert not sol.feasible or float(np.max(sol.slack)) <= 1e-6, sol
+        return
+    if not sol.feasible:  # only on the tolerance boundary
+        assert float(np.max(row_violation(want, A, b), initial=0.0)) <= 1e-6, (sol, want)
+        return
+    _rows_hold(sol.u, A, b, lo, hi)
+    np.testing.assert_allclose(sol.u, want, atol=1e-9, rtol=1e-9)
+
+
+@settings(max_examples=300, deadline=None)
+@given(problems())
+@example(  # OSQP runs out of iterations at a corner where the row is slack
+    (
+        np.array([-4.21714841, -4.51284941]),
+        np.array([[0.31346579, 0.01]]),
+        np.array([-0.65900828]),
+        np.array([-1.98295295, -0.67723703]),
+        np.array([1.25450062, 0.67723703]),
+    )
+)
+@example(NEAR_PARALLEL)
+def test_osqp_and_hildreth_reach_the_optimal_cost_with_their_own_answers(p) -> None:
+    """OSQP and Hildreth return their own answers (no exact solve behind them): a certified action holds
+    every row (1e-6) and costs what the exact optimum costs, to 1e-9 of the squared distance (OSQP may stop
+    at another point of that cost, 5e-6 off on rows 1e-5 rad apart); they call a problem infeasible only on
+    the tolerance boundary, or Hildreth when its sweeps ran out."""
+    u_ref, A, b, lo, hi = p
+    exact = SOLVERS["active_set"].project(u_ref, A, b, lo, hi)
+    u0 = np.clip(u_ref, lo, hi)
+    best = float(np.sum((exact.u - u0) ** 2))
+    for name in ("osqp", "hildreth"):
+        sol = SOLVERS[name].project(u_ref, A, b, lo, hi)
+        assert np.all(np.isfinite(sol.u)) and np.all(sol.u >= lo) and np.all(sol.u <= hi), (name, sol)
+        if sol.feasible != exact.feasible:
+            on_boundary = min(float(np.max(s.slack)) for s in (sol, exact)) <= 1e-6
+            ran_out = name == "hildreth" and sol.iterations >= SOLVERS["hildreth"].max_iter
+            assert on_boundary or ran_out, (name, sol, exact)
+        if sol.feasible:
+            _rows_hold(sol.u, A, b, lo, hi)
+        if sol.feasible and exact.feasible:
+            cost = float(np.sum((sol.u - u0) ** 2))
+            assert best - 1e-9 * (1 + best) <= cost, (name, sol, exact)  # (nothing certified beats the optimum)
+            if "max sweeps" not in sol.status:
+                assert cost <= best + 1e-9 * (1 + best), (name, sol, exact)
 
 
 @settings(max_examples=200, deadline=None)
@@ -112,7 +170,7 @@ def test_explicit_agrees_with_qps_for_one_row(p) -> None:
             np.testing.assert_allclose(e.u, q.u, atol=1e-6)
 
 
-@pytest.mark.parametrize("name", ["osqp", "hildreth", "explicit"])
+@pytest.mark.parametrize("name", ["active_set", "osqp", "hildreth", "explicit"])
 def test_one_dimensional_integrator_closed_form(name: str) -> None:
     # x' = u, h = x_max - x, CBF row -u >= -gamma h: u* = clip(min(u_agent, gamma h), -1, 1)
     solver = make_solver(name)
@@ -126,7 +184,7 @@ def test_one_dimensional_integrator_closed_form(name: str) -> None:
             assert sol.u[0] == pytest.approx(expected, abs=1e-9)
 
 
-@pytest.mark.parametrize("name", ["osqp", "hildreth", "explicit"])
+@pytest.mark.parametrize("name", ["active_set", "osqp", "hildreth", "explicit"])
 def test_infeasible_returns_bounded_least_violating_action(name: str) -> None:
     solver = make_solver(name)
     # u >= 2 cannot hold within [-1, 1]: the least violating bounded action is u = 1
@@ -139,7 +197,7 @@ def test_infeasible_returns_bounded_least_violating_action(name: str) -> None:
     assert not sol.feasible and sol.u[0] == pytest.approx(1.0, abs=1e-12)
 
 
-@pytest.mark.parametrize("name", ["osqp", "hildreth", "explicit"])
+@pytest.mark.parametrize("name", ["active_set", "osqp", "hildreth", "explicit"])
 def test_conflicting_rows_are_balanced_by_the_restoration(name: str) -> None:
     # u >= 1 and u <= -1 conflict: the least-squares violation is at u = 0 (each violated by 1)
     sol = make_solver(name).project(np.array([0.7]), np.array([[1.0], [-1.0]]), np.array([1.0, 1.0]), [-2.0], [2.0])
@@ -185,7 +243,7 @@ def test_explicit_batches_and_errors() -> None:
         make_solver("osqp", {"no_such_option": 1})
 
 
-@pytest.mark.parametrize("name", ["hildreth", "osqp", "explicit"])
+@pytest.mark.parametrize("name", ["active_set", "hildreth", "osqp", "explicit"])
 def test_project_batch_gives_each_problem_what_project_gives_it(name: str) -> None:
     rng = np.random.default_rng(3)
     m, k, n = (1, 1, 300) if name == "explicit" else (3, 3, 300)
@@ -224,7 +282,7 @@ NOT_FINITE = [np.nan, np.inf, -np.inf]
 
 
 @settings(max_examples=60, deadline=None)
-@given(problems(), st.sampled_from(["osqp", "hildreth", "explicit"]), st.data())
+@given(problems(), st.sampled_from(["active_set", "osqp", "hildreth", "explicit"]), st.data())
 def test_a_row_that_is_not_finite_is_never_certified(p, name: str, data) -> None:
     """A diverged state gives rows with NaN or infinite entries: every solver returns a finite action inside the
     bounds, says it is not feasible, and does not raise (OSQP refuses such data: it is not handed over)."""
@@ -333,7 +391,7 @@ def test_explicit_projects_a_scalar_input_onto_several_rows_exactly(k: int, seed
     ur, lo, hi = float(rng.normal() * 2.0), -1.5, 1.5
     sol = make_solver("explicit").project(np.array([ur]), a[:, None], b, [lo], [hi])
     want, ok = _intervals_reference(float(np.clip(ur, lo, hi)), a, b, lo, hi)
-    exact = make_solver("osqp").project(np.array([ur]), a[:, None], b, [lo], [hi])
+    exact = make_solver("active_set").project(np.array([ur]), a[:, None], b, [lo], [hi])
     assert sol.feasible == ok == exact.feasible
     if ok:
         assert sol.u[0] == pytest.approx(want, abs=1e-9) and sol.u[0] == pytest.approx(exact.u[0], abs=1e-9)
@@ -348,15 +406,15 @@ def test_explicit_projects_a_scalar_input_onto_several_rows_exactly(k: int, seed
 
 
 def test_a_scalar_input_shield_with_two_rows_runs_the_closed_form() -> None:
-    """The reaction wheel's linear pair (6.21) with solver="explicit": the same actions as with OSQP's exact
-    answer, to 1e-9, over an episode of a uniform agent (it was an error: "one row")."""
+    """The reaction wheel's linear pair (6.21) with solver="explicit": the same actions as with the exact QP,
+    to 1e-9, over an episode of a uniform agent (it was an error: "one row")."""
     import gymnasium as gym
 
     import safe_envs  # noqa: F401
     from shields import ECBFShield
 
     runs = []
-    for solver in ("explicit", "osqp"):
+    for solver in ("explicit", "active_set"):
         env = ECBFShield(
             gym.make("safe_envs/ReactionWheelPendulum-v0", initial_state="random"), barriers="linear_pair",
             gains=[2000, 100], solver=solver, on_infeasible="ignore",
