@@ -47,7 +47,7 @@ def configs() -> dict[str, Callable[[], gym.Env]]:
     c: dict[str, Callable[[], gym.Env]] = {"Pendulum-v1": lambda: gym.make("Pendulum-v1")}
     for env_id in (RWP, FUR, MAG, ACC, PED, DEL):
         c[f"{env_id.split('/')[1]} (no shield)"] = lambda e=env_id: gym.make(e, initial_state="random")
-    for solver in ("osqp", "hildreth", "explicit"):
+    for solver in ("active_set", "osqp", "hildreth", "explicit"):
         c[f"RWP CBF (6.14) {solver}"] = lambda s=solver: CBFShield(
             gym.make(RWP, initial_state="random"), barriers="cbf", gamma=55.0, solver=s
         )
@@ -67,7 +67,7 @@ def configs() -> dict[str, Callable[[], gym.Env]]:
     c["RWP ECBF (6.15) osqp-setup-every-step"] = lambda: ECBFShield(
         gym.make(RWP, initial_state="random"), gains=[2000, 100], solver=OSQPSolver(setup_every_step=True)
     )
-    for solver in ("osqp", "hildreth"):
+    for solver in ("active_set", "osqp", "hildreth"):
         c[f"RWP DCBF (6.21) dt=0.02 {solver}"] = lambda s=solver: DCBFShield(
             gym.make(RWP, dt=0.02, substeps=20, initial_state="random"), barriers="dcbf", gamma_d=0.25, solver=s
         )

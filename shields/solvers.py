@@ -46,7 +46,6 @@ input, for which OSQP reports false infeasibility unscaled.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -63,7 +62,7 @@ from shields.active_set import restore_qp_batch, solve_qp_batch
 from shields.hildreth import QP_STATUS as HILDRETH_STATUS
 from shields.hildreth import hildreth
 from shields.hildreth import qp as hildreth_qp
-from shields.problem import feasible, held_batch, row_violations, row_violations_batch, scaled, snap
+from shields.problem import feasible, held_batch, row_violations_batch, snap
 
 __all__ = [
     "Solution",
@@ -106,23 +105,6 @@ class Solution:
     status: str
     slack: Array
     iterations: int = 0
-
-
-@dataclass
-class BatchSolution:
-    """What a solver returns for a batch of problems (leading axis B): see :class:`Solution`."""
-
-    u: Array
-    feasible: BoolArray
-    status: AnyArray  # (object: the status strings)
-    slack: Array
-
-    @classmethod
-    def unchanged(cls, u_ref: Array) -> BatchSolution:
-        """Every agent action kept (the problems whose action already holds)."""
-        status = np.empty(len(u_ref), dtype=object)
-        status[:] = "solved (no active row)"
-        return cls(u_ref.copy(), np.ones(len(u_ref), dtype=bool), status, np.zeros(len(u_ref)))
 
 
 @dataclass(frozen=True)
@@ -282,75 +264,44 @@ class Solver:
         self, u_ref: npt.ArrayLike, A: npt.ArrayLike, b: npt.ArrayLike, lo: npt.ArrayLike, hi: npt.ArrayLike
     ) -> Solution:
         """Certified action closest to ``u_ref`` clipped to the bounds (:func:`in_bounds`) with ``A u >= b`` and
-        ``lo <= u <= hi``."""
+        ``lo <= u <= hi``, with the violation of each row and the solver's iterations."""
         clipped, outside = in_bounds(np.asarray(u_ref, dtype=np.float64).reshape(1, -1), lo, hi)
-        u_ref = clipped[0]
-        A = np.asarray(A, dtype=np.float64).reshape(-1, u_ref.size)
-        b = np.asarray(b, dtype=np.float64).reshape(-1)
-        lo = np.asarray(lo, dtype=np.float64)
-        hi = np.asarray(hi, dtype=np.float64)
-        kept = _kept(u_ref, outside[0], A, b, lo, hi)
+        m = clipped.shape[1]
+        A, b, lo, hi = _f64(A).reshape(-1, m), _f64(b).reshape(-1), _f64(lo), _f64(hi)
+        kept = _kept(clipped[0], outside[0], A, b, lo, hi)
         if kept is not None:
             return kept
-        sol = self._project(u_ref, A, b, lo, hi)
-        if sol.feasible:
-            u, moved, _ = snap_to_rows(sol.u[None], A[None], b[None], lo, hi)
-            if moved[0]:
-                sol = dataclasses.replace(sol, u=u[0], slack=row_violation(u[0], A, b))
-        return sol
+        u, feasible_, status, _, iterations = self._one(clipped[0], A, b, lo, hi)
+        return Solution(u, feasible_, status, row_violation(u, A, b), iterations)
 
     def project_batch(
         self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array
     ) -> tuple[Array, BoolArray, AnyArray, Array]:
         """:meth:`project` for a batch: ``u_ref`` (B, m), ``A`` (B, k, m), ``b`` (B, k).
 
-        The check that the agent's action already holds is vectorized; the problems
-        that need the solver are solved one by one with :meth:`_project`, so each
-        gets exactly what :meth:`project` gives it. Returns ``(u (B, m), feasible
-        (B,), status (B,) object, slack (B,) the largest row violation)``; ``u_ref`` is clipped to the
-        bounds first (:func:`in_bounds`; a clipped action that holds is "solved": a bound was active).
+        The check that the agent's action already holds is vectorized; each problem that needs the solver is
+        solved as :meth:`project_one` solves it alone. Returns ``(u (B, m), feasible (B,), status (B,) object,
+        slack (B,) the largest row violation)``; ``u_ref`` is clipped to the bounds first (:func:`in_bounds`;
+        a clipped action that holds is "solved": a bound was active).
         """
-        clipped, outside = in_bounds(u_ref, lo, hi)
-        u, feasible, status, slack = self._project_batch(clipped, A, b, lo, hi)
-        held = status == NO_ACTIVE_ROW
-        if not held.all():
-            solved = np.flatnonzero(feasible & ~held)
-            snapped, moved, new_slack = snap_to_rows(u[solved], A[solved], b[solved], lo, hi)
-            if moved.any():
-                idx = solved[moved]
-                u[idx], slack[idx] = snapped[moved], new_slack[moved]
-        if outside.any():
-            moved = outside & held
-            if moved.any():
-                status = status.copy()
-                status[moved] = "solved"
-        return u, feasible, status, slack
+        u_ref, A, b, lo, hi = _f64(u_ref), _f64(A), _f64(b), _f64(lo), _f64(hi)
+        u, outside = in_bounds(u_ref, lo, hi)
+        feasible_ = np.ones(len(u), dtype=bool)
+        status = np.where(outside, "solved", NO_ACTIVE_ROW).astype(object)
+        slack = np.zeros(len(u))
+        for i in np.flatnonzero(~held_batch(u, A, b, lo, hi)):
+            u[i], feasible_[i], status[i], slack[i], _ = self._one(u_ref[i], A[i], b[i], lo, hi)
+        return u, feasible_, status, slack
 
     def project_one(self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, bool, str, float]:
         """:meth:`project_batch` of one problem, float arrays ``u_ref`` (m,), ``A`` (k, m), ``b`` (k,), bounds
-        (m,): ``(u, feasible, status, slack)`` (a solver may do it without the batch's arrays)."""
-        u, feasible, status, slack = self.project_batch(u_ref[None], A[None], b[None], lo, hi)
-        return u[0], bool(feasible[0]), status[0], float(slack[0])
+        (m,): ``(u, feasible, status, slack)``."""
+        return self._one(u_ref, A, b, lo, hi)[:4]
 
-    def _project_batch(
-        self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array
-    ) -> tuple[Array, BoolArray, AnyArray, Array]:
-        """:meth:`project_batch` of actions inside the bounds: the vectorized check, then the solver."""
-        ok = held_batch(_f64(u_ref), _f64(A), _f64(b), _f64(lo), _f64(hi))
-        out = BatchSolution.unchanged(u_ref)
-        need = np.flatnonzero(~ok)
-        if need.size:
-            self._solve_batch(need, u_ref, A, b, lo, hi, out)
-        return out.u, out.feasible, out.status, out.slack
-
-    def _solve_batch(
-        self, need: IntArray, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array, out: BatchSolution
-    ) -> None:
-        """Fill the outputs of the problems ``need`` (default: :meth:`_project` one by one)."""
-        for i in need:
-            sol = self._project(u_ref[i], A[i], b[i], lo, hi)
-            out.u[i], out.feasible[i], out.status[i] = sol.u, sol.feasible, sol.status
-            out.slack[i] = float(np.max(sol.slack, initial=0.0))
+    def _one(self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, bool, str, float, int]:
+        """The projection of one problem (float arrays as :meth:`project_one` takes them): ``(u, feasible,
+        status, slack, iterations)``, ``u_ref`` clipped to the bounds first."""
+        raise NotImplementedError
 
     def _buffer(self, k: int, m: int) -> Array:
         """The buffer of :func:`shields.projection.prepare` for problems of ``k`` rows on ``m`` inputs (one per
@@ -367,22 +318,6 @@ class Solver:
         if self._bounds_key != key or self._bounds is None:
             self._bounds_key, self._bounds = key, _bound_scaling(lo, hi)
         return self._bounds
-
-    def _project(self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> Solution:
-        """The projection when the agent's action violates a row or a bound (arrays already checked)."""
-        bs = self._scaling_of(lo, hi)
-        q, An, bn, impossible = scaled(
-            _f64(u_ref), _f64(A), _f64(b), bs.c, bs.s, bs.P, ROW_NORM_EPS, INPUT_FREE_TOL, bs.zlo, bs.zhi
-        )
-        z, status, ok, it = self.solve_qp(bs.P, q, An, bn, bs.zlo, bs.zhi)
-        feasible = ok and not impossible
-        if not feasible:
-            z, solved, it2 = restore(bs.P, q, An, bn, bs.zlo, bs.zhi)
-            status, it = restored(status, solved), it + it2
-        u = np.clip(bs.c + bs.s * z, lo, hi)
-        slack = np.empty(len(b))
-        row_violations(u, _f64(A), _f64(b), ROW_NORM_EPS, slack)
-        return Solution(u=u, feasible=feasible, status=status, slack=slack, iterations=it)
 
     def minimize(
         self,
@@ -563,34 +498,21 @@ class OSQPSolver(Solver):
         z, solved = projection.osqp_answer(x, code in self._infeasible, A, b, lo, hi, FEASIBILITY_TOL)
         return z, status, solved, iters
 
-    def project_batch(
-        self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array
-    ) -> tuple[Array, BoolArray, AnyArray, Array]:
-        """:meth:`Solver.project_batch`: the vectorized check of the agents' actions, then each problem that
-        needs more through :meth:`project_one` (the same arithmetic, in two compiled calls around OSQP's)."""
-        clipped, outside = in_bounds(u_ref, lo, hi)
-        out = BatchSolution.unchanged(clipped)
-        out.status[outside] = "solved"  # (a clipped action that holds: a bound was active; the rest is replaced)
-        u_ref, A, b, lo, hi = _f64(u_ref), _f64(A), _f64(b), _f64(lo), _f64(hi)
-        for i in np.flatnonzero(~held_batch(clipped, A, b, lo, hi)):
-            out.u[i], out.feasible[i], out.status[i], out.slack[i] = self.project_one(u_ref[i], A[i], b[i], lo, hi)
-        return out.u, out.feasible, out.status, out.slack
-
-    def project_one(self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, bool, str, float]:
-        """:meth:`project_batch` of one problem, float arrays ``u_ref`` (m,), ``A`` (k, m), ``b`` (k,), bounds
-        (m,): ``(u, feasible, status, slack)``. One compiled call before OSQP's update and solve and one after
-        (:mod:`shields.projection`), through a buffer kept per problem shape."""
+    def _one(self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, bool, str, float, int]:
+        """One compiled call before OSQP's update and solve and one after (:mod:`shields.projection`), through
+        a buffer kept per problem shape."""
         bs = self._scaling_of(lo, hi)
         m = A.shape[1]
         D = self._buffer(*A.shape)
         u = np.empty(m)
         stage, kept, outside, impossible = projection.prepare(u_ref, A, b, bs.packed, bs.P, TOLERANCES, D, u, True)
         if stage == projection.HELD:
-            return u, True, "solved" if outside else NO_ACTIVE_ROW, 0.0
+            return u, True, "solved" if outside else NO_ACTIVE_ROW, 0.0, 0
         z, solved, status = u, True, OSQP_REFUSED if stage == projection.REFUSED else NO_ACTIVE_ROW
+        iterations = 0
         if stage == projection.BY_SOLVER:
             q, _, _, _, cx, lower, upper, end = projection.layout(m, kept)
-            x, status, code, _ = self._run(bs.P, D[q : q + m], D[cx:lower], D[lower:upper], D[upper:end], kept)
+            x, status, code, iterations = self._run(bs.P, D[q : q + m], D[cx:lower], D[lower:upper], D[upper:end], kept)
             _, An, bn = projection.scaled_problem(D, m, kept)
             z, solved = projection.osqp_answer(x, code in self._infeasible, An, bn, bs.zlo, bs.zhi, FEASIBILITY_TOL)
         feasible, restore, slack = projection.finish(
@@ -600,7 +522,7 @@ class OSQPSolver(Solver):
             status = restored(status, restore == 1)
         elif outside and status == NO_ACTIVE_ROW:
             status = "solved"
-        return u, feasible, status, slack
+        return u, feasible, status, slack, iterations
 
     def _run(self, P: Array, q: Array, Cx: Array, lower: Array, upper: Array, k: int) -> tuple[Array, str, int, int]:
         """OSQP on the problem of ``P``, ``q`` and :func:`shields.projection.osqp_data`'s ``Cx``, ``lower``,
@@ -690,21 +612,6 @@ class CompiledSolver(Solver):
         )  # fmt: skip
         status = self._statuses[-1 if code == projection.CLIPPED else 3 * code + restored_]
         return u, feasible_, status, slack, iterations
-
-    def project(
-        self, u_ref: npt.ArrayLike, A: npt.ArrayLike, b: npt.ArrayLike, lo: npt.ArrayLike, hi: npt.ArrayLike
-    ) -> Solution:
-        clipped, outside = in_bounds(_f64(u_ref).reshape(1, -1), lo, hi)
-        m = clipped.shape[1]
-        A, b, lo, hi = _f64(A).reshape(-1, m), _f64(b).reshape(-1), _f64(lo), _f64(hi)
-        kept = _kept(clipped[0], outside[0], A, b, lo, hi)
-        if kept is not None:
-            return kept
-        u, feasible_, status, _, iterations = self._one(clipped[0], A, b, lo, hi)
-        return Solution(u, feasible_, status, row_violation(u, A, b), iterations)
-
-    def project_one(self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, bool, str, float]:
-        return self._one(u_ref, A, b, lo, hi)[:4]
 
     def project_batch(
         self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array
@@ -803,39 +710,37 @@ class ExplicitSolver(Solver):
         """As :meth:`Solver.check_problem`, and any number of rows on a scalar input."""
         super().check_problem(1 if inputs == 1 else rows, inputs, bounded, barriers)
 
-    def _project(self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> Solution:
-        if A.shape[-2] > 1 and u_ref.shape[-1] == 1:
-            v, feasible, _, _ = interval_rows_one(float(u_ref[0]), _f64(A[:, 0]), _f64(b), float(lo[0]), float(hi[0]))
-            u = np.array([v])
-        else:
-            u, feasible = explicit_projection(u_ref, A, b, lo, hi)
-        status = "solved" if feasible else "infeasible; bounded best effort"
-        return Solution(u=u, feasible=bool(feasible), status=status, slack=row_violation(u, A, b))
+    def _one(self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, bool, str, float, int]:
+        u, feasible_, status, slack = self.project_batch(u_ref[None], A[None], b[None], lo, hi)
+        return u[0], bool(feasible_[0]), status[0], float(slack[0]), 0
 
-    def _project_batch(
+    def project_batch(
         self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array
     ) -> tuple[Array, BoolArray, AnyArray, Array]:
-        """:meth:`Solver.project_batch`; for one input, check and closed form in one compiled loop."""
-        if A.shape[2] != 1:
-            return super()._project_batch(u_ref, A, b, lo, hi)
-        u, feasible, code, slack = _interval_rows(_f64(u_ref[:, 0]), _f64(A[:, :, 0]), _f64(b), float(lo[0]),
-                                                  float(hi[0]))  # fmt: skip
-        return u[:, None], feasible, INTERVAL_STATUS[code], slack
-
-    def _solve_batch(
-        self, need: IntArray, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array, out: BatchSolution
-    ) -> None:
-        """The closed form for every problem of ``need`` at once (vectorized)."""
-        if A.shape[1] > 1:  # (several rows on a scalar input: the intervals' loop)
-            un, fn, _, _ = _interval_rows(_f64(u_ref[need, 0]), _f64(A[need, :, 0]), _f64(b[need]),
-                                          float(lo[0]), float(hi[0]))  # fmt: skip
-            un = un[:, None]
+        """:meth:`Solver.project_batch` in closed form: for one input, the check and the intervals in one
+        compiled loop; for several, the row's step (vectorized). The solved actions are snapped onto the rows
+        they miss by round-off (:func:`snap_to_rows`)."""
+        u_ref, A, b, lo, hi = _f64(u_ref), _f64(A), _f64(b), _f64(lo), _f64(hi)
+        clipped, outside = in_bounds(u_ref, lo, hi)
+        if A.shape[2] == 1:
+            u, feasible_, code, slack = _interval_rows(clipped[:, 0], A[:, :, 0], b, float(lo[0]), float(hi[0]))
+            u = u[:, None]
         else:
-            un, fn = explicit_projection(u_ref[need], A[need], b[need], lo, hi)
-        out.u[need], out.feasible[need] = un, fn
-        out.status[need[fn]] = "solved"
-        out.status[need[~fn]] = "infeasible; bounded best effort"
-        out.slack[need] = np.max(row_violation(un, A[need], b[need]), axis=-1, initial=0.0)
+            u, feasible_ = clipped, np.ones(len(u_ref), dtype=bool)
+            code, slack = np.zeros(len(u_ref), dtype=np.int8), np.zeros(len(u_ref))
+            need = np.flatnonzero(~held_batch(clipped, A, b, lo, hi))
+            if need.size:
+                u[need], feasible_[need] = explicit_projection(clipped[need], A[need], b[need], lo, hi)
+                code[need] = np.where(feasible_[need], 1, 2)
+                slack[need] = np.max(row_violation(u[need], A[need], b[need]), axis=-1, initial=0.0)
+        solved = np.flatnonzero(feasible_ & (code != 0))
+        if solved.size:
+            snapped, moved, new_slack = snap_to_rows(u[solved], A[solved], b[solved], lo, hi)
+            idx = solved[moved]
+            u[idx], slack[idx] = snapped[moved], new_slack[moved]
+        status = INTERVAL_STATUS[code]
+        status[outside & (code == 0)] = "solved"
+        return u, feasible_, status, slack
 
 
 def explicit_projection(u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, BoolArray]:

@@ -15,7 +15,6 @@ from shields.solvers import (
     ExplicitSolver,
     HildrethSolver,
     OSQPSolver,
-    Solver,
     explicit_projection,
     hildreth,
     make_solver,
@@ -343,24 +342,24 @@ def hard_problems(draw: st.DrawFn):
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.lists(hard_problems(), min_size=1, max_size=8))
-def test_osqps_compiled_steps_are_the_separate_steps(ps) -> None:
-    """The OSQP solver's projection of a problem (:meth:`OSQPSolver.project_one`: one compiled call before
-    OSQP's update and solve, one after, shields.osqp_steps) gives what the separate steps give (the base
-    :meth:`Solver.project_batch`: the check, the scaling, OSQP through ``solve_qp``, the exact finish, the
-    restoration, the snap), bit for bit with the same statuses, over a sequence of problems on the warm
-    workspaces of two solvers, singly and as a batch."""
-    compiled, separate = OSQPSolver(), OSQPSolver()
+@given(st.lists(hard_problems(), min_size=1, max_size=8), st.sampled_from(["active_set", "osqp", "hildreth"]))
+def test_hard_problems_get_bounded_answers_alike_singly_and_in_a_batch(ps, name: str) -> None:
+    """On hard problems (nearly parallel rows, rows without input, out of reach, not finite, actions far
+    outside the bounds) every solver's answer is finite and within the bounds, a certified one holds every
+    row, and a batch gives each problem what a single projection gives it: bit for bit with the same statuses
+    for the compiled solvers, over the same sequence of problems on the warm workspaces for OSQP."""
+    batched, single = make_solver(name), make_solver(name)
     for u, A, b, lo, hi in ps:
-        for B in (1, 3):  # (a batch: the same problem with the action moved, some kept, some solved)
-            U = u[None] + np.linspace(0.0, 1.0, B)[:, None] * (hi - lo)[None]
-            AA, bb = np.repeat(A[None], B, axis=0), np.repeat(b[None], B, axis=0)
-            one = compiled.project_batch(U, AA, bb, lo, hi)
-            two = Solver.project_batch(separate, U, AA, bb, lo, hi)
-            for x, y in zip(one, two):
-                assert x.dtype == y.dtype and x.shape == y.shape, (x, y)
-                assert (list(x) == list(y)) if x.dtype == object else x.tobytes() == y.tobytes(), (x, y)
-    assert compiled.setups == separate.setups
+        U = u[None] + np.linspace(0.0, 1.0, 3)[:, None] * (hi - lo)[None]  # (the action moved: some kept, some not)
+        AA, bb = np.repeat(A[None], 3, axis=0), np.repeat(b[None], 3, axis=0)
+        got = batched.project_batch(U, AA, bb, lo, hi)
+        want = [single.project_one(U[i], A, b, lo, hi) for i in range(3)]
+        assert np.isfinite(got[0]).all() and (got[0] >= lo).all() and (got[0] <= hi).all(), got
+        for i, (u1, f1, s1, v1) in enumerate(want):
+            assert u1.tobytes() == got[0][i].tobytes() and (f1, s1) == (got[1][i], got[2][i]), (i, u1, got)
+            assert np.float64(v1).tobytes() == np.float64(got[3][i]).tobytes(), (i, v1, got)
+            if f1:
+                _rows_hold(u1, A, b, lo, hi)
 
 
 def _intervals_reference(ur: float, a: np.ndarray, b: np.ndarray, lo: float, hi: float) -> tuple[float, bool]:
