@@ -39,7 +39,8 @@ SHIELDS: dict[str, dict[str, Any] | None] = {
     "no shield": None,
     # the env's one barrier, one row: the explicit solution (2.20) applies
     "ECBF explicit": {**ECBF, "solver": "explicit"},
-    # the two linear barriers, a QP of two rows, by OSQP
+    # the two linear barriers, a QP of two rows: by the default exact solver, and by OSQP
+    "ECBF pair active_set": {**ECBF, "barriers": "linear_pair", "solver": "active_set"},
     "ECBF osqp": {**ECBF, "barriers": "linear_pair", "solver": "osqp"},
     # the training config's shield: the same two rows by the closed form of a scalar input (the rows'
     # intervals intersected)

@@ -47,6 +47,7 @@ __all__ = [
     "exact_qp",
     "osqp_answer",
     "finish",
+    "osqp_finish",
     "project_one",
     "project_many",
 ]
@@ -284,6 +285,21 @@ def finish(
         if moved:
             slack = snapped
     return certified, restored, slack
+
+
+@numba.njit(cache=True)
+def osqp_finish(
+    stage: int, x: Array, infeasible: bool, A: Array, b: Array, S: Array, P: Array, T: Array, D: Array,
+    k: int, impossible: bool, u: Array,
+) -> tuple[bool, int, float]:  # fmt: skip
+    """:func:`finish` of OSQP's answer ``x`` (``infeasible``: whether OSQP called the problem infeasible),
+    read by :func:`osqp_answer` at stage :data:`BY_SOLVER`: one compiled call after OSQP's."""
+    m = u.shape[0]
+    z, solved = u, True
+    if stage == BY_SOLVER:
+        _, An, bn = scaled_problem(D, m, k)
+        z, solved = osqp_answer(x, infeasible, An, bn, S[4], S[5], T[2])
+    return finish(stage, z, solved, A, b, S, P, T, D, k, impossible, u)
 
 
 #: :func:`project_one`'s code of a clipped action that holds (a bound was active): ``"solved"``

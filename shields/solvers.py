@@ -508,15 +508,13 @@ class OSQPSolver(Solver):
         stage, kept, outside, impossible = projection.prepare(u_ref, A, b, bs.packed, bs.P, TOLERANCES, D, u, True)
         if stage == projection.HELD:
             return u, True, "solved" if outside else NO_ACTIVE_ROW, 0.0, 0
-        z, solved, status = u, True, OSQP_REFUSED if stage == projection.REFUSED else NO_ACTIVE_ROW
+        x, status, code = u, OSQP_REFUSED if stage == projection.REFUSED else NO_ACTIVE_ROW, self._solved
         iterations = 0
         if stage == projection.BY_SOLVER:
             q, _, _, _, cx, lower, upper, end = projection.layout(m, kept)
             x, status, code, iterations = self._run(bs.P, D[q : q + m], D[cx:lower], D[lower:upper], D[upper:end], kept)
-            _, An, bn = projection.scaled_problem(D, m, kept)
-            z, solved = projection.osqp_answer(x, code in self._infeasible, An, bn, bs.zlo, bs.zhi, FEASIBILITY_TOL)
-        feasible, restore, slack = projection.finish(
-            stage, z, solved, A, b, bs.packed, bs.P, TOLERANCES, D, kept, impossible, u
+        feasible, restore, slack = projection.osqp_finish(
+            stage, x, code in self._infeasible, A, b, bs.packed, bs.P, TOLERANCES, D, kept, impossible, u
         )
         if restore:
             status = restored(status, restore == 1)
