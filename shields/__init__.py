@@ -10,13 +10,14 @@ from shields.conditions import (
     hocbf_gains,
 )
 from shields.errors import ShieldInfeasibleError, ShieldInfeasibleWarning
-from shields.solvers import ExplicitSolver, HildrethSolver, OSQPSolver, Solution, Solver, make_solver
+from shields.solvers import ActiveSetSolver, ExplicitSolver, HildrethSolver, OSQPSolver, Solution, Solver, make_solver
 
 __all__ = [
     "CBFCondition",
     "Condition",
     "DCBFCondition",
     "ECBFCondition",
+    "ActiveSetSolver",
     "ExplicitSolver",
     "HildrethSolver",
     "OSQPSolver",
