@@ -157,7 +157,8 @@ class ClfCbfQP:
     def solve_batch(self, x: npt.ArrayLike, t: float | Array = 0.0) -> tuple[Array, Array, Array]:
         """The QP at B states (B, n) at once: ``(u (B, m), delta (B,), feasible (B,))``.
 
-        Each problem is solved exactly (:meth:`shields.solvers.Solver.minimize_batch`); ``F`` and
+        Each problem is solved as :meth:`solve` solves it, by the solver's batch method
+        (:meth:`shields.solvers.Solver.minimize_batch`: one compiled loop for the default); ``F`` and
         ``input_bounds``, when callables, get the (B, n) states and return (B, m + 1) and (B, m) arrays.
         """
         x = self.model.as_states(x)
