@@ -242,6 +242,7 @@ def test_one_input_is_not_blended_twice() -> None:
     assert moved > 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("env_id", [RWP, PEDALS])
 def test_the_brief_report_is_the_full_reports_keys(env_id: str) -> None:
     """``brief=True`` (the native training loop's) skips the prediction: the keys it keeps are the full

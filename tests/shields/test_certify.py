@@ -199,6 +199,7 @@ def test_one_env_and_a_batch_are_the_reference(name: str, seed: int) -> None:
                 _close(u, ub[i], (i, "scalar and batch"))
 
 
+@pytest.mark.slow
 def test_the_cases_meet_every_branch() -> None:
     """The states of the test above reach the branches of the certification: kept actions, projections,
     infeasible problems restored, the sampling guard's second solve, the next sample predicted unsafe (without

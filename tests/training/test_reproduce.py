@@ -149,6 +149,7 @@ def test_a_thesis_shield_in_front_of_the_backup_shield_runs_as_the_thesis_shield
     assert both.tracking_rmse == alone.tracking_rmse
 
 
+@pytest.mark.slow
 def test_the_backup_shield_with_a_margin_in_place_of_the_smcbf_tracks_within_ten_percent() -> None:
     """In place of the Furuta's robust thesis shield (SMCBF, which keeps its peak at 0.86 of the bound), the
     backup-set shield with a margin that keeps ``|theta_1| <= 0.95 theta_1,max`` holds that peak and tracks
