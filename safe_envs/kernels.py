@@ -12,8 +12,8 @@ runs in the scalar envs, compiled without ``fastmath``, so a row gives the
 same floating-point operations as the scalar env (the tests compare both to
 1e-9).
 
-Kernels are compiled on their first call (a second or so each) and cached
-per expression tuple for the life of the process.
+Kernels are compiled on their first call and cached per expression tuple for
+the life of the process.
 """
 
 from __future__ import annotations

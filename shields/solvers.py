@@ -111,13 +111,8 @@ class Solution:
 class _BoundScaling:
     """z = (u - c) / s maps finite bounds to [-1, 1]; the objective weight is w = s^2 / max s^2."""
 
-    c: Array
-    s: Array
-    w: Array
+    #: the objective's diagonal ``2 w``
     P: Array
-    zlo: Array
-    zhi: Array
-    Pinv: Array
     #: the rows ``lo, hi, c, s, zlo, zhi`` (6, m), as :func:`shields.projection.prepare` reads them
     packed: Array
 
@@ -130,9 +125,8 @@ def _bound_scaling(lo: Array, hi: Array) -> _BoundScaling:
     w = s**2 / np.max(s**2)
     zlo = np.where(np.isfinite(lo), (lo - c) / s, -np.inf)
     zhi = np.where(np.isfinite(hi), (hi - c) / s, np.inf)
-    P = np.diag(2.0 * w)
     packed = np.ascontiguousarray(np.vstack([lo, hi, c, s, zlo, zhi]), dtype=np.float64)
-    return _BoundScaling(c, s, w, P, zlo, zhi, np.linalg.inv(P), packed)
+    return _BoundScaling(np.diag(2.0 * w), packed)
 
 
 def row_violation(u: Array, A: Array, b: Array) -> Array:
@@ -361,14 +355,10 @@ class Solver:
         r"""Solve :math:`\min \tfrac12 z^TPz + q^Tz` s.t. :math:`Az \ge b`, :math:`lo \le z \le hi`.
 
         The unconstrained optimum is returned at once when it is feasible (no
-        row is active: the agent's action is already certified); for the projection's
-        ``P`` (the bounds' diagonal weights) it is ``-q / diag(P)``, what LAPACK's solve gives. Returns
-        ``(z, status, solved, iterations)``; ``solved`` is False when the
+        row is active). Returns ``(z, status, solved, iterations)``; ``solved`` is False when the
         problem is infeasible (or the solver failed).
         """
-        z0 = np.asarray(
-            -q / np.diagonal(P) if self._bounds is not None and P is self._bounds.P else -np.linalg.solve(P, q)
-        )
+        z0 = np.asarray(-np.linalg.solve(P, q))
         if _feasible(z0, A, b, lo, hi):
             return z0, "solved (no active row)", True, 0
         return self._solve_qp(P, q, A, b, lo, hi)
