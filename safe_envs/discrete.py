@@ -5,7 +5,7 @@ Euler step with its speed clipped, ``MountainCarContinuous-v0`` clips its
 position. :class:`DiscreteModel` takes such a step as it is, a function of
 one state ``(n,)`` and one input ``(m,)`` that returns the next state (one
 control period later), clipping and all; nothing needs to be control-affine.
-The backup-set shield rolls it out (:mod:`shields.step_rollout`) and the
+The backup-set shield rolls it out (:mod:`shields.rollout`) and the
 backup law is designed on its numerical linearization
 (:func:`shields.design_backup`).
 

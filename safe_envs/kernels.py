@@ -39,6 +39,7 @@ __all__ = [
     "affine_map",
     "affine_row",
     "row_function",
+    "array_leaf",
     "compile_kernel",
     "rk4_lines",
     "names",
@@ -58,21 +59,50 @@ def _check_symbols(exprs: Sequence[sp.Expr], args: Sequence[sp.Symbol]) -> None:
         )
 
 
-def row_function(exprs: Sequence[sp.Expr], args: Sequence[sp.Symbol]) -> Any:
-    """A Numba scalar function ``f(*args) -> tuple`` of the expressions (CSE, the ``math`` printer)."""
+def _row_source(exprs: Sequence[sp.Expr], args: Sequence[sp.Symbol], header: str, loads: Sequence[str]) -> str:
+    """The source of a function ``header`` that evaluates ``exprs`` (CSE, the ``math`` printer) and returns them
+    as a tuple, the value of ``args[i]`` being named ``a{i}`` (bound by the lines ``loads``)."""
     printer = PythonCodePrinter({"fully_qualified_modules": True, "standard": "python3"})
-    arg_names = [f"a{i}" for i in range(len(args))]
-    rename = dict(zip(args, sp.symbols(arg_names, real=True)))
+    rename = dict(zip(args, sp.symbols([f"a{i}" for i in range(len(args))], real=True)))
     exprs = [sp.sympify(e).xreplace(rename) for e in exprs]
     subs, reduced = sp.cse(exprs, symbols=sp.numbered_symbols("c"))
-    lines = [f"def row({', '.join(arg_names)}):"]
+    lines = [header, *(f"    {line}" for line in loads)]
     lines += [f"    {s} = {printer.doprint(e)}" for s, e in subs]
     values = [printer.doprint(sp.Float(e) if e.is_number else e) for e in reduced]
     lines.append(f"    return ({', '.join(values)}{',' if len(values) == 1 else ''})")
-    return compile_kernel("\n".join(lines), "row")
+    return "\n".join(lines)
 
 
-def compile_kernel(source: str, name: str, parallel: bool = False, **namespace: Any) -> Any:
+def row_function(exprs: Sequence[sp.Expr], args: Sequence[sp.Symbol]) -> Any:
+    """A Numba scalar function ``f(*args) -> tuple`` of the expressions (CSE, the ``math`` printer)."""
+    arg_names = ", ".join(f"a{i}" for i in range(len(args)))
+    return compile_kernel(_row_source(exprs, args, f"def row({arg_names}):", []), "row")
+
+
+@lru_cache(maxsize=256)
+def _array_leaf(exprs: tuple[sp.Expr, ...], groups: tuple[tuple[sp.Symbol, ...], ...], shifted: bool) -> Any:
+    ins = [f"z{j}" for j in range(len(groups))]
+    loads = [f"{z}[{i}]" for z, g in zip(ins, groups) for i in range(len(g))]
+    if shifted:  # (the first group at z0 + c * k)
+        loads[: len(groups[0])] = [f"z0[{i}] + c * k[{i}]" for i in range(len(groups[0]))]
+    head = f"def leaf({', '.join(ins[:1] + ['k', 'c'] * shifted + ins[1:])}):"
+    source = _row_source(exprs, [s for g in groups for s in g], head, [f"a{k} = {v}" for k, v in enumerate(loads)])
+    return compile_kernel(source, "leaf", inline=True)
+
+
+def array_leaf(exprs: Sequence[sp.Expr], *groups: Sequence[sp.Symbol], shifted: bool = False) -> Any:
+    """A compiled ``leaf(z_0, z_1, ...) -> tuple`` of the expressions' values, each ``z_j`` a 1-D array or a tuple
+    whose entries are the symbols of ``groups[j]``: the form in which compiled code (:mod:`shields.rollout`)
+    calls a model's derivative, a law or a barrier on one state. The values come back as a tuple, not an array,
+    so that they stay in registers. ``shifted``: ``leaf(z_0, k, c, z_1, ...)``, the values at ``z_0 + c * k``
+    (an RK4 stage, with no array written for it). The arithmetic of :func:`row_function`; cached per
+    expressions for the life of the process."""
+    key = (tuple(sp.sympify(e) for e in exprs), tuple(tuple(g) for g in groups))
+    _check_symbols(key[0], [s for g in key[1] for s in g])
+    return _array_leaf(*key, bool(shifted))
+
+
+def compile_kernel(source: str, name: str, parallel: bool = False, inline: bool = False, **namespace: Any) -> Any:
     """Compile the Python function ``name`` defined in ``source`` with Numba (``math`` and ``namespace`` in scope).
 
     ``prange`` in ``source`` is ``range``, or with ``parallel`` Numba's parallel loop (its iterations on
@@ -81,6 +111,8 @@ def compile_kernel(source: str, name: str, parallel: bool = False, **namespace: 
 
     ns: dict[str, Any] = {"math": math, "prange": numba.prange if parallel else range, **namespace}
     exec(compile(source, f"<shieldgym kernel {next(_counter)}>", "exec"), ns)
+    if inline:  # (inlined into its caller by Numba: no call, and its arrays need no reference counts)
+        return numba.njit(inline="always")(ns[name])
     return numba.njit(parallel=True)(ns[name]) if parallel else numba.njit(ns[name])
 
 

@@ -133,9 +133,10 @@ from shields.rollout import (
     CODE_INACTIVE,
     CODE_OUTSIDE,
     CODE_SOME_VERTICES,
-    RolloutCheck,
+    Rollout,
+    discrete_rollout,
+    ode_rollout,
 )
-from shields.step_rollout import StepRollout, backup_rollout
 from shields.wrapper import ShieldSteps, box_action_space, resolve_model
 
 __all__ = ["BackupShield", "BackupSet", "lqr_level_set", "BACKUP_INFO_KEYS", "MAX_BLEND_ITERATIONS"]
@@ -433,7 +434,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         self._s = batch_function(self.backup_set.terminal, self.model.states)
         #: the proved cells that end the rollouts (:mod:`shields.proved_set`), or None
         self.cells = self._cells(proved_cells)
-        if self.cells is not None and isinstance(self._rollout, RolloutCheck):
+        if self.cells is not None:
             self._rollout.cells = self.cells.kernel_args()
         self._init_steps()
 
@@ -468,9 +469,9 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
             rows.append(th)
         return np.ascontiguousarray(np.array(rows) if rows else theta0[None])
 
-    def _make_rollout(self, base: gym.Env, law: list[sp.Expr]) -> RolloutCheck | StepRollout:
-        """The compiled rollout: of the ODE (RK4, :mod:`shields.rollout`), or of a discrete model's step
-        (:mod:`shields.step_rollout`, whose backup set is the level set)."""
+    def _make_rollout(self, base: gym.Env, law: list[sp.Expr]) -> Rollout:
+        """The compiled rollout (:mod:`shields.rollout`): of the ODE (RK4), or of a discrete model's step (whose
+        backup set is the level set)."""
         if isinstance(self.model, DiscreteModel):
             P, c = self.backup_set.P, self.backup_set.c
             if self.backup.gain is None or P is None or c is None:
@@ -480,10 +481,10 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
                 )
             assert isinstance(self.barriers, StateBarriers)
             self._xdot, self._params = [], ()
-            return backup_rollout(self.model, self.barriers, self.backup, P, c, self.low, self.high)
+            return discrete_rollout(self.model, self.barriers, self.backup, P, c, self.low, self.high)
         xdot, params = self._rollout_dynamics(base)
         self._xdot, self._params = xdot, params
-        return RolloutCheck(
+        return ode_rollout(
             xdot, self.model.states, self.model.inputs, params, law, [b.h_expr for b in self.barriers],  # type: ignore[union-attr]
             self.backup_set.terminal,
         )  # fmt: skip
@@ -741,7 +742,7 @@ class BackupShield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.R
         self, x: Array, a: Array, pending: Array | None
     ) -> tuple[Array, Array, BoolArray, Array, npt.NDArray[np.int8]]:
         """``(u, lam, feasible, worst, code)`` of the bounded agent actions ``a`` at the states ``x``
-        (:meth:`shields.rollout.RolloutCheck.decide`; ``code``: the :data:`STATUS` codes). A state that is not
+        (:meth:`shields.rollout.Rollout.decide`; ``code``: the :data:`STATUS` codes). A state that is not
         a number (a failed sensor) is not certified: the backup law's equilibrium input ``u_eq`` (bounded, and
         not a function of the state), ``feasible`` False and ``worst`` -inf (no margin is known)."""
         out = self._rollout.decide(

@@ -34,7 +34,7 @@ from safe_envs.discrete import DiscreteModel, StateBarriers
 from safe_envs.errors import ParameterError, checked_number, float_array
 from safe_envs.types import Array
 from shields.backup import BackupSet, lqr_level_set
-from shields.step_rollout import backup_rollout
+from shields.rollout import discrete_rollout
 
 __all__ = ["BackupDesign", "design_backup", "HORIZONS"]
 
@@ -123,7 +123,7 @@ def design_backup(
                     source="discrete LQR on the step's numerical linearization (shields.design_backup)")  # fmt: skip
     bset = lqr_level_set(model, law, hb, lo_u, hi_u, dt)
     assert bset.P is not None and bset.c is not None
-    rollout = backup_rollout(model, hb, law, bset.P, bset.c, lo_u, hi_u)
+    rollout = discrete_rollout(model, hb, law, bset.P, bset.c, lo_u, hi_u)
     rng = np.random.default_rng(seed)
     X = rng.uniform(box_lo, box_hi, size=(int(samples), n))
     X = np.ascontiguousarray(X[np.all(hb.batch(X) >= 0.0, axis=1)])

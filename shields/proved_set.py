@@ -54,6 +54,7 @@ Hessian is not constant, substeps > 1.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import itertools
 import math
@@ -68,7 +69,7 @@ import numpy.typing as npt
 import sympy as sp
 
 from safe_envs.errors import ParameterError
-from safe_envs.kernels import compile_kernel, row_function
+from safe_envs.kernels import array_leaf
 from safe_envs.types import Array
 
 __all__ = [
@@ -271,126 +272,124 @@ def _p_norm(N: Array, R: Array, Rinv: Array) -> float:
     return math.sqrt(max(ev[-1], 0.0)) * (1.0 + 1e-12) + 1e-15
 
 
+@functools.lru_cache(maxsize=16)
 def _prover(xdot: tuple[sp.Expr, ...], states: tuple[sp.Symbol, ...], inputs: tuple[sp.Symbol, ...],
             barriers: tuple[sp.Expr, ...]) -> Any:  # fmt: skip
-    """The compiled prover of :func:`prove_cells` for one model and its barriers."""
-    n, m = len(states), len(inputs)
-    f = row_function(xdot, [*states, *inputs])
-    jac = row_function([sp.diff(e, v) for e in xdot for v in [*states, *inputs]], [*states, *inputs])
-    hb = row_function(barriers, states)
-    gb = row_function([sp.diff(b, s) for b in barriers for s in states], states)
-    nb = len(barriers)
-    src = f"""
-def prove(X0, delta0, R, Rinv, Pinv_diag, K, u_eq, x_eq, low, high, kappa_rows, kappa, m_psi, h_curv, c_level,
-          region_lo, region_hi, dt, horizon, thr_h, tol, steps, bound):
-    n = {n}
-    m = {m}
-    for b in prange(X0.shape[0]):
-        x = X0[b].copy()
-        delta = delta0
-        worst = np.inf
-        proved = -1
-        Jx = np.empty((n, n))
-        Ju = np.empty((n, m))
-        for k in range(horizon + 1):
-            ok = True
-            for i in range(n):  # (the ball must stay in the region of the curvature bound)
-                r = delta * math.sqrt(Pinv_diag[i])
-                if not (x[i] - r >= region_lo[i] and x[i] + r <= region_hi[i]):
-                    ok = False
-            if not ok:
-                break
-            hv = hb({", ".join(f"x[{i}]" for i in range(n))})
-            gv = gb({", ".join(f"x[{i}]" for i in range(n))})
-            for j in range({nb}):
-                gn = 0.0  # ||grad h||_(P^-1) = ||R^-T grad h||
+    """The compiled prover of :func:`prove_cells` for one model and its barriers: ordinary code closed over the
+    leaves (:func:`safe_envs.kernels.array_leaf`) of the model's derivative and its Jacobian, and of the
+    barriers and their gradients."""
+    n, m, nb = len(states), len(inputs), len(barriers)
+    f = array_leaf(xdot, states, inputs)
+    jac = array_leaf([sp.diff(e, v) for e in xdot for v in [*states, *inputs]], states, inputs)
+    hb = array_leaf(barriers, states)
+    gb = array_leaf([sp.diff(b, s) for b in barriers for s in states], states)
+    cs, ws = (0.0, 0.5, 0.5, 1.0), (1.0, 2.0, 2.0, 1.0)  # (RK4's stage offsets and weights)
+
+    @numba.njit(parallel=True, cache=False)
+    def prove(X0, delta0, R, Rinv, Pinv_diag, K, u_eq, x_eq, low, high, kappa_rows, kappa, m_psi, h_curv, c_level,  # type: ignore[no-untyped-def]  # pragma: no cover
+              region_lo, region_hi, dt, horizon, thr_h, tol, steps, bound):  # fmt: skip
+        for b in numba.prange(X0.shape[0]):
+            x = X0[b].copy()
+            delta = delta0
+            worst = np.inf
+            proved = -1
+            Jx = np.empty((n, n))
+            Ju = np.empty((n, m))
+            for k in range(horizon + 1):
+                ok = True
+                for i in range(n):  # (the ball must stay in the region of the curvature bound)
+                    r = delta * math.sqrt(Pinv_diag[i])
+                    if not (x[i] - r >= region_lo[i] and x[i] + r <= region_hi[i]):
+                        ok = False
+                if not ok:
+                    break
+                hv, gv = hb(x), gb(x)
+                for j in range(nb):
+                    gn = 0.0  # ||grad h||_(P^-1) = ||R^-T grad h||
+                    for a in range(n):
+                        s = 0.0
+                        for q in range(n):
+                            s += Rinv[q, a] * gv[j * n + q]
+                        gn += s * s
+                    lower = hv[j] - math.sqrt(gn) * delta - 0.5 * h_curv[j] * delta * delta
+                    if lower < worst:
+                        worst = lower
+                    if not lower >= thr_h:
+                        ok = False
+                if not ok:
+                    break
+                V = 0.0
                 for a in range(n):
                     s = 0.0
                     for q in range(n):
-                        s += Rinv[q, a] * gv[j * n + q]
-                    gn += s * s
-                lower = hv[j] - math.sqrt(gn) * delta - 0.5 * h_curv[j] * delta * delta
-                if lower < worst:
-                    worst = lower
-                if not lower >= thr_h:
-                    ok = False
-            if not ok:
-                break
-            V = 0.0
-            for a in range(n):
-                s = 0.0
-                for q in range(n):
-                    s += R[a, q] * (x[q] - x_eq[q])
-                V += s * s
-            if k >= 1 and math.sqrt(V) + delta <= math.sqrt(c_level * (1.0 - 2.0 * tol)):
-                proved = k
-                break
-            if k == horizon:
-                break
-            # the backup input, and the clip's slopes over the ball
-            u = np.empty(m)
-            lo_s = np.empty(m)
-            hi_s = np.empty(m)
-            for i in range(m):
-                v = u_eq[i]
-                for q in range(n):
-                    v -= K[i, q] * (x[q] - x_eq[q])
-                u[i] = min(max(v, low[i]), high[i])
-                r = kappa_rows[i] * delta
-                lo_s[i] = 1.0 if (v - r > low[i] and v + r < high[i]) else 0.0
-                hi_s[i] = 0.0 if (v + r <= low[i] or v - r >= high[i]) else 1.0
-            # one RK4 period and its exact derivatives (the variational RK4)
-            xn = np.empty(n)
-            dX = np.zeros((n, n))
-            dU = np.zeros((n, m))
-            Sx = np.zeros((n, n))
-            Su = np.zeros((n, m))
-            kk = np.zeros(n)
-            cs = (0.0, 0.5, 0.5, 1.0)
-            ws = (1.0, 2.0, 2.0, 1.0)
-            for stage in range(4):
-                c = cs[stage] * dt
-                xs = x + c * kk
-                kv = f({", ".join(f"xs[{i}]" for i in range(n))}, {", ".join(f"u[{i}]" for i in range(m))})
-                jv = jac({", ".join(f"xs[{i}]" for i in range(n))}, {", ".join(f"u[{i}]" for i in range(m))})
-                for a in range(n):
-                    for q in range(n):
-                        Jx[a, q] = jv[a * (n + m) + q]
-                    for q in range(m):
-                        Ju[a, q] = jv[a * (n + m) + n + q]
-                # d k_stage / dx = Jx (I + c dK_prev), d k_stage / du = Jx c dU_prev + Ju
-                nX = Jx @ (np.eye(n) + c * dX)
-                nU = Jx @ (c * dU) + Ju
-                dX = nX
-                dU = nU
-                for a in range(n):
-                    kk[a] = kv[a]
-                Sx += ws[stage] * dX
-                Su += ws[stage] * dU
-                if stage == 0:
-                    xn[:] = ws[stage] * kk
-                else:
-                    xn += ws[stage] * kk
-            Psx = np.eye(n) + dt / 6.0 * Sx
-            Psu = dt / 6.0 * Su
-            growth = 0.0
-            for combo in range(2 ** m):
-                N = Psx.copy()
+                        s += R[a, q] * (x[q] - x_eq[q])
+                    V += s * s
+                if k >= 1 and math.sqrt(V) + delta <= math.sqrt(c_level * (1.0 - 2.0 * tol)):
+                    proved = k
+                    break
+                if k == horizon:
+                    break
+                # the backup input, and the clip's slopes over the ball
+                u = np.empty(m)
+                lo_s = np.empty(m)
+                hi_s = np.empty(m)
                 for i in range(m):
-                    sig = hi_s[i] if (combo >> i) & 1 else lo_s[i]
-                    if sig != 0.0:
-                        for a in range(n):
-                            for q in range(n):
-                                N[a, q] -= Psu[a, i] * sig * K[i, q]
-                g = p_norm(N, R, Rinv)
-                if g > growth:
-                    growth = g
-            x = x + dt / 6.0 * xn
-            delta = growth * delta + 0.5 * m_psi * (1.0 + kappa * kappa) * delta * delta + 1e-13 * (1.0 + delta)
-        steps[b] = proved
-        bound[b] = worst if proved >= 0 else -np.inf
-"""
-    return compile_kernel(src, "prove", True, f=f, jac=jac, hb=hb, gb=gb, p_norm=_p_norm, np=np)
+                    v = u_eq[i]
+                    for q in range(n):
+                        v -= K[i, q] * (x[q] - x_eq[q])
+                    u[i] = min(max(v, low[i]), high[i])
+                    r = kappa_rows[i] * delta
+                    lo_s[i] = 1.0 if (v - r > low[i] and v + r < high[i]) else 0.0
+                    hi_s[i] = 0.0 if (v + r <= low[i] or v - r >= high[i]) else 1.0
+                # one RK4 period and its exact derivatives (the variational RK4)
+                xn = np.empty(n)
+                dX = np.zeros((n, n))
+                dU = np.zeros((n, m))
+                Sx = np.zeros((n, n))
+                Su = np.zeros((n, m))
+                kk = np.zeros(n)
+                for stage in range(4):
+                    c = cs[stage] * dt
+                    xs = x + c * kk
+                    kv, jv = f(xs, u), jac(xs, u)
+                    for a in range(n):
+                        for q in range(n):
+                            Jx[a, q] = jv[a * (n + m) + q]
+                        for q in range(m):
+                            Ju[a, q] = jv[a * (n + m) + n + q]
+                    # d k_stage / dx = Jx (I + c dK_prev), d k_stage / du = Jx c dU_prev + Ju
+                    nX = Jx @ (np.eye(n) + c * dX)
+                    nU = Jx @ (c * dU) + Ju
+                    dX = nX
+                    dU = nU
+                    for a in range(n):
+                        kk[a] = kv[a]
+                    Sx += ws[stage] * dX
+                    Su += ws[stage] * dU
+                    if stage == 0:
+                        xn[:] = ws[stage] * kk
+                    else:
+                        xn += ws[stage] * kk
+                Psx = np.eye(n) + dt / 6.0 * Sx
+                Psu = dt / 6.0 * Su
+                growth = 0.0
+                for combo in range(2**m):
+                    N = Psx.copy()
+                    for i in range(m):
+                        sig = hi_s[i] if (combo >> i) & 1 else lo_s[i]
+                        if sig != 0.0:
+                            for a in range(n):
+                                for q in range(n):
+                                    N[a, q] -= Psu[a, i] * sig * K[i, q]
+                    g = _p_norm(N, R, Rinv)
+                    if g > growth:
+                        growth = g
+                x = x + dt / 6.0 * xn
+                delta = growth * delta + 0.5 * m_psi * (1.0 + kappa * kappa) * delta * delta + 1e-13 * (1.0 + delta)
+            steps[b] = proved
+            bound[b] = worst if proved >= 0 else -np.inf
+
+    return prove
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

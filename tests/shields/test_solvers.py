@@ -50,7 +50,8 @@ def _projection_reference(
     """The projection of ``clip(u_ref)`` onto ``A u >= b`` and the bounds in NumPy, by enumeration: every set
     of at most m linearly independent constraints held with equality gives a candidate (the nearest point
     of their intersection), and the optimum is the nearest candidate that satisfies every constraint
-    (1e-12 of its scale); None when none does (infeasible)."""
+    (1e-12 of its scale); None when none does (infeasible). A set whose Gram matrix is singular in floating
+    point gives no candidate: the optimum is always the point of some independent set."""
     u0 = np.clip(u_ref, lo, hi)
     m = u0.size
     G = np.vstack([A, np.eye(m), -np.eye(m)])
@@ -61,7 +62,10 @@ def _projection_reference(
             GS = G[list(S)]
             if size and np.linalg.matrix_rank(GS) < size:
                 continue
-            u = u0 if not size else u0 + GS.T @ np.linalg.solve(GS @ GS.T, h[list(S)] - GS @ u0)
+            try:
+                u = u0 if not size else u0 + GS.T @ np.linalg.solve(GS @ GS.T, h[list(S)] - GS @ u0)
+            except np.linalg.LinAlgError:
+                continue
             scale = 1.0 + np.abs(h) + np.abs(G) @ np.abs(u)
             if np.all(G @ u - h >= -1e-12 * scale) and np.sum((u - u0) ** 2) < cost:
                 best, cost = u, float(np.sum((u - u0) ** 2))
@@ -73,6 +77,15 @@ NEAR_PARALLEL = (np.array([0.0, -1.0]), np.array([[0.0, 1.0], [1e-5, 1.0]]), np.
 
 @settings(max_examples=300, deadline=None)
 @given(problems())
+@example(  # an input-free row and a row nearly along a bound: the reference's Gram matrix is singular
+    (
+        np.zeros(3),
+        np.array([[0.0, 0.0, 0.0], [0.0, 1.0, 1.953125e-03], [3.88502332e-06, 0.0, 1.0]]),
+        np.zeros(3),
+        -np.ones(3),
+        np.ones(3),
+    )
+)
 @example(  # two rows and a bound meet at the optimum; a least-squares point left one slack yet was certified
     (
         np.array([-1.0, 2.0]),
