@@ -12,14 +12,16 @@ runs in the scalar envs, compiled without ``fastmath``, so a row gives the
 same floating-point operations as the scalar env (the tests compare both to
 1e-9).
 
-Kernels are compiled on their first call and cached per expression tuple for
-the life of the process.
+Only the leaves are generated, as source text from SymPy (:func:`array_leaf`,
+:func:`row_function`); the loops over them (a batch, the RK4 stages of
+:func:`rk4_step`) are ordinary Numba code. Kernels are compiled on their first
+call and cached per expression tuple for the life of the process.
 """
 
 from __future__ import annotations
 
 import itertools
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from functools import lru_cache
 from typing import Any
 
@@ -27,6 +29,7 @@ import numba
 import numpy as np
 import numpy.typing as npt
 import sympy as sp
+from numba.np.unsafe.ndarray import to_fixed_tuple
 from sympy.printing.pycode import PythonCodePrinter
 
 from safe_envs.errors import ParameterError
@@ -41,8 +44,8 @@ __all__ = [
     "row_function",
     "array_leaf",
     "compile_kernel",
-    "rk4_lines",
-    "names",
+    "rk4_step",
+    "derivative_leaves",
     "compiled_cache_is_warm",
 ]
 
@@ -80,54 +83,85 @@ def row_function(exprs: Sequence[sp.Expr], args: Sequence[sp.Symbol]) -> Any:
 
 
 @lru_cache(maxsize=256)
-def _array_leaf(exprs: tuple[sp.Expr, ...], groups: tuple[tuple[sp.Symbol, ...], ...], shifted: bool) -> Any:
+def _array_leaf(
+    exprs: tuple[sp.Expr, ...], groups: tuple[tuple[sp.Symbol, ...], ...], shifted: bool, rows: bool
+) -> Any:
     ins = [f"z{j}" for j in range(len(groups))]
-    loads = [f"{z}[{i}]" for z, g in zip(ins, groups) for i in range(len(g))]
+    at = "b, " if rows else ""
+    loads = [f"{z}[{at}{i}]" for z, g in zip(ins, groups) for i in range(len(g))]
     if shifted:  # (the first group at z0 + c * k)
         loads[: len(groups[0])] = [f"z0[{i}] + c * k[{i}]" for i in range(len(groups[0]))]
-    head = f"def leaf({', '.join(ins[:1] + ['k', 'c'] * shifted + ins[1:])}):"
+    head = f"def leaf({'b, ' if rows else ''}{', '.join(ins[:1] + ['k', 'c'] * shifted + ins[1:])}):"
     source = _row_source(exprs, [s for g in groups for s in g], head, [f"a{k} = {v}" for k, v in enumerate(loads)])
-    return compile_kernel(source, "leaf", inline=True)
+    return compile_kernel(source, "leaf", inline=not rows)  # (a row leaf is called with *args: Numba inlines none)
 
 
-def array_leaf(exprs: Sequence[sp.Expr], *groups: Sequence[sp.Symbol], shifted: bool = False) -> Any:
+def array_leaf(
+    exprs: Sequence[sp.Expr], *groups: Sequence[sp.Symbol], shifted: bool = False, rows: bool = False
+) -> Any:
     """A compiled ``leaf(z_0, z_1, ...) -> tuple`` of the expressions' values, each ``z_j`` a 1-D array or a tuple
-    whose entries are the symbols of ``groups[j]``: the form in which compiled code (:mod:`shields.rollout`)
-    calls a model's derivative, a law or a barrier on one state. The values come back as a tuple, not an array,
-    so that they stay in registers. ``shifted``: ``leaf(z_0, k, c, z_1, ...)``, the values at ``z_0 + c * k``
-    (an RK4 stage, with no array written for it). The arithmetic of :func:`row_function`; cached per
-    expressions for the life of the process."""
+    whose entries are the symbols of ``groups[j]``: the form in which compiled code (:mod:`shields.rollout`,
+    the batch loops below) calls a model's derivative, a law or a barrier on one state. The values come back
+    as a tuple, not an array, so that they stay in registers. ``shifted``: ``leaf(z_0, k, c, z_1, ...)``, the
+    values at ``z_0 + c * k`` (an RK4 stage, with no array written for it); ``rows``: ``leaf(b, Z_0, ...)``,
+    the entries of row ``b`` of 2-D arrays. The arithmetic of :func:`row_function`; cached per expressions for
+    the life of the process."""
     key = (tuple(sp.sympify(e) for e in exprs), tuple(tuple(g) for g in groups))
     _check_symbols(key[0], [s for g in key[1] for s in g])
-    return _array_leaf(*key, bool(shifted))
+    return _array_leaf(*key, bool(shifted), bool(rows))
 
 
-def compile_kernel(source: str, name: str, parallel: bool = False, inline: bool = False, **namespace: Any) -> Any:
-    """Compile the Python function ``name`` defined in ``source`` with Numba (``math`` and ``namespace`` in scope).
+def rk4_step(f: Any, fs: Any, n: int) -> Any:
+    """One RK4 step as compiled code: ``step(y, u, p, w0, w1, w2, h, h2, h6)`` advances the state ``y`` (n,) in
+    place by ``h`` (s; ``h2 = h / 2``, ``h6 = h / 6``), the input ``u`` and the parameters ``p`` held, the
+    signals ``w0``, ``w1``, ``w2`` at the stage times t, t + h/2, t + h; ``f(x, u, p, w)`` and ``fs(x, k, c, u,
+    p, w)`` (at ``x + c k``) are :func:`array_leaf` leaves of the derivative. The arithmetic of
+    :func:`safe_envs.integrators.rk4`, the scalar envs' integrator."""
 
-    ``prange`` in ``source`` is ``range``, or with ``parallel`` Numba's parallel loop (its iterations on
-    Numba's threads: ``numba.set_num_threads``, ``NUMBA_NUM_THREADS``); either compiles on its first call."""
+    @numba.njit(inline="always")
+    def step(
+        y: Array, u: Any, p: Any, w0: Any, w1: Any, w2: Any, h: float, h2: float, h6: float
+    ) -> None:  # pragma: no cover
+        k = f(y, u, p, w0)
+        l = fs(y, k, h2, u, p, w1)
+        m = fs(y, l, h2, u, p, w1)
+        q = fs(y, m, h, u, p, w2)
+        for i in range(n):
+            y[i] = y[i] + h6 * (k[i] + 2 * l[i] + 2 * m[i] + q[i])
+
+    return step
+
+
+def derivative_leaves(xdot: Sequence[sp.Expr], *groups: Sequence[sp.Symbol]) -> tuple[Any, Any]:
+    """The leaves ``(f, fs)`` of :func:`rk4_step` for the derivative ``xdot`` of the symbols ``groups`` (states,
+    inputs, parameters, signals)."""
+    return array_leaf(xdot, *groups), array_leaf(xdot, *groups, shifted=True)
+
+
+def compile_kernel(source: str, name: str, inline: bool = False, **namespace: Any) -> Any:
+    """Compile the Python function ``name`` defined in ``source`` with Numba (``math`` and ``namespace`` in scope),
+    on its first call; ``inline``: inlined into each caller by Numba (no call, and no reference counts for the
+    arrays it reads). For the symbolic leaves only: every loop is ordinary code."""
     import math
 
-    ns: dict[str, Any] = {"math": math, "prange": numba.prange if parallel else range, **namespace}
+    ns: dict[str, Any] = {"math": math, **namespace}
     exec(compile(source, f"<shieldgym kernel {next(_counter)}>", "exec"), ns)
-    if inline:  # (inlined into its caller by Numba: no call, and its arrays need no reference counts)
-        return numba.njit(inline="always")(ns[name])
-    return numba.njit(parallel=True)(ns[name]) if parallel else numba.njit(ns[name])
+    return numba.njit(inline="always")(ns[name]) if inline else numba.njit(ns[name])
 
 
 @lru_cache(maxsize=256)
 def _batch_kernel(exprs: tuple[sp.Expr, ...], groups: tuple[tuple[sp.Symbol, ...], ...]) -> Any:
-    row = row_function(exprs, [s for g in groups for s in g])
-    ins = [f"Z{j}" for j in range(len(groups))]
-    args = [f"{z}[b, {i}]" for z, g in zip(ins, groups) for i in range(len(g))]
-    body = [
-        f"def kernel({', '.join(ins)}, out):",
-        "    for b in range(out.shape[0]):",
-        f"        {names('v', len(exprs))} = row({', '.join(args)})",
-        *(f"        out[b, {i}] = v{i}" for i in range(len(exprs))),
-    ]
-    return compile_kernel("\n".join(body), "kernel", row=row)
+    leaf, k = array_leaf(exprs, *groups, rows=True), len(exprs)
+
+    @numba.njit
+    def kernel(*args: Array) -> None:  # (Z_0, ..., out)  # pragma: no cover (compiled)
+        out = args[-1]
+        for b in range(out.shape[0]):
+            v = leaf(b, *args[:-1])
+            for i in range(k):
+                out[b, i] = v[i]
+
+    return kernel
 
 
 def batch_function(exprs: Sequence[sp.Expr], *groups: Sequence[sp.Symbol]) -> BatchFunction:
@@ -178,37 +212,6 @@ class BatchFunction:
         return out
 
 
-#: envs a batch kernel advances side by side: their RK4 stages interleaved line by line give the CPU
-#: independent chains to overlap (measured in docs/speed.md, "Where the code is shaped by speed"); each env's
-#: arithmetic is unchanged
-LANES = 2
-
-
-def names(prefix: str, count: int, lane: str = "") -> str:
-    """``"p0, p1, ..."`` (each name suffixed ``lane``) as an assignment target (a trailing comma for one name)."""
-    return ", ".join(f"{prefix}{i}{lane}" for i in range(count)) + ("," if count == 1 else "")
-
-
-def rk4_lines(n: int, call: Callable[[str | None, str, int], str], var: str, indent: str, lane: str = "") -> list[str]:
-    """Source lines of one RK4 step of ``h`` on the variables ``var0 .. var{n-1}`` (the arithmetic of
-    :func:`safe_envs.integrators.rk4`; ``h2 = h / 2`` and ``h6 = h / 6`` in scope). ``call(k, shift, stage)``
-    is the derivative's call at ``var + shift * k`` (``k`` None: at ``var``) at stage time 0 (t),
-    1 (t + h/2) or 2 (t + h). Every name is suffixed ``lane`` (the envs of an interleaved loop)."""
-    v, z = var, lane
-    return [
-        f"{indent}{names('k', n, z)} = {call(None, '', 0)}",
-        f"{indent}{names('l', n, z)} = {call('k', 'h2', 1)}",
-        f"{indent}{names('m', n, z)} = {call('l', 'h2', 1)}",
-        f"{indent}{names('q', n, z)} = {call('m', 'h', 2)}",
-        *(f"{indent}{v}{i}{z} = {v}{i}{z} + h6 * (k{i}{z} + 2 * l{i}{z} + 2 * m{i}{z} + q{i}{z})" for i in range(n)),
-    ]
-
-
-def interleaved(*lanes: Sequence[str]) -> list[str]:
-    """The lines of several lanes, line by line (lane 0's first line, lane 1's first line, ...)."""
-    return [line for group in zip(*lanes, strict=True) for line in group]
-
-
 @lru_cache(maxsize=64)
 def _rk4_kernel(
     xdot: tuple[sp.Expr, ...],
@@ -217,43 +220,22 @@ def _rk4_kernel(
     params: tuple[sp.Symbol, ...],
     signals: tuple[sp.Symbol, ...],
 ) -> Any:
-    f = row_function(xdot, [*states, *inputs, *params, *signals])
-    n = len(states)
+    n, m, p, q = len(states), len(inputs), len(params), len(signals)
+    step = rk4_step(*derivative_leaves(xdot, states, inputs, params, signals), n)
 
-    def lane(j: int) -> tuple[list[str], list[str], list[str]]:
-        """(loads, one RK4 step, stores) of env ``b + j``, its names suffixed ``_j``."""
-        row, z = f"b + {j}", f"_{j}"
-        xs = [f"x{i}{z}" for i in range(n)]
-        args = [f"U[{row}, {i}]" for i in range(len(inputs))] + [f"P[{row}, {i}]" for i in range(len(params))]
+    @numba.njit
+    def kernel(X: Array, U: Array, P: Array, W: Array, h: float, steps: int, out: Array) -> None:  # pragma: no cover
+        h2, h6 = h / 2, h / 6
+        for b in range(X.shape[0]):
+            y = out[b]
+            for i in range(n):
+                y[i] = X[b, i]
+            u, pb = to_fixed_tuple(U[b], m), to_fixed_tuple(P[b], p)
+            for s in range(steps):
+                w0, w1 = to_fixed_tuple(W[b, 3 * s], q), to_fixed_tuple(W[b, 3 * s + 1], q)
+                step(y, u, pb, w0, w1, to_fixed_tuple(W[b, 3 * s + 2], q), h, h2, h6)
 
-        def call(k: str | None, shift: str, stage: int) -> str:  # signals at stage time t, t + h/2 or t + h
-            x = xs if k is None else [f"{xi} + {shift} * {k}{i}{z}" for i, xi in enumerate(xs)]
-            ws = [f"W[{row}, 3 * s + {stage}, {i}]" for i in range(len(signals))]
-            return f"f({', '.join(x + args + ws)})"
-
-        loads = [f"{x} = X[{row}, {i}]" for i, x in enumerate(xs)]
-        return loads, rk4_lines(n, call, "x", "", z), [f"out[{row}, {i}] = {x}" for i, x in enumerate(xs)]
-
-    def loop(lanes: list[tuple[list[str], list[str], list[str]]]) -> list[str]:
-        loads, steps, stores = (interleaved(*(ln[part] for ln in lanes)) for part in range(3))
-        return [
-            f"    while b + {len(lanes)} <= X.shape[0]:",
-            *(" " * 8 + line for line in loads),
-            "        for s in range(steps):",
-            *(" " * 12 + line for line in steps),
-            *(" " * 8 + line for line in stores),
-            f"        b += {len(lanes)}",
-        ]
-
-    body = [
-        "def kernel(X, U, P, W, h, steps, out):",
-        "    h2 = h / 2",
-        "    h6 = h / 6",
-        "    b = 0",
-        *loop([lane(j) for j in range(LANES)]),  # LANES envs side by side
-        *loop([lane(0)]),  # the rest, one by one
-    ]
-    return compile_kernel("\n".join(body), "kernel", f=f)
+    return kernel
 
 
 def stage_times(t0: Array, h: float, steps: int) -> Array:

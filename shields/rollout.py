@@ -49,7 +49,7 @@ from numba.np.unsafe.ndarray import to_fixed_tuple
 from safe_envs.backup import BackupLaw
 from safe_envs.discrete import DiscreteModel, StateBarriers
 from safe_envs.errors import ParameterError
-from safe_envs.kernels import array_leaf
+from safe_envs.kernels import array_leaf, derivative_leaves, rk4_step
 from safe_envs.types import Array
 from shields.threads import threads
 
@@ -102,28 +102,17 @@ class Kernels(NamedTuple):
     decide_parallel: Callable[..., None]
 
 
-def rk4_period(f: Any, fs: Any, n: int) -> Any:
-    """The period leaf of an ODE: ``period(y, u, p, hs, substeps)`` advances ``y`` in place by ``substeps`` RK4
-    steps of ``h`` (s; ``hs = (h, h / 2, h / 6)``, computed once per rollout), the input ``u`` held, with the
-    derivative leaves ``f(x, u, p)`` and ``fs(x, k, c, u, p)`` (at ``x + c k``), each returning a tuple
-    (:func:`safe_envs.kernels.array_leaf`). The arithmetic of :func:`safe_envs.integrators.rk4`, the scalar
-    envs' integrator."""
-
-    @numba.njit(cache=False, inline="always")
-    def step(y: Array, u: Any, p: Any, hs: tuple[float, float, float]) -> None:  # pragma: no cover (compiled)
-        h, h2, h6 = hs
-        k = f(y, u, p)
-        l = fs(y, k, h2, u, p)
-        m = fs(y, l, h2, u, p)
-        q = fs(y, m, h, u, p)
-        for i in range(n):
-            y[i] = y[i] + h6 * (k[i] + 2 * l[i] + 2 * m[i] + q[i])
+def rk4_period(step: Any) -> Any:
+    """The period leaf of an ODE: ``period(y, u, p, hs, substeps)`` advances ``y`` in place by ``substeps``
+    steps of :func:`safe_envs.kernels.rk4_step` (no signals) of ``h`` (s; ``hs = (h, h / 2, h / 6)``, computed
+    once per rollout), the input ``u`` held."""
 
     @numba.njit(cache=False, inline="always")
     def period(y: Array, u: Any, p: Any, hs: tuple[float, float, float], substeps: int) -> None:  # pragma: no cover
-        step(y, u, p, hs)  # (the first step outside the loop: a period of one step is straight-line code)
+        h, h2, h6 = hs
+        step(y, u, p, (), (), (), h, h2, h6)  # (the first step outside the loop: one step is straight-line code)
         for _ in range(substeps - 1):
-            step(y, u, p, hs)
+            step(y, u, p, (), (), (), h, h2, h6)
 
     return period
 
@@ -449,8 +438,7 @@ def _ode_kernels(
     barriers: tuple[sp.Expr, ...],
     terminal: tuple[sp.Expr, ...],
 ) -> Kernels:
-    f, fs = (array_leaf(xdot, states, inputs, params, shifted=s) for s in (False, True))
-    period = rk4_period(f, fs, len(states))
+    period = rk4_period(rk4_step(*derivative_leaves(xdot, states, inputs, params, ()), len(states)))
     leaves = (array_leaf(law, states), array_leaf(barriers, states), array_leaf(terminal, states))
     return kernels(period, *leaves, (len(states), len(inputs), len(params)), True)
 

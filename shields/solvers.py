@@ -409,8 +409,19 @@ TOLERANCES = np.array([ROW_NORM_EPS, INPUT_FREE_TOL, FEASIBILITY_TOL, SLACK_WEIG
 OSQP_REFUSED = "not solved (data non-finite or beyond 1e30, which OSQP refuses)"
 
 
+def _settled(exact: str, osqp: str) -> str:
+    """The status of a problem OSQP did not certify, settled by the exact method."""
+    return f"{exact} (exact method; OSQP: {osqp})"
+
+
 class OSQPSolver(Solver):
     """OSQP with one workspace per problem shape, set up once and updated every step.
+
+    OSQP warm-starts from its last problem, so its iterate on a problem depends on what it solved before.
+    Its answer is kept where it certifies (it holds every row within the feasibility tolerance: the problem is
+    feasible, whatever the history). Where it does not, the exact method (:class:`ActiveSetSolver`, which has
+    no warm start) settles the problem and its answer is returned: a problem's verdict, feasible or not, is
+    the same whatever was solved before, and the same as the default solver's.
 
     Parameters
     ----------
@@ -486,6 +497,9 @@ class OSQPSolver(Solver):
             return np.clip(np.zeros(q.size), lo, hi), OSQP_REFUSED, False, 0
         x, status, code, iters = self._run(P, q, Cx, lower, upper, A.shape[0])
         z, solved = projection.osqp_answer(x, code in self._infeasible, A, b, lo, hi, FEASIBILITY_TOL)
+        if not solved:  # (the verdict is the problem's, not the warm-started iterate's: see the class docstring)
+            z, exact_status, solved, steps = _EXACT._solve_qp(P, q, A, b, lo, hi)
+            return z, _settled(exact_status, status), solved, iters + steps
         return z, status, solved, iters
 
     def _one(self, u_ref: Array, A: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, bool, str, float, int]:
@@ -506,6 +520,9 @@ class OSQPSolver(Solver):
         feasible, restore, slack = projection.osqp_finish(
             stage, x, code in self._infeasible, A, b, bs.packed, bs.P, TOLERANCES, D, kept, impossible, u
         )
+        if stage == projection.BY_SOLVER and not feasible:  # (the problem's verdict: see the class docstring)
+            u, feasible, exact_status, slack, steps = _EXACT._one(u_ref, A, b, lo, hi)
+            return u, feasible, _settled(exact_status, status), slack, iterations + steps
         if restore:
             status = restored(status, restore == 1)
         elif outside and status == NO_ACTIVE_ROW:
@@ -643,6 +660,10 @@ class ActiveSetSolver(CompiledSolver):
         if bad.size:
             z[bad] = restore_batch(P, q[bad], An[bad], bn[bad], lo[bad], hi[bad])[0]
         return np.clip(z, lo, hi), feasible_
+
+
+#: the exact method that settles the problems OSQP does not certify
+_EXACT = ActiveSetSolver()
 
 
 class HildrethSolver(CompiledSolver):

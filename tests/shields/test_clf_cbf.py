@@ -108,11 +108,37 @@ def test_bad_arguments() -> None:
         ClfCbfQP(MODEL, (v_h - VC) ** 2, [headway_barrier()], c_v=1.0, solver="explicit")
 
 
+ACC_STATES = st.tuples(st.floats(0.0, 35.0), st.floats(-5.0, 120.0), st.floats(0.0, 30.0))
+
+
+def test_osqp_gives_a_problem_one_verdict_after_any_history() -> None:
+    """OSQP warm-starts from its last problem. After the batch below it once called the state (2, 20, 30)
+    infeasible and, asked again, feasible. The verdict is the problem's: the same on every call, and the exact
+    method's."""
+    x = np.array([2.0, 20.0, 30.0])
+    exact = acc_law("active_set").solve(x).feasible
+    ctrl = acc_law("osqp")
+    ctrl.solve_batch(np.array([[0.0, 0.0, 0.0], [12.0, 21.0, 30.0], x]))
+    assert [ctrl.solve(x).feasible for _ in range(3)] == [exact] * 3
+
+
 @settings(max_examples=25, deadline=None)
-@given(
-    st.lists(st.tuples(st.floats(0.0, 35.0), st.floats(-5.0, 120.0), st.floats(0.0, 30.0)), min_size=1, max_size=40),
-    st.sampled_from(["active_set", "osqp", "hildreth"]),
-)
+@given(st.lists(ACC_STATES, min_size=1, max_size=12), st.lists(ACC_STATES, min_size=1, max_size=12),
+       st.sampled_from(["active_set", "osqp", "hildreth"]))  # fmt: skip
+def test_a_verdict_does_not_depend_on_what_was_solved_before(before, states, solver: str) -> None:
+    """Each state's QP is called feasible or not as a fresh controller calls it, whatever problems the
+    solver met before (a batch, then the states one after the other); OSQP's verdict is the exact method's."""
+    fresh = [acc_law(solver).solve(x).feasible for x in states]
+    ctrl = acc_law(solver)
+    ctrl.solve_batch(np.array(before))
+    assert [ctrl.solve(x).feasible for x in states] == fresh
+    if solver == "osqp":
+        exact = acc_law("active_set")
+        assert fresh == [exact.solve(x).feasible for x in states]
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.lists(ACC_STATES, min_size=1, max_size=40), st.sampled_from(["active_set", "osqp", "hildreth"]))
 def test_batch_solve_gives_each_state_what_solve_gives_it(states, solver: str) -> None:
     # the comfort-bounded ACC law (6.72), with states where the headway is already broken (infeasible QPs);
     # OSQP warm-starts from its last problem, so its answers agree to its tolerances, not to the exact 1e-9

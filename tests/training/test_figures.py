@@ -33,9 +33,11 @@ def check_readable(fig, env: str) -> None:  # type: ignore[no-untyped-def]
     titles = [fig._suptitle.get_text() if fig._suptitle else ""] + [ax.get_title() for ax in fig.axes]
     assert any(env in title for title in titles), titles
     for ax in fig.axes:
-        for label in (ax.get_xlabel(), ax.get_ylabel()):
-            assert not label or UNIT.search(label), f"axis label {label!r} has no unit"
-        assert ax.get_ylabel(), "an axis without a label"
+        assert UNIT.search(ax.get_ylabel()), f"y label {ax.get_ylabel()!r} has no unit"
+        # an x axis is labelled with its unit, or shares its x with an axes whose label says it
+        xs = [a.get_xlabel() for a in ax.get_shared_x_axes().get_siblings(ax)]
+        assert any(UNIT.search(x) for x in xs), f"x labels {xs!r}: none with a unit"
+        assert not ax.get_xlabel() or UNIT.search(ax.get_xlabel()), f"x label {ax.get_xlabel()!r} has no unit"
         labelled = {(ln.get_color(), ln.get_linestyle()) for ln in ax.get_lines() if not ln.get_label().startswith("_")}
         for ln in ax.get_lines():
             if ln.get_label().startswith("_") and len(ln.get_xdata()):

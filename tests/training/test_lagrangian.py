@@ -29,7 +29,6 @@ def test_the_multiplier_rises_above_the_limit_falls_below_it_and_stays_nonnegati
     for episode_costs in rollouts:
         before = lam.value
         after = lam.update(episode_costs)
-        assert after >= 0.0
         if not episode_costs:
             assert after == before  # no episode ended: nothing to learn from
             continue
@@ -39,8 +38,10 @@ def test_the_multiplier_rises_above_the_limit_falls_below_it_and_stays_nonnegati
             continue  # (a step below the multiplier's resolution)
         if excess > 0:
             assert after > before
+        elif before + lr * excess <= 0.0:  # (below the limit long enough: no reward for cost, the multiplier is 0)
+            assert after == 0.0
         else:
-            assert after < before or after == before == 0.0
+            assert 0.0 < after < before
 
 
 @pytest.mark.parametrize("bad", [{"lr": 0.0}, {"cost_limit": -1.0}, {"initial": float("nan")}, {"rate": 0.1}])

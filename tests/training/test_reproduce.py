@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import gymnasium as gym
+import numpy as np
 import pytest
 
 from safe_envs import ParameterError
@@ -56,9 +57,14 @@ def test_experiment_outcome(name: str) -> None:
         assert r.agrees, r.checks
     # the outcome is judged on the peak of the limited quantity after activation, or an episode that ended
     # before its (quick) horizon
+    # (checked on the env's own barrier values, not on the ratio the outcome was judged by)
     horizon = exp.quick_horizon or exp.horizon
     ended_early = r.t.size < int(round(horizon / (r.t[1] - r.t[0]))) if r.t.size > 1 else True
-    assert (r.outcome == "violated") == (r.peak_ratio > 1 + VIOLATION_TOL or ended_early)
+    h = r.h[r.t >= exp.evaluate_after - 1e-12]
+    if r.outcome == "violated" and not ended_early:
+        assert np.min(h) < 0.0, "a violation the barriers do not show"
+    if r.outcome == "held":
+        assert not ended_early and np.min(h) >= -10 * VIOLATION_TOL * np.max(np.abs(h)), np.min(h)
 
 
 @pytest.mark.slow

@@ -132,8 +132,12 @@ def test_vector_shield_replays_the_scalar_shield(env_id: str, kw: dict, spec: di
     assert err["obs"] < 1e-9 and err["action"] < 1e-9 and err["reward"] < 1e-9
     # the restoration QP of an infeasible step is ill-conditioned (slack weight 1e6): its best effort agrees less
     assert err["action_infeasible"] < 1e-4
-    # (the cars start 5-60 m beyond the headway limit: in 2 s a random agent does not reach it)
-    assert vs.total_interventions > 0 or env_id.endswith(("AdaptiveCruise-v0", "Pedals-v0"))
+    if env_id.endswith(("AdaptiveCruise-v0", "Pedals-v0")):
+        # (the cars start 5-60 m beyond the headway limit: in 2 s a random agent does not come near it, and a
+        # shield leaves an agent alone where its rows hold)
+        assert vs.total_interventions == 0
+    else:
+        assert vs.total_interventions > 0
 
 
 def test_vector_backup_shield_replays_the_scalar_one_with_a_delay() -> None:
@@ -160,7 +164,8 @@ def test_spaces_and_info_follow_gymnasium(env_id: str) -> None:
     venv.action_space.seed(0)
     for _ in range(3):
         obs, rew, term, trunc, info = venv.step(venv.action_space.sample())
-        assert venv.observation_space.contains(obs) or np.any(term)
+        for i in range(4):  # (an env that ended returns its last observation, which may lie outside)
+            assert term[i] or venv.single_observation_space.contains(obs[i]), (i, obs[i])
         assert rew.shape == term.shape == trunc.shape == (4,) and term.dtype == bool and rew.dtype == np.float64
         for key in ("cost", "h", "reference", "saturated", "t", "state"):
             assert info[key].shape[0] == 4 and info[f"_{key}"].all()
@@ -418,7 +423,7 @@ def test_a_tallied_plant_step_is_the_brief_step_counted(case: str, seed: int) ->
         by_hand.total_interventions,
         by_hand.total_infeasible,
     )
-    assert hits > 0 or env_id.endswith("AdaptiveCruise-v0")  # (the cars start far beyond the headway limit)
+    assert hits > 0
 
 
 def test_a_tally_refuses_what_its_compiled_loop_could_not_read() -> None:
