@@ -223,6 +223,14 @@ def _rk4_kernel(
     n, m, p, q = len(states), len(inputs), len(params), len(signals)
     step = rk4_step(*derivative_leaves(xdot, states, inputs, params, signals), n)
 
+    @numba.njit(inline="always")
+    def advance(  # pragma: no cover (compiled)
+        y: Array, u: Any, pb: Any, Wb: Array, s: int, h: float, h2: float, h6: float
+    ) -> None:
+        """Step ``s`` of the row, its signals ``Wb[3 s : 3 s + 3]`` at the stage times."""
+        w0, w1, w2 = to_fixed_tuple(Wb[3 * s], q), to_fixed_tuple(Wb[3 * s + 1], q), to_fixed_tuple(Wb[3 * s + 2], q)
+        step(y, u, pb, w0, w1, w2, h, h2, h6)
+
     @numba.njit
     def kernel(X: Array, U: Array, P: Array, W: Array, h: float, steps: int, out: Array) -> None:  # pragma: no cover
         h2, h6 = h / 2, h / 6
@@ -230,10 +238,11 @@ def _rk4_kernel(
             y = out[b]
             for i in range(n):
                 y[i] = X[b, i]
-            u, pb = to_fixed_tuple(U[b], m), to_fixed_tuple(P[b], p)
-            for s in range(steps):
-                w0, w1 = to_fixed_tuple(W[b, 3 * s], q), to_fixed_tuple(W[b, 3 * s + 1], q)
-                step(y, u, pb, w0, w1, to_fixed_tuple(W[b, 3 * s + 2], q), h, h2, h6)
+            u, pb, Wb = to_fixed_tuple(U[b], m), to_fixed_tuple(P[b], p), W[b]
+            if steps > 0:  # (the first step outside the loop: one step is straight-line code)
+                advance(y, u, pb, Wb, 0, h, h2, h6)
+            for s in range(1, steps):
+                advance(y, u, pb, Wb, s, h, h2, h6)
 
     return kernel
 

@@ -165,8 +165,13 @@ class Certifier:
         self.active_after = check_start(active_after)
         if not isinstance(sample_guard, (bool, np.bool_)):
             raise ParameterError(f"sample_guard must be true or false, got {sample_guard!r}")
-        #: the guard adds rows: only for a solver that takes any number of them
-        self.sample_guard = bool(sample_guard) and self.dt is not None and solver.max_rows is None
+        #: the guard adds a row per barrier; the problem is the shield's, whatever solver solves it
+        self.sample_guard = bool(sample_guard) and self.dt is not None
+        if self.sample_guard and solver.max_rows is not None and not (solver.closed_form and model.m == 1):
+            raise ParameterError(
+                f"sample_guard adds a row per barrier, which the {solver.name} solution takes only for a scalar "
+                f"input ({model.name!r} has {model.m}): pass sample_guard=False, or solver='active_set'"
+            )
         self._guards: tuple[DCBFCondition, ...] = (
             tuple(DCBFCondition(b, model, 1.0, self.dt) for b in self.barriers)  # type: ignore[arg-type]
             if self.sample_guard
@@ -273,12 +278,16 @@ class Certifier:
         status = STATUS.take(out.code) if status is None else status
         return out.u, brief_of(out.u, out.hit, out.feasible, out.norm, out.slack, status), hits, bad
 
-    def certify_tally(self, x: npt.ArrayLike, rows: IntArray, tally: Any) -> tuple[int, int]:
+    def certify_tally(
+        self, x: npt.ArrayLike, rows: IntArray, tally: Any
+    ) -> tuple[int, int, tuple[int, str, float] | None]:
         """:meth:`certify_brief` of the envs ``rows`` (indices into the N states ``x``) with the actions that
         ``tally`` holds (a :class:`shields.vector.ShieldTally` of N envs, its actions checked when it was
         made), the outcomes tallied env by env into it (the certified actions, the interventions, the
         correction norms, the counts) instead of a report: a training loop's plant step. Returns this
-        call's counts ``(interventions, infeasible)``."""
+        call's counts ``(interventions, infeasible, first)``, ``first`` the first infeasible env's position in
+        ``rows``, solver status and largest row violation (None when every env is feasible): what a warning
+        says, with no second certification."""
         if not self.timeless:
             raise ParameterError("certify_tally needs a shield that certifies the same way at every time")
         x = state_rows(x, self.model.states, "model", self.model.name, batch=True)
@@ -291,9 +300,12 @@ class Certifier:
             j = int(np.flatnonzero(bad_rows)[0])
             raise ParameterError(f"rows must index the {x.shape[0]} envs, got {int(rows[j])} at position {j}")
         out = self._outputs(rows.size)
-        hits, bad, _ = self._run(tally.actions[rows], x[rows], 0.0, all_on(rows.size), out)
+        hits, bad, status = self._run(tally.actions[rows], x[rows], 0.0, all_on(rows.size), out)
         tally.add(rows, out.hit, out.feasible, out.norm, out.u)
-        return hits, bad
+        if not bad:
+            return hits, bad, None
+        j = int(np.flatnonzero(~out.feasible)[0])
+        return hits, bad, (j, STATUS[out.code[j]] if status is None else status[j], float(out.slack[j]))
 
     def _outputs(self, B: int) -> Certified:
         """Empty outputs of a batch of B envs."""
@@ -313,7 +325,10 @@ class Certifier:
             out.rows[:, : k * m], out.rows[:, k * m :] = A.reshape(-1, k * m), b
         if st.kernels.certify is not None:  # (the closed form inside the compiled call)
             hits, bad = st.kernels.certify(x, a, Q, on, *st.constants, *out)
-            return hits, bad, None
+            flags = out.code & 3
+            if not (self._guards and (flags & UNSAFE).any()):
+                return hits, bad, None
+            return self._guard(a, x, t, on, out, STATUS.take(out.code - flags), flags)
         st.kernels.now(x, Q, self.c_e, out.h, out.rows, self.model.m)
         k, m = st.k, self.model.m
         A, b = out.rows[:, : k * m].reshape(-1, k, m), out.rows[:, k * m :]
@@ -324,8 +339,7 @@ class Certifier:
         if not flags.any():
             return hits, bad, status
         if self._guards and (flags & UNSAFE).any():
-            self._guard(a, x, t, on, out, status, flags)
-            hits, bad = int(np.count_nonzero(out.hit)), x.shape[0] - int(np.count_nonzero(out.feasible))
+            return self._guard(a, x, t, on, out, status, flags)
         return hits, bad, status + SUFFIX.take(flags)
 
     def _project(self, a: Array, A: Array, b: Array, on: BoolArray, out: Certified) -> AnyArray:
@@ -351,10 +365,10 @@ class Certifier:
         return status
 
     def _guard(self, a: Array, x: Array, t: float | Array, on: BoolArray, out: Certified, status: AnyArray,
-               flags: IntArray) -> None:  # fmt: skip
+               flags: IntArray) -> tuple[int, int, AnyArray]:  # fmt: skip
         """The sampling guard: the envs whose certified action is predicted unsafe solved again with the
-        discrete-time rows of every barrier added (:meth:`_guarded`), in place of ``out``, ``status`` and
-        ``flags``."""
+        discrete-time rows of every barrier added (:meth:`_guarded`), in place of ``out``; returns the counts
+        of interventions and of infeasible envs, and the statuses (``status`` and the ``flags`` worded)."""
         i = np.flatnonzero(flags & UNSAFE)
         times = np.broadcast_to(np.asarray(t, dtype=np.float64), (x.shape[0],))[i]
         base = status[i] + SUFFIX.take(flags[i] & NON_FINITE)
@@ -366,6 +380,8 @@ class Certifier:
         corr = u - a[i]
         out.norm[i], out.hit[i] = correction_norms(corr), intervened(corr, self.round_off)
         status[i], flags[i] = guarded, 0
+        hits, bad = int(np.count_nonzero(out.hit)), x.shape[0] - int(np.count_nonzero(out.feasible))
+        return hits, bad, status + SUFFIX.take(flags)
 
     def _report(self, a: Array, active: BoolArray, status: AnyArray, out: Certified) -> dict[str, Any]:
         """``info["shield"]`` of a batch (see the module docstring)."""

@@ -913,15 +913,21 @@ def _interval_rows(u_ref: Array, a: Array, b: Array, lo: float, hi: float) -> tu
 SOLVERS = {"active_set": ActiveSetSolver, "osqp": OSQPSolver, "hildreth": HildrethSolver, "explicit": ExplicitSolver}
 
 
-def make_solver(solver: str | Solver, options: dict[str, object] | None = None) -> Solver:
-    """A solver by name (``"active_set"``, ``"osqp"``, ``"hildreth"``, ``"explicit"``) with options, or an
-    instance."""
+def make_solver(solver: str | Solver, options: dict[str, object] | None = None, inputs: int | None = None) -> Solver:
+    """A solver by name (``"auto"``, ``"active_set"``, ``"osqp"``, ``"hildreth"``, ``"explicit"``) with options,
+    or an instance. ``"auto"`` (the shields' default) is the closed form (:class:`ExplicitSolver`) for a
+    problem of ``inputs`` = 1 and the exact QP (:class:`ActiveSetSolver`) otherwise: both the exact
+    projection, the closed form without a QP."""
     if isinstance(solver, Solver):
         if options:
             raise ParameterError("solver_options apply to a solver given by name, not to an instance")
         return solver
+    if solver == "auto":
+        if options:
+            raise ParameterError("solver_options apply to a solver named explicitly, not to solver='auto'")
+        return ExplicitSolver() if inputs == 1 else ActiveSetSolver()
     if solver not in SOLVERS:
-        raise ParameterError(f"solver must be one of {sorted(SOLVERS)} or a Solver instance, got {solver!r}")
+        raise ParameterError(f"solver must be one of {sorted([*SOLVERS, 'auto'])} or a Solver instance, got {solver!r}")
     try:
         return SOLVERS[solver](**(options or {}))
     except TypeError as e:

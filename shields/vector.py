@@ -104,13 +104,21 @@ class VectorShield(VectorWrapper):
         return u, report
 
     def _infeasible(self, report: dict[str, Any], rows: IntArray | None) -> None:
+        j = int(np.flatnonzero(~report["feasible"])[0])
+        first = (j, report["solver_status"][j], float(report["slack"][j]))
+        self._warn(int(np.sum(~report["feasible"])), first, rows)
+
+    def _warn(self, count: int, first: tuple[int, str, float], rows: IntArray | None) -> None:
+        """``on_infeasible`` for ``count`` infeasible envs this step, ``first`` the first one's position (in
+        ``rows``), status and largest row violation."""
+
         def message() -> str:
-            j = int(np.flatnonzero(~report["feasible"])[0])
+            j, status, slack = first
             env = j if rows is None else int(rows[j])
             return (
-                f"{type(self.shield).__name__} could not certify the action of env {env} "
-                f"({int(np.sum(~report['feasible']))} env(s) this step; {report['solver_status'][j]}; largest row "
-                f"violation {report['slack'][j]:.3g}); sending the bounded action that violates the rows least"
+                f"{type(self.shield).__name__} could not certify the action of env {env} ({count} env(s) this "
+                f"step; {status}; largest row violation {slack:.3g}); sending the bounded action that violates "
+                "the rows least"
             )
 
         self._warned = act_on_infeasible(self.on_infeasible, self._warned, message)
@@ -139,11 +147,11 @@ class VectorShield(VectorWrapper):
         if self._timeless is not None:
             certifier = self.shield.certifier
             x = self.state_fn(self.base)
-            hits, n_bad = certifier.certify_tally(x, rows, tally)
+            hits, n_bad, first = certifier.certify_tally(x, rows, tally)
             self.total_interventions += hits
-            if n_bad:
+            if first is not None:
                 self.total_infeasible += n_bad
-                self._infeasible(certifier.certify_brief(tally.actions[rows], x[rows])[1], rows)
+                self._warn(n_bad, first, rows)
         else:
             _, report = self.certify(tally.actions, rows, brief=True)
             tally.add(rows, report["intervened"], report["feasible"], report["correction_norm"], report["action_out"])

@@ -241,8 +241,10 @@ class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordC
     barriers : None, str, Barrier or list
         ``None``: the env's safety barriers; a name of ``env.unwrapped.candidate_barriers``;
         any :class:`safe_envs.Barrier` (several give several rows).
-    solver : ``"active_set"`` (default: the exact QP), ``"osqp"``, ``"hildreth"``, ``"explicit"`` or a
-        :class:`Solver` (:mod:`shields.solvers`).
+    solver : ``"auto"`` (default: the closed form for a scalar input, the exact QP otherwise; both the
+        exact projection), ``"active_set"``, ``"osqp"``, ``"hildreth"``, ``"explicit"`` or a
+        :class:`Solver` (:mod:`shields.solvers`). The problem is the shield's whatever the solver: the
+        sampling guard's rows included.
     solver_options : dict, optional
         Keyword arguments of the solver class.
     active_after : float
@@ -277,7 +279,7 @@ class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordC
         env: gym.Env,
         *,
         barriers: BarrierSpec = None,
-        solver: str | Solver = "active_set",
+        solver: str | Solver = "auto",
         solver_options: dict[str, Any] | None = None,
         active_after: float = 0.0,
         model: ControlAffineModel | None = None,
@@ -318,8 +320,9 @@ class Shield(ShieldSteps, gym.Wrapper[Any, Array, Any, Array], gym.utils.RecordC
         #: the env-free computation: conditions, bounds and solver -> certified actions and their report
         self.certifier = Certifier(
             self.model, self.barriers, self.conditions, space.low, space.high,
-            make_solver(solver, solver_options), dt=self.dt, substeps=int(getattr(base, "substeps", 1) or 1),
-            c_e=c_e, active_after=self.active_after, sample_guard=sample_guard, condition_name=self.condition_name,
+            make_solver(solver, solver_options, self.model.m), dt=self.dt,
+            substeps=int(getattr(base, "substeps", 1) or 1), c_e=c_e, active_after=self.active_after,
+            sample_guard=sample_guard, condition_name=self.condition_name,
         )  # fmt: skip
         c = self.certifier
         self.solver, self.low, self.high, self.c_e, self.substeps = c.solver, c.low, c.high, c.c_e, c.substeps

@@ -10,6 +10,7 @@ policy:
   kp: 10.0
   ki: 5.0
 shield:
+  solver: active_set  # (the exact QP these figures were made with; the default now picks by the input)
   type: dcbf
   gamma_d: 0.1
   state: smith

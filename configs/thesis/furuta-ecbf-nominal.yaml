@@ -15,6 +15,7 @@ policy:
   - 0
   - 1
 shield:
+  sample_guard: false  # (as the closed form ran before the guard applied to every solver)
   type: ecbf
   gains:
   - 1100

@@ -16,6 +16,7 @@ policy:
   - 0
   - 1
 shield:
+  sample_guard: false  # (as the closed form ran before the guard applied to every solver)
   type: smcbf
   lam: 10.0
   eta: 5.0

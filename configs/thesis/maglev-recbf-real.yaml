@@ -21,6 +21,7 @@ policy:
   - 0.05
   beta: 1.5
 shield:
+  solver: active_set  # (the exact QP these figures were made with; the default now picks by the input)
   sample_guard: false
   type: recbf
   gains:

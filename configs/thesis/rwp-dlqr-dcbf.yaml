@@ -15,6 +15,7 @@ policy:
   reference_states:
   - 0
 shield:
+  solver: active_set  # (the exact QP these figures were made with; the default now picks by the input)
   type: dcbf
   barriers: dcbf
   gamma_d: 0.25

@@ -4,7 +4,7 @@ algo: ppo
 env:
   id: safe_envs/AdaptiveCruise-v0
   kwargs: {initial_state: random}
-shield: {type: cbf, gamma: 1.0, solver: explicit}
+shield: {type: cbf, gamma: 1.0}
 action_repeat: 10
 max_episode_seconds: 60.0
 n_envs: 4

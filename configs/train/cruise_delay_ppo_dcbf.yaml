@@ -4,7 +4,7 @@ algo: ppo
 env:
   id: safe_envs/CruiseDelay-v0
   kwargs: {initial_state: random}
-shield: {type: dcbf, gamma_d: 0.1, state: smith, solver: explicit}
+shield: {type: dcbf, gamma_d: 0.1, state: smith}
 action_repeat: 1
 max_episode_seconds: 120.0
 n_envs: 4

@@ -4,7 +4,7 @@ algo: ppo
 env:
   id: safe_envs/FurutaPendulum-v0
   kwargs: {initial_state: random}
-shield: {type: ecbf, barriers: linear_pair, gains: [1100, 50], solver: explicit}
+shield: {type: ecbf, barriers: linear_pair, gains: [1100, 50]}
 action_repeat: 10
 max_episode_seconds: 4.0
 n_envs: 4

@@ -5,7 +5,7 @@ env:
   id: safe_envs/FurutaPendulum-v0
   kwargs: {initial_state: random}
 replay_action: certified
-shield: {type: ecbf, barriers: linear_pair, gains: [1100, 50], solver: explicit}
+shield: {type: ecbf, barriers: linear_pair, gains: [1100, 50]}
 action_repeat: 10
 max_episode_seconds: 4.0
 n_envs: 1

@@ -9,9 +9,9 @@ env:
 # margin 0.001 rad: the shield certifies |alpha| <= alpha_max - 0.001 with the nominal model, so
 # that the "real" plant (pendulum mass +30 %), which it does not know, keeps |alpha| <= alpha_max
 # (without it the learned policy crossed the limit by 4e-7 rad in one evaluation episode of five).
-# solver explicit: the closed form of a scalar input, exact for the two rows (their intervals intersected
-# with the bounds); OSQP gives the same actions to 1e-9 and trains about half as fast (docs/speed.md).
-shield: {type: ecbf, barriers: linear_pair, gains: [2000, 100], solver: explicit, margin: 0.001}
+# The default solver is the closed form of a scalar input, exact for the two rows (their intervals
+# intersected with the bounds), with the sampling guard's rows when a sample is predicted unsafe.
+shield: {type: ecbf, barriers: linear_pair, gains: [2000, 100], margin: 0.001}
 action_repeat: 10
 max_episode_seconds: 2.0
 n_envs: 4

@@ -7,7 +7,7 @@ env:
   id: safe_envs/ReactionWheelPendulum-v0
   kwargs: {initial_state: random}
 replay_action: certified
-shield: {type: ecbf, barriers: linear_pair, gains: [2000, 100], solver: explicit}
+shield: {type: ecbf, barriers: linear_pair, gains: [2000, 100]}
 action_repeat: 10
 max_episode_seconds: 2.0
 n_envs: 1

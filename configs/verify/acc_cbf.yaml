@@ -4,7 +4,10 @@
 env:
   id: safe_envs/AdaptiveCruise-v0
   kwargs: {initial_state: random}
-shield: {type: cbf, gamma: 1.0, solver: explicit}
+# A 1 cm margin (ours): the shield's model does not know the leader's speed, so when the leader brakes
+# its prediction of the next sample can hold while the plant crosses the limit by a fraction of a
+# millimetre; the margin keeps that crossing inside the certified set (docs/verify.md).
+shield: {type: cbf, gamma: 1.0, margin: 0.01}  # margin in m
 agents: [uniform, bang_bang, policy]
 policy: {type: acc_upper, c_v: 5.0, gamma: 1.0, p_delta: 100.0, comfort: 2.0}  # the CLF-CBF QP (6.69)-(6.72)
 hold: 1.0

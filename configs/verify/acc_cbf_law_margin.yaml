@@ -6,7 +6,7 @@
 env:
   id: safe_envs/AdaptiveCruise-v0
   kwargs: {initial_state: random}
-shield: {type: cbf, gamma: 1.0, solver: explicit, margin: 0.01}  # margin in m
+shield: {type: cbf, gamma: 1.0, margin: 0.01}  # margin in m
 agents: [policy]
 policy: {type: acc_upper, c_v: 5.0, gamma: 1.0, p_delta: 100.0, comfort: 2.0}  # the CLF-CBF QP (6.69)-(6.72)
 hold: 1.0

@@ -3,7 +3,7 @@
 env:
   id: safe_envs/CruiseDelay-v0
   kwargs: {initial_state: random}
-shield: {type: dcbf, gamma_d: 0.1, state: smith, solver: explicit}
+shield: {type: dcbf, gamma_d: 0.1, state: smith}
 agents: [uniform, bang_bang, policy]
 policy: {type: smith_pi, kp: 10.0, ki: 5.0}  # (6.66) with the Smith predictor
 hold: 2.0

@@ -3,7 +3,7 @@
 env:
   id: safe_envs/FurutaPendulum-v0
   kwargs: {initial_state: random}
-shield: {type: ecbf, gains: [1100, 50], model: linear, solver: explicit}
+shield: {type: ecbf, gains: [1100, 50], model: linear}
 agents: [uniform, bang_bang, policy]
 policy: {type: lqr, K: [-0.1812, -8.8716, -0.2146, -0.9226], reference_states: [0, 1]}  # (6.39)
 hold: 0.02

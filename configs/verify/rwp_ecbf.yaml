@@ -4,7 +4,7 @@
 env:
   id: safe_envs/ReactionWheelPendulum-v0
   kwargs: {initial_state: random}
-shield: {type: ecbf, barriers: ecbf, gains: [2000, 100], model: linear, solver: explicit}
+shield: {type: ecbf, barriers: ecbf, gains: [2000, 100], model: linear}
 agents: [uniform, bang_bang, policy]
 policy: {type: lqr, K: [-3.906, -0.599, -0.0569], reference_states: [0]}  # (6.12), the thesis's law
 hold: 0.02

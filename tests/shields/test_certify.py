@@ -249,7 +249,14 @@ def test_the_brief_report_and_the_tally_are_the_full_reports(seed: int, B: int, 
                 assert list(report[key]) == list(full[key]), key
             else:
                 _close(report[key], full[key], key)
-    assert (hits, bad) == counts == (np.count_nonzero(full["intervened"]), np.count_nonzero(~full["feasible"]))
+    assert (hits, bad) == counts[:2] == (np.count_nonzero(full["intervened"]), np.count_nonzero(~full["feasible"]))
+    if bad:  # (what the warning says: the first infeasible env of rows, its status and row violation)
+        j, status, slack = counts[2]
+        env = int(rows[j])
+        assert not full["feasible"][env] and full["feasible"][rows[:j]].all()
+        assert status == full["solver_status"][env] and slack == pytest.approx(full["slack"][env], abs=1e-12)
+    else:
+        assert counts[2] is None
     _close(tally.certified, u, "tally")
     assert (tally.infeasible == ~full["feasible"]).all() and (tally.intervened == full["intervened"]).all()
 
