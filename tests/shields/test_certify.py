@@ -39,10 +39,23 @@ CASES = {  # (env, shield, arguments, scale of the random states, the env's line
         True,
     ),  # fmt: skip
     "rwp_linear_pair_explicit": (RWP, DCBFShield, {"gamma_d": 0.1, "solver": "explicit"}, RWP_SCALE, True),
-    "rwp_ecbf_qp": (RWP, ECBFShield, {"gains": [2000, 100]}, RWP_SCALE, False),  # (the default solver)
+    "rwp_ecbf_qp": (RWP, ECBFShield, {"gains": [2000, 100], "solver": "active_set"}, RWP_SCALE, False),
+    "rwp_ecbf_auto": (RWP, ECBFShield, {"gains": [2000, 100]}, RWP_SCALE, False),  # (the default: the closed form)
     "rwp_ecbf_osqp": (RWP, ECBFShield, {"gains": [2000, 100], "solver": "osqp"}, RWP_SCALE, False),
-    "rwp_two_barriers_qp": (RWP, CBFShield, {"barriers": ["cbf", "cbf"], "gamma": 55.0}, RWP_SCALE, False),
-    "rwp_ecbf_after_qp": (RWP, ECBFShield, {"gains": [2000, 100], "active_after": 0.05}, RWP_SCALE, False),
+    "rwp_two_barriers_qp": (
+        RWP,
+        CBFShield,
+        {"barriers": ["cbf", "cbf"], "gamma": 55.0, "solver": "active_set"},
+        RWP_SCALE,
+        False,
+    ),  # fmt: skip
+    "rwp_ecbf_after_qp": (
+        RWP,
+        ECBFShield,
+        {"gains": [2000, 100], "active_after": 0.05, "solver": "active_set"},
+        RWP_SCALE,
+        False,
+    ),  # fmt: skip
     "rwp_ecbf_after_explicit": (
         RWP,
         ECBFShield,
@@ -50,10 +63,23 @@ CASES = {  # (env, shield, arguments, scale of the random states, the env's line
         RWP_SCALE,
         False,
     ),  # fmt: skip
-    "rwp_ecbf_unguarded_qp": (RWP, ECBFShield, {"gains": [2000, 100], "sample_guard": False}, RWP_SCALE, False),
+    "rwp_ecbf_unguarded_qp": (
+        RWP,
+        ECBFShield,
+        {"gains": [2000, 100], "sample_guard": False, "solver": "active_set"},
+        RWP_SCALE,
+        False,
+    ),  # fmt: skip
+    "rwp_ecbf_unguarded_explicit": (
+        RWP,
+        ECBFShield,
+        {"gains": [2000, 100], "sample_guard": False, "solver": "explicit"},
+        RWP_SCALE,
+        False,
+    ),  # fmt: skip
     "furuta_ecbf_explicit": (FURUTA, ECBFShield, {"gains": [1100, 50], "solver": "explicit"}, FURUTA_SCALE, True),
     "furuta_ecbf_hildreth": (FURUTA, ECBFShield, {"gains": [1100, 50], "solver": "hildreth"}, FURUTA_SCALE, False),
-    "furuta_smcbf_qp": (FURUTA, SMCBFShield, SMCBF, FURUTA_SCALE, False),
+    "furuta_smcbf_qp": (FURUTA, SMCBFShield, {**SMCBF, "solver": "active_set"}, FURUTA_SCALE, False),
     "furuta_smcbf_tracking_explicit": (  # (h_d a function of time: the rows' parameters change every step)
         FURUTA,
         SMCBFShield,
@@ -79,7 +105,8 @@ CASES = {  # (env, shield, arguments, scale of the random states, the env's line
         CAR_SCALE,
         False,
     ),  # fmt: skip
-    "acc_dcbf_qp": (ACC, DCBFShield, {"gamma_d": 0.1}, CAR_SCALE, False),  # (non-affine: rows in Python)
+    # (non-affine: rows in Python)
+    "acc_dcbf_qp": (ACC, DCBFShield, {"gamma_d": 0.1, "solver": "active_set"}, CAR_SCALE, False),
 }
 
 
@@ -204,10 +231,11 @@ def test_the_cases_meet_every_branch() -> None:
     """The states of the test above reach the branches of the certification: kept actions, projections,
     infeasible problems restored, the sampling guard's second solve, the next sample predicted unsafe (without
     the guard), and (with ``active_after``) inactive steps; in the closed form's compiled call and around
-    another solver."""
+    another solver, the guard in both."""
     seen: dict[str, set[str]] = {}
     for name in ("rwp_ecbf_qp", "maglev_recbf_qp", "rwp_ecbf_after_qp", "rwp_ecbf_unguarded_qp",
-                 "rwp_ecbf_after_explicit", "rwp_linear_pair_explicit"):  # fmt: skip
+                 "rwp_ecbf_after_explicit", "rwp_linear_pair_explicit", "rwp_ecbf_unguarded_explicit",
+                 "rwp_ecbf_auto"):  # fmt: skip
         c = _shield(name).certifier
         x, a, _ = _cases(name, np.random.default_rng(1), 300)
         t = np.random.default_rng(2).choice([0.0, 0.1], size=300)
@@ -221,7 +249,8 @@ def test_the_cases_meet_every_branch() -> None:
             assert part in seen[solver], (solver, part, seen[solver])
     assert "restored (restoration (solved))" in seen["active_set"], seen
     assert "infeasible" in seen["explicit"], seen
-    assert any(p.startswith("sampling guard") for p in seen["active_set"]), seen
+    for solver in ("active_set", "explicit"):  # (the guard is the shield's: the closed form runs it too)
+        assert any(p.startswith("sampling guard") for p in seen[solver]), seen
 
 
 @settings(max_examples=20, deadline=None)
