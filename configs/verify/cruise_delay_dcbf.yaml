@@ -3,7 +3,10 @@
 env:
   id: safe_envs/CruiseDelay-v0
   kwargs: {initial_state: random}
-shield: {type: dcbf, gamma_d: 0.1, state: smith}
+# A 1 m margin (ours): the shield keeps its model's next sample safe, and its model (the Smith-predicted
+# state) is not the plant, which then crossed the headway limit by up to 0.5 m with no infeasible step
+# reported; with the margin, 0 violations in 10 000 episodes (docs/verify.md).
+shield: {type: dcbf, gamma_d: 0.1, state: smith, margin: 1.0}  # margin in m
 agents: [uniform, bang_bang, policy]
 policy: {type: smith_pi, kp: 10.0, ki: 5.0}  # (6.66) with the Smith predictor
 hold: 2.0

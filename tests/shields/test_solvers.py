@@ -63,7 +63,7 @@ def _projection_reference(
             if size and np.linalg.matrix_rank(GS) < size:
                 continue
             try:
-                u = u0 if not size else u0 + GS.T @ np.linalg.solve(GS @ GS.T, h[list(S)] - GS @ u0)
+                u = _nearest_on(GS, h[list(S)], u0)
             except np.linalg.LinAlgError:
                 continue
             scale = 1.0 + np.abs(h) + np.abs(G) @ np.abs(u)
@@ -72,11 +72,27 @@ def _projection_reference(
     return best
 
 
+def _nearest_on(G: np.ndarray, h: np.ndarray, u0: np.ndarray) -> np.ndarray:
+    """The point nearest ``u0`` with ``G u = h`` (independent rows): a square solve for m rows (accurate on
+    nearly dependent pairs, where the Gram matrix is ill-conditioned), else the Gram formula with one step of
+    iterative refinement."""
+    if G.shape[0] == 0:
+        return u0
+    if G.shape[0] == G.shape[1]:
+        return np.linalg.solve(G, h)
+    gram = G @ G.T
+    u = u0 + G.T @ np.linalg.solve(gram, h - G @ u0)
+    return u + G.T @ np.linalg.solve(gram, h - G @ u)
+
+
 NEAR_PARALLEL = (np.array([0.0, -1.0]), np.array([[0.0, 1.0], [1e-5, 1.0]]), np.zeros(2), -np.ones(2), np.ones(2))
 
 
 @settings(max_examples=300, deadline=None)
 @given(problems())
+@example(  # two rows nearly dependent: the reference's Gram formula put its one candidate 6e-8 off
+    (np.array([0.0, 1.0]), np.array([[1.0, 0.0], [-1.0, -2.77140857e-05]]), np.zeros(2), -np.ones(2), np.ones(2))
+)
 @example(  # an input-free row and a row nearly along a bound: the reference's Gram matrix is singular
     (
         np.zeros(3),
@@ -130,6 +146,9 @@ def test_the_exact_solver_is_the_reference_projection(p) -> None:
     )
 )
 @example(NEAR_PARALLEL)
+@example(  # Hildreth's last sweep misses the row by 1.25e-9: certified, and 8e-9 below the optimum's cost
+    (np.zeros(2), np.array([[0.0, 0.0], [0.9375, 0.125]]), np.array([0.0, 1.0]), -np.ones(2), np.ones(2))
+)
 def test_osqp_and_hildreth_reach_the_optimal_cost_with_their_own_answers(p) -> None:
     """OSQP and Hildreth return their own answers (no exact solve behind them): a certified action holds
     every row (1e-6) and costs what the exact optimum costs, to 1e-9 of the squared distance (OSQP may stop
@@ -150,7 +169,12 @@ def test_osqp_and_hildreth_reach_the_optimal_cost_with_their_own_answers(p) -> N
             _rows_hold(sol.u, A, b, lo, hi)
         if sol.feasible and exact.feasible:
             cost = float(np.sum((sol.u - u0) ** 2))
-            assert best - 1e-9 * (1 + best) <= cost, (name, sol, exact)  # (nothing certified beats the optimum)
+            # nothing certified beats the optimum of the rows it holds: a certified answer may miss a row by its
+            # slack (within the feasibility tolerance), so it is held to the optimum of the rows relaxed by that
+            missed = float(np.max(row_violation(sol.u, A, b), initial=0.0))  # (in the rows' own units)
+            relaxed = SOLVERS["active_set"].project(u_ref, A, b - missed, lo, hi)
+            floor = float(np.sum((relaxed.u - u0) ** 2))
+            assert floor - 1e-9 * (1 + floor) <= cost, (name, sol, exact, relaxed)
             if "max sweeps" not in sol.status:
                 assert cost <= best + 1e-9 * (1 + best), (name, sol, exact)
 
