@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import functools
 import operator
+from collections.abc import Callable
 from typing import Any
 
 import numba
@@ -104,16 +105,18 @@ class VectorShield(VectorWrapper):
         return u, report
 
     def _infeasible(self, report: dict[str, Any], rows: IntArray | None) -> None:
-        j = int(np.flatnonzero(~report["feasible"])[0])
-        first = (j, report["solver_status"][j], float(report["slack"][j]))
-        self._warn(int(np.sum(~report["feasible"])), first, rows)
+        def describe() -> tuple[int, int, str, float]:
+            j = int(np.flatnonzero(~report["feasible"])[0])
+            return int(np.sum(~report["feasible"])), j, report["solver_status"][j], float(report["slack"][j])
 
-    def _warn(self, count: int, first: tuple[int, str, float], rows: IntArray | None) -> None:
-        """``on_infeasible`` for ``count`` infeasible envs this step, ``first`` the first one's position (in
-        ``rows``), status and largest row violation."""
+        self._warn(describe, rows)
+
+    def _warn(self, describe: Callable[[], tuple[int, int, str, float]], rows: IntArray | None) -> None:
+        """``on_infeasible`` for this step's infeasible envs; ``describe()`` (called only for a message) gives
+        their count, the first one's position (in ``rows``), its status and its largest row violation."""
 
         def message() -> str:
-            j, status, slack = first
+            count, j, status, slack = describe()
             env = j if rows is None else int(rows[j])
             return (
                 f"{type(self.shield).__name__} could not certify the action of env {env} ({count} env(s) this "
@@ -151,7 +154,7 @@ class VectorShield(VectorWrapper):
             self.total_interventions += hits
             if first is not None:
                 self.total_infeasible += n_bad
-                self._warn(n_bad, first, rows)
+                self._warn(lambda: (n_bad, *first), rows)
         else:
             _, report = self.certify(tally.actions, rows, brief=True)
             tally.add(rows, report["intervened"], report["feasible"], report["correction_norm"], report["action_out"])
